@@ -1,0 +1,6 @@
+# No disturbance: the nominal plant.
+defaults:
+  - base_disturbance
+  - _self_
+name: none
+profiles: [none]

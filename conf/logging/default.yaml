@@ -1,0 +1,7 @@
+# What a run writes besides metrics.csv and summary.json.
+defaults:
+  - base_logging
+  - _self_
+mcap: true
+decimation: 1
+timeseries: true

@@ -1,0 +1,136 @@
+"""Numerics of the engine, each against an independent truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import solve_continuous_are
+
+from conftest import make_cfg
+from wmr_exp import closedloop as cl
+from wmr_exp import kinematics
+from wmr_exp.engine import Scenario, simulate
+from wmr_exp.optimal import riccati
+from wmr_exp.plant import PlantParams
+from wmr_exp.reference import ReferenceLoop
+
+ERRATA_T03_WC = [10.1359, 0.5926, 20.2208]
+ERRATA_T03_WA = [0.4592, -1.9055, 20.1549]
+
+
+def sim(*overrides, fixed_h=0.0):
+    sc = Scenario.from_config(make_cfg(*overrides))
+    return sc, simulate(sc, fixed_h=fixed_h)
+
+
+def test_reference_generator_matches_the_analytic_circle():
+    sc, r = sim("sim.T=5", "sim.rtol=1e-10", "sim.atol=1e-12")
+    assert r.ok
+    t = r.column("t")
+    v, w = 0.5, 0.4
+    np.testing.assert_allclose(r.column("x_d"), v / w * np.sin(w * t), atol=1e-8)
+    np.testing.assert_allclose(r.column("y_d"), v / w * (1 - np.cos(w * t)), atol=1e-8)
+    np.testing.assert_allclose(r.column("theta_d"), w * t, atol=1e-8)
+
+
+def test_rodas4_converges_with_order_four():
+    """Fixed steps on the smooth LQR loop; error against a tight Radau solution of the
+    independent reference right-hand side."""
+    base = ("controller=lqr", "sim.T=2", "sim.dt=0.2")
+    sc = Scenario.from_config(make_cfg(*base))
+    _, _, y_true = ReferenceLoop(sc).solve(2.0, method="Radau", rtol=1e-12, atol=1e-14)
+    errs = []
+    hs = [0.1, 0.05, 0.025]
+    for h in hs:
+        _, r = sim(*base, fixed_h=h)
+        last = r.signals[-1]
+        state = np.r_[last[cl.S_X:cl.S_X + 3], last[cl.S_V:cl.S_V + 2]]
+        errs.append(np.abs(state - y_true[:5]).max())
+    orders = [math.log2(errs[i] / errs[i + 1]) for i in range(len(errs) - 1)]
+    assert all(3.5 < o < 4.8 for o in orders), (errs, orders)
+
+
+def test_paper_loop_matches_errata_value_and_radau_at_0_3s():
+    sc, r = sim("sim.T=0.3", "sim.dt=0.05", "sim.rtol=1e-9", "sim.atol=1e-11")
+    last = r.signals[-1]
+    wc, wa = last[cl.S_WC:cl.S_WC + 3], last[cl.S_WA:cl.S_WA + 3]
+    np.testing.assert_allclose(wc, ERRATA_T03_WC, atol=1e-4)
+    np.testing.assert_allclose(wa, ERRATA_T03_WA, atol=1e-4)
+    ref = ReferenceLoop(sc)
+    _, _, y = ref.solve(0.3, method="Radau", rtol=1e-10, atol=1e-12)
+    wc_ref, wa_ref = ref.weights(y)
+    np.testing.assert_allclose(wc, wc_ref, atol=2e-6)
+    np.testing.assert_allclose(wa, wa_ref, atol=2e-6)
+
+
+@pytest.mark.slow
+def test_paper_loop_matches_radau_over_the_full_horizon():
+    sc, r = sim()
+    ref = ReferenceLoop(sc)
+    _, _, y = ref.solve(sc.T, method="Radau", rtol=1e-10, atol=1e-12)
+    last = r.signals[-1]
+    np.testing.assert_allclose(last[cl.S_WC:cl.S_WC + 3], ref.weights(y)[0], atol=1e-4)
+    np.testing.assert_allclose(last[cl.S_X:cl.S_X + 3], ref.pose(y), atol=1e-6)
+
+
+def test_sampled_mode_converges_to_continuous_as_period_shrinks():
+    common = ("controller=pd", "sim.T=4")
+    _, rc = sim(*common, "sim.dt=0.04", "sim.rtol=1e-10")
+    ref = rc.signals[-1, cl.S_X:cl.S_X + 3]
+    errs = []
+    for dt in (0.01, 0.005, 0.0025):
+        _, rs = sim(*common, "sim=sampled", f"sim.dt={dt}")
+        assert rs.ok
+        errs.append(np.abs(rs.signals[-1, cl.S_X:cl.S_X + 3] - ref).max())
+    assert errs[0] > errs[1] > errs[2]
+    # zero-order hold is first order in the period
+    assert 1.6 < errs[0] / errs[1] < 2.6 and 1.6 < errs[1] / errs[2] < 2.6, errs
+
+
+def test_observer_converges_at_the_rate_xi_for_a_constant_disturbance():
+    _, r = sim("disturbance=bias", "controller.xi=[10.0,3.0]", "sim.T=3", "sim.rtol=1e-10",
+               "sim.atol=1e-12")
+    t = r.column("t")
+    for i, xi in ((1, 10.0), (2, 3.0)):
+        d, dh = r.column(f"d_{i}"), r.column(f"d_hat_{i}")
+        np.testing.assert_allclose(d, d[0])  # constant
+        np.testing.assert_allclose(dh, d * (1 - np.exp(-xi * t)), atol=1e-7)
+
+
+def test_lyapunov_v1_never_increases_under_perfect_velocity_tracking():
+    c1, c2, c3, vr, wr = 2.0, 4.0, 5.0, 0.5, 0.4
+
+    def f(t, y):
+        x, yy, th, xd, yd, thd = y
+        ex, ey, eth = kinematics.pose_error(x, yy, th, xd, yd, thd)
+        v, w = kinematics.law(ex, ey, eth, vr, wr, c1, c2, c3)
+        return [v * math.cos(th), v * math.sin(th), w, vr * math.cos(thd), vr * math.sin(thd), wr]
+
+    sol = solve_ivp(f, (0, 20), [1, 1, math.pi / 6, 0, 0, 0], rtol=1e-11, atol=1e-13,
+                    t_eval=np.linspace(0, 20, 4001))
+    e = [kinematics.pose_error(*sol.y[:, k]) for k in range(sol.y.shape[1])]
+    V1 = np.array([kinematics.lyapunov(*ek, c2) for ek in e])
+    assert V1[-1] < 1e-3 * V1[0]
+    assert np.all(np.diff(V1) <= 1e-12)
+
+
+@pytest.mark.parametrize("form,expected", [("paper", [0.7115, 0.0, 8.538]), ("textbook", [0.3558, 0.0, 2.1345])])
+def test_w_star_matches_riccati(form, expected):
+    g = PlantParams(4.5, 2.7, 0.1, 0.05, form).g()
+    Q, R = 5 * np.eye(2), np.eye(2)
+    P, K, W = riccati(g, Q, R)
+    P_ref = solve_continuous_are(np.zeros((2, 2)), g, Q, R)
+    np.testing.assert_allclose(W, [P_ref[0, 0], 2 * P_ref[0, 1], P_ref[1, 1]], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(W, expected, atol=6e-4)
+    np.testing.assert_allclose(-P @ g @ np.linalg.solve(R, g.T) @ P + Q, 0, atol=1e-9)
+    np.testing.assert_allclose(K, g.T @ P, atol=1e-12)
+
+
+def test_w_star_in_summary_uses_the_run_plant(tmp_path):
+    from wmr_exp.app import run
+
+    s = run(make_cfg("plant=textbook", "sim.T=0.2"), tmp_path)
+    np.testing.assert_allclose(s["W_star"], [0.3558, 0.0, 2.1345], atol=6e-4)

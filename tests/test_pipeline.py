@@ -1,0 +1,51 @@
+"""The paper run and the PD run complete and write the documented run directory."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from conftest import make_cfg
+from wmr_exp.app import run
+from wmr_exp.metrics import ERRORS, INDICES
+
+LABELS = ["plant", "disturbance", "trajectory", "controller", "seed"]
+
+
+@pytest.mark.parametrize("controller", ["actor_critic", "pd", "lqr"])
+def test_run_writes_the_run_directory(controller, tmp_path):
+    summary = run(make_cfg(f"controller={controller}", "sim.T=1"), tmp_path)
+    assert summary["status"] == "ok"
+    m = pd.read_csv(tmp_path / "metrics.csv")
+    assert list(m["error"]) == list(ERRORS)
+    assert set(INDICES + tuple(LABELS)) <= set(m.columns)
+    assert (m[list(INDICES)] >= 0).all().all()
+    assert (m["controller"] == controller).all()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("status", "reason", "W_star", "Wc", "Wa", "seed", "wall_time", "packages", "git", "config"):
+        assert key in s
+    if controller == "actor_critic":
+        assert len(s["Wc"]) == 3 and len(s["Wa"]) == 3
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    assert len(ts) == 201 and {"t", "e_x", "tau_1", "d_hat_1", "Wc_0"} <= set(ts.columns)
+
+
+def test_cli_main_job(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "controller=actor_critic", "disturbance=paper",
+                        "sim.T=0.5", f"hydra.run.dir={out}"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert (out / ".hydra" / "config.yaml").exists()
+    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+    assert len(pd.read_csv(out / "metrics.csv")) == 5
+
+
+def test_same_seed_same_metrics(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    run(make_cfg("sim.T=1", "disturbance=random", "seed=3"), a)
+    run(make_cfg("sim.T=1", "disturbance=random", "seed=3"), b)
+    assert (a / "metrics.csv").read_bytes() == (b / "metrics.csv").read_bytes()

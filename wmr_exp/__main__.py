@@ -1,0 +1,3 @@
+from wmr_exp.app import main
+
+main()

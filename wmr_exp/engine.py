@@ -1,0 +1,289 @@
+"""The engine: one place that runs the closed loop.
+
+``Scenario.from_config(cfg)`` turns a composed config into the packed arrays of the compiled
+closed loop (initial state, parameters, disturbance table); ``simulate(scenario)`` runs it in
+the configured mode and returns every signal on the output grid t_k = k·dt.
+
+Modes (``sim.mode``):
+  continuous — every state integrated together by Rodas4 with error control; the output grid
+               only sets where signals are recorded (steps are shortened to land on it).
+  sampled    — a digital controller: at each tick the torque is computed and held; the plant
+               and the controller's internal laws (driven by the held measurements) are
+               integrated to the next tick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import closedloop as cl
+from . import controllers, disturbance
+from ._jit import njit
+from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _f, _jacobian,
+                         _step, advance, interpolate, make_work, next_step)
+from .plant import PlantParams
+from .trajectory import Trajectory
+
+
+def _plain(v):
+    return getattr(v, "value", v)
+
+
+@dataclass
+class Scenario:
+    """Everything one run needs, as arrays (the compiled side) plus the objects that made them."""
+
+    x0: np.ndarray
+    p: np.ndarray
+    table: np.ndarray
+    T: float
+    dt: float
+    sampled: bool
+    rtol: float
+    atol: float
+    h_min: float
+    max_steps: int
+    bound: float
+    controller: controllers.Hierarchical
+    true_plant: PlantParams
+    nominal_plant: PlantParams
+    trajectory: Trajectory
+    active: np.ndarray = field(default_factory=lambda: np.ones(cl.N_X, dtype=np.bool_))
+    breaks: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gamma0: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    reset_below: float = 0.0
+
+    @classmethod
+    def from_config(cfg_cls, cfg) -> "Scenario":
+        pc = cfg.plant
+        tau_max = math.inf if pc.tau_max is None else float(pc.tau_max)
+        form = str(_plain(pc.input_matrix))
+        nominal = PlantParams(pc.m, pc.I, pc.b, pc.r, form, tau_max)
+        mm = pc.mismatch
+        true = PlantParams(pc.m * mm.m, pc.I * mm.I, pc.b * mm.b, pc.r * mm.r, form, tau_max)
+        traj = Trajectory(_TrajView(cfg.trajectory))
+        ctrl = controllers.build(cfg.controller, nominal)
+
+        p = np.zeros(cl.N_P)
+        p[cl.P_TRUE:cl.P_TRUE + len(true.pack())] = true.pack()
+        p[cl.P_NOM:cl.P_NOM + len(nominal.pack())] = nominal.pack()
+        p[cl.P_TRAJ:cl.P_TRAJ + len(traj.params)] = traj.params
+        ctrl.pack(p)
+        table = disturbance.build_table(cfg.disturbance, int(cfg.seed))
+
+        sim = cfg.sim
+        x0 = np.zeros(cl.N_X)
+        x0[cl.X_X:cl.X_X + 3] = [float(v) for v in sim.q0]
+        x0[cl.X_V:cl.X_V + 2] = [float(v) for v in sim.eta0]
+        x0[cl.X_XD:cl.X_XD + 3] = traj.q0
+        sig0 = signals_at(0.0, x0, p, table)
+        ctrl.init_state(x0, sig0)
+        gamma0 = ctrl.gamma0() if hasattr(ctrl, "gamma0") else np.zeros(9)
+        reset = float(getattr(cfg.controller, "reset_below", 0.0) or 0.0)
+        return cfg_cls(
+            x0=x0, p=p, table=table, T=float(sim.T), dt=float(sim.dt),
+            sampled=str(_plain(sim.mode)) == "sampled", rtol=float(sim.rtol), atol=float(sim.atol),
+            h_min=float(sim.h_min), max_steps=int(sim.max_steps), bound=float(sim.bound),
+            controller=ctrl, true_plant=true, nominal_plant=nominal, trajectory=traj,
+            active=ctrl.active_states(), breaks=_breakpoints(ctrl, table, float(sim.T)),
+            gamma0=gamma0, reset_below=reset,
+        )
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.T / self.dt)) + 1
+
+
+def _breakpoints(ctrl, table, T) -> np.ndarray:
+    """Discontinuities of the right-hand side inside (0, T): the probing signal's end and the
+    switching times of windowed disturbances."""
+    ts = set(ctrl.breakpoints())
+    for row in table:
+        ts.update(float(v) for v in row[6:8])
+    return np.array(sorted(t for t in ts if 0.0 < t < T), dtype=float)
+
+
+class _TrajView:
+    """Trajectory config with the enum name as a plain string."""
+
+    def __init__(self, cfg):
+        self._cfg = cfg
+        self.name = str(_plain(cfg.name))
+
+    def __getattr__(self, key):
+        return getattr(self._cfg, key)
+
+
+@njit
+def _signals(t, x, p, table, hold, sig):
+    dx = np.empty(x.shape[0])
+    cl.closed_loop(t, x, p, table, hold, sig, dx)
+
+
+def signals_at(t: float, x: np.ndarray, p: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """All signals at (t, x) (continuous-mode evaluation)."""
+    sig = np.zeros(cl.N_SIG)
+    _signals(float(t), np.ascontiguousarray(x, dtype=float), p, table, np.zeros(cl.N_HOLD), sig)
+    return sig
+
+
+@njit
+def _record(t, x, p, table, hold, row, dx, bound):
+    """Signals at (t, x) into `row`; returns a divergence status (OK if none)."""
+    hold[cl.H_USE] = 0.0
+    cl.closed_loop(t, x, p, table, hold, row, dx)
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return NONFINITE
+        if abs(x[i]) > bound:
+            return BOUND
+    return OK
+
+
+@njit
+def _maybe_reset(x, gamma0, reset_below):
+    """Covariance resetting: Γ ← Γ(0) when λ_min(Γ) < reset_below."""
+    if reset_below > 0.0:
+        g = x[cl.X_GAM:cl.X_GAM + 9].copy().reshape(3, 3)
+        if np.linalg.eigvalsh(0.5 * (g + g.T))[0] < reset_below:
+            x[cl.X_GAM:cl.X_GAM + 9] = gamma0
+
+
+@njit
+def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h, bound,
+         max_steps, gamma0, reset_below, out):
+    """Fill out[k] with the signals at t_k = k dt.  Returns (status, k_fail, t_fail, steps, rejected)
+    where k_fail = n when the run completed."""
+    x = x0.copy()
+    nx = x.shape[0]
+    hold = np.zeros(cl.N_HOLD)
+    dx = np.empty(nx)
+    wk = make_work(nx)
+    h = min(dt, 1e-4)
+    steps = 0
+    rejected = 0
+    status = _record(0.0, x, p, table, hold, out[0], dx, bound)
+    if status != OK:
+        return status, 0, 0.0, steps, rejected
+    if sampled or fixed_h > 0.0:
+        # tick by tick: the torque is held over each control period
+        for k in range(n - 1):
+            t = k * dt
+            if sampled:
+                sk = out[k]
+                hold[cl.H_USE] = 1.0
+                hold[cl.H_TAU1], hold[cl.H_TAU2] = sk[cl.S_TAU], sk[cl.S_TAU + 1]
+                hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EV], sk[cl.S_EW]
+                hold[cl.H_V], hold[cl.H_W] = sk[cl.S_V], sk[cl.S_W]
+            status, h, st, rj = advance(x, t, (k + 1) * dt, h, p, table, hold, active, rtol, atol,
+                                        hmin, fixed_h, max_steps - steps - rejected, wk)
+            steps += st
+            rejected += rj
+            if status != OK:
+                return status, k + 1, t, steps, rejected
+            _maybe_reset(x, gamma0, reset_below)
+            status = _record((k + 1) * dt, x, p, table, hold, out[k + 1], dx, bound)
+            if status != OK:
+                return status, k + 1, (k + 1) * dt, steps, rejected
+        return OK, n, (n - 1) * dt, steps, rejected
+
+    # continuous: natural steps, signals by Rodas4's dense output at the grid points
+    sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense = wk
+    t_end = (n - 1) * dt
+    t = 0.0
+    k_next = 1
+    ib = 0
+    last_rejected = False
+    need_jac = True
+    while k_next < n:
+        if steps + rejected >= max_steps:
+            return MAX_STEPS, k_next, t, steps, rejected
+        while ib < breaks.shape[0] and breaks[ib] <= t + 1e-12:
+            ib += 1
+        t_stop = t_end if ib >= breaks.shape[0] else min(t_end, breaks[ib])
+        hs = min(h, t_stop - t)
+        if t_stop - (t + hs) < 1e-12 * max(1.0, t_stop):
+            hs = t_stop - t
+        if need_jac:
+            _f(t, x, p, table, hold, sig, f0)
+            _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xi)
+        ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, kk,
+                                xn, dense, rtol, atol)
+        if ok and finite and err <= 1.0:
+            t_new = t + hs if hs < t_stop - t else t_stop
+            # grid points inside (t, t_new]: interpolate
+            while k_next < n and k_next * dt <= t_new + 1e-12 * max(1.0, t_new):
+                tk = k_next * dt
+                if abs(tk - t_new) <= 1e-12 * max(1.0, t_new):
+                    xi[:] = xn
+                else:
+                    interpolate(x, xn, dense, (tk - t) / hs, xi)
+                status = _record(tk, xi, p, table, hold, out[k_next], dx, bound)
+                if status != OK:
+                    return status, k_next, tk, steps, rejected
+                k_next += 1
+            x[:] = xn
+            t = t_new
+            steps += 1
+            h = next_step(h, hs, err, last_rejected)
+            last_rejected = False
+            need_jac = True
+            _maybe_reset(x, gamma0, reset_below)
+        else:
+            h = hs * (0.2 if not (ok and finite) else max(0.2, 0.9 * err ** -0.25))
+            rejected += 1
+            last_rejected = True
+            need_jac = False
+            if h < hmin:
+                return (STEP_UNDERFLOW if finite else NONFINITE), k_next, t, steps, rejected
+    return OK, n, t_end, steps, rejected
+
+
+@dataclass
+class SimResult:
+    signals: np.ndarray  # (n_valid, N_SIG)
+    status: str  # "ok" or "diverged"
+    reason: str
+    t_end: float
+    steps: int
+    rejected: int
+    wall_time: float
+    final_state: np.ndarray | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def column(self, name: str) -> np.ndarray:
+        return self.signals[:, cl.SIGNALS.index(name)]
+
+    def frame(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.signals, columns=list(cl.SIGNALS))
+
+
+def simulate(sc: Scenario, *, fixed_h: float = 0.0) -> SimResult:
+    """Run the scenario; ``fixed_h > 0`` replaces error control by fixed steps (order checks)."""
+    n = sc.n_samples
+    out = np.full((n, cl.N_SIG), np.nan)
+    t0 = time.perf_counter()
+    status, k_fail, t_fail, steps, rejected = _run(
+        sc.x0, sc.p, sc.table, sc.dt, n, sc.sampled, sc.active, sc.breaks, sc.rtol, sc.atol,
+        sc.h_min, fixed_h, sc.bound, sc.max_steps, sc.gamma0, sc.reset_below, out,
+    )
+    wall = time.perf_counter() - t0
+    if status == OK:
+        return SimResult(out, "ok", "", sc.T, steps, rejected, wall)
+    reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
+    return SimResult(out[:k_fail], "diverged", reason, t_fail, steps, rejected, wall)
+
+
+def final_state(sc: Scenario, res: SimResult) -> np.ndarray:
+    """The learner's final weights are logged as signals; this reads them back as (Wc, Wa)."""
+    last = res.signals[-1]
+    return last[cl.S_WC:cl.S_WC + 3].copy(), last[cl.S_WA:cl.S_WA + 3].copy()

@@ -1,0 +1,273 @@
+"""Stiff integrator for the closed loop: Rodas4, the 6-stage, order-4(3), L-stable, stiffly
+accurate Rosenbrock method of Hairer & Wanner (Solving ODEs II, §IV.7; coefficients of their
+code RODAS), with embedded error control and a central-difference Jacobian.
+
+Why Rosenbrock: the paper's loop is stiff (actor contraction rates ~1e5 1/s at the start,
+ERRATA.md), so explicit methods fail; a linearly implicit method needs one LU factorization per
+step and no Newton iteration, which keeps each step cheap in compiled code.  Checked against
+scipy's Radau in tests (including the ERRATA value at t = 0.3 s) and for its order (4).
+
+The right-hand side is the closed loop of :mod:`closedloop` (called directly, so the whole
+solver compiles and caches as one unit).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit
+from .closedloop import closed_loop
+
+# status codes
+OK, NONFINITE, STEP_UNDERFLOW, BOUND, MAX_STEPS = 0, 1, 2, 3, 4
+STATUS_TEXT = {
+    OK: "ok",
+    NONFINITE: "non-finite state",
+    STEP_UNDERFLOW: "integrator step size fell below its minimum (tolerance cannot be met)",
+    BOUND: "state exceeded its divergence bound",
+    MAX_STEPS: "integrator exceeded its step budget",
+}
+
+# Rodas4 (Hairer & Wanner)
+GAMMA = 0.25
+A21 = 1.544
+A31, A32 = 0.9466785280815826, 0.2557011698983284
+A41, A42, A43 = 3.314825187068521, 2.896124015972201, 0.9986419139977817
+A51, A52, A53, A54 = 1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950
+C21 = -5.6688
+C31, C32 = -2.430093356833875, -0.2063599157091915
+C41, C42, C43 = -0.1073529058151375, -9.594562251023355, -20.47028614809616
+C51, C52, C53, C54 = 7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160
+C61, C62, C63, C64, C65 = (8.083246795921522, -7.981132988064893, -31.52159432874371,
+                           16.31930543123136, -6.058818238834054)
+CC2, CC3, CC4 = 0.386, 0.21, 0.63
+D1, D2, D3, D4 = 0.25, -0.1043, 0.1035, -0.0362
+
+
+@njit
+def _f(t, x, p, table, hold, sig, out):
+    closed_loop(t, x, p, table, hold, sig, out)
+
+
+@njit
+def _lu(a, piv):
+    """In-place LU with partial pivoting; returns False if singular."""
+    n = a.shape[0]
+    for k in range(n):
+        m = k
+        big = abs(a[k, k])
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > big:
+                big = abs(a[i, k])
+                m = i
+        piv[k] = m
+        if big == 0.0:
+            return False
+        if m != k:
+            for j in range(n):
+                a[k, j], a[m, j] = a[m, j], a[k, j]
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, n):
+            a[i, k] *= inv
+            f = a[i, k]
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    a[i, j] -= f * a[k, j]
+    return True
+
+
+@njit
+def _solve(a, piv, b):
+    n = a.shape[0]
+    for k in range(n):
+        m = piv[k]
+        if m != k:
+            b[k], b[m] = b[m], b[k]
+    for i in range(n):
+        s = b[i]
+        for j in range(i):
+            s -= a[i, j] * b[j]
+        b[i] = s
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= a[i, j] * b[j]
+        b[i] = s / a[i, i]
+
+
+H21, H22, H23, H24, H25 = (10.12623508344586, -7.487995877610167, -34.80091861555747,
+                           -7.992771707568823, 1.025137723295662)
+H31, H32, H33, H34, H35 = (-0.6762803392801253, 6.087714651680015, 16.43084320892478,
+                           24.76722511418386, -6.594389125716872)
+
+
+@njit
+def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2):
+    """Central-difference Jacobian over the active states (inactive columns are zero) and ∂f/∂t.
+
+    Central rather than forward differences: Rosenbrock methods assume the exact Jacobian, and
+    with forward differences the paper loop needs twice as many steps."""
+    n = x.shape[0]
+    for j in range(n):
+        xp[j] = x[j]
+    for j in range(n):
+        if not active[j]:
+            for i in range(n):
+                jac[i, j] = 0.0
+            continue
+        d = 6.0e-6 * max(1.0, abs(x[j]))
+        xp[j] = x[j] + d
+        _f(t, xp, p, table, hold, sig, f1)
+        xp[j] = x[j] - d
+        _f(t, xp, p, table, hold, sig, f2)
+        xp[j] = x[j]
+        for i in range(n):
+            jac[i, j] = (f1[i] - f2[i]) / (2.0 * d)
+    dt = 6.0e-6 * max(1.0, abs(t))
+    _f(t + dt, x, p, table, hold, sig, f1)
+    _f(t - dt, x, p, table, hold, sig, f2)
+    for i in range(n):
+        ft[i] = (f1[i] - f2[i]) / (2.0 * dt)
+
+
+@njit
+def make_work(n):
+    return (np.empty(128), np.empty((n, n)), np.empty((n, n)), np.empty(n, dtype=np.int64),
+            np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty((6, n)), np.empty(n), np.empty((2, n)))
+
+
+@njit
+def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol):
+    """One Rodas4 step of size hs from (t, x) with Jacobian `jac`.
+
+    Writes the candidate xn and the dense-output coefficients; returns (ok_lu, finite, err).
+    """
+    n = x.shape[0]
+    ig = 1.0 / (hs * GAMMA)
+    for i in range(n):
+        for j in range(n):
+            w[i, j] = -jac[i, j]
+        w[i, i] += ig
+    if not _lu(w, piv):
+        return False, False, math.inf
+    ih = 1.0 / hs
+    k1, k2, k3, k4, k5, k6 = k[0], k[1], k[2], k[3], k[4], k[5]
+    for i in range(n):
+        k1[i] = f0[i] + hs * D1 * ft[i]
+    _solve(w, piv, k1)
+    for i in range(n):
+        u[i] = x[i] + A21 * k1[i]
+    _f(t + CC2 * hs, u, p, table, hold, sig, fa)
+    for i in range(n):
+        k2[i] = fa[i] + hs * D2 * ft[i] + C21 * ih * k1[i]
+    _solve(w, piv, k2)
+    for i in range(n):
+        u[i] = x[i] + A31 * k1[i] + A32 * k2[i]
+    _f(t + CC3 * hs, u, p, table, hold, sig, fa)
+    for i in range(n):
+        k3[i] = fa[i] + hs * D3 * ft[i] + ih * (C31 * k1[i] + C32 * k2[i])
+    _solve(w, piv, k3)
+    for i in range(n):
+        u[i] = x[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i]
+    _f(t + CC4 * hs, u, p, table, hold, sig, fa)
+    for i in range(n):
+        k4[i] = fa[i] + hs * D4 * ft[i] + ih * (C41 * k1[i] + C42 * k2[i] + C43 * k3[i])
+    _solve(w, piv, k4)
+    for i in range(n):
+        u[i] = x[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]
+    _f(t + hs, u, p, table, hold, sig, fa)
+    for i in range(n):
+        k5[i] = fa[i] + ih * (C51 * k1[i] + C52 * k2[i] + C53 * k3[i] + C54 * k4[i])
+    _solve(w, piv, k5)
+    for i in range(n):
+        u[i] += k5[i]
+    _f(t + hs, u, p, table, hold, sig, fa)
+    for i in range(n):
+        k6[i] = fa[i] + ih * (C61 * k1[i] + C62 * k2[i] + C63 * k3[i] + C64 * k4[i] + C65 * k5[i])
+    _solve(w, piv, k6)
+    finite = True
+    err = 0.0
+    for i in range(n):
+        xn[i] = u[i] + k6[i]
+        if not math.isfinite(xn[i]):
+            finite = False
+        sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+        err += (k6[i] / sc) ** 2
+        dense[0, i] = H21 * k1[i] + H22 * k2[i] + H23 * k3[i] + H24 * k4[i] + H25 * k5[i]
+        dense[1, i] = H31 * k1[i] + H32 * k2[i] + H33 * k3[i] + H34 * k4[i] + H35 * k5[i]
+    return True, finite, math.sqrt(err / n)
+
+
+@njit
+def interpolate(x0, x1, dense, theta, out):
+    """Rodas4's third-order dense output at t0 + θ h."""
+    for i in range(x0.shape[0]):
+        out[i] = (1.0 - theta) * x0[i] + theta * (x1[i] + (1.0 - theta) * (dense[0, i] + theta * dense[1, i]))
+
+
+@njit
+def next_step(h, hs, err, last_rejected):
+    """Step-size controller: (h_next) after an accepted step of size hs with error err."""
+    fac = 0.9 * max(err, 1e-10) ** -0.25
+    fac = min(5.0, max(0.2, fac))
+    if last_rejected:
+        fac = min(fac, 1.0)
+    hn = hs * fac
+    if hs < h and fac >= 1.0:  # a step shortened to land on a target does not shrink the next
+        hn = max(h, hn)
+    return hn
+
+
+@njit
+def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk):
+    """Integrate x from t0 to t1 in place, landing exactly on t1.
+
+    Returns (status, h_next, steps, rejected).  `h` is the step to try first; `fixed_h > 0`
+    switches error control off and takes equal steps of at most that size (order checks).
+    """
+    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense = wk
+    t = t0
+    steps = 0
+    rejected = 0
+    last_rejected = False
+    nfix = 0
+    if fixed_h > 0.0:
+        nfix = max(int(math.ceil((t1 - t0) / fixed_h - 1e-9)), 1)
+        h = (t1 - t0) / nfix
+    need_jac = True
+    while t < t1:
+        if steps + rejected >= max_steps:
+            return MAX_STEPS, h, steps, rejected
+        hs = min(h, t1 - t)
+        if t1 - (t + hs) < 1e-12 * max(1.0, abs(t1)):
+            hs = t1 - t
+        if need_jac:
+            _f(t, x, p, table, hold, sig, f0)
+            _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xn)
+        ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol)
+        if fixed_h > 0.0:
+            if not (ok and finite):
+                return NONFINITE, h, steps, rejected
+            x[:] = xn
+            steps += 1
+            t = t0 + steps * h if steps < nfix else t1
+            continue
+        if ok and finite and err <= 1.0:
+            x[:] = xn
+            t = t + hs if hs < t1 - t else t1
+            steps += 1
+            h = next_step(h, hs, err, last_rejected)
+            last_rejected = False
+            need_jac = True
+        else:
+            # same (t, x): the Jacobian is still exact, only the step changes
+            h = hs * (0.2 if not (ok and finite) else max(0.2, 0.9 * err ** -0.25))
+            rejected += 1
+            last_rejected = True
+            need_jac = False
+            if h < hmin:
+                return STEP_UNDERFLOW if finite else NONFINITE, h, steps, rejected
+    return OK, h, steps, rejected

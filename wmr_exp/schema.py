@@ -1,0 +1,279 @@
+"""Structured-config schemas (dataclasses in Hydra's ConfigStore).
+
+Every option file in ``conf/<group>/`` extends one of these, so a wrong type
+(``plant.m=abc``), an unknown key (``controller.kc2=1``) or an unknown enum value fails at
+compose time with Hydra's own message.  Key names follow the paper's symbols.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+
+class InputMatrix(Enum):
+    paper = "paper"
+    textbook = "textbook"
+
+
+class PlantModel(Enum):
+    reduced = "reduced"
+    lagrangian = "lagrangian"
+
+
+class Profile(Enum):
+    paper = "paper"
+    none = "none"
+    step = "step"
+    bias = "bias"
+    random = "random"
+    impulse = "impulse"
+    fast = "fast"
+
+
+class TrajectoryName(Enum):
+    circle = "circle"
+    line = "line"
+    sinusoid = "sinusoid"
+    figure8 = "figure8"
+    varying = "varying"
+
+
+class ControllerKind(Enum):
+    none = "none"
+    pd = "pd"
+    actor_critic = "actor_critic"
+    lqr = "lqr"
+    mlp = "mlp"
+
+
+class Mode(Enum):
+    continuous = "continuous"
+    sampled = "sampled"
+
+
+# ---- plant --------------------------------------------------------------------------------------
+@dataclass
+class MismatchConf:
+    """True parameter = nominal parameter × factor (the controller only knows the nominal)."""
+
+    m: float = 1.0
+    I: float = 1.0  # noqa: E741
+    b: float = 1.0
+    r: float = 1.0
+
+
+@dataclass
+class NoiseConf:
+    """Seeded white measurement noise (standard deviations) on the measured pose and velocity."""
+
+    pose: float = 0.0
+    velocity: float = 0.0
+
+
+@dataclass
+class PlantConf:
+    name: str = "paper"
+    m: float = 4.5  # mass [kg] (Table 1)
+    I: float = 2.7  # noqa: E741  inertia [kg m^2]
+    b: float = 0.1  # distance from the mass centre to each wheel [m]
+    r: float = 0.05  # wheel radius [m]
+    input_matrix: InputMatrix = InputMatrix.paper
+    model: PlantModel = PlantModel.reduced
+    tau_max: Optional[float] = None  # wheel torque limit [N m]; null: none
+    mismatch: MismatchConf = field(default_factory=MismatchConf)
+    noise: NoiseConf = field(default_factory=NoiseConf)
+
+
+# ---- disturbance --------------------------------------------------------------------------------
+@dataclass
+class PaperDist:
+    scale: float = 1.0  # multiplies both amplitudes of Eq. (36)
+
+
+@dataclass
+class ConstantDist:
+    amplitude: List[float] = field(default_factory=lambda: [0.3, 0.2])  # [N m] per wheel
+
+
+@dataclass
+class StepDist:
+    amplitude: List[float] = field(default_factory=lambda: [0.3, 0.2])
+    t_on: float = 5.0  # [s]
+
+
+@dataclass
+class RandomDist:
+    amplitude: List[float] = field(default_factory=lambda: [0.2, 0.2])  # RMS per wheel [N m]
+    cutoff: float = 0.5  # highest frequency [Hz]
+    n_modes: int = 16
+
+
+@dataclass
+class ImpulseDist:
+    amplitude: List[float] = field(default_factory=lambda: [2.0, -2.0])
+    t_on: float = 8.0
+    width: float = 0.05
+
+
+@dataclass
+class FastDist:
+    amplitude: List[float] = field(default_factory=lambda: [0.3, 0.2])
+    frequency: float = 5.0  # [Hz]
+
+
+@dataclass
+class DisturbanceConf:
+    name: str = "paper"
+    # τ_d is the sum of these profiles; each one's fields are below.
+    profiles: List[Profile] = field(default_factory=lambda: [Profile.paper])
+    paper: PaperDist = field(default_factory=PaperDist)
+    bias: ConstantDist = field(default_factory=ConstantDist)
+    step: StepDist = field(default_factory=StepDist)
+    random: RandomDist = field(default_factory=RandomDist)
+    impulse: ImpulseDist = field(default_factory=ImpulseDist)
+    fast: FastDist = field(default_factory=FastDist)
+
+
+# ---- trajectory ---------------------------------------------------------------------------------
+@dataclass
+class TrajectoryConf:
+    name: TrajectoryName = TrajectoryName.circle
+    v_r: float = 0.5  # [m/s]
+    w_r: float = 0.4  # [rad/s]
+    q_d0: List[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # ERRATA: not in the paper
+    size: float = 2.0  # figure8: half-width a [m]
+    period: float = 40.0  # figure8: period [s]
+    amplitude: float = 0.5  # sinusoid: heading amplitude [rad]
+    omega: float = 0.5  # sinusoid: heading frequency [rad/s]
+    a_v: float = 0.2  # varying: v_r amplitude [m/s]
+    omega_v: float = 0.5  # [rad/s]
+    a_w: float = 0.3  # varying: w_r amplitude [rad/s]
+    omega_w: float = 0.3  # [rad/s]
+
+
+# ---- controllers ----------------------------------------------------------------------------------
+@dataclass
+class HierarchicalConf:
+    """Kinematic law (15) + disturbance observer (18) + feedforward (24) + an optimal term."""
+
+    name: str = MISSING
+    kind: ControllerKind = MISSING
+    c1: float = 2.0
+    c2: float = 4.0
+    c3: float = 5.0
+    observer: bool = True
+    xi: List[float] = field(default_factory=lambda: [10.0, 10.0])  # Ξ = diag(xi)
+    feedforward: bool = True
+    exploration: bool = True  # probing signal (37)
+    t_explore: float = 2.0  # exploration only for t < t_explore [s]
+    Q: List[List[float]] = field(default_factory=lambda: [[5.0, 0.0], [0.0, 5.0]])
+    R: List[List[float]] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
+
+
+@dataclass
+class ExtrapolationConf:
+    """Bellman-error extrapolation on an n×n grid of e_η ∈ [−extent, extent]² (n = 0: off)."""
+
+    n: int = 0
+    extent: float = 1.0
+    gain: float = 1.0
+
+
+@dataclass
+class ActorCriticConf(HierarchicalConf):
+    kind: ControllerKind = ControllerKind.actor_critic
+    kc: float = 10.0
+    ka1: float = 50.0
+    ka2: float = 20.0
+    sigma: float = 0.005
+    kappa: float = 2000.0  # Γ(0) = κ I
+    Wc0: List[float] = field(default_factory=lambda: [10.0, 1.0, 20.0])
+    Wa0: Optional[List[float]] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # null: Ŵa(0) = Ŵc(0)
+    freeze: bool = False  # learner frozen at its initial weights
+    forgetting: float = 0.0  # β [1/s]
+    gamma_max: float = 1.0e4  # bound on ‖Γ‖_F for forgetting
+    reset_below: float = 0.0  # covariance resetting: Γ ← Γ(0) when λ_min(Γ) < this (0: off)
+    extrapolation: ExtrapolationConf = field(default_factory=ExtrapolationConf)
+
+
+@dataclass
+class PDConf(HierarchicalConf):
+    kind: ControllerKind = ControllerKind.pd
+    observer: bool = False
+    feedforward: bool = False
+    exploration: bool = False
+    kp: List[float] = field(default_factory=lambda: [5.0, 5.0])  # [1/s]
+    kd: List[float] = field(default_factory=lambda: [0.1, 0.1])  # [-]
+    t_filter: float = 0.01  # derivative filter time constant [s]
+
+
+@dataclass
+class LQRConf(HierarchicalConf):
+    kind: ControllerKind = ControllerKind.lqr
+    exploration: bool = False
+
+
+# ---- simulation and logging -----------------------------------------------------------------------
+@dataclass
+class SimConf:
+    mode: Mode = Mode.continuous
+    T: float = 20.0  # horizon [s]
+    dt: float = 0.005  # control period (sampled) and output period (both modes) [s]
+    rtol: float = 1.0e-7  # Rodas4 local tolerance; 1e-7 matches LSODA at 1e-8 in global accuracy
+    atol: float = 1.0e-10
+    h_min: float = 1.0e-13  # the integrator gives up (diverged) below this step [s]
+    max_steps: int = 20_000_000
+    bound: float = 1.0e6  # any |state| above this is divergence
+    q0: List[float] = field(default_factory=lambda: [1.0, 1.0, math.pi / 6])
+    eta0: List[float] = field(default_factory=lambda: [0.0, 0.0])
+
+
+@dataclass
+class LoggingConf:
+    mcap: bool = True
+    decimation: int = 1  # log every n-th control sample
+    timeseries: bool = True  # timeseries.parquet with every signal
+
+
+@dataclass
+class Config:
+    defaults: List[Any] = field(
+        default_factory=lambda: [
+            "_self_",
+            {"plant": "paper"},
+            {"disturbance": "paper"},
+            {"trajectory": "circle"},
+            {"controller": "actor_critic"},
+            {"sim": "continuous"},
+            {"logging": "default"},
+        ]
+    )
+    plant: PlantConf = MISSING
+    disturbance: DisturbanceConf = MISSING
+    trajectory: TrajectoryConf = MISSING
+    controller: Any = MISSING
+    sim: SimConf = MISSING
+    logging: LoggingConf = MISSING
+    seed: int = 0
+
+
+def register() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    cs.store(group="plant", name="base_plant", node=PlantConf)
+    cs.store(group="disturbance", name="base_disturbance", node=DisturbanceConf)
+    cs.store(group="trajectory", name="base_trajectory", node=TrajectoryConf)
+    cs.store(group="controller", name="base_actor_critic", node=ActorCriticConf)
+    cs.store(group="controller", name="base_pd", node=PDConf)
+    cs.store(group="controller", name="base_lqr", node=LQRConf)
+    cs.store(group="sim", name="base_sim", node=SimConf)
+    cs.store(group="logging", name="base_logging", node=LoggingConf)
+
+
+register()
