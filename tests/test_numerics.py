@@ -134,3 +134,13 @@ def test_w_star_in_summary_uses_the_run_plant(tmp_path):
 
     s = run(make_cfg("plant=textbook", "sim.T=0.2"), tmp_path)
     np.testing.assert_allclose(s["W_star"], [0.3558, 0.0, 2.1345], atol=6e-4)
+
+
+def test_chunking_never_changes_results():
+    for mode in ("continuous", "sampled"):
+        sc = Scenario.from_config(make_cfg(f"sim={mode}", "sim.T=2"))
+        seen = []
+        a = simulate(sc, chunk=0.37, on_chunk=lambda rows: seen.append(rows.copy()))
+        b = simulate(sc, chunk=100.0)
+        assert a.signals.tobytes() == b.signals.tobytes()
+        assert np.concatenate(seen).tobytes() == a.signals.tobytes()

@@ -153,25 +153,39 @@ def _maybe_reset(x, gamma0, reset_below):
             x[cl.X_GAM:cl.X_GAM + 9] = gamma0
 
 
+# Resumable run state: the run is advanced in chunks (so that signals can be written while it
+# runs), and a chunk boundary never changes the step sequence: the continuous loop resumes from
+# the exact step it stopped at.
+R_T, R_H, R_LASTREJ, R_STEPS, R_REJ, R_K = range(6)
+N_RUNSTATE = 6
+
+
 @njit
-def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h, bound,
-         max_steps, gamma0, reset_below, out):
-    """Fill out[k] with the signals at t_k = k dt.  Returns (status, k_fail, t_fail, steps, rejected)
-    where k_fail = n when the run completed."""
-    x = x0.copy()
+def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h,
+         bound, max_steps, gamma0, reset_below, out):
+    """Advance the run until out[0:k_end] holds the signals at t_k = k dt.
+
+    `x` (state) and `rs` (run state, layout R_*) are updated in place; a fresh run has
+    rs[R_K] = 0.  Returns (status, t_fail); on failure out[0:rs[R_K]] is valid.
+    """
     nx = x.shape[0]
     hold = np.zeros(cl.N_HOLD)
     dx = np.empty(nx)
     wk = make_work(nx)
-    h = min(dt, 1e-4)
-    steps = 0
-    rejected = 0
-    status = _record(0.0, x, p, table, hold, out[0], dx, bound)
-    if status != OK:
-        return status, 0, 0.0, steps, rejected
+    k_next = int(rs[R_K])
+    steps, rejected = int(rs[R_STEPS]), int(rs[R_REJ])
+    if k_next == 0:
+        rs[R_T], rs[R_H] = 0.0, min(dt, 1e-4)
+        status = _record(0.0, x, p, table, hold, out[0], dx, bound)
+        if status != OK:
+            return status, 0.0
+        k_next = 1
+        rs[R_K] = 1
+    h = rs[R_H]
     if sampled or fixed_h > 0.0:
         # tick by tick: the torque is held over each control period
-        for k in range(n - 1):
+        while k_next < k_end:
+            k = k_next - 1
             t = k * dt
             if sampled:
                 sk = out[k]
@@ -179,29 +193,31 @@ def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h
                 hold[cl.H_TAU1], hold[cl.H_TAU2] = sk[cl.S_TAU], sk[cl.S_TAU + 1]
                 hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EV], sk[cl.S_EW]
                 hold[cl.H_V], hold[cl.H_W] = sk[cl.S_V], sk[cl.S_W]
-            status, h, st, rj = advance(x, t, (k + 1) * dt, h, p, table, hold, active, rtol, atol,
+            status, h, st, rj = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
                                         hmin, fixed_h, max_steps - steps - rejected, wk)
             steps += st
             rejected += rj
+            rs[R_H], rs[R_STEPS], rs[R_REJ] = h, steps, rejected
             if status != OK:
-                return status, k + 1, t, steps, rejected
+                return status, t
             _maybe_reset(x, gamma0, reset_below)
-            status = _record((k + 1) * dt, x, p, table, hold, out[k + 1], dx, bound)
+            status = _record(k_next * dt, x, p, table, hold, out[k_next], dx, bound)
             if status != OK:
-                return status, k + 1, (k + 1) * dt, steps, rejected
-        return OK, n, (n - 1) * dt, steps, rejected
+                return status, k_next * dt
+            k_next += 1
+            rs[R_K], rs[R_T] = k_next, (k_next - 1) * dt
+        return OK, 0.0
 
     # continuous: natural steps, signals by Rodas4's dense output at the grid points
     sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense = wk
     t_end = (n - 1) * dt
-    t = 0.0
-    k_next = 1
-    ib = 0
-    last_rejected = False
+    t = rs[R_T]
+    last_rejected = rs[R_LASTREJ] != 0.0
     need_jac = True
-    while k_next < n:
+    ib = 0
+    while k_next < k_end:
         if steps + rejected >= max_steps:
-            return MAX_STEPS, k_next, t, steps, rejected
+            return MAX_STEPS, t
         while ib < breaks.shape[0] and breaks[ib] <= t + 1e-12:
             ib += 1
         t_stop = t_end if ib >= breaks.shape[0] else min(t_end, breaks[ib])
@@ -215,7 +231,8 @@ def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h
                                 xn, dense, rtol, atol)
         if ok and finite and err <= 1.0:
             t_new = t + hs if hs < t_stop - t else t_stop
-            # grid points inside (t, t_new]: interpolate
+            # grid points inside (t, t_new]: interpolate (all of them, even past k_end, so
+            # the chunking never alters what is computed)
             while k_next < n and k_next * dt <= t_new + 1e-12 * max(1.0, t_new):
                 tk = k_next * dt
                 if abs(tk - t_new) <= 1e-12 * max(1.0, t_new):
@@ -224,7 +241,8 @@ def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h
                     interpolate(x, xn, dense, (tk - t) / hs, xi)
                 status = _record(tk, xi, p, table, hold, out[k_next], dx, bound)
                 if status != OK:
-                    return status, k_next, tk, steps, rejected
+                    rs[R_K] = k_next
+                    return status, tk
                 k_next += 1
             x[:] = xn
             t = t_new
@@ -239,8 +257,11 @@ def _run(x0, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h
             last_rejected = True
             need_jac = False
             if h < hmin:
-                return (STEP_UNDERFLOW if finite else NONFINITE), k_next, t, steps, rejected
-    return OK, n, t_end, steps, rejected
+                rs[R_K] = k_next
+                return (STEP_UNDERFLOW if finite else NONFINITE), t
+        rs[R_T], rs[R_H], rs[R_LASTREJ] = t, h, 1.0 if last_rejected else 0.0
+        rs[R_STEPS], rs[R_REJ], rs[R_K] = steps, rejected, k_next
+    return OK, 0.0
 
 
 @dataclass
@@ -267,23 +288,36 @@ class SimResult:
         return pd.DataFrame(self.signals, columns=list(cl.SIGNALS))
 
 
-def simulate(sc: Scenario, *, fixed_h: float = 0.0) -> SimResult:
-    """Run the scenario; ``fixed_h > 0`` replaces error control by fixed steps (order checks)."""
+def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk=None) -> SimResult:
+    """Run the scenario and return every signal on the output grid.
+
+    The run advances in chunks of ``chunk`` seconds of simulated time; after each, ``on_chunk``
+    (if given) is called with the new rows of signals (an (m, N_SIG) array, layout
+    ``closedloop.SIGNALS``), e.g. to write them to disk while the run goes on.  Chunking never
+    changes the results.  ``fixed_h > 0`` replaces error control by fixed steps (order checks).
+    """
     n = sc.n_samples
     out = np.full((n, cl.N_SIG), np.nan)
+    x = sc.x0.copy()
+    rs = np.zeros(N_RUNSTATE)
+    per_chunk = max(1, int(round(chunk / sc.dt)))
     t0 = time.perf_counter()
-    status, k_fail, t_fail, steps, rejected = _run(
-        sc.x0, sc.p, sc.table, sc.dt, n, sc.sampled, sc.active, sc.breaks, sc.rtol, sc.atol,
-        sc.h_min, fixed_h, sc.bound, sc.max_steps, sc.gamma0, sc.reset_below, out,
-    )
+    done = 0
+    status, t_fail = OK, 0.0
+    while done < n:
+        k_end = min(n, done + per_chunk + (1 if done == 0 else 0))
+        status, t_fail = _run(x, rs, k_end, sc.p, sc.table, sc.dt, n, sc.sampled, sc.active,
+                              sc.breaks, sc.rtol, sc.atol, sc.h_min, fixed_h, sc.bound,
+                              sc.max_steps, sc.gamma0, sc.reset_below, out)
+        valid = int(rs[R_K]) if status != OK else k_end
+        if on_chunk is not None and valid > done:
+            on_chunk(out[done:valid])
+        done = valid
+        if status != OK:
+            break
     wall = time.perf_counter() - t0
+    steps, rejected = int(rs[R_STEPS]), int(rs[R_REJ])
     if status == OK:
-        return SimResult(out, "ok", "", sc.T, steps, rejected, wall)
+        return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x)
     reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
-    return SimResult(out[:k_fail], "diverged", reason, t_fail, steps, rejected, wall)
-
-
-def final_state(sc: Scenario, res: SimResult) -> np.ndarray:
-    """The learner's final weights are logged as signals; this reads them back as (Wc, Wa)."""
-    last = res.signals[-1]
-    return last[cl.S_WC:cl.S_WC + 3].copy(), last[cl.S_WA:cl.S_WA + 3].copy()
+    return SimResult(out[:done], "diverged", reason, t_fail, steps, rejected, wall, x)
