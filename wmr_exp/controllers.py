@@ -152,7 +152,23 @@ class ActorCritic(Hierarchical):
         return x[cl.X_WC:cl.X_WC + 3].copy(), x[cl.X_WA:cl.X_WA + 3].copy()
 
 
-REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical}
+class MLPActorCritic(Hierarchical):
+    """Torch MLP critic and actor (wmr_exp/mlp.py) learning online.  An *external* controller:
+    the engine runs it tick by tick in Python (sampled mode) and the compiled loop applies the
+    τ_o it returns through the hold vector (optimal kind K_EXT)."""
+
+    kind = cl.K_EXT
+    external = True
+
+    def start(self, seed: int):
+        """A fresh learner for one run (torch is imported here, only when this runs)."""
+        from .mlp import RobotMLP
+
+        return RobotMLP(self.cfg, self.g, self.Q, self.R, seed)
+
+
+REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical,
+            "mlp": MLPActorCritic}
 
 
 def build(cfg, nominal: PlantParams) -> Hierarchical:

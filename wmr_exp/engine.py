@@ -56,6 +56,7 @@ class Scenario:
     breaks: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gamma0: np.ndarray = field(default_factory=lambda: np.zeros(9))
     reset_below: float = 0.0
+    seed: int = 0
 
     @classmethod
     def from_config(cfg_cls, cfg) -> "Scenario":
@@ -84,13 +85,15 @@ class Scenario:
         ctrl.init_state(x0, sig0)
         gamma0 = ctrl.gamma0() if hasattr(ctrl, "gamma0") else np.zeros(9)
         reset = float(getattr(cfg.controller, "reset_below", 0.0) or 0.0)
+        # an external (Python) controller is a digital one: it always runs sampled
+        sampled = str(_plain(sim.mode)) == "sampled" or bool(getattr(ctrl, "external", False))
         return cfg_cls(
             x0=x0, p=p, table=table, T=float(sim.T), dt=float(sim.dt),
-            sampled=str(_plain(sim.mode)) == "sampled", rtol=float(sim.rtol), atol=float(sim.atol),
+            sampled=sampled, rtol=float(sim.rtol), atol=float(sim.atol),
             h_min=float(sim.h_min), max_steps=int(sim.max_steps), bound=float(sim.bound),
             controller=ctrl, true_plant=true, nominal_plant=nominal, trajectory=traj,
             active=ctrl.active_states(), breaks=_breakpoints(ctrl, table, float(sim.T)),
-            gamma0=gamma0, reset_below=reset,
+            gamma0=gamma0, reset_below=reset, seed=int(cfg.seed),
         )
 
     @property
@@ -274,18 +277,28 @@ class SimResult:
     rejected: int
     wall_time: float
     final_state: np.ndarray | None = None
+    #: controller-specific signals of an external controller (name -> (n_valid,) array), on the
+    #: same grid as ``signals``; ``frame()`` appends them as columns after closedloop.SIGNALS
+    extra: dict = field(default_factory=dict)
+    #: the external controller's learner after the run (None for compiled controllers)
+    learner: object = None
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
 
     def column(self, name: str) -> np.ndarray:
+        if name in self.extra:
+            return self.extra[name]
         return self.signals[:, cl.SIGNALS.index(name)]
 
     def frame(self):
         import pandas as pd
 
-        return pd.DataFrame(self.signals, columns=list(cl.SIGNALS))
+        df = pd.DataFrame(self.signals, columns=list(cl.SIGNALS))
+        for name, col in self.extra.items():
+            df[name] = col
+        return df
 
 
 def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk=None) -> SimResult:
@@ -295,7 +308,11 @@ def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk
     (if given) is called with the new rows of signals (an (m, N_SIG) array, layout
     ``closedloop.SIGNALS``), e.g. to write them to disk while the run goes on.  Chunking never
     changes the results.  ``fixed_h > 0`` replaces error control by fixed steps (order checks).
+    An external controller (``controller.external``, e.g. the MLP learner) runs in
+    :func:`_run_external` with the same contract.
     """
+    if getattr(sc.controller, "external", False):
+        return _run_external(sc, fixed_h=fixed_h, chunk=chunk, on_chunk=on_chunk)
     n = sc.n_samples
     out = np.full((n, cl.N_SIG), np.nan)
     x = sc.x0.copy()
@@ -321,3 +338,81 @@ def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk
         return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x)
     reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
     return SimResult(out[:done], "diverged", reason, t_fail, steps, rejected, wall, x)
+
+
+# ---- external controllers ---------------------------------------------------------------------
+# Signals that an external controller's learner does not have (the compiled learner's states).
+_NOT_EXTERNAL = [cl.S_WC + i for i in range(3)] + [cl.S_WA + i for i in range(3)] + \
+    [cl.S_GAM + i for i in range(9)]
+
+
+def _run_external(sc: Scenario, *, fixed_h: float, chunk: float, on_chunk) -> SimResult:
+    """The sampled loop with the optimal term computed in Python (optimal kind K_EXT).
+
+    At each tick t_k: the compiled loop gives the signals with τ_o = 0 (the measurement), the
+    controller returns τ_o(e_η(t_k)) and learns, the signals are recomputed with that τ_o (the
+    row recorded at t_k), and the plant and observer are integrated to t_{k+1} by Rodas4 with
+    the total torque, the measurements and τ_o held (the compiled sampled mode's hold vector).
+    The learner's own signals go to ``SimResult.extra`` (columns ``controller.COLUMNS``);
+    ``delta`` and ``V_hat`` hold the learner's HJB residual and value at the live error, and
+    the polynomial learner's ``Wc_*``, ``Wa_*``, ``Gamma_*`` are NaN.
+    """
+    policy = sc.controller.start(sc.seed)
+    names = tuple(policy.COLUMNS)
+    n = sc.n_samples
+    out = np.full((n, cl.N_SIG), np.nan)
+    extra = np.full((n, len(names)), np.nan)
+    x = sc.x0.copy()
+    nx = x.shape[0]
+    hold = np.zeros(cl.N_HOLD)
+    dx = np.empty(nx)
+    wk = make_work(nx)
+    meas = np.empty(cl.N_SIG)
+    per_chunk = max(1, int(round(chunk / sc.dt)))
+    h = min(sc.dt, 1e-4)
+    steps = rejected = 0
+    status, t_fail = OK, 0.0
+    done = 0  # rows already handed to on_chunk
+    k = 0
+    t0 = time.perf_counter()
+    while k < n:
+        t = k * sc.dt
+        hold[cl.H_TO1] = hold[cl.H_TO2] = 0.0
+        status = _record(t, x, sc.p, sc.table, hold, meas, dx, sc.bound)
+        if status != OK:
+            t_fail = t
+            break
+        tau_o, cols = policy.tick(t, meas[[cl.S_EV, cl.S_EW]].copy())
+        hold[cl.H_TO1], hold[cl.H_TO2] = float(tau_o[0]), float(tau_o[1])
+        row = out[k]
+        _record(t, x, sc.p, sc.table, hold, row, dx, sc.bound)
+        row[_NOT_EXTERNAL] = np.nan
+        extra[k] = cols
+        row[cl.S_DELTA] = cols[names.index("mlp_delta")]
+        row[cl.S_VHAT] = cols[names.index("mlp_V_hat")]
+        k += 1
+        if on_chunk is not None and (k - done >= per_chunk + (1 if done == 0 else 0) or k == n):
+            on_chunk(out[done:k])
+            done = k
+        if k == n:
+            break
+        hold[cl.H_USE] = 1.0
+        hold[cl.H_TAU1], hold[cl.H_TAU2] = row[cl.S_TAU], row[cl.S_TAU + 1]
+        hold[cl.H_EV], hold[cl.H_EW] = row[cl.S_EV], row[cl.S_EW]
+        hold[cl.H_V], hold[cl.H_W] = row[cl.S_V], row[cl.S_W]
+        status, h, st, rj = advance(x, t, k * sc.dt, h, sc.p, sc.table, hold, sc.active, sc.rtol,
+                                    sc.atol, sc.h_min, fixed_h, sc.max_steps - steps - rejected, wk)
+        steps += st
+        rejected += rj
+        if status != OK:
+            t_fail = t
+            break
+    if on_chunk is not None and k > done:
+        on_chunk(out[done:k])
+    wall = time.perf_counter() - t0
+    extras = {name: extra[:k, i].copy() for i, name in enumerate(names)}
+    learner = getattr(policy, "learner", policy)
+    if status == OK:
+        return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x, extras, learner)
+    reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
+    return SimResult(out[:k], "diverged", reason, t_fail, steps, rejected, wall, x, extras, learner)

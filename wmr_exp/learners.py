@@ -74,6 +74,15 @@ def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
     if lp[LP_FREEZE] != 0.0:
         return t0, t1, delta, vhat
     kc, sigma = lp[LP_KC], lp[LP_SIGMA]
+    # Γ is symmetric by construction; the law reads its symmetric part so that integration
+    # round-off in the antisymmetric part is never fed back: with forgetting, the
+    # antisymmetric part of Γ̇ = βΓ − … would otherwise grow as e^{βt} and, once it is O(1),
+    # destroy the positive definiteness of Γ (measured: λ_min(Γ) < 0 after 11 s at β = 2).
+    gs = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            gs[3 * i + j] = 0.5 * (gam[3 * i + j] + gam[3 * j + i])
+    gam = gs
     _accumulate(om0, om1, om2, delta, gam, kc, sigma, dwc, dgam)
     npts = int(lp[LP_NPTS])
     if npts > 0:

@@ -52,6 +52,14 @@ class ControllerKind(Enum):
     mlp = "mlp"
 
 
+class Activation(Enum):
+    tanh = "tanh"
+    softplus = "softplus"
+    silu = "silu"
+    elu = "elu"
+    gelu = "gelu"
+
+
 class Mode(Enum):
     continuous = "continuous"
     sampled = "sampled"
@@ -203,6 +211,53 @@ class ActorCriticConf(HierarchicalConf):
 
 
 @dataclass
+class CriticNetConf:
+    """φ of the critic V̂(e) = ‖φ(e) − φ(0)‖²: `depth` hidden layers of `width`, `features` outputs."""
+
+    depth: int = 2
+    width: int = 32
+    features: int = 8
+
+
+@dataclass
+class ActorNetConf:
+    """ψ of the actor τ̂_o(e) = ψ(e) − ψ(0): `depth` hidden layers of `width`."""
+
+    depth: int = 2
+    width: int = 32
+
+
+@dataclass
+class SampledExtrapolationConf:
+    """Bellman-error extrapolation at `n` error states drawn uniformly (seeded) from the box
+    |e_i| ≤ extent_i at every learning step (n = 0: the live state only)."""
+
+    n: int = 64
+    extent: List[float] = field(default_factory=lambda: [2.5, 2.5])
+
+
+@dataclass
+class MLPConf(HierarchicalConf):
+    """Torch MLP critic and actor trained online from the HJB residual (wmr_exp/mlp.py)."""
+
+    kind: ControllerKind = ControllerKind.mlp
+    critic: CriticNetConf = field(default_factory=CriticNetConf)
+    actor: ActorNetConf = field(default_factory=ActorNetConf)
+    activation: Activation = Activation.tanh
+    lr_critic: float = 2.0e-2  # Adam step sizes
+    lr_actor: float = 1.0e-2
+    lr_halving: float = 0.0  # step sizes lr/(1 + k/lr_halving) after k steps (0: constant)
+    updates: int = 1  # critic + actor gradient steps per control tick
+    extrapolation: SampledExtrapolationConf = field(default_factory=SampledExtrapolationConf)
+    # Warm start before t = 0: critic fitted to the quadratic prior with these weights on
+    # [e_v², e_v e_w, e_w²] (the paper's Ŵc(0)) and the actor to its greedy policy, by
+    # `prior_steps` Adam steps on the extrapolation box; null: the seeded random weights.
+    prior: Optional[List[float]] = field(default_factory=lambda: [10.0, 1.0, 20.0])
+    prior_steps: int = 300
+    freeze: bool = False  # learner frozen after the warm start
+
+
+@dataclass
 class PDConf(HierarchicalConf):
     kind: ControllerKind = ControllerKind.pd
     observer: bool = False
@@ -272,6 +327,7 @@ def register() -> None:
     cs.store(group="controller", name="base_actor_critic", node=ActorCriticConf)
     cs.store(group="controller", name="base_pd", node=PDConf)
     cs.store(group="controller", name="base_lqr", node=LQRConf)
+    cs.store(group="controller", name="base_mlp_actor_critic", node=MLPConf)
     cs.store(group="sim", name="base_sim", node=SimConf)
     cs.store(group="logging", name="base_logging", node=LoggingConf)
 
