@@ -38,7 +38,7 @@ def output_dir() -> Path:
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary."""
-    from . import metrics, rundir
+    from . import convergence, metrics, rundir
     from .engine import Scenario, simulate
 
     out = Path(out_dir) if out_dir is not None else output_dir()
@@ -54,6 +54,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     }
     try:
         sc = Scenario.from_config(cfg)
+        summary["mode"] = "sampled" if sc.sampled else "continuous"  # external controllers: sampled
         res = simulate(sc)
         frame = res.frame()
         ctrl = sc.controller
@@ -73,7 +74,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             R=ctrl.R,
             integrator={"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time},
         )
+        conv = convergence.summarize(frame, ctrl, res.learner)
+        summary["convergence"] = conv
         table = metrics.table(frame, {**labels(cfg), "status": res.status})
+        for key in convergence.KEYS:  # one value per run, repeated on each row like the labels
+            table[key] = conv[key]
+        if res.learner is not None and hasattr(res.learner, "state_dict"):
+            import torch  # only reached by torch learners
+
+            torch.save(res.learner.state_dict(), out / "learner.pt")
         rundir.write_csv(out / "metrics.csv", table)
         if cfg.logging.timeseries:
             rundir.write_parquet(out / "timeseries.parquet", frame)

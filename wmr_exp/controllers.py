@@ -164,7 +164,7 @@ class MLPActorCritic(Hierarchical):
         """A fresh learner for one run (torch is imported here, only when this runs)."""
         from .mlp import RobotMLP
 
-        return RobotMLP(self.cfg, self.g, self.Q, self.R, seed)
+        return RobotMLP(self.cfg, self.g, self.Q, self.R, seed, P=self.P)
 
 
 REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical,

@@ -34,6 +34,7 @@ ACTIVATIONS = {
     "gelu": torch.nn.GELU,
 }
 DTYPE = torch.float64
+EVAL_EVERY = 20  # ticks between evaluations of the mlp_V_err diagnostic
 
 
 def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torch.nn.Sequential:
@@ -204,7 +205,7 @@ class MLPActorCritic:
             for _ in range(int(steps)):
                 Xn = self.rng.uniform(self.lo, self.hi, size=(n, self.n_x))
                 X = torch.as_tensor(Xn, dtype=DTYPE)
-                G = torch.as_tensor(np.asarray(G_fn(Xn), dtype=float), dtype=DTYPE)
+                G = torch.as_tensor(np.array(G_fn(Xn), dtype=float), dtype=DTYPE)
                 V0 = torch.einsum("bi,ij,bj->b", X, P0, X)
                 U0 = -torch.einsum("ij,bkj,bk->bi", Rinv, G, X @ P0)
                 lc = ((self._value(X) - V0) ** 2).mean()
@@ -236,9 +237,9 @@ class RobotMLP:
 
     #: extra signal columns (one value per tick), documented in the README
     COLUMNS = ("mlp_loss_critic", "mlp_loss_actor", "mlp_delta", "mlp_V_hat",
-               "mlp_norm_critic", "mlp_norm_actor")
+               "mlp_norm_critic", "mlp_norm_actor", "mlp_V_err")
 
-    def __init__(self, cfg, g, Q, R, seed: int):
+    def __init__(self, cfg, g, Q, R, seed: int, P=None):
         ext = cfg.extrapolation
         self.g = np.asarray(g, dtype=float)
         self.learner = MLPActorCritic(
@@ -254,6 +255,14 @@ class RobotMLP:
             self.prior_fit = self.learner.fit_prior(
                 P0, lambda X: np.broadcast_to(self.g, (len(X), 2, 2)), steps=cfg.prior_steps)
         self.freeze = bool(cfg.freeze)
+        # progress diagnostic: relative L2 error of V̂ against eᵀPe on a grid of the box
+        self.k = 0
+        self.P = None if P is None else np.asarray(P, dtype=float)
+        if self.P is not None:
+            ext = np.asarray([float(v) for v in cfg.extrapolation.extent])
+            a, b = (np.linspace(-x, x, 11) for x in ext)
+            self.E = np.array(np.meshgrid(a, b, indexing="ij")).reshape(2, -1).T
+            self.Vs = np.einsum("bi,ij,bj->b", self.E, self.P, self.E)
 
     def tick(self, t: float, e: np.ndarray) -> tuple[np.ndarray, tuple]:
         """τ_o at the measured error e = (e_v, e_w) with the current actor, then one learning
@@ -269,4 +278,8 @@ class RobotMLP:
         if not self.freeze:
             lc, la = L.learn(X, F, G)
         nc, na = L.weight_norms()
-        return tau, (lc, la, live_delta, vhat, nc, na)
+        verr = float("nan")
+        if self.P is not None and self.k % EVAL_EVERY == 0:
+            verr = float(np.linalg.norm(L.value(self.E) - self.Vs) / np.linalg.norm(self.Vs))
+        self.k += 1
+        return tau, (lc, la, live_delta, vhat, nc, na, verr)
