@@ -52,9 +52,16 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         "mode": _name(cfg.sim.mode),
         "T": float(cfg.sim.T),
     }
+    log = None  # signals.mcap, written while the run runs
     try:
         sc = Scenario.from_config(cfg)
-        res = simulate(sc)
+        if cfg.logging.mcap:
+            from .mcap_log import FILE_NAME, SignalLog
+
+            log = SignalLog.for_run(out / FILE_NAME, cfg, sc)
+        res = simulate(sc, chunk=float(cfg.logging.chunk), on_chunk=None if log is None else log.write)
+        if log is not None and log.drain()["non_finite"] and res.status == "ok":
+            res.status, res.reason = "diverged", "non-finite signal values (logged as null in signals.mcap)"
         frame = res.frame()
         ctrl = sc.controller
         wc, wa = (None, None)
@@ -79,19 +86,26 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             rundir.write_parquet(out / "timeseries.parquet", frame)
     except Exception as exc:  # recorded in the run directory, then re-raised
         summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
-        _finish(out, summary, cfg, t_start)
+        _finish(out, summary, cfg, t_start, log)
         raise
-    _finish(out, summary, cfg, t_start)
+    except BaseException as exc:  # interrupted (KeyboardInterrupt): signals.mcap is still finished
+        summary.update(status="failed", reason=f"interrupted: {type(exc).__name__}")
+        if log is not None:
+            log.close(summary)
+        raise
+    _finish(out, summary, cfg, t_start, log)
     return summary
 
 
-def _finish(out: Path, summary: dict, cfg, t_start: float) -> None:
+def _finish(out: Path, summary: dict, cfg, t_start: float, log=None) -> None:
     from . import rundir
 
     summary["wall_time"] = time.perf_counter() - t_start
     summary["packages"] = rundir.package_versions()
     summary["git"] = rundir.git_revision()
     summary["config"] = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    if log is not None:  # the summary goes into signals.mcap too, which is then finished
+        summary["signals_mcap"] = log.close(summary)
     rundir.write_json(out / "summary.json", summary)
 
 

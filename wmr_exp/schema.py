@@ -236,9 +236,17 @@ class SimConf:
 
 @dataclass
 class LoggingConf:
-    mcap: bool = True
+    mcap: bool = True  # signals.mcap (every signal, Foxglove-ready; see mcap_log.py)
     decimation: int = 1  # log every n-th control sample
     timeseries: bool = True  # timeseries.parquet with every signal
+    # signals.mcap: one zstd chunk per `chunk` seconds of simulated time, flushed to the OS as soon
+    # as the engine produces it (a killed run loses at most the chunk in progress)
+    chunk: float = 1.0
+    background: bool = True  # format and compress chunk k on a worker thread while k+1 is computed
+    fsync: bool = False  # also fsync each chunk (survives power loss, not only a killed process)
+    zstd_level: int = 1
+    scene_period: float = 0.5  # one /viz/scene update per this many simulated seconds
+    path_points: int = 500  # at most this many points per path in the scene
 
 
 @dataclass

@@ -1,0 +1,115 @@
+// Independent reader check of a signals.mcap with the reference TypeScript library @mcap/core.
+//
+//   node check_mcap.mjs FILE     prints one JSON object (tests/test_mcap.py compares it)
+//
+// Reads every message twice, through the summary and indexes (McapIndexedReader) and as a stream
+// (McapStreamReader), with chunk CRC validation in both; checks the summary CRC (done by the
+// indexed reader) and the data section CRC; parses every message as JSON.  Also prints the
+// official Foxglove JSON schemas of the types the file uses, for the caller to validate against.
+import { open } from "node:fs/promises";
+import { readFile } from "node:fs/promises";
+import { McapIndexedReader, McapStreamReader } from "@mcap/core";
+import { crc32 } from "@foxglove/crc";
+import zstd from "@foxglove/wasm-zstd";
+import foxglove from "@foxglove/schemas/jsonschema.js";
+
+const file = process.argv[2];
+await zstd.isLoaded;
+const decompressHandlers = {
+  zstd: (buffer, decompressedSize) => new Uint8Array(zstd.decompress(buffer, Number(decompressedSize))),
+};
+
+const utf8 = new TextDecoder("utf-8", { fatal: true });
+
+function tally(into, topic, logTime, data) {
+  const t = (into[topic] ??= { count: 0, monotone: true, last: -1n, json_errors: 0 });
+  t.count += 1;
+  if (logTime < t.last) t.monotone = false;
+  t.last = logTime;
+  try {
+    JSON.parse(utf8.decode(data));
+  } catch {
+    t.json_errors += 1;
+  }
+}
+
+function finish(topics) {
+  const out = {};
+  for (const [k, v] of Object.entries(topics)) out[k] = { count: v.count, monotone: v.monotone, json_errors: v.json_errors };
+  return out;
+}
+
+// 1. indexed read
+const handle = await open(file, "r");
+const size = (await handle.stat()).size;
+const readable = {
+  size: async () => BigInt(size),
+  read: async (offset, length) => {
+    const buf = new Uint8Array(Number(length));
+    await handle.read(buf, 0, Number(length), Number(offset));
+    return buf;
+  },
+};
+const reader = await McapIndexedReader.Initialize({ readable, decompressHandlers });
+const indexed = {};
+let messages = 0;
+for await (const msg of reader.readMessages({ validateCrcs: true })) {
+  const ch = reader.channelsById.get(msg.channelId);
+  tally(indexed, ch.topic, msg.logTime, msg.data);
+  messages += 1;
+}
+const metadata = [];
+for await (const m of reader.readMetadata()) metadata.push(m.name);
+const channels = {};
+for (const ch of reader.channelsById.values()) {
+  const schema = reader.schemasById.get(ch.schemaId);
+  let schemaJson = true;
+  try {
+    JSON.parse(utf8.decode(schema.data));
+  } catch {
+    schemaJson = false;
+  }
+  channels[ch.topic] = {
+    message_encoding: ch.messageEncoding,
+    schema_name: schema?.name,
+    schema_encoding: schema?.encoding,
+    schema_is_json: schemaJson,
+  };
+}
+await handle.close();
+
+// 2. data section CRC (everything before the DataEnd record)
+const bytes = await readFile(file);
+const dataCrc = reader.dataSectionCrc;
+const dataCrcOk = dataCrc === undefined ? null : crc32(bytes.subarray(0, Number(reader.dataEndOffset))) === dataCrc;
+
+// 3. stream read of the whole file
+const stream = new McapStreamReader({ decompressHandlers, validateCrcs: true });
+stream.append(bytes);
+const streamed = {};
+const streamChannels = new Map();
+let streamMessages = 0;
+for (let rec; (rec = stream.nextRecord()); ) {
+  if (rec.type === "Channel") streamChannels.set(rec.id, rec.topic);
+  if (rec.type === "Message") {
+    tally(streamed, streamChannels.get(rec.channelId), rec.logTime, rec.data);
+    streamMessages += 1;
+  }
+}
+
+console.log(JSON.stringify({
+  library: reader.header.library,
+  messages,
+  statistics_messages: Number(reader.statistics?.messageCount ?? -1),
+  chunks: reader.chunkIndexes.length,
+  topics: finish(indexed),
+  channels,
+  metadata,
+  data_crc_ok: dataCrcOk,
+  stream: { messages: streamMessages, done: stream.done(), topics: finish(streamed) },
+  official_schemas: {
+    "foxglove.FrameTransform": foxglove.FrameTransform,
+    "foxglove.PoseInFrame": foxglove.PoseInFrame,
+    "foxglove.SceneUpdate": foxglove.SceneUpdate,
+  },
+}));

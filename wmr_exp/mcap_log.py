@@ -1,0 +1,660 @@
+"""signals.mcap: every signal of a run in one MCAP file, written while the run runs.
+
+``SignalLog`` receives the engine's blocks of signal rows (``simulate(..., on_chunk=log.write)``)
+and writes each block as one zstd-compressed MCAP chunk, flushed to the operating system at once:
+a run killed with SIGKILL leaves a file whose complete chunks a streaming reader recovers
+(``mcap_io.read_topics(path, recover=True)``); ``close`` writes the run summary and the indexes.
+
+Encoding: JSON messages (message encoding ``json``) with a JSON schema per channel (schema
+encoding ``jsonschema``), timestamps in nanoseconds of simulation time, non-finite values as
+``null``.  The signal topics (``TOPICS``) carry every name of ``closedloop.SIGNALS`` exactly once,
+under the same field names, so the file reads back to the same table as ``SimResult.frame()``;
+``/tf``, ``/viz/robot``, ``/viz/reference`` and ``/viz/scene`` are Foxglove's
+``FrameTransform``, ``PoseInFrame`` and ``SceneUpdate`` for its 3D panel.
+
+Speed: a chunk is formatted column-wise, not message by message: every signal column becomes
+text once (Arrow's shortest round-trip float formatting), messages are concatenations of those
+columns and literal pieces, and the MCAP message records of a whole chunk are assembled with
+vectorized operations.  The file layout is written here directly (it is small and specified);
+the readers in ``mcap_io`` and the tests use the independent ``mcap`` and ``@mcap/core`` readers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+import zlib
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import zstandard
+
+from . import closedloop as cl
+
+FILE_NAME = "signals.mcap"
+PROFILE = ""  # no ROS profile: JSON with JSON schemas
+LIBRARY = "wmr_exp.mcap_log"
+FORMAT_VERSION = 1  # of the topic layout below; stored in the "wmr_exp.mcap" metadata record
+
+# ---- topics ------------------------------------------------------------------------------------
+# Field descriptions (units) of the signals; they go into the channel schemas.
+DESCRIPTIONS = {
+    "t": "simulation time [s]",
+    "x": "robot position x [m]", "y": "robot position y [m]", "theta": "robot heading θ [rad]",
+    "x_d": "reference x_d [m]", "y_d": "reference y_d [m]", "theta_d": "reference heading θ_d [rad]",
+    "v_r": "reference linear velocity v_r [m/s]", "w_r": "reference angular velocity ω_r [rad/s]",
+    "e_x": "pose error e_x in the robot frame [m]", "e_y": "pose error e_y in the robot frame [m]",
+    "e_theta": "heading error e_θ [rad]",
+    "v": "linear velocity v [m/s]", "w": "angular velocity ω [rad/s]",
+    "v_d": "desired linear velocity v_d of the kinematic law (15) [m/s]",
+    "w_d": "desired angular velocity ω_d of (15) [rad/s]",
+    "v_d_dot": "dv_d/dt [m/s²]", "w_d_dot": "dω_d/dt [rad/s²]",
+    "e_v": "velocity error e_v = v − v_d [m/s]", "e_w": "velocity error e_ω = ω − ω_d [rad/s]",
+    "tau_1": "total torque command τ, wheel 1 [N m]", "tau_2": "total torque command τ, wheel 2 [N m]",
+    "tau_c_1": "disturbance compensation τ_c = −g⁻¹d̂, wheel 1 [N m]", "tau_c_2": "τ_c, wheel 2 [N m]",
+    "tau_f_1": "feedforward τ_f = g⁻¹η̇_d, wheel 1 [N m]", "tau_f_2": "τ_f, wheel 2 [N m]",
+    "tau_o_1": "optimal term τ_o, wheel 1 [N m]", "tau_o_2": "τ_o, wheel 2 [N m]",
+    "tau_pe_1": "probing signal (37), wheel 1 [N m]", "tau_pe_2": "probing signal (37), wheel 2 [N m]",
+    "tau_applied_1": "torque the plant receives (after saturation and hold), wheel 1 [N m]",
+    "tau_applied_2": "torque the plant receives, wheel 2 [N m]",
+    "saturated_1": "wheel 1 torque at the limit plant.tau_max", "saturated_2": "wheel 2 torque at the limit",
+    "tau_d_1": "input disturbance τ_d, wheel 1 [N m]", "tau_d_2": "input disturbance τ_d, wheel 2 [N m]",
+    "d_1": "matched disturbance d = −g τ_d, linear channel [m/s²]",
+    "d_2": "matched disturbance d, angular channel [rad/s²]",
+    "d_hat_1": "observer estimate d̂, linear channel [m/s²]", "d_hat_2": "observer estimate d̂, angular channel [rad/s²]",
+    "d_err_1": "estimation error d̂ − d, linear channel [m/s²]", "d_err_2": "estimation error d̂ − d, angular channel [rad/s²]",
+    "Wc_0": "critic weight Ŵc[0] (e_v²)", "Wc_1": "critic weight Ŵc[1] (e_v e_ω)", "Wc_2": "critic weight Ŵc[2] (e_ω²)",
+    "Wa_0": "actor weight Ŵa[0]", "Wa_1": "actor weight Ŵa[1]", "Wa_2": "actor weight Ŵa[2]",
+    **{f"Gamma_{i}{j}": f"gain matrix Γ[{i},{j}] of the critic's least-squares law" for i in range(3) for j in range(3)},
+    "Gamma_norm": "Frobenius norm ‖Γ‖_F",
+    "delta": "HJB (Bellman) residual δ", "V_hat": "critic value V̂ = Ŵcᵀ Φ(e_η)",
+    "cost_rate": "running cost e_ηᵀ Q e_η + τ_oᵀ R τ_o (integrand of (27))",
+    "V1": "kinematic Lyapunov function V1 of (16)",
+}
+
+# Fields computed here from the signals (not columns of closedloop.SIGNALS).
+DERIVED = ("saturated_1", "saturated_2", "d_err_1", "d_err_2", "Gamma_norm")
+BOOLEAN = ("saturated_1", "saturated_2")
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    schema: str
+    fields: tuple[str, ...]  # after "t"
+    title: str
+
+
+_GAMMA = tuple(f"Gamma_{i}{j}" for i in range(3) for j in range(3))
+TOPICS: tuple[Topic, ...] = (
+    Topic("/robot/pose", "wmr_exp.RobotPose", ("x", "y", "theta"), "measured pose q"),
+    Topic("/robot/reference", "wmr_exp.Reference", ("x_d", "y_d", "theta_d", "v_r", "w_r"),
+          "reference pose q_d and reference velocities"),
+    Topic("/robot/errors", "wmr_exp.PoseErrors", ("e_x", "e_y", "e_theta"), "kinematic errors"),
+    Topic("/robot/velocity", "wmr_exp.Velocity",
+          ("v", "w", "v_d", "w_d", "v_d_dot", "w_d_dot", "e_v", "e_w"),
+          "velocity η, desired η_d and its rate, error e_η"),
+    Topic("/control/torque", "wmr_exp.Torque",
+          ("tau_1", "tau_2", "tau_c_1", "tau_c_2", "tau_f_1", "tau_f_2", "tau_o_1", "tau_o_2",
+           "tau_pe_1", "tau_pe_2", "tau_applied_1", "tau_applied_2", "saturated_1", "saturated_2"),
+          "torque command τ = τ_c + τ_f + τ_o + probing, applied torque and saturation"),
+    Topic("/observer/disturbance", "wmr_exp.Disturbance",
+          ("tau_d_1", "tau_d_2", "d_1", "d_2", "d_hat_1", "d_hat_2", "d_err_1", "d_err_2"),
+          "disturbance τ_d, matched d and the observer estimate d̂"),
+    Topic("/learner/critic", "wmr_exp.Learner",
+          ("Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2", *_GAMMA, "Gamma_norm",
+           "delta", "V_hat", "cost_rate"),
+          "actor-critic state: Ŵc, Ŵa, Γ, HJB residual δ, V̂, running cost"),
+    Topic("/kinematics/lyapunov", "wmr_exp.Lyapunov", ("V1",), "kinematic Lyapunov function V1"),
+)
+OTHER_TOPIC = "/signals/other"  # any signal no topic above names (none today) lands here
+
+
+def signal_topics() -> tuple[Topic, ...]:
+    """The signal topics, with a catch-all for SIGNALS names no topic lists (so none is lost)."""
+    named = {f for tp in TOPICS for f in tp.fields}
+    rest = tuple(s for s in cl.SIGNALS if s != "t" and s not in named)
+    return TOPICS + ((Topic(OTHER_TOPIC, "wmr_exp.OtherSignals", rest, "other signals"),) if rest else ())
+
+
+TF_TOPIC, ROBOT_TOPIC, REFERENCE_TOPIC, SCENE_TOPIC = "/tf", "/viz/robot", "/viz/reference", "/viz/scene"
+WORLD_FRAME, ROBOT_FRAME = "world", "robot"
+
+
+# ---- JSON schemas -------------------------------------------------------------------------------
+def _signal_schema(tp: Topic) -> dict:
+    props = {"t": {"type": "number", "description": DESCRIPTIONS["t"]}}
+    for f in tp.fields:
+        kind = "boolean" if f in BOOLEAN else ["number", "null"]  # null: a non-finite value
+        props[f] = {"type": kind, "description": DESCRIPTIONS.get(f, f)}
+    return {"title": tp.schema, "description": tp.title, "type": "object", "properties": props,
+            "required": ["t", *tp.fields], "additionalProperties": False}
+
+
+def _obj(title: str, props: dict, required=None) -> dict:
+    return {"title": title, "type": "object", "properties": props,
+            "required": list(props) if required is None else required}
+
+
+def _num(*names):
+    return {n: {"type": "number"} for n in names}
+
+
+_TIME = _obj("time", {"sec": {"type": "integer", "minimum": 0},
+                      "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}})
+_DURATION = _obj("duration", {"sec": {"type": "integer"},
+                              "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}})
+_VEC3 = _obj("foxglove.Vector3", _num("x", "y", "z"))
+_QUAT = _obj("foxglove.Quaternion", _num("x", "y", "z", "w"))
+_POSE = _obj("foxglove.Pose", {"position": _VEC3, "orientation": _QUAT})
+_COLOR = _obj("foxglove.Color", _num("r", "g", "b", "a"))
+_ARRAY = {"type": "array"}
+
+FRAME_TRANSFORM_SCHEMA = _obj("foxglove.FrameTransform", {
+    "timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
+    "translation": _VEC3, "rotation": _QUAT})
+POSE_IN_FRAME_SCHEMA = _obj("foxglove.PoseInFrame", {
+    "timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE})
+_ENTITY = _obj("foxglove.SceneEntity", {
+    "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+    "lifetime": _DURATION, "frame_locked": {"type": "boolean"},
+    "metadata": _ARRAY,
+    "arrows": {"type": "array", "items": _obj("foxglove.ArrowPrimitive", {
+        "pose": _POSE, **_num("shaft_length", "shaft_diameter", "head_length", "head_diameter"),
+        "color": _COLOR})},
+    "cubes": {"type": "array", "items": _obj("foxglove.CubePrimitive", {"pose": _POSE, "size": _VEC3, "color": _COLOR})},
+    "spheres": {"type": "array", "items": _obj("foxglove.SpherePrimitive", {"pose": _POSE, "size": _VEC3, "color": _COLOR})},
+    "cylinders": _ARRAY,
+    "lines": {"type": "array", "items": _obj("foxglove.LinePrimitive", {
+        "type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE, "thickness": {"type": "number"},
+        "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": _VEC3},
+        "color": _COLOR, "colors": _ARRAY, "indices": _ARRAY})},
+    "triangles": _ARRAY, "texts": _ARRAY, "models": _ARRAY})
+SCENE_UPDATE_SCHEMA = _obj("foxglove.SceneUpdate", {"deletions": _ARRAY, "entities": {"type": "array", "items": _ENTITY}})
+
+
+# ---- MCAP records (https://mcap.dev/spec) ------------------------------------------------------
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX = range(1, 9)
+OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+# A message record's fixed part: opcode, record length, channel id, sequence, log and publish time.
+_MSG_HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8")])
+assert _MSG_HEADER.itemsize == 31
+
+
+def _str(v: str) -> bytes:
+    b = v.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def _bytes4(b: bytes) -> bytes:
+    return struct.pack("<I", len(b)) + b
+
+
+def _str_map(d: dict[str, str]) -> bytes:
+    return _bytes4(b"".join(_str(k) + _str(v) for k, v in d.items()))
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+class McapFile:
+    """A chunked, indexed MCAP file written front to back (schemas, channels and metadata outside
+    chunks, so a streaming reader of a truncated file knows them before the first chunk)."""
+
+    def __init__(self, path: str | Path, *, zstd_level: int, fsync: bool):
+        self.path = Path(path)
+        self._f = open(self.path, "wb")
+        self._fsync = fsync
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        self._pos = 0
+        self._crc = 0
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self._counts: dict[int, int] = {}
+        self.message_count = 0
+        self._t_start: int | None = None
+        self._t_end = 0
+        self._n_metadata = 0
+        self.closed = False
+        self.finished = False
+        self._write(MAGIC + _record(OP_HEADER, _str(PROFILE) + _str(LIBRARY)))
+
+    def _write(self, b: bytes) -> None:
+        self._f.write(b)
+        self._crc = zlib.crc32(b, self._crc)
+        self._pos += len(b)
+
+    def add_schema(self, name: str, data: dict) -> int:
+        sid = len(self._schemas) + 1
+        rec = _record(OP_SCHEMA, struct.pack("<H", sid) + _str(name) + _str("jsonschema")
+                      + _bytes4(json.dumps(data, ensure_ascii=False).encode()))
+        self._schemas.append(rec)
+        self._write(rec)
+        return sid
+
+    def add_channel(self, topic: str, schema_id: int) -> int:
+        cid = len(self._channels) + 1
+        rec = _record(OP_CHANNEL, struct.pack("<HH", cid, schema_id) + _str(topic) + _str("json") + _str_map({}))
+        self._channels.append(rec)
+        self._counts[cid] = 0
+        self._write(rec)
+        return cid
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._pos
+        rec = _record(OP_METADATA, _str(name) + _str_map(data))
+        self._write(rec)
+        self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _str(name)))
+        self._n_metadata += 1
+
+    def add_chunk(self, records: bytes | memoryview, channel: np.ndarray, log_time: np.ndarray,
+                  offset: np.ndarray) -> None:
+        """One chunk of message records; channel/log_time/offset describe each message in it."""
+        n = channel.shape[0]
+        if n == 0:
+            return
+        t0, t1 = int(log_time.min()), int(log_time.max())
+        data = self._zstd.compress(records)
+        body = (struct.pack("<QQQI", t0, t1, len(records), zlib.crc32(records)) + _str("zstd")
+                + struct.pack("<Q", len(data)) + data)
+        chunk_start = self._pos
+        self._write(_record(OP_CHUNK, body))
+        chunk_length = self._pos - chunk_start
+        index_start, offsets = self._pos, []
+        pairs = np.empty((n, 2), dtype="<u8")
+        pairs[:, 0], pairs[:, 1] = log_time, offset
+        for cid in np.unique(channel):
+            sel = pairs[channel == cid]
+            offsets.append(struct.pack("<HQ", int(cid), self._pos))
+            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<H", int(cid)) + _bytes4(sel.tobytes())))
+            self._counts[int(cid)] += sel.shape[0]
+        self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_start, chunk_length)
+                                           + _bytes4(b"".join(offsets)) + struct.pack("<Q", self._pos - index_start)
+                                           + _str("zstd") + struct.pack("<QQ", len(data), len(records))))
+        self.message_count += n
+        self._t_start = t0 if self._t_start is None else min(self._t_start, t0)
+        self._t_end = max(self._t_end, t1)
+
+    def flush(self) -> None:
+        self._f.flush()
+        if self._fsync:
+            os.fsync(self._f.fileno())
+
+    def finish(self) -> None:
+        """Data end, summary (schemas, channels, statistics, chunk and metadata indexes, summary
+        offsets), footer and closing magic."""
+        self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
+        summary_start = self._pos
+        groups = [(OP_SCHEMA, self._schemas), (OP_CHANNEL, self._channels)]
+        stats = (struct.pack("<QHIIIIQQ", self.message_count, len(self._schemas), len(self._channels), 0,
+                             self._n_metadata, len(self._chunk_indexes), self._t_start or 0, self._t_end)
+                 + _bytes4(b"".join(struct.pack("<HQ", c, k) for c, k in self._counts.items())))
+        groups += [(OP_STATISTICS, [_record(OP_STATISTICS, stats)]), (OP_CHUNK_INDEX, self._chunk_indexes),
+                   (OP_METADATA_INDEX, self._metadata_indexes)]
+        summary, offsets, at = [], [], summary_start
+        for op, recs in groups:
+            if recs:
+                blob = b"".join(recs)
+                summary.append(blob)
+                offsets.append(_record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, at, len(blob))))
+                at += len(blob)
+        summary_offset_start = at
+        section = b"".join(summary) + b"".join(offsets)
+        footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(section))
+        self._f.write(section + footer_head + struct.pack("<I", crc) + MAGIC)
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+        self.closed = self.finished = True
+
+    def abandon(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+        self.closed = True
+
+
+# ---- formatting -----------------------------------------------------------------------------------
+def _text_columns(flat: np.ndarray, k: int, n: int) -> list[pa.Array]:
+    """Shortest round-trip decimal text of the floats of ``flat`` (k columns of n values, one
+    after the other); JSON null for NaN and ±inf."""
+    arr = pa.array(flat, type=pa.float64())
+    s = pc.cast(arr, pa.string())
+    if not np.isfinite(flat).all():
+        s = pc.if_else(pc.is_finite(arr), s, pa.scalar("null"))
+    return [s.slice(j * n, n) for j in range(k)]
+
+
+def _join(pieces: list) -> pa.Array:
+    """Element-wise concatenation of text columns and literal strings."""
+    merged: list = []
+    for p in pieces:
+        if isinstance(p, str) and merged and isinstance(merged[-1], str):
+            merged[-1] += p
+        else:
+            merged.append(p)
+    args = [pa.scalar(p) if isinstance(p, str) else p for p in merged]
+    return pc.binary_join_element_wise(*args, "")
+
+
+def _flat_message(tp: Topic, cols: dict[str, pa.Array]) -> pa.Array:
+    pieces: list = ['{"t":', cols["t"]]
+    for f in tp.fields:
+        pieces += [f',"{f}":', cols[f]]
+    pieces.append("}")
+    return _join(pieces)
+
+
+def _stamp(ns: np.ndarray) -> list:
+    sec, nsec = np.divmod(ns, 1_000_000_000)
+    return ['{"sec":', pc.cast(pa.array(sec), pa.string()), ',"nsec":', pc.cast(pa.array(nsec), pa.string()), "}"]
+
+
+def _pose(x, y, qz, qw) -> list:
+    return ['{"position":{"x":', x, ',"y":', y, ',"z":0},"orientation":{"x":0,"y":0,"z":', qz, ',"w":', qw, "}}"]
+
+
+def _point(x: float, y: float) -> str:
+    return f'{{"x":{_finite(x)!r},"y":{_finite(y)!r},"z":0}}'
+
+
+def _finite(v: float) -> float:
+    """Scene geometry only: a non-finite coordinate is drawn at 0 (the signal topics say null)."""
+    return float(v) if math.isfinite(v) else 0.0
+
+
+def _color(r, g, b, a=1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+_IDENTITY = {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}
+_ROBOT_COLOR, _REF_COLOR = _color(0.12, 0.47, 0.71), _color(1.0, 0.5, 0.05)
+
+
+def _entity(stamp: str, frame: str, eid: str, *, frame_locked: bool, cubes=(), spheres=(), arrows=(), lines="[]") -> str:
+    # Entities are built as text so the (growing) path point lists are joined, not re-encoded.
+    head = json.dumps({"timestamp": None, "frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+                       "frame_locked": frame_locked, "metadata": [], "arrows": list(arrows),
+                       "cubes": list(cubes), "spheres": list(spheres), "cylinders": [], "triangles": [],
+                       "texts": [], "models": [], "lines": None}, separators=(",", ":"))
+    return head.replace('"timestamp":null', f'"timestamp":{stamp}').replace('"lines":null', f'"lines":{lines}')
+
+
+def _line(points: list[str], color: dict, thickness: float) -> str:
+    c = json.dumps(color, separators=(",", ":"))
+    pose = json.dumps(_IDENTITY, separators=(",", ":"))
+    return (f'{{"type":0,"pose":{pose},"thickness":{thickness},"scale_invariant":false,'
+            f'"points":[{",".join(points)}],"color":{c},"colors":[],"indices":[]}}')
+
+
+# ---- the run log ----------------------------------------------------------------------------------
+class SignalLog:
+    """Writes the rows of ``closedloop.SIGNALS`` handed to ``write`` as one MCAP chunk per call.
+
+    ``dt`` is the sample period and ``n_samples`` the run's number of samples (it sets the path
+    decimation of the scene); every ``decimation``-th sample is logged; a ``/viz/scene`` update
+    every ``scene_period`` seconds holds robot and reference paths of at most ``path_points``
+    points each.  ``tau_max`` (the torque limit, inf: none) defines the saturation flags.
+    """
+
+    def __init__(self, path: str | Path, *, dt: float, n_samples: int, decimation: int = 1,
+                 tau_max: float = math.inf, scene_period: float = 0.5, path_points: int = 500,
+                 zstd_level: int = 1, fsync: bool = False, background: bool = True):
+        if decimation < 1:
+            raise ValueError(f"logging.decimation must be >= 1, got {decimation}")
+        if path_points < 2:
+            raise ValueError(f"logging.path_points must be >= 2, got {path_points}")
+        if not scene_period > 0:
+            raise ValueError(f"logging.scene_period must be > 0 s, got {scene_period}")
+        self.path = Path(path)
+        self.dt, self.decimation, self.tau_max = float(dt), int(decimation), float(tau_max)
+        self.scene_stride = max(1, int(round(scene_period / dt)))
+        self.path_stride = max(1, math.ceil(n_samples / path_points))
+        self.topics = signal_topics()
+        self.non_finite = 0  # non-finite signal values seen (logged as null)
+        self.samples = 0  # samples logged
+        self._k = 0  # samples received
+        self._robot_path: list[str] = []
+        self._ref_path: list[str] = []
+        self._file = McapFile(self.path, zstd_level=zstd_level, fsync=fsync)
+        # Formatting and compression (Arrow and zstd, which release the GIL) of block k run on a
+        # worker thread while the engine (compiled nogil) computes block k+1.
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="signals.mcap") if background else None
+        self._pending: Future | None = None
+        self._error: BaseException | None = None
+        self._ids = {}
+        for tp in self.topics:
+            self._ids[tp.name] = self._file.add_channel(tp.name, self._file.add_schema(tp.schema, _signal_schema(tp)))
+        sid = self._file.add_schema("foxglove.FrameTransform", FRAME_TRANSFORM_SCHEMA)
+        self._ids[TF_TOPIC] = self._file.add_channel(TF_TOPIC, sid)
+        sid = self._file.add_schema("foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA)
+        self._ids[ROBOT_TOPIC] = self._file.add_channel(ROBOT_TOPIC, sid)
+        self._ids[REFERENCE_TOPIC] = self._file.add_channel(REFERENCE_TOPIC, sid)
+        sid = self._file.add_schema("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
+        self._ids[SCENE_TOPIC] = self._file.add_channel(SCENE_TOPIC, sid)
+        self._seq = {cid: 0 for cid in self._ids.values()}
+        self._file.add_metadata("wmr_exp.mcap", {
+            "format_version": str(FORMAT_VERSION), "dt": repr(self.dt), "decimation": str(self.decimation),
+            "signals": json.dumps(list(cl.SIGNALS)),
+            "topics": json.dumps({tp.name: list(tp.fields) for tp in self.topics})})
+        self._file.flush()
+
+    @classmethod
+    def for_run(cls, path: str | Path, cfg, scenario) -> "SignalLog":
+        """The log of one run, configured by the ``logging`` group; the resolved config is stored
+        at once (a killed run's file still says what ran)."""
+        from omegaconf import OmegaConf
+
+        lc = cfg.logging
+        log = cls(path, dt=scenario.dt, n_samples=scenario.n_samples, decimation=int(lc.decimation),
+                  tau_max=scenario.true_plant.tau_max, scene_period=float(lc.scene_period),
+                  path_points=int(lc.path_points), zstd_level=int(lc.zstd_level), fsync=bool(lc.fsync),
+                  background=bool(lc.background))
+        container = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+        log.add_metadata("config", {"json": json.dumps(container), "yaml": OmegaConf.to_yaml(container)})
+        return log
+
+    @property
+    def message_count(self) -> int:
+        return self._file.message_count
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._file.add_metadata(name, data)
+        self._file.flush()
+
+    def write(self, rows: np.ndarray) -> None:
+        """Log a block of consecutive signal rows (layout closedloop.SIGNALS) as one chunk.
+
+        With ``background`` the block is written on the worker thread and this returns at once,
+        after the previous block is on disk: a killed run loses at most the block being written
+        and the one being computed."""
+        rows = np.array(rows, dtype=float, copy=True)  # the caller's buffer is not ours
+        self.drain()
+        if self._pool is None:
+            self._guarded(rows)
+        else:
+            self._pending = self._pool.submit(self._guarded, rows)
+
+    def drain(self) -> dict:
+        """Wait until every block handed to ``write`` is written; re-raises a writing error."""
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            pending.result()
+        return self.stats()
+
+    def _guarded(self, rows: np.ndarray) -> None:
+        try:
+            self._write_block(rows)
+        except BaseException as exc:
+            self._error = exc
+            raise
+
+    def _write_block(self, rows: np.ndarray) -> None:
+        m = rows.shape[0]
+        if m == 0:
+            return
+        k = np.arange(self._k, self._k + m)
+        self._k += m
+        keep = k % self.decimation == 0
+        parts: list[pa.Array] = []
+        chans: list[np.ndarray] = []
+        times: list[np.ndarray] = []
+        if keep.any():
+            self._format_samples(rows[keep], parts, chans, times)
+        self._format_scene(rows, k, parts, chans, times)
+        if parts:
+            self._write_chunk(parts, chans, times)
+
+    def _format_samples(self, sel, parts, chans, times) -> None:
+        n = sel.shape[0]
+        self.samples += n
+        finite = np.isfinite(sel)
+        if not finite.all():
+            self.non_finite += int((~finite).sum())
+        ns = np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64)
+        half, half_d = 0.5 * sel[:, cl.S_TH], 0.5 * sel[:, cl.S_THD]
+        extra = {
+            "d_err_1": sel[:, cl.S_DHAT] - sel[:, cl.S_D], "d_err_2": sel[:, cl.S_DHAT + 1] - sel[:, cl.S_D + 1],
+            "Gamma_norm": np.sqrt((sel[:, cl.S_GAM:cl.S_GAM + 9] ** 2).sum(axis=1)),
+            "qz": np.sin(half), "qw": np.cos(half), "qz_d": np.sin(half_d), "qw_d": np.cos(half_d),
+        }
+        # every float column becomes text in one call (per-call overhead dominates small casts)
+        names = list(cl.SIGNALS) + list(extra)
+        flat = np.concatenate([sel.T.ravel(), *extra.values()])
+        cols = dict(zip(names, _text_columns(flat, len(names), n)))
+        sat = np.isfinite(self.tau_max) & (np.abs(sel[:, cl.S_TAUA:cl.S_TAUA + 2]) >= self.tau_max)
+        for j in range(2):
+            cols[f"saturated_{j + 1}"] = pc.if_else(pa.array(sat[:, j]), pa.scalar("true"), pa.scalar("false"))
+        for tp in self.topics:
+            parts.append(_flat_message(tp, cols))
+        stamp = _stamp(ns)
+        parts.append(_join(['{"timestamp":', *stamp, f',"parent_frame_id":"{WORLD_FRAME}","child_frame_id":"{ROBOT_FRAME}",'
+                            '"translation":{"x":', cols["x"], ',"y":', cols["y"], ',"z":0},"rotation":{"x":0,"y":0,"z":',
+                            cols["qz"], ',"w":', cols["qw"], "}}"]))
+        parts.append(_join(['{"timestamp":', *stamp, f',"frame_id":"{WORLD_FRAME}","pose":',
+                            *_pose(cols["x"], cols["y"], cols["qz"], cols["qw"]), "}"]))
+        parts.append(_join(['{"timestamp":', *stamp, f',"frame_id":"{WORLD_FRAME}","pose":',
+                            *_pose(cols["x_d"], cols["y_d"], cols["qz_d"], cols["qw_d"]), "}"]))
+        for topic in [tp.name for tp in self.topics] + [TF_TOPIC, ROBOT_TOPIC, REFERENCE_TOPIC]:
+            chans.append(np.full(n, self._ids[topic], dtype=np.uint16))
+            times.append(ns)
+
+    def _format_scene(self, rows, k, parts, chans, times) -> None:
+        texts, stamps = [], []
+        for i in range(rows.shape[0]):
+            r, ki = rows[i], int(k[i])
+            on_path, on_scene = ki % self.path_stride == 0, ki % self.scene_stride == 0
+            if not (on_path or on_scene):
+                continue
+            rp, dp = _point(r[cl.S_X], r[cl.S_Y]), _point(r[cl.S_XD], r[cl.S_YD])
+            if on_path:
+                self._robot_path.append(rp)
+                self._ref_path.append(dp)
+            if on_scene:
+                ns = int(round(r[cl.S_T] * 1e9))
+                texts.append(self._scene(ns, r, rp, dp, on_path))
+                stamps.append(ns)
+        if texts:
+            parts.append(pa.array(texts, type=pa.string()))
+            chans.append(np.full(len(texts), self._ids[SCENE_TOPIC], dtype=np.uint16))
+            times.append(np.array(stamps, dtype=np.int64))
+
+    def _scene(self, ns: int, r: np.ndarray, rp: str, dp: str, on_path: bool) -> str:
+        stamp = f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
+        # the paths end at the current sample
+        robot_pts = self._robot_path if on_path else self._robot_path + [rp]
+        ref_pts = self._ref_path if on_path else self._ref_path + [dp]
+        body = {"pose": {"position": {"x": 0, "y": 0, "z": 0.05}, "orientation": _IDENTITY["orientation"]},
+                "size": {"x": 0.3, "y": 0.24, "z": 0.1}, "color": _color(0.12, 0.47, 0.71, 0.8)}
+        heading = {"pose": {"position": {"x": 0, "y": 0, "z": 0.11}, "orientation": _IDENTITY["orientation"]},
+                   "shaft_length": 0.25, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.07,
+                   "color": _ROBOT_COLOR}
+        qd = {"x": _finite(r[cl.S_XD]), "y": _finite(r[cl.S_YD]), "z": 0.0}
+        marker = {"pose": {"position": qd, "orientation": _IDENTITY["orientation"]},
+                  "size": {"x": 0.12, "y": 0.12, "z": 0.12}, "color": _REF_COLOR}
+        entities = [
+            _entity(stamp, ROBOT_FRAME, "robot", frame_locked=True, cubes=[body], arrows=[heading]),
+            _entity(stamp, WORLD_FRAME, "reference", frame_locked=False, spheres=[marker]),
+            _entity(stamp, WORLD_FRAME, "path/robot", frame_locked=False,
+                    lines="[" + _line(robot_pts, _ROBOT_COLOR, 0.02) + "]"),
+            _entity(stamp, WORLD_FRAME, "path/reference", frame_locked=False,
+                    lines="[" + _line(ref_pts, _REF_COLOR, 0.02) + "]"),
+        ]
+        return '{"deletions":[],"entities":[' + ",".join(entities) + "]}"
+
+    def _write_chunk(self, parts, chans, times) -> None:
+        ch = np.concatenate(chans)
+        lt = np.concatenate(times).astype(np.uint64)
+        order = np.lexsort((ch, lt))  # time order; at equal times, channel order
+        msgs = pc.take(pa.concat_arrays([p.cast(pa.large_binary()) for p in parts]), pa.array(order))
+        ch, lt = ch[order], lt[order]
+        n = ch.shape[0]
+        moff = np.frombuffer(msgs.buffers()[1], dtype=np.int64)[msgs.offset:msgs.offset + n + 1]
+        hdr = np.empty(n, dtype=_MSG_HEADER)
+        hdr["op"], hdr["len"], hdr["ch"] = OP_MESSAGE, 22 + np.diff(moff), ch
+        hdr["lt"] = hdr["pt"] = lt
+        seq = np.empty(n, dtype=np.uint32)
+        for cid in np.unique(ch):
+            at = ch == cid
+            c = int(at.sum())
+            seq[at] = np.arange(self._seq[int(cid)], self._seq[int(cid)] + c) % 2**32
+            self._seq[int(cid)] += c
+        hdr["seq"] = seq
+        heads = pa.Array.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(np.arange(n + 1, dtype=np.int64) * 31),
+                                                              pa.py_buffer(hdr.tobytes())])
+        recs = pc.binary_join_element_wise(heads, msgs, pa.scalar(b"", pa.large_binary()))
+        roff = np.frombuffer(recs.buffers()[1], dtype=np.int64)[recs.offset:recs.offset + n + 1]
+        data = memoryview(recs.buffers()[2])[roff[0]:roff[-1]]
+        self._file.add_chunk(data, ch, lt, roff[:-1] - roff[0])
+        self._file.flush()
+
+    def close(self, summary: dict | None = None) -> dict:
+        """Wait for pending blocks, write the summary metadata record (if given) and finish the
+        file (indexes, footer).  Returns ``stats()``.  After a writing error the file is finished
+        if possible and left stream-readable otherwise; the error was raised by ``write``."""
+        if self._file.closed:
+            return self.stats()
+        try:
+            self.drain()
+            if summary is not None:
+                from .rundir import _clean
+
+                clean = _clean(summary)
+                self._file.add_metadata("summary", {"json": json.dumps(clean, allow_nan=False),
+                                                    "status": str(clean.get("status", "")),
+                                                    "reason": str(clean.get("reason", ""))})
+            self._file.finish()
+        except BaseException:
+            self._file.abandon()
+            if self._error is None:
+                raise
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+        return self.stats()
+
+    def abandon(self) -> None:
+        """Close without finishing (the file stays a truncated, stream-readable MCAP)."""
+        try:
+            self.drain()
+        except BaseException:  # noqa: BLE001  (abandoning: the error was raised by write)
+            pass
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+        self._file.abandon()
+
+    def stats(self) -> dict:
+        size = self.path.stat().st_size if self.path.exists() else 0
+        return {"samples": self.samples, "messages": self.message_count, "bytes": size,
+                "non_finite": self.non_finite, "finished": self._file.finished}
+
