@@ -176,6 +176,8 @@ def read_signals(path: str | Path, *, recover: bool = False) -> pd.DataFrame:
     if missing:
         raise McapReadError(f"{path}: no signal topics {missing}")
     n = min(len(frames[n]) for n in names)  # equal in any file; a cut chunk is dropped whole
+    if n == 0:  # a file cut before its first chunk
+        return pd.DataFrame({s: pd.Series(dtype=float) for s in cl.SIGNALS})
     cols = {}
     for topic in names:
         fr = frames[topic].iloc[:n]

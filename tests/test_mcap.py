@@ -1,0 +1,319 @@
+"""signals.mcap: what a run logs, how it reads back, and what survives a killed run.
+
+The file is written by wmr_exp.mcap_log's own MCAP writer and read here with the `mcap` package's
+readers (through wmr_exp.mcap_io and directly) and, when Node is present, with `@mcap/core`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from jsonschema import Draft202012Validator
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from omegaconf import OmegaConf
+
+from conftest import ROOT, make_cfg
+from wmr_exp import closedloop as cl
+from wmr_exp import mcap_io, mcap_log
+from wmr_exp.app import run
+from wmr_exp.engine import Scenario, simulate
+
+JS = ROOT / "tests" / "js"
+SIGNAL_TOPICS = [tp.name for tp in mcap_log.TOPICS]
+PER_SAMPLE = SIGNAL_TOPICS + [mcap_log.TF_TOPIC, mcap_log.ROBOT_TOPIC, mcap_log.REFERENCE_TOPIC]
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    """A finished 2 s paper run, and the same run simulated in memory."""
+    out = tmp_path_factory.mktemp("paper")
+    cfg = make_cfg("sim.T=2", "logging.chunk=0.25")  # 8 chunks
+    summary = run(cfg, out)
+    return out / mcap_log.FILE_NAME, cfg, simulate(Scenario.from_config(cfg)), summary
+
+
+def _messages(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        msgs = [(ch.topic, msg.log_time, msg.data, schema) for schema, ch, msg in reader.iter_messages()]
+    return summary, msgs
+
+
+def test_round_trip_equals_the_in_memory_run(paper_run):
+    path, _, res, _ = paper_run
+    back = mcap_io.read_signals(path)
+    assert list(back.columns) == list(cl.SIGNALS)
+    # exact: the text is the shortest representation that reads back to the same double
+    np.testing.assert_array_equal(back.to_numpy(), res.frame().to_numpy())
+    pd.testing.assert_frame_equal(back, pd.read_parquet(path.parent / "timeseries.parquet"))
+
+
+def test_topics_carry_every_signal_once_under_its_name(paper_run):
+    path, _, res, _ = paper_run
+    named = [f for tp in mcap_log.signal_topics() for f in tp.fields if f not in mcap_log.DERIVED]
+    assert sorted(named) == sorted(set(cl.SIGNALS) - {"t"})  # each exactly once
+    frames = mcap_io.read_topics(path)
+    assert set(frames) == set(PER_SAMPLE) | {mcap_log.SCENE_TOPIC}
+    pose = frames["/robot/pose"]
+    assert list(pose.columns) == ["t", "x", "y", "theta"]
+    np.testing.assert_array_equal(pose["x"], res.column("x"))
+    dist = frames["/observer/disturbance"]
+    np.testing.assert_allclose(dist["d_err_1"], res.column("d_hat_1") - res.column("d_1"), rtol=0, atol=0)
+    tf = frames["/tf"]
+    np.testing.assert_array_equal(tf["translation.x"], res.column("x"))
+    th = np.arctan2(tf["rotation.z"], tf["rotation.w"]) * 2
+    np.testing.assert_allclose(np.angle(np.exp(1j * (th - res.column("theta")))), 0, atol=1e-12)
+    ref = frames["/viz/reference"]
+    np.testing.assert_array_equal(ref["pose.position.y"], res.column("y_d"))
+
+
+def test_every_channel_has_a_schema_and_every_message_is_valid_json(paper_run):
+    path, _, _, _ = paper_run
+    summary, msgs = _messages(path)
+    assert summary.channels and len(summary.channels) == len(PER_SAMPLE) + 1
+    for ch in summary.channels.values():
+        schema = summary.schemas[ch.schema_id]
+        assert ch.message_encoding == "json" and schema.encoding == "jsonschema" and schema.name
+    validators = {}
+    for topic, _, data, schema in msgs:
+        v = validators.setdefault(schema.id, Draft202012Validator(json.loads(schema.data)))
+        v.validate(json.loads(data))  # raises on the first invalid message
+    assert len(validators) == len(summary.schemas)
+
+
+def test_message_count_is_samples_times_topics_and_time_is_monotone(paper_run):
+    path, cfg, res, summary = paper_run
+    n = res.signals.shape[0]
+    assert n == 401
+    smry, msgs = _messages(path)
+    scene = n // round(cfg.logging.scene_period / cfg.sim.dt) + 1  # t = 0, 0.5, ..., 2
+    assert smry.statistics.message_count == len(msgs) == n * len(PER_SAMPLE) + scene
+    assert summary["signals_mcap"]["messages"] == len(msgs)
+    ns = np.rint(res.column("t") * 1e9).astype(np.int64)
+    for topic in PER_SAMPLE:
+        lt = np.array([m[1] for m in msgs if m[0] == topic])
+        np.testing.assert_array_equal(lt, ns)  # nanoseconds of simulation time, one per sample
+    # in file order (what a streaming reader sees) time never goes back
+    stream = [r.log_time for r in StreamReader(str(path)).records if type(r).__name__ == "Message"]
+    assert len(stream) == len(msgs) and np.all(np.diff(stream) >= 0)
+    assert smry.statistics.message_start_time == 0 and smry.statistics.message_end_time == ns[-1]
+
+
+def test_metadata_holds_the_config_and_the_summary(paper_run):
+    path, cfg, _, summary = paper_run
+    meta = mcap_io.read_metadata(path)
+    assert meta["config"] == OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    on_disk = json.loads((path.parent / "summary.json").read_text())
+    assert meta["summary"]["status"] == on_disk["status"] == "ok"
+    assert meta["summary"]["Wc"] == on_disk["Wc"] and meta["summary"]["seed"] == 0
+    assert meta["wmr_exp.mcap"]["signals"] == json.dumps(list(cl.SIGNALS))
+
+
+def test_decimation_logs_every_nth_sample(tmp_path):
+    cfg = make_cfg("sim.T=1", "logging.decimation=3", "logging.timeseries=false")
+    run(cfg, tmp_path)
+    back = mcap_io.read_signals(tmp_path / mcap_log.FILE_NAME)
+    full = simulate(Scenario.from_config(cfg)).frame()
+    np.testing.assert_array_equal(back.to_numpy(), full.iloc[::3].to_numpy())
+
+
+def test_mcap_off_writes_no_file(tmp_path):
+    summary = run(make_cfg("sim.T=0.5", "logging.mcap=false"), tmp_path)
+    assert summary["status"] == "ok" and not (tmp_path / mcap_log.FILE_NAME).exists()
+    assert "signals_mcap" not in summary
+
+
+def test_saturation_flags(tmp_path):
+    run(make_cfg("sim.T=1", "plant.tau_max=0.2"), tmp_path)
+    tq = mcap_io.read_topics(tmp_path / mcap_log.FILE_NAME, topics=["/control/torque"])["/control/torque"]
+    for j in (1, 2):
+        at_limit = np.abs(tq[f"tau_applied_{j}"]) >= 0.2
+        assert tq[f"saturated_{j}"].dtype == bool and (tq[f"saturated_{j}"] == at_limit).all()
+    assert tq["saturated_1"].any() and not tq["saturated_1"].all()
+
+
+def test_non_finite_values_are_null_and_counted(tmp_path):
+    res = simulate(Scenario.from_config(make_cfg("sim.T=0.2")))
+    rows = res.signals.copy()
+    rows[5, cl.SIGNALS.index("delta")] = np.nan
+    rows[7, cl.SIGNALS.index("V1")] = np.inf
+    path = tmp_path / "s.mcap"
+    log = mcap_log.SignalLog(path, dt=0.005, n_samples=rows.shape[0])
+    log.write(rows)
+    assert log.close()["non_finite"] == 2
+    _, msgs = _messages(path)
+    crit = [json.loads(d) for t, _, d, _ in msgs if t == "/learner/critic"]
+    assert crit[5]["delta"] is None and crit[4]["delta"] is not None
+    assert json.loads([d for t, _, d, _ in msgs if t == "/kinematics/lyapunov"][7])["V1"] is None
+    back = mcap_io.read_signals(path)
+    expected = np.where(np.isfinite(rows), rows, np.nan)  # JSON null (NaN or ±inf) reads as NaN
+    np.testing.assert_array_equal(back.to_numpy(), expected)
+    assert np.isnan(back["V1"].iloc[7]) and np.isnan(back["delta"].iloc[5])
+
+
+def test_background_and_inline_writing_give_the_same_bytes(tmp_path):
+    res = simulate(Scenario.from_config(make_cfg("sim.T=3")))
+    files = []
+    for bg in (True, False):
+        path = tmp_path / f"bg{bg}.mcap"
+        log = mcap_log.SignalLog(path, dt=0.005, n_samples=res.signals.shape[0], background=bg)
+        for i in range(0, res.signals.shape[0], 150):
+            log.write(res.signals[i:i + 150])
+        log.close({"status": "ok"})
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+
+
+def test_truncated_file_recovers_complete_chunks_and_corruption_raises(paper_run, tmp_path):
+    path, _, res, _ = paper_run
+    data = path.read_bytes()
+    ref = res.frame().to_numpy()
+    seen = set()
+    for frac in (0.05, 0.3, 0.55, 0.8, 0.97):
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[:int(len(data) * frac)])
+        with pytest.raises(mcap_io.McapReadError, match="recover=True"):
+            mcap_io.read_signals(cut)
+        back = mcap_io.read_signals(cut, recover=True)
+        assert len(back) <= len(ref) and list(back.columns) == list(cl.SIGNALS)
+        np.testing.assert_array_equal(back.to_numpy(), ref[:len(back)])  # a prefix, exactly
+        if len(back):  # the config is written before the first chunk
+            assert mcap_io.read_metadata(cut, recover=True)["config"]["sim"]["T"] == 2.0
+        seen.add(len(back))
+    assert 0 in seen and len(seen) >= 4
+    # a flipped byte inside the first chunk: its CRC fails, in both modes
+    first_chunk = _record_offsets(data)[mcap_log.OP_CHUNK][0]
+    bad = bytearray(data)
+    bad[first_chunk + 200] ^= 0xFF
+    (tmp_path / "bad.mcap").write_bytes(bytes(bad))
+    for recover in (False, True):
+        with pytest.raises(mcap_io.McapReadError):
+            mcap_io.read_signals(tmp_path / "bad.mcap", recover=recover)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    with pytest.raises(mcap_io.McapReadError, match="magic|unreadable"):
+        mcap_io.read_topics(tmp_path / "junk.mcap", recover=True)
+    with pytest.raises(mcap_io.McapReadError, match="no such file"):
+        mcap_io.read_topics(tmp_path / "missing.mcap")
+
+
+def _record_offsets(data: bytes) -> dict[int, list[int]]:
+    """Offsets of the top-level records by opcode (walking opcode + length)."""
+    import struct
+
+    out: dict[int, list[int]] = {}
+    pos = 8
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if pos + 9 + length > len(data):
+            break
+        out.setdefault(op, []).append(pos)
+        pos += 9 + length
+    return out
+
+
+def test_failed_run_still_finishes_the_file(tmp_path, monkeypatch):
+    import wmr_exp.engine as engine
+
+    real = engine.simulate
+
+    def failing(sc, *, chunk=1.0, on_chunk=None, fixed_h=0.0):
+        def hook(rows):
+            on_chunk(rows)
+            if rows[-1, 0] >= 1.0:
+                raise RuntimeError("boom")
+        return real(sc, chunk=chunk, on_chunk=hook, fixed_h=fixed_h)
+
+    monkeypatch.setattr(engine, "simulate", failing)
+    with pytest.raises(RuntimeError, match="boom"):
+        run(make_cfg("sim.T=3", "logging.chunk=0.5"), tmp_path)
+    path = tmp_path / mcap_log.FILE_NAME
+    back = mcap_io.read_signals(path)  # a full indexed read: summary and indexes are there
+    assert len(back) == 201 and back["t"].iloc[-1] == 1.0
+    meta = mcap_io.read_metadata(path)
+    assert meta["summary"]["status"] == "failed" and "boom" in meta["summary"]["reason"]
+
+
+def test_killed_run_leaves_a_stream_readable_file(tmp_path):
+    """SIGKILL mid-run: a streaming read recovers every chunk but the last unflushed one."""
+    out = tmp_path / "run"
+    path = out / mcap_log.FILE_NAME
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "sim.T=1000", "logging.timeseries=false",
+                          f"hydra.run.dir={out}"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and p.poll() is None:
+            if path.exists() and len(_record_offsets(path.read_bytes()).get(mcap_log.OP_CHUNK, [])) >= 5:
+                break
+            time.sleep(0.02)
+        assert p.poll() is None, f"the run ended before it was killed: {p.stderr.read().decode()[-2000:]}"
+        p.send_signal(signal.SIGKILL)
+        p.wait(30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    data = path.read_bytes()
+    with pytest.raises(mcap_io.McapReadError):
+        mcap_io.read_signals(path)  # not finished: no summary
+    back = mcap_io.read_signals(path, recover=True)
+    chunks = _record_offsets(data)[mcap_log.OP_CHUNK]
+    n_chunks = len(chunks)
+    assert n_chunks >= 5 and len(back) == 201 + 200 * (n_chunks - 1)  # every complete chunk
+    # what is lost is at most a partly written last chunk
+    tail = len(data) - mcap_io.complete_prefix(data)
+    assert tail < 2 * max(b - a for a, b in zip(chunks, chunks[1:]))
+    t_end = float(back["t"].iloc[-1])
+    ref = simulate(Scenario.from_config(make_cfg(f"sim.T={t_end + 1.0}"))).frame()
+    np.testing.assert_array_equal(back.to_numpy(), ref.iloc[:len(back)].to_numpy())
+    assert mcap_io.read_metadata(path, recover=True)["config"]["sim"]["T"] == 1000.0
+
+
+def _node_check(path: Path) -> dict:
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node/npm not on PATH: the @mcap/core reader check needs Node.js")
+    if not (JS / "node_modules" / "@mcap" / "core").is_dir():
+        inst = subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=JS, capture_output=True, text=True,
+                              timeout=600)
+        if inst.returncode != 0:
+            pytest.skip(f"npm ci in tests/js failed (no registry?): {inst.stderr.strip()[-300:]}")
+    p = subprocess.run([node, "check_mcap.mjs", str(path)], cwd=JS, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+def test_mcap_core_reads_every_message_with_crc_validation(paper_run):
+    path, _, res, _ = paper_run
+    js = _node_check(path)
+    summary, msgs = _messages(path)
+    n = res.signals.shape[0]
+    assert js["messages"] == js["statistics_messages"] == len(msgs)
+    assert js["stream"]["done"] and js["stream"]["messages"] == len(msgs)
+    assert js["data_crc_ok"] is True and js["chunks"] == len(summary.chunk_indexes)
+    for topic in PER_SAMPLE:
+        assert js["topics"][topic] == {"count": n, "monotone": True, "json_errors": 0}
+        assert js["stream"]["topics"][topic]["count"] == n
+    assert js["topics"][mcap_log.SCENE_TOPIC]["json_errors"] == 0
+    for topic, ch in js["channels"].items():
+        assert ch["message_encoding"] == "json" and ch["schema_encoding"] == "jsonschema" and ch["schema_is_json"]
+    assert {"config", "summary"} <= set(js["metadata"])
+    # the Foxglove messages are valid against Foxglove's own published schemas
+    official = {k: Draft202012Validator(v) for k, v in js["official_schemas"].items()}
+    checked = set()
+    for topic, _, data, schema in msgs:
+        if schema.name in official:
+            official[schema.name].validate(json.loads(data))
+            checked.add(schema.name)
+    assert checked == set(official)
