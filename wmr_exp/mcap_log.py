@@ -313,8 +313,7 @@ class McapFile:
         footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
         crc = zlib.crc32(footer_head, zlib.crc32(section))
         self._f.write(section + footer_head + struct.pack("<I", crc) + MAGIC)
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        self.flush()
         self._f.close()
         self.closed = self.finished = True
 
@@ -335,33 +334,48 @@ def _text_columns(flat: np.ndarray, k: int, n: int) -> list[pa.Array]:
     return [s.slice(j * n, n) for j in range(k)]
 
 
-def _join(pieces: list) -> pa.Array:
-    """Element-wise concatenation of text columns and literal strings."""
-    merged: list = []
-    for p in pieces:
-        if isinstance(p, str) and merged and isinstance(merged[-1], str):
-            merged[-1] += p
-        else:
-            merged.append(p)
-    args = [pa.scalar(p) if isinstance(p, str) else p for p in merged]
-    return pc.binary_join_element_wise(*args, "")
+class Col(str):
+    """A column name inside a message template (any other string is literal text)."""
 
 
-def _flat_message(tp: Topic, cols: dict[str, pa.Array]) -> pa.Array:
-    pieces: list = ['{"t":', cols["t"]]
+class Template:
+    """A message as literal text and text columns, concatenated element-wise for a whole chunk."""
+
+    _SEP = pa.scalar("")
+
+    def __init__(self, pieces: list[str]):
+        merged: list[str] = []
+        for p in pieces:
+            if not isinstance(p, Col) and merged and not isinstance(merged[-1], Col):
+                merged[-1] += p
+            else:
+                merged.append(p)
+        self._args = [p if isinstance(p, Col) else pa.scalar(p) for p in merged]
+
+    def render(self, cols: dict[str, pa.Array]) -> pa.Array:
+        return pc.binary_join_element_wise(*[cols[a] if isinstance(a, Col) else a for a in self._args], self._SEP)
+
+
+def _flat_template(tp: Topic) -> Template:
+    pieces: list[str] = ['{"t":', Col("t")]
     for f in tp.fields:
-        pieces += [f',"{f}":', cols[f]]
-    pieces.append("}")
-    return _join(pieces)
+        pieces += [f',"{f}":', Col(f)]
+    return Template(pieces + ["}"])
 
 
-def _stamp(ns: np.ndarray) -> list:
-    sec, nsec = np.divmod(ns, 1_000_000_000)
-    return ['{"sec":', pc.cast(pa.array(sec), pa.string()), ',"nsec":', pc.cast(pa.array(nsec), pa.string()), "}"]
+_STAMP = ['{"timestamp":{"sec":', Col("sec"), ',"nsec":', Col("nsec"), "}"]
 
 
-def _pose(x, y, qz, qw) -> list:
-    return ['{"position":{"x":', x, ',"y":', y, ',"z":0},"orientation":{"x":0,"y":0,"z":', qz, ',"w":', qw, "}}"]
+def _pose(x: str, y: str, qz: str, qw: str) -> list[str]:
+    return ['{"position":{"x":', Col(x), ',"y":', Col(y), ',"z":0},"orientation":{"x":0,"y":0,"z":', Col(qz),
+            ',"w":', Col(qw), "}}"]
+
+
+TF_TEMPLATE = Template([*_STAMP, f',"parent_frame_id":"{WORLD_FRAME}","child_frame_id":"{ROBOT_FRAME}",'
+                        '"translation":{"x":', Col("x"), ',"y":', Col("y"), ',"z":0},"rotation":{"x":0,"y":0,"z":',
+                        Col("qz"), ',"w":', Col("qw"), "}}"])
+ROBOT_TEMPLATE = Template([*_STAMP, f',"frame_id":"{WORLD_FRAME}","pose":', *_pose("x", "y", "qz", "qw"), "}"])
+REFERENCE_TEMPLATE = Template([*_STAMP, f',"frame_id":"{WORLD_FRAME}","pose":', *_pose("x_d", "y_d", "qz_d", "qw_d"), "}"])
 
 
 def _point(x: float, y: float) -> str:
@@ -381,20 +395,45 @@ _IDENTITY = {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 
 _ROBOT_COLOR, _REF_COLOR = _color(0.12, 0.47, 0.71), _color(1.0, 0.5, 0.05)
 
 
-def _entity(stamp: str, frame: str, eid: str, *, frame_locked: bool, cubes=(), spheres=(), arrows=(), lines="[]") -> str:
-    # Entities are built as text so the (growing) path point lists are joined, not re-encoded.
-    head = json.dumps({"timestamp": None, "frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-                       "frame_locked": frame_locked, "metadata": [], "arrows": list(arrows),
-                       "cubes": list(cubes), "spheres": list(spheres), "cylinders": [], "triangles": [],
-                       "texts": [], "models": [], "lines": None}, separators=(",", ":"))
-    return head.replace('"timestamp":null', f'"timestamp":{stamp}').replace('"lines":null', f'"lines":{lines}')
+def _compact(obj) -> str:
+    return json.dumps(obj, separators=(",", ":"))
 
 
-def _line(points: list[str], color: dict, thickness: float) -> str:
-    c = json.dumps(color, separators=(",", ":"))
-    pose = json.dumps(_IDENTITY, separators=(",", ":"))
-    return (f'{{"type":0,"pose":{pose},"thickness":{thickness},"scale_invariant":false,'
-            f'"points":[{",".join(points)}],"color":{c},"colors":[],"indices":[]}}')
+_STAMP_TOKEN, _LINES_TOKEN = "@stamp@", "@lines@"  # slots in entity text
+
+
+def _entity(frame: str, eid: str, *, frame_locked: bool, cubes=(), spheres=(), arrows=(), lines=False) -> tuple[str, ...]:
+    """A SceneEntity as text pieces around its timestamp (and lines) slots; the growing path point
+    lists are joined as text, never re-encoded."""
+    text = _compact({"timestamp": _STAMP_TOKEN, "frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+                     "frame_locked": frame_locked, "metadata": [], "arrows": list(arrows), "cubes": list(cubes),
+                     "spheres": list(spheres), "cylinders": [], "triangles": [], "texts": [], "models": [],
+                     "lines": _LINES_TOKEN if lines else []})
+    return tuple(text.replace(f'"{_LINES_TOKEN}"', _LINES_TOKEN).replace(f'"{_STAMP_TOKEN}"', _STAMP_TOKEN)
+                 .split(_STAMP_TOKEN))
+
+
+def _line_pieces(color: dict, thickness: float) -> tuple[str, str]:
+    return (f'[{{"type":0,"pose":{_compact(_IDENTITY)},"thickness":{thickness},"scale_invariant":false,"points":[',
+            f'],"color":{_compact(color)},"colors":[],"indices":[]}}]')
+
+
+_UP = {"x": 0, "y": 0, "z": 0, "w": 1}
+_ROBOT_ENTITY = _entity(ROBOT_FRAME, "robot", frame_locked=True, cubes=[{
+    "pose": {"position": {"x": 0, "y": 0, "z": 0.05}, "orientation": _UP}, "size": {"x": 0.3, "y": 0.24, "z": 0.1},
+    "color": _color(0.12, 0.47, 0.71, 0.8)}], arrows=[{
+        "pose": {"position": {"x": 0, "y": 0, "z": 0.11}, "orientation": _UP}, "shaft_length": 0.25,
+        "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.07, "color": _ROBOT_COLOR}])
+_ROBOT_PATH = _entity(WORLD_FRAME, "path/robot", frame_locked=False, lines=True)
+_REF_PATH = _entity(WORLD_FRAME, "path/reference", frame_locked=False, lines=True)
+_ROBOT_LINE, _REF_LINE = _line_pieces(_ROBOT_COLOR, 0.02), _line_pieces(_REF_COLOR, 0.02)
+_REF_ENTITY = _entity(WORLD_FRAME, "reference", frame_locked=False, spheres=["@marker@"])
+_MARKER = _compact({"pose": {"position": "@position@", "orientation": _UP}, "size": {"x": 0.12, "y": 0.12, "z": 0.12},
+                    "color": _REF_COLOR})
+
+
+def _stamped(pieces: tuple[str, ...], stamp: str, lines: str = "") -> str:
+    return stamp.join(pieces).replace(_LINES_TOKEN, lines)
 
 
 # ---- the run log ----------------------------------------------------------------------------------
@@ -443,6 +482,9 @@ class SignalLog:
         sid = self._file.add_schema("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
         self._ids[SCENE_TOPIC] = self._file.add_channel(SCENE_TOPIC, sid)
         self._seq = {cid: 0 for cid in self._ids.values()}
+        self._templates = [(self._ids[tp.name], _flat_template(tp)) for tp in self.topics] + [
+            (self._ids[TF_TOPIC], TF_TEMPLATE), (self._ids[ROBOT_TOPIC], ROBOT_TEMPLATE),
+            (self._ids[REFERENCE_TOPIC], REFERENCE_TEMPLATE)]
         self._file.add_metadata("wmr_exp.mcap", {
             "format_version": str(FORMAT_VERSION), "dt": repr(self.dt), "decimation": str(self.decimation),
             "signals": json.dumps(list(cl.SIGNALS)),
@@ -535,61 +577,39 @@ class SignalLog:
         sat = np.isfinite(self.tau_max) & (np.abs(sel[:, cl.S_TAUA:cl.S_TAUA + 2]) >= self.tau_max)
         for j in range(2):
             cols[f"saturated_{j + 1}"] = pc.if_else(pa.array(sat[:, j]), pa.scalar("true"), pa.scalar("false"))
-        for tp in self.topics:
-            parts.append(_flat_message(tp, cols))
-        stamp = _stamp(ns)
-        parts.append(_join(['{"timestamp":', *stamp, f',"parent_frame_id":"{WORLD_FRAME}","child_frame_id":"{ROBOT_FRAME}",'
-                            '"translation":{"x":', cols["x"], ',"y":', cols["y"], ',"z":0},"rotation":{"x":0,"y":0,"z":',
-                            cols["qz"], ',"w":', cols["qw"], "}}"]))
-        parts.append(_join(['{"timestamp":', *stamp, f',"frame_id":"{WORLD_FRAME}","pose":',
-                            *_pose(cols["x"], cols["y"], cols["qz"], cols["qw"]), "}"]))
-        parts.append(_join(['{"timestamp":', *stamp, f',"frame_id":"{WORLD_FRAME}","pose":',
-                            *_pose(cols["x_d"], cols["y_d"], cols["qz_d"], cols["qw_d"]), "}"]))
-        for topic in [tp.name for tp in self.topics] + [TF_TOPIC, ROBOT_TOPIC, REFERENCE_TOPIC]:
-            chans.append(np.full(n, self._ids[topic], dtype=np.uint16))
+        sec, nsec = np.divmod(ns, 1_000_000_000)
+        cols["sec"], cols["nsec"] = pc.cast(pa.array(sec), pa.string()), pc.cast(pa.array(nsec), pa.string())
+        for cid, template in self._templates:
+            parts.append(template.render(cols))
+            chans.append(np.full(n, cid, dtype=np.uint16))
             times.append(ns)
 
     def _format_scene(self, rows, k, parts, chans, times) -> None:
         texts, stamps = [], []
-        for i in range(rows.shape[0]):
+        for i in np.flatnonzero((k % self.path_stride == 0) | (k % self.scene_stride == 0)):
             r, ki = rows[i], int(k[i])
-            on_path, on_scene = ki % self.path_stride == 0, ki % self.scene_stride == 0
-            if not (on_path or on_scene):
-                continue
             rp, dp = _point(r[cl.S_X], r[cl.S_Y]), _point(r[cl.S_XD], r[cl.S_YD])
+            on_path = ki % self.path_stride == 0
             if on_path:
                 self._robot_path.append(rp)
                 self._ref_path.append(dp)
-            if on_scene:
+            if ki % self.scene_stride == 0:
                 ns = int(round(r[cl.S_T] * 1e9))
-                texts.append(self._scene(ns, r, rp, dp, on_path))
+                texts.append(self._scene(ns, dp, [] if on_path else [rp], [] if on_path else [dp]))
                 stamps.append(ns)
         if texts:
             parts.append(pa.array(texts, type=pa.string()))
             chans.append(np.full(len(texts), self._ids[SCENE_TOPIC], dtype=np.uint16))
             times.append(np.array(stamps, dtype=np.int64))
 
-    def _scene(self, ns: int, r: np.ndarray, rp: str, dp: str, on_path: bool) -> str:
+    def _scene(self, ns: int, here_ref: str, robot_tail: list[str], ref_tail: list[str]) -> str:
+        """Robot (locked to its frame), a marker at q_d, and both paths up to the current sample."""
         stamp = f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
-        # the paths end at the current sample
-        robot_pts = self._robot_path if on_path else self._robot_path + [rp]
-        ref_pts = self._ref_path if on_path else self._ref_path + [dp]
-        body = {"pose": {"position": {"x": 0, "y": 0, "z": 0.05}, "orientation": _IDENTITY["orientation"]},
-                "size": {"x": 0.3, "y": 0.24, "z": 0.1}, "color": _color(0.12, 0.47, 0.71, 0.8)}
-        heading = {"pose": {"position": {"x": 0, "y": 0, "z": 0.11}, "orientation": _IDENTITY["orientation"]},
-                   "shaft_length": 0.25, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.07,
-                   "color": _ROBOT_COLOR}
-        qd = {"x": _finite(r[cl.S_XD]), "y": _finite(r[cl.S_YD]), "z": 0.0}
-        marker = {"pose": {"position": qd, "orientation": _IDENTITY["orientation"]},
-                  "size": {"x": 0.12, "y": 0.12, "z": 0.12}, "color": _REF_COLOR}
-        entities = [
-            _entity(stamp, ROBOT_FRAME, "robot", frame_locked=True, cubes=[body], arrows=[heading]),
-            _entity(stamp, WORLD_FRAME, "reference", frame_locked=False, spheres=[marker]),
-            _entity(stamp, WORLD_FRAME, "path/robot", frame_locked=False,
-                    lines="[" + _line(robot_pts, _ROBOT_COLOR, 0.02) + "]"),
-            _entity(stamp, WORLD_FRAME, "path/reference", frame_locked=False,
-                    lines="[" + _line(ref_pts, _REF_COLOR, 0.02) + "]"),
-        ]
+        marker = _MARKER.replace('"@position@"', here_ref)
+        robot_line = _ROBOT_LINE[0] + ",".join(self._robot_path + robot_tail) + _ROBOT_LINE[1]
+        ref_line = _REF_LINE[0] + ",".join(self._ref_path + ref_tail) + _REF_LINE[1]
+        entities = [_stamped(_ROBOT_ENTITY, stamp), _stamped(_REF_ENTITY, stamp).replace('"@marker@"', marker),
+                    _stamped(_ROBOT_PATH, stamp, robot_line), _stamped(_REF_PATH, stamp, ref_line)]
         return '{"deletions":[],"entities":[' + ",".join(entities) + "]}"
 
     def _write_chunk(self, parts, chans, times) -> None:
