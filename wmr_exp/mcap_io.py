@@ -108,7 +108,7 @@ def _indexed(f, path, channels, messages, metadata) -> None:
         raise McapReadError(f"{path}: no summary section; read it with recover=True")
     for cid, ch in summary.channels.items():
         channels[cid] = ch.topic
-    for _, ch, msg in reader.iter_messages(log_time_order=True):
+    for _, ch, msg in reader.iter_messages(log_time_order=False):  # read_topics sorts by time
         messages.append((ch.id, msg.log_time, msg.data))
     for m in reader.iter_metadata():
         metadata.append((m.name, dict(m.metadata)))
