@@ -26,6 +26,7 @@ _KERNEL_MODULES = (
     "closedloop.py",
     "integrator.py",
     "engine.py",
+    "batch.py",
 )
 
 

@@ -36,8 +36,11 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
-    """One run of the configured closed loop; writes the run directory and returns the summary."""
+def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
+    """One run of the configured closed loop; writes the run directory and returns the summary.
+
+    ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
+    many runs at once and then writes each through this function)."""
     from . import metrics, rundir
     from .engine import Scenario, simulate
 
@@ -53,8 +56,11 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         "T": float(cfg.sim.T),
     }
     try:
-        sc = Scenario.from_config(cfg)
-        res = simulate(sc)
+        if precomputed is None:
+            sc = Scenario.from_config(cfg)
+            res = simulate(sc)
+        else:
+            sc, res = precomputed
         frame = res.frame()
         ctrl = sc.controller
         wc, wa = (None, None)

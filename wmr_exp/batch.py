@@ -1,0 +1,91 @@
+"""Batched simulation: many runs of the same structure integrated in one compiled call.
+
+Members share the structure (mode, horizon, output period, tolerances, state layout) and may
+differ in every numeric parameter (seed-dependent disturbances, gains, plant factors, initial
+pose...).  Each member runs the very same compiled loop as a run done alone (its own adaptive
+steps), so its results are bitwise identical to the solo run; members run in parallel on the
+machine's cores (numba ``prange``), and one member diverging leaves the others untouched.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+
+from . import closedloop as cl
+from . import _jit  # noqa: F401  (sets the cache directory before numba compiles)
+from .engine import N_RUNSTATE, R_K, R_REJ, R_STEPS, Scenario, SimResult, _run
+from .integrator import OK, STATUS_TEXT
+
+_pjit = numba.njit(cache=True, nogil=True, parallel=True)
+
+
+@_pjit
+def _run_batch(X, RS, P, TABLES, ACTIVE, BREAKS, dt, n, sampled, rtol, atol, hmin, BOUND,
+               max_steps, GAMMA0, RESET, OUT, STATUS, TFAIL):
+    for b in numba.prange(X.shape[0]):
+        st, tf = _run(X[b], RS[b], n, P[b], TABLES[b], dt, n, sampled, ACTIVE[b], BREAKS[b],
+                      rtol, atol, hmin, 0.0, BOUND[b], max_steps, GAMMA0[b], RESET[b], OUT[b])
+        STATUS[b] = st
+        TFAIL[b] = tf
+
+
+def structure_key(sc: Scenario) -> tuple:
+    """Scenarios with equal keys can share one batch."""
+    return (sc.n_samples, sc.dt, sc.sampled, sc.rtol, sc.atol, sc.h_min, sc.max_steps,
+            getattr(sc.controller, "external", False))
+
+
+def _pad(rows: list[np.ndarray], fill_row: np.ndarray) -> np.ndarray:
+    m = max(len(r) for r in rows)
+    out = np.empty((len(rows), m, fill_row.shape[0]))
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+        out[i, len(r):] = fill_row
+    return out
+
+
+def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
+    """Run scenarios of one structure as one batch; results in the same order."""
+    if not scenarios:
+        return []
+    keys = {structure_key(s) for s in scenarios}
+    if len(keys) != 1:
+        raise ValueError("simulate_batch: scenarios differ in structure (mode, horizon, dt, tolerances); "
+                         "group them with structure_key first")
+    s0 = scenarios[0]
+    B, n = len(scenarios), s0.n_samples
+    X = np.stack([s.x0 for s in scenarios]).copy()
+    RS = np.zeros((B, N_RUNSTATE))
+    P = np.stack([s.p for s in scenarios])
+    # padding rows are never active (t_on = +inf), padding breaks are +inf: neither changes
+    # a member's arithmetic, so results equal the solo runs bit for bit
+    never = np.array([1.0, 0, 0, 0, 0, 0, np.inf, np.inf])
+    TABLES = _pad([s.table for s in scenarios], never)
+    nb = max(1, max(len(s.breaks) for s in scenarios))
+    BREAKS = np.full((B, nb), np.inf)
+    for i, s in enumerate(scenarios):
+        BREAKS[i, :len(s.breaks)] = s.breaks
+    ACTIVE = np.stack([s.active for s in scenarios])
+    GAMMA0 = np.stack([s.gamma0 for s in scenarios])
+    RESET = np.array([s.reset_below for s in scenarios])
+    OUT = np.full((B, n, cl.N_SIG), np.nan)
+    STATUS = np.zeros(B, dtype=np.int64)
+    TFAIL = np.zeros(B)
+    t0 = time.perf_counter()
+    _run_batch(X, RS, P, TABLES, ACTIVE, BREAKS, s0.dt, n, s0.sampled, s0.rtol, s0.atol,
+               s0.h_min, np.array([s.bound for s in scenarios]), s0.max_steps, GAMMA0, RESET, OUT, STATUS, TFAIL)
+    wall = (time.perf_counter() - t0) / B
+    results = []
+    for b, s in enumerate(scenarios):
+        steps, rej = int(RS[b, R_STEPS]), int(RS[b, R_REJ])
+        if STATUS[b] == OK:
+            results.append(SimResult(OUT[b], "ok", "", s.T, steps, rej, wall, X[b].copy()))
+        else:
+            k = int(RS[b, R_K])
+            reason = f"{STATUS_TEXT[int(STATUS[b])]} at t = {TFAIL[b]:.6g} s"
+            results.append(SimResult(OUT[b, :k], "diverged", reason, float(TFAIL[b]), steps, rej, wall,
+                                     X[b].copy()))
+    return results
