@@ -1,0 +1,137 @@
+"""The benchmark suite: every speed target of the project as a ratio against a baseline
+measured in the same run, printed as one table and written to reports/benchmarks.md with a
+description of the machine.
+
+    python benchmarks/run_all.py            # full measurements
+    python benchmarks/run_all.py --quick    # small sizes (used by the test suite; no timing asserted)
+
+Ratios, not seconds: the machine may be shared and noisy, so each figure compares two things
+measured back to back in this process (best of a few repeats).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+@dataclass
+class Row:
+    name: str
+    ratio: float | None
+    target: str  # e.g. ">= 50x"
+    detail: str
+
+    def met(self) -> str:
+        if self.ratio is None:
+            return "n/a"
+        op, val = self.target.split()
+        val = float(val.rstrip("x"))
+        return "yes" if (self.ratio >= val if op == ">=" else self.ratio <= val) else "no"
+
+
+def _best(fn: Callable[[], object], repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _cli(args: list[str], cwd: str) -> None:
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", *args], cwd=cwd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"wmr_exp {' '.join(args)} failed:\n{p.stderr[-2000:]}")
+
+
+def bench_engine(quick: bool) -> Row:
+    import bench_engine
+
+    r = bench_engine.measure(overrides=["sim.T=1"] if quick else [], repeat=1 if quick else 3)
+    return Row("engine vs scipy solve_ivp LSODA (paper run)", r["ratio"], ">= 50x",
+               f"engine {r['engine_s'] * 1e3:.0f} ms vs reference {r['reference_s'] * 1e3:.0f} ms; "
+               f"agree: {r['agree']}")
+
+
+def bench_cli(quick: bool) -> Row:
+    T = "0.5" if quick else "20"
+    with tempfile.TemporaryDirectory() as d:
+        _cli([f"sim.T={T}", f"hydra.run.dir={d}/warm"], d)  # numba cache warm
+        bare = _best(lambda: subprocess.run([sys.executable, "-c", "import hydra, numpy"], check=True), 3)
+        full = _best(lambda: _cli([f"sim.T={T}", f"hydra.run.dir={d}/r{time.time_ns()}"], d), 1 if quick else 3)
+    return Row(f"CLI paper run (T={T} s, all files) vs bare `python -c 'import hydra, numpy'`", full / bare, "<= 3x",
+               f"run {full:.2f} s vs bare {bare:.2f} s")
+
+
+def bench_batch(quick: bool) -> Row:
+    n, T = (4, "0.5") if quick else (64, "20")
+    with tempfile.TemporaryDirectory() as d:
+        _cli([f"sim.T={T}", f"hydra.run.dir={d}/warm"], d)
+        _cli(["-m", "seed=0,1", f"sim.T={T}", "hydra/launcher=batch", f"hydra.sweep.dir={d}/warmb"], d)
+        one = _best(lambda: _cli([f"sim.T={T}", "disturbance=random", f"hydra.run.dir={d}/o{time.time_ns()}"], d), 2)
+        many = _best(lambda: _cli(["-m", f"seed=range({n})", "disturbance=random", f"sim.T={T}",
+                                    "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d), 1)
+    return Row(f"{n}-run batched sweep vs one run (CLI, T={T} s)", many / one, "<= 4x",
+               f"{n} runs {many:.2f} s vs one run {one:.2f} s")
+
+
+BENCHES = [bench_engine, bench_cli, bench_batch]
+
+
+def machine() -> str:
+    try:
+        cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "")
+    except OSError:
+        cpu = platform.processor()
+    return f"{platform.node()}: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.platform()}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Run the benchmark suite and print a table of ratios.")
+    ap.add_argument("--quick", action="store_true", help="small sizes, for smoke tests")
+    ap.add_argument("--out", default=str(ROOT / "reports" / "benchmarks.md"))
+    args = ap.parse_args(argv)
+    rows = []
+    for bench in BENCHES:
+        try:
+            rows.append(bench(args.quick))
+        except Exception as exc:  # one broken benchmark does not hide the others
+            rows.append(Row(bench.__name__, None, ">= 0x", f"failed: {type(exc).__name__}: {exc}"))
+        r = rows[-1]
+        print(f"{r.name}: {'n/a' if r.ratio is None else f'{r.ratio:.2f}x'} (target {r.target}) {r.detail}", flush=True)
+    lines = [
+        "# wmr_exp benchmarks" + (" (quick mode)" if args.quick else ""),
+        "",
+        f"Machine: {machine()}",
+        f"Date: {time.strftime('%Y-%m-%d %H:%M:%S %Z')}",
+        "",
+        "| benchmark | ratio | target | met | detail |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = "n/a" if r.ratio is None else f"{r.ratio:.2f}x"
+        lines.append(f"| {r.name} | {ratio} | {r.target} | {r.met()} | {r.detail} |")
+    table = "\n".join(lines) + "\n"
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(table)
+    print()
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
