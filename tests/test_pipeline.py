@@ -49,3 +49,24 @@ def test_same_seed_same_metrics(tmp_path):
     run(make_cfg("sim.T=1", "disturbance=random", "seed=3"), a)
     run(make_cfg("sim.T=1", "disturbance=random", "seed=3"), b)
     assert (a / "metrics.csv").read_bytes() == (b / "metrics.csv").read_bytes()
+
+
+def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
+    code = (
+        "import sys, runpy\n"
+        f"sys.argv = ['wmr_exp', 'sim.T=0.2', 'hydra.run.dir={tmp_path}/r']\n"
+        "runpy.run_module('wmr_exp', run_name='__main__')\n"
+    )
+    wrapper = (
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('LOADED', 'torch' in sys.modules, 'matplotlib' in sys.modules))\n"
+        + code
+    )
+    p = subprocess.run([sys.executable, "-c", wrapper], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "LOADED False False" in p.stdout
+    h = subprocess.run([sys.executable, "-c", "import atexit, sys, runpy\n"
+                        "atexit.register(lambda: print('LOADED', 'torch' in sys.modules))\n"
+                        "sys.argv=['wmr_exp','--help']\nrunpy.run_module('wmr_exp', run_name='__main__')"],
+                       capture_output=True, text=True, timeout=300)
+    assert "LOADED False" in h.stdout
