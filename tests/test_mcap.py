@@ -317,3 +317,15 @@ def test_mcap_core_reads_every_message_with_crc_validation(paper_run):
             official[schema.name].validate(json.loads(data))
             checked.add(schema.name)
     assert checked == set(official)
+
+
+def test_precomputed_runs_write_the_same_signals_file(paper_run, tmp_path):
+    """The batch launcher hands run() a finished simulation: the file has the same chunks and
+    messages as the one written live (only the summary record differs: wall times)."""
+    path, cfg, res, _ = paper_run
+    run(cfg, tmp_path, precomputed=(Scenario.from_config(cfg), res))
+    other = tmp_path / mcap_log.FILE_NAME
+    live, late = path.read_bytes(), other.read_bytes()
+    summary_at = _record_offsets(live)[mcap_log.OP_METADATA][-1]  # the summary record
+    assert live[:summary_at] == late[:_record_offsets(late)[mcap_log.OP_METADATA][-1]]
+    pd.testing.assert_frame_equal(mcap_io.read_signals(other), mcap_io.read_signals(path))

@@ -36,8 +36,11 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
-    """One run of the configured closed loop; writes the run directory and returns the summary."""
+def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
+    """One run of the configured closed loop; writes the run directory and returns the summary.
+
+    ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
+    many runs at once and then writes each through this function)."""
     from . import metrics, rundir
     from .engine import Scenario, simulate
 
@@ -54,12 +57,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     }
     log = None  # signals.mcap, written while the run runs
     try:
-        sc = Scenario.from_config(cfg)
-        if cfg.logging.mcap:
-            from .mcap_log import FILE_NAME, SignalLog
-
-            log = SignalLog.for_run(out / FILE_NAME, cfg, sc)
-        res = simulate(sc, chunk=float(cfg.logging.chunk), on_chunk=None if log is None else log.write)
+        if precomputed is None:
+            sc = Scenario.from_config(cfg)
+            log = _open_log(out, cfg, sc)
+            res = simulate(sc, chunk=float(cfg.logging.chunk), on_chunk=None if log is None else log.write)
+        else:
+            sc, res = precomputed
+            log = _open_log(out, cfg, sc)
+            if log is not None:  # simulated elsewhere (batch): the same file, written afterwards
+                log.write_all(res.signals, chunk=float(cfg.logging.chunk))
         if log is not None and log.drain()["non_finite"] and res.status == "ok":
             res.status, res.reason = "diverged", "non-finite signal values (logged as null in signals.mcap)"
         frame = res.frame()
@@ -95,6 +101,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         raise
     _finish(out, summary, cfg, t_start, log)
     return summary
+
+
+def _open_log(out: Path, cfg, sc):
+    """signals.mcap of the run (None with logging.mcap=false)."""
+    if not cfg.logging.mcap:
+        return None
+    from .mcap_log import FILE_NAME, SignalLog
+
+    return SignalLog.for_run(out / FILE_NAME, cfg, sc)
 
 
 def _finish(out: Path, summary: dict, cfg, t_start: float, log=None) -> None:

@@ -527,6 +527,16 @@ class SignalLog:
         else:
             self._pending = self._pool.submit(self._guarded, rows)
 
+    def write_all(self, signals: np.ndarray, *, chunk: float) -> None:
+        """Log a finished run's signals in the blocks the engine would have handed over live
+        (``chunk`` seconds each, the first one with the t = 0 sample extra): the same file."""
+        per = max(1, int(round(chunk / self.dt)))
+        start = 0
+        while start < signals.shape[0]:
+            end = start + per + (1 if start == 0 else 0)
+            self.write(signals[start:end])
+            start = end
+
     def drain(self) -> dict:
         """Wait until every block handed to ``write`` is written; re-raises a writing error."""
         if self._pending is not None:
