@@ -88,7 +88,17 @@ def bench_batch(quick: bool) -> Row:
                f"{n} runs {many:.2f} s vs one run {one:.2f} s")
 
 
-BENCHES = [bench_engine, bench_cli, bench_batch]
+def bench_mcap(quick: bool) -> Row:
+    import bench_mcap
+
+    r = bench_mcap.measure(overrides=["sim.T=1"] if quick else [], repeat=1 if quick else 5)
+    b = r["best"]
+    return Row("paper run with signals.mcap vs without (app.run)", r["ratio"], "<= 2x",
+               f"{b['app_with'] * 1e3:.0f} ms vs {b['app_without'] * 1e3:.0f} ms; {r['messages']} messages, "
+               f"{r['bytes'] / 1e6:.2f} MB; writer {r['messages_per_s']:,.0f} messages/s")
+
+
+BENCHES = [bench_engine, bench_cli, bench_batch, bench_mcap]
 
 
 def machine() -> str:

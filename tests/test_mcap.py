@@ -105,6 +105,11 @@ def test_message_count_is_samples_times_topics_and_time_is_monotone(paper_run):
     for topic in PER_SAMPLE:
         lt = np.array([m[1] for m in msgs if m[0] == topic])
         np.testing.assert_array_equal(lt, ns)  # nanoseconds of simulation time, one per sample
+    with open(path, "rb") as f:  # sequence numbers count each channel's messages from 0
+        seqs: dict[str, list[int]] = {}
+        for _, ch, msg in make_reader(f).iter_messages(log_time_order=False):
+            seqs.setdefault(ch.topic, []).append(msg.sequence)
+    assert all(v == list(range(len(v))) for v in seqs.values())
     # in file order (what a streaming reader sees) time never goes back
     stream = [r.log_time for r in StreamReader(str(path)).records if type(r).__name__ == "Message"]
     assert len(stream) == len(msgs) and np.all(np.diff(stream) >= 0)

@@ -271,13 +271,15 @@ class McapFile:
         self._write(_record(OP_CHUNK, body))
         chunk_length = self._pos - chunk_start
         index_start, offsets = self._pos, []
+        # one message index record per channel: (log time, offset) pairs in file order
+        by_ch = np.argsort(channel, kind="stable")
         pairs = np.empty((n, 2), dtype="<u8")
-        pairs[:, 0], pairs[:, 1] = log_time, offset
-        for cid in np.unique(channel):
-            sel = pairs[channel == cid]
-            offsets.append(struct.pack("<HQ", int(cid), self._pos))
-            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<H", int(cid)) + _bytes4(sel.tobytes())))
-            self._counts[int(cid)] += sel.shape[0]
+        pairs[:, 0], pairs[:, 1] = log_time[by_ch], offset[by_ch]
+        ids, starts, counts = np.unique(channel[by_ch], return_index=True, return_counts=True)
+        for cid, a, c in zip(ids.tolist(), starts.tolist(), counts.tolist()):
+            offsets.append(struct.pack("<HQ", cid, self._pos))
+            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<H", cid) + _bytes4(pairs[a:a + c].tobytes())))
+            self._counts[cid] += c
         self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_start, chunk_length)
                                            + _bytes4(b"".join(offsets)) + struct.pack("<Q", self._pos - index_start)
                                            + _str("zstd") + struct.pack("<QQ", len(data), len(records))))
@@ -633,12 +635,15 @@ class SignalLog:
         hdr = np.empty(n, dtype=_MSG_HEADER)
         hdr["op"], hdr["len"], hdr["ch"] = OP_MESSAGE, 22 + np.diff(moff), ch
         hdr["lt"] = hdr["pt"] = lt
+        # per-channel sequence numbers, continuing across chunks
+        by_ch = np.argsort(ch, kind="stable")
+        ids, starts, counts = np.unique(ch[by_ch], return_index=True, return_counts=True)
+        base = np.array([self._seq[c] for c in ids.tolist()], dtype=np.int64)
+        rank = np.arange(n) - np.repeat(starts, counts)
         seq = np.empty(n, dtype=np.uint32)
-        for cid in np.unique(ch):
-            at = ch == cid
-            c = int(at.sum())
-            seq[at] = np.arange(self._seq[int(cid)], self._seq[int(cid)] + c) % 2**32
-            self._seq[int(cid)] += c
+        seq[by_ch] = (np.repeat(base, counts) + rank) % 2**32
+        for c, k in zip(ids.tolist(), counts.tolist()):
+            self._seq[c] += k
         hdr["seq"] = seq
         heads = pa.Array.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(np.arange(n + 1, dtype=np.int64) * 31),
                                                               pa.py_buffer(hdr.tobytes())])
