@@ -7,10 +7,14 @@
     read_metadata(path)  -> {name: dict}         "config" and "summary" (decoded JSON) and the
                                                  writer's "wmr_exp.mcap" record
 
-By default a file is read through its summary and indexes with CRC checks (a finished file).
-``recover=True`` reads it as a stream instead and returns everything up to the first incomplete
-record: what a run killed mid-way left behind.  Anything unreadable raises ``McapReadError``.
-Reading uses the ``mcap`` package's readers, not the writer's code.
+By default the file must be finished (footer, summary, statistics) and every CRC is checked
+(summary, data section, each chunk).  ``recover=True`` reads it as a stream instead and returns
+everything up to the first incomplete record: what a run killed mid-way left behind.  Anything
+unreadable raises ``McapReadError``.
+
+The records are parsed here (a few lines per record type of the MCAP spec; the `mcap` package's
+readers decode ~10x slower), and flat messages are decoded by Arrow's JSON reader.  The tests
+check every file against two independent readers: the `mcap` package and `@mcap/core`.
 """
 
 from __future__ import annotations
@@ -18,19 +22,19 @@ from __future__ import annotations
 import io
 import json
 import struct
+import zlib
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.json as pa_json
 import zstandard
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Message, Metadata
-from mcap.stream_reader import StreamReader, breakup_chunk
 
 from . import closedloop as cl
-from .mcap_log import MAGIC, OP_FOOTER, signal_topics
+from .mcap_log import (MAGIC, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_METADATA,
+                       OP_SCHEMA, OP_STATISTICS, signal_topics)
 
 
 class McapReadError(Exception):
@@ -38,22 +42,28 @@ class McapReadError(Exception):
 
 
 def _scan(path: str | Path, recover: bool):
-    """(channels {id: topic}, messages [(channel id, log_time, data)], metadata [(name, dict)])."""
+    """(channels {id: (topic, JSON schema)}, messages [(channel id, log_time, data)], metadata
+    [(name, dict)]) of the file, all CRCs checked."""
     path = Path(path)
     if not path.is_file():
         raise McapReadError(f"{path}: no such file")
-    channels: dict[int, str] = {}
-    messages: list[tuple[int, int, bytes]] = []
-    metadata: list[tuple[str, dict]] = []
+    data = path.read_bytes()
     try:
-        if recover:
-            _stream(path.read_bytes(), channels, messages, metadata)
-        else:
-            with open(path, "rb") as f:
-                _indexed(f, path, channels, messages, metadata)
+        if data[:8] != MAGIC:
+            raise McapReadError(f"{path}: not an MCAP file (bad magic)")
+        end = complete_prefix(data)
+        expected = None
+        if not recover:
+            expected = _check_summary(data, end, path)
+        channels, messages, metadata, data_end = _walk(data, end)
+        if not recover:
+            if not data_end:
+                raise McapReadError(f"{path}: no data end record")
+            if expected is not None and expected != len(messages):
+                raise McapReadError(f"{path}: statistics say {expected} messages, read {len(messages)}")
     except McapReadError:
         raise
-    except (McapError, ValueError, KeyError, IndexError, struct.error, zstandard.ZstdError) as exc:
+    except (ValueError, KeyError, IndexError, struct.error, zstandard.ZstdError) as exc:
         raise McapReadError(f"{path}: unreadable MCAP ({type(exc).__name__}: {exc})") from exc
     return channels, messages, metadata
 
@@ -74,47 +84,120 @@ def complete_prefix(data: bytes) -> int:
     return pos
 
 
-def _stream(data: bytes, channels, messages, metadata) -> None:
-    def take(rec):
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
-        elif isinstance(rec, Message):
-            messages.append((rec.channel_id, rec.log_time, rec.data))
-        elif isinstance(rec, Metadata):
-            metadata.append((rec.name, dict(rec.metadata)))
+def _check_summary(data: bytes, end: int, path) -> int | None:
+    """A finished file: footer and closing magic, summary CRC; returns the statistics' count."""
+    foot = len(data) - 8 - 29
+    if end != len(data) or foot < 8 or data[foot] != OP_FOOTER:
+        raise McapReadError(f"{path}: the file was not finished (no footer: a killed run?); "
+                            "read_topics(path, recover=True) reads what is there")
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", data, foot + 9)
+    if summary_crc and zlib.crc32(data[summary_start or foot:foot + 25]) != summary_crc:
+        raise McapReadError(f"{path}: summary CRC mismatch")
+    pos = summary_start or foot
+    while summary_start and pos < foot:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == OP_STATISTICS:
+            return struct.unpack_from("<Q", data, pos + 9)[0]
+        pos += 9 + length
+    return None
 
-    end = complete_prefix(data)
-    # CRCs are checked for every complete chunk (and the data section, if the file is whole)
-    reader = StreamReader(io.BytesIO(data[:end]), validate_crcs=True, emit_chunks=True)
+
+def _string(buf, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _string_map(buf, pos: int) -> dict[str, str]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    out, p, stop = {}, pos + 4, pos + 4 + n
+    while p < stop:
+        k, p = _string(buf, p)
+        v, p = _string(buf, p)
+        out[k] = v
+    return out
+
+
+def _walk(data: bytes, end: int):
+    """The records of the data section in [8, end): schemas, channels, messages (also inside
+    chunks, each checked against its CRC) and metadata.  Returns whether the data end was seen
+    (and its data-section CRC checked)."""
+    schemas: dict[int, bytes | None] = {}
+    channels: dict[int, tuple[str, dict | None]] = {}
+    messages: list[tuple[int, int, memoryview]] = []
+    metadata: list[tuple[str, dict]] = []
+    unpack = struct.unpack_from
+    view = memoryview(data)
+
+    def records(buf, pos, stop, top):
+        while pos + 9 <= stop:
+            op, length = unpack("<BQ", buf, pos)
+            body, nxt = pos + 9, pos + 9 + length
+            if op == OP_MESSAGE:
+                cid, _, lt, _ = unpack("<HIQQ", buf, body)
+                messages.append((cid, lt, buf[body + 22:nxt]))
+            elif op == OP_SCHEMA:
+                (sid,) = unpack("<H", buf, body)
+                _, p = _string(buf, body + 2)
+                enc, p = _string(buf, p)
+                (n,) = unpack("<I", buf, p)
+                schemas[sid] = bytes(buf[p + 4:p + 4 + n]) if enc == "jsonschema" else None
+            elif op == OP_CHANNEL:
+                cid, sid = unpack("<HH", buf, body)
+                topic, _ = _string(buf, body + 4)
+                channels[cid] = (topic, _schema(schemas.get(sid)))
+            elif top and op == OP_CHUNK:
+                _chunk(buf, body)
+            elif top and op == OP_METADATA:
+                name, p = _string(buf, body)
+                metadata.append((name, _string_map(buf, p)))
+            elif top and op == OP_DATA_END:
+                (crc,) = unpack("<I", buf, body)
+                if crc and zlib.crc32(view[:pos]) != crc:
+                    raise McapReadError("data section CRC mismatch")
+                return True
+            pos = nxt
+        return False
+
+    def _chunk(buf, body):
+        _, _, size, crc = unpack("<QQQI", buf, body)
+        compression, p = _string(buf, body + 28)
+        (n,) = unpack("<Q", buf, p)
+        raw = buf[p + 8:p + 8 + n]
+        if compression == "zstd":
+            raw = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+        elif compression:
+            raise McapReadError(f"chunk compression {compression!r} is not supported here")
+        if len(raw) != size or (crc and zlib.crc32(raw) != crc):
+            raise McapReadError("chunk CRC mismatch (corrupt chunk)")
+        records(memoryview(raw), 0, len(raw), False)
+
+    data_end = records(view, 8, end, True)
+    return channels, messages, metadata, data_end
+
+
+def _schema(data: bytes | None) -> dict | None:
     try:
-        for rec in reader.records:
-            if isinstance(rec, Chunk):
-                for inner in breakup_chunk(rec, validate_crc=True):
-                    take(inner)
-            else:
-                take(rec)
-    except EndOfFile:
-        pass  # the cut: every complete record before it has been taken
+        return json.loads(data) if data else None
+    except ValueError:
+        return None
 
 
-def _indexed(f, path, channels, messages, metadata) -> None:
-    reader = SeekingReader(f, validate_crcs=True)
-    try:
-        summary = reader.get_summary()
-    except McapError as exc:
-        raise McapReadError(f"{path}: no readable summary ({exc}); the file was not finished "
-                            "(a killed run?): read_topics(path, recover=True) reads what is there") from exc
-    if summary is None:
-        raise McapReadError(f"{path}: no summary section; read it with recover=True")
-    for cid, ch in summary.channels.items():
-        channels[cid] = ch.topic
-    for _, ch, msg in reader.iter_messages(log_time_order=False):  # read_topics sorts by time
-        messages.append((ch.id, msg.log_time, msg.data))
-    for m in reader.iter_metadata():
-        metadata.append((m.name, dict(m.metadata)))
-    stats = summary.statistics
-    if stats is not None and stats.message_count != len(messages):
-        raise McapReadError(f"{path}: statistics say {stats.message_count} messages, read {len(messages)}")
+_ARROW = {"number": pa.float64(), "integer": pa.int64(), "boolean": pa.bool_(), "string": pa.string()}
+
+
+def _flat_arrow_schema(schema: dict | None) -> pa.Schema | None:
+    """The Arrow schema of a channel whose JSON schema has only scalar fields (the signal topics);
+    None for nested messages."""
+    if not schema or schema.get("type") != "object" or not schema.get("properties"):
+        return None
+    fields = []
+    for name, prop in schema["properties"].items():
+        kinds = prop.get("type")
+        kinds = [k for k in (kinds if isinstance(kinds, list) else [kinds]) if k != "null"]
+        if len(kinds) != 1 or kinds[0] not in _ARROW:
+            return None
+        fields.append(pa.field(name, _ARROW[kinds[0]]))
+    return pa.schema(fields)
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -127,33 +210,47 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _decode(topic: str, schema: dict | None, datas: list[bytes]) -> pd.DataFrame:
+    """Messages of one topic to a frame: flat schemas by Arrow's JSON reader with the schema's
+    types (numbers to float64, null to NaN), anything else by json with nested fields flattened."""
+    arrow = _flat_arrow_schema(schema)
+    if arrow is not None:
+        opts = pa_json.ParseOptions(explicit_schema=arrow, unexpected_field_behavior="error")
+        try:
+            table = pa_json.read_json(io.BytesIO(b"\n".join(datas)), parse_options=opts,
+                                      read_options=pa_json.ReadOptions(block_size=1 << 24))
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+            raise McapReadError(f"{topic}: a message does not match its schema ({exc})") from exc
+        return table.to_pandas()
+    try:
+        recs = json.loads(b"[" + b",".join(datas) + b"]")
+    except ValueError as exc:
+        raise McapReadError(f"{topic}: a message is not valid JSON ({exc})") from exc
+    flat = [_flatten(r) for r in recs] if any(isinstance(v, dict) for v in recs[0].values()) else recs
+    return pd.DataFrame.from_records(flat).apply(_nullable_floats)
+
+
 def read_topics(path: str | Path, *, topics: list[str] | None = None, recover: bool = False) -> dict[str, pd.DataFrame]:
     """One DataFrame per topic (or per topic in ``topics``), rows in log-time order: column "t"
     (the message's log time in seconds, unless the message has its own "t") and every message
     field, nested fields flattened with dots; null (non-finite) values read as NaN."""
     channels, messages, _ = _scan(path, recover)
-    by_topic: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    by_channel: dict[int, list[tuple[int, bytes]]] = defaultdict(list)
     for cid, lt, data in messages:
-        topic = channels.get(cid)
-        if topic is None:
+        if cid not in channels:
             raise McapReadError(f"{path}: message on unknown channel {cid}")
-        if topics is None or topic in topics:
-            by_topic[topic].append((lt, data))
+        if topics is None or channels[cid][0] in topics:
+            by_channel[cid].append((lt, data))
     out = {}
-    for topic, items in by_topic.items():
+    for cid, items in by_channel.items():
+        topic, schema = channels[cid]
         items.sort(key=lambda it: it[0])
-        lt = np.array([it[0] for it in items], dtype=np.int64)
-        try:
-            recs = json.loads(b"[" + b",".join(it[1] for it in items) + b"]")
-        except ValueError as exc:
-            raise McapReadError(f"{path}: {topic}: a message is not valid JSON ({exc})") from exc
-        flat = [_flatten(r) for r in recs] if any(isinstance(v, dict) for v in recs[0].values()) else recs
-        frame = pd.DataFrame.from_records(flat)
+        frame = _decode(f"{path}: {topic}", schema, [it[1] for it in items])
         if "t" not in frame.columns:
-            frame.insert(0, "t", lt / 1e9)
-        out[topic] = frame.apply(_nullable_floats)
-    for topic in topics or ():
-        if topic not in out and topic in channels.values():
+            frame.insert(0, "t", np.array([it[0] for it in items], dtype=np.int64) / 1e9)
+        out[topic] = frame
+    for cid, (topic, _) in channels.items():
+        if topic not in out and (topics is None or topic in topics):
             out[topic] = pd.DataFrame({"t": pd.Series(dtype=float)})
     return out
 
