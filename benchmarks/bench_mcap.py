@@ -4,7 +4,7 @@
 
 Measures, after a warm-up of both variants (numba cache, Arrow kernels):
   * the whole paper run (`app.run`, default config: 20 s, dt = 5 ms, 4001 samples) with
-    logging.mcap=true and =false, interleaved, median wall and CPU time of N repeats each, and
+    logging.mcap=true and =false, interleaved, wall and CPU time of N repeats each, and
     their ratio (target: with MCAP at most 2x the run without it);
   * the engine alone, simulate() with and without the log as its on_chunk callback;
   * the writer alone on the precomputed signals (inline, no worker thread): messages per second.

@@ -334,3 +334,13 @@ def test_precomputed_runs_write_the_same_signals_file(paper_run, tmp_path):
     summary_at = _record_offsets(live)[mcap_log.OP_METADATA][-1]  # the summary record
     assert live[:summary_at] == late[:_record_offsets(late)[mcap_log.OP_METADATA][-1]]
     pd.testing.assert_frame_equal(mcap_io.read_signals(other), mcap_io.read_signals(path))
+
+
+@pytest.mark.parametrize("override, key", [("logging.decimation=0", "logging.decimation"),
+                                           ("logging.chunk=0", "logging.chunk"),
+                                           ("logging.path_points=1", "logging.path_points"),
+                                           ("logging.zstd_level=40", "logging.zstd_level")])
+def test_bad_logging_settings_fail_naming_the_key(override, key, tmp_path):
+    with pytest.raises(ValueError, match=key):
+        run(make_cfg("sim.T=0.1", override), tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "failed"

@@ -16,7 +16,7 @@ Speed: a chunk is formatted column-wise, not message by message: every signal co
 text once (Arrow's shortest round-trip float formatting), messages are concatenations of those
 columns and literal pieces, and the MCAP message records of a whole chunk are assembled with
 vectorized operations.  The file layout is written here directly (it is small and specified);
-the readers in ``mcap_io`` and the tests use the independent ``mcap`` and ``@mcap/core`` readers.
+the tests read every file with two independent readers, the ``mcap`` package and ``@mcap/core``.
 """
 
 from __future__ import annotations
@@ -457,6 +457,8 @@ class SignalLog:
             raise ValueError(f"logging.path_points must be >= 2, got {path_points}")
         if not scene_period > 0:
             raise ValueError(f"logging.scene_period must be > 0 s, got {scene_period}")
+        if not -7 <= zstd_level <= 22:
+            raise ValueError(f"logging.zstd_level must be in -7..22, got {zstd_level}")
         self.path = Path(path)
         self.dt, self.decimation, self.tau_max = float(dt), int(decimation), float(tau_max)
         self.scene_stride = max(1, int(round(scene_period / dt)))
@@ -500,6 +502,8 @@ class SignalLog:
         from omegaconf import OmegaConf
 
         lc = cfg.logging
+        if not float(lc.chunk) > 0:
+            raise ValueError(f"logging.chunk must be > 0 s, got {lc.chunk}")
         log = cls(path, dt=scenario.dt, n_samples=scenario.n_samples, decimation=int(lc.decimation),
                   tau_max=scenario.true_plant.tau_max, scene_period=float(lc.scene_period),
                   path_points=int(lc.path_points), zstd_level=int(lc.zstd_level), fsync=bool(lc.fsync),
@@ -513,6 +517,8 @@ class SignalLog:
         return self._file.message_count
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (string map), written now, between chunks."""
+        self.drain()
         self._file.add_metadata(name, data)
         self._file.flush()
 
