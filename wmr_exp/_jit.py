@@ -18,6 +18,7 @@ _PKG = Path(__file__).resolve().parent
 _KERNEL_MODULES = (
     "_jit.py",
     "plant.py",
+    "noise.py",
     "disturbance.py",
     "trajectory.py",
     "kinematics.py",

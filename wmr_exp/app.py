@@ -74,6 +74,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             integrator={"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time},
         )
         table = metrics.table(frame, {**labels(cfg), "status": res.status})
+        summary["indices"] = metrics.run_indices(frame)
         rundir.write_csv(out / "metrics.csv", table)
         if cfg.logging.timeseries:
             rundir.write_parquet(out / "timeseries.parquet", frame)

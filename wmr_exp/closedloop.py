@@ -8,13 +8,18 @@ sees the torque held since the last tick, and the controller's internal states i
 laws driven by the measurements taken at that tick — the exact zero-order-hold discretization).
 
 Parameter vector `p` = [true plant | nominal plant | trajectory | controller | learner].
+
+The plant model (reduced or Euler-Lagrange) is a field of the true plant block; state slots
+3, 4, 5 hold (v, w, –) or (ẋ, ẏ, θ̇) accordingly (plant.body_velocity maps them to η).  With
+sensor noise (noise.py) the controller acts on measurements (signals `*_m`); the signals
+`x, y, theta, v, w, e_*` stay the true ones, so the indices measure the real tracking.
 """
 
 from __future__ import annotations
 
 import math
 
-from . import disturbance, kinematics, learners, observer, plant, trajectory
+from . import disturbance, kinematics, learners, noise, observer, plant, trajectory
 from ._jit import njit
 
 # ---- parameter layout -----------------------------------------------------------------------
@@ -38,7 +43,8 @@ N_P = P_LEARN + learners.N_LEARN
 K_NONE, K_PD, K_AC, K_LQR, K_EXT = 0, 1, 2, 3, 4
 
 # ---- state layout -----------------------------------------------------------------------------
-X_X, X_Y, X_TH, X_V, X_W = 0, 1, 2, 3, 4  # pose q and velocity η (slot 5 reserved)
+X_X, X_Y, X_TH, X_V, X_W = 0, 1, 2, 3, 4  # pose q and velocity η (reduced model)
+X_VEL = 3  # velocity slots 3..5: (v, w, –) reduced, (ẋ, ẏ, θ̇) lagrangian
 X_XD, X_YD, X_THD = 6, 7, 8  # reference q_d
 X_Z = 9  # observer ζ (2)
 X_WC = 11  # critic Ŵc (3)
@@ -62,6 +68,8 @@ SIGNALS = (
     "Gamma_00", "Gamma_01", "Gamma_02", "Gamma_10", "Gamma_11", "Gamma_12",
     "Gamma_20", "Gamma_21", "Gamma_22",
     "delta", "V_hat", "cost_rate", "V1",
+    # appended (indices above never move): plant constraint and measurements
+    "constraint_drift", "lambda", "x_m", "y_m", "theta_m", "v_m", "w_m", "e_v_m", "e_w_m",
 )
 (S_T, S_X, S_Y, S_TH, S_XD, S_YD, S_THD, S_EX, S_EY, S_ETH,
  S_V, S_W, S_VD, S_WD, S_VDD, S_WDD, S_EV, S_EW, S_VR, S_WR,
@@ -70,6 +78,7 @@ SIGNALS = (
  S_D, _S_D2, S_DHAT, _S_DHAT2) = range(38)
 S_WC, S_WA, S_GAM = 38, 41, 44
 S_DELTA, S_VHAT, S_COST, S_V1 = 53, 54, 55, 56
+S_DRIFT, S_LAMBDA, S_XM, S_YM, S_THM, S_VM, S_WM, S_EVM, S_EWM = range(57, 66)
 N_SIG = len(SIGNALS)
 
 
@@ -92,16 +101,31 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     lp = p[P_LEARN:P_LEARN + learners.N_LEARN]
     sampled = hold[H_USE] != 0.0
 
-    # reference and kinematic loop
+    # true plant outputs and what the sensors report (v, w below are the measured η)
+    th = x[X_TH]
+    v_true, w_true = plant.body_velocity(pt, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2])
+    xm, ym, thm, v, w = x[X_X], x[X_Y], th, v_true, w_true
+    noisy = pt[plant.PL_NOISE_POSE] != 0.0 or pt[plant.PL_NOISE_VEL] != 0.0
+    if noisy:
+        tick = int(math.floor(t / pt[plant.PL_NOISE_DT] + 0.5))
+        n = noise.sample(pt[plant.PL_NOISE_KEY], tick, pt[plant.PL_NOISE_POSE], pt[plant.PL_NOISE_VEL])
+        xm, ym, thm, v, w = xm + n[0], ym + n[1], thm + n[2], v + n[3], w + n[4]
+
+    # reference and kinematic loop (on the measurements)
     vr, wr, vr_dot, wr_dot = trajectory.velocity(tp, t)
-    th, v, w = x[X_TH], x[X_V], x[X_W]
     thd = x[X_THD]
-    ex, ey, eth = kinematics.pose_error(x[X_X], x[X_Y], th, x[X_XD], x[X_YD], thd)
+    ex, ey, eth = kinematics.pose_error(xm, ym, thm, x[X_XD], x[X_YD], thd)
     c1, c2, c3 = cp[C_C1], cp[C_C2], cp[C_C3]
     vd, wd = kinematics.law(ex, ey, eth, vr, wr, c1, c2, c3)
     exd, eyd, ethd = kinematics.error_rate(ex, ey, eth, v, w, vr, wr)
     vdd, wdd = kinematics.law_rate(ex, ey, eth, exd, eyd, ethd, vr, wr_dot, vr_dot, c1, c2, c3)
     ev, ew = v - vd, w - wd
+    # true errors (signals, indices and the cost (27))
+    if noisy:
+        ex_t, ey_t, eth_t = kinematics.pose_error(x[X_X], x[X_Y], th, x[X_XD], x[X_YD], thd)
+        ev_t, ew_t = v_true - vd, w_true - wd
+    else:
+        ex_t, ey_t, eth_t, ev_t, ew_t = ex, ey, eth, ev, ew
 
     # nominal model, as the controller knows it
     g = plant.input_gain(pn)
@@ -168,15 +192,26 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     ta1, ta2 = plant.saturate(pt, tm1, tm2)
     td1, td2 = disturbance.evaluate(table, t)
 
-    # plant (8) and reference generator (11)
-    dq = plant.reduced_rhs(pt, th, v, w, ta1, ta2, td1, td2)
-    dx[X_X], dx[X_Y], dx[X_TH], dx[X_V], dx[X_W] = dq[0], dq[1], dq[2], dq[3], dq[4]
-    dx[5] = 0.0
+    # plant: reduced model (8) or Euler-Lagrange model (4)-(5); reference generator (11)
+    sth, cth = math.sin(th), math.cos(th)
+    if pt[plant.PL_MODEL] == plant.LAGRANGIAN:
+        dl = plant.lagrangian_rhs(pt, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2], ta1, ta2, td1, td2)
+        for i in range(6):
+            dx[i] = dl[i]
+        lam = dl[6]
+        drift = x[X_VEL] * sth - x[X_VEL + 1] * cth  # constraint (2) on the integrated state
+    else:
+        dq = plant.reduced_rhs(pt, th, v_true, w_true, ta1, ta2, td1, td2)
+        dx[X_X], dx[X_Y], dx[X_TH], dx[X_V], dx[X_W] = dq[0], dq[1], dq[2], dq[3], dq[4]
+        dx[5] = 0.0
+        lam = plant.constraint_force(pt, th, dq[0], dq[1], dq[2])
+        drift = dq[0] * sth - dq[1] * cth  # zero by construction (rounding only)
     dx[X_XD], dx[X_YD], dx[X_THD] = vr * math.cos(thd), vr * math.sin(thd), wr
 
-    # observer internal state (18): driven by the commanded torque through the nominal g
+    # observer internal state (18): driven by the applied torque through the nominal g (with a
+    # torque limit this is the anti-windup form; without one applied = commanded)
     if cp[C_OBS] != 0.0:
-        gt1, gt2 = g[0] * tm1 + g[1] * tm2, g[2] * tm1 + g[3] * tm2
+        gt1, gt2 = g[0] * ta1 + g[1] * ta2, g[2] * ta1 + g[3] * ta2
         dz = observer.internal_rate(x[X_Z], x[X_Z + 1], vm, wm, gt1, gt2, cp[C_XI1], cp[C_XI2])
         dx[X_Z], dx[X_Z + 1] = dz[0], dz[1]
     else:
@@ -187,15 +222,15 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     d1, d2 = -(gt[0] * td1 + gt[1] * td2), -(gt[2] * td1 + gt[3] * td2)
 
     q, r = cp[C_Q:C_Q + 4], cp[C_R:C_R + 4]
-    cost = ev * (q[0] * ev + q[1] * ew) + ew * (q[2] * ev + q[3] * ew)
+    cost = ev_t * (q[0] * ev_t + q[1] * ew_t) + ew_t * (q[2] * ev_t + q[3] * ew_t)
     cost += to1 * (r[0] * to1 + r[1] * to2) + to2 * (r[2] * to1 + r[3] * to2)
 
     sig[S_T] = t
     sig[S_X], sig[S_Y], sig[S_TH] = x[X_X], x[X_Y], th
     sig[S_XD], sig[S_YD], sig[S_THD] = x[X_XD], x[X_YD], thd
-    sig[S_EX], sig[S_EY], sig[S_ETH] = ex, ey, eth
-    sig[S_V], sig[S_W], sig[S_VD], sig[S_WD] = v, w, vd, wd
-    sig[S_VDD], sig[S_WDD], sig[S_EV], sig[S_EW] = vdd, wdd, ev, ew
+    sig[S_EX], sig[S_EY], sig[S_ETH] = ex_t, ey_t, eth_t
+    sig[S_V], sig[S_W], sig[S_VD], sig[S_WD] = v_true, w_true, vd, wd
+    sig[S_VDD], sig[S_WDD], sig[S_EV], sig[S_EW] = vdd, wdd, ev_t, ew_t
     sig[S_VR], sig[S_WR] = vr, wr
     sig[S_TAU], sig[S_TAU + 1] = tau1, tau2
     sig[S_TAUC], sig[S_TAUC + 1] = tc1, tc2
@@ -212,4 +247,7 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     for i in range(9):
         sig[S_GAM + i] = x[X_GAM + i]
     sig[S_DELTA], sig[S_VHAT], sig[S_COST] = delta, vhat, cost
-    sig[S_V1] = kinematics.lyapunov(ex, ey, eth, c2)
+    sig[S_V1] = kinematics.lyapunov(ex_t, ey_t, eth_t, c2)
+    sig[S_DRIFT], sig[S_LAMBDA] = drift, lam
+    sig[S_XM], sig[S_YM], sig[S_THM], sig[S_VM], sig[S_WM] = xm, ym, thm, v, w
+    sig[S_EVM], sig[S_EWM] = ev, ew

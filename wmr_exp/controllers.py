@@ -52,8 +52,9 @@ class Hierarchical:
     def init_state(self, x: np.ndarray, sig0: np.ndarray) -> None:
         if self.cfg.observer:
             xi = [float(v) for v in self.cfg.xi]
-            x[cl.X_Z] = -xi[0] * x[cl.X_V]
-            x[cl.X_Z + 1] = -xi[1] * x[cl.X_W]
+            # ζ(0) = −Ξ η(0) (so d̂(0) = 0), with η(0) as measured (any plant model)
+            x[cl.X_Z] = -xi[0] * sig0[cl.S_VM]
+            x[cl.X_Z + 1] = -xi[1] * sig0[cl.S_WM]
 
     def final_weights(self, x: np.ndarray):
         return None, None
@@ -88,7 +89,7 @@ class PD(Hierarchical):
     def init_state(self, x, sig0):
         super().init_state(x, sig0)
         # start the derivative filter at the initial error, so ė_η(0) = 0 (no derivative kick)
-        x[cl.X_F], x[cl.X_F + 1] = sig0[cl.S_EV], sig0[cl.S_EW]
+        x[cl.X_F], x[cl.X_F + 1] = sig0[cl.S_EVM], sig0[cl.S_EWM]
 
     def extra_states(self):
         return slice(cl.X_F, cl.X_F + 2)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import closedloop as cl
-from . import controllers, disturbance
+from . import controllers, disturbance, plant, trajectory
 from ._jit import njit
 from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _f, _jacobian,
                          _step, advance, interpolate, make_work, next_step)
@@ -59,12 +59,10 @@ class Scenario:
 
     @classmethod
     def from_config(cfg_cls, cfg) -> "Scenario":
-        pc = cfg.plant
-        tau_max = math.inf if pc.tau_max is None else float(pc.tau_max)
-        form = str(_plain(pc.input_matrix))
-        nominal = PlantParams(pc.m, pc.I, pc.b, pc.r, form, tau_max)
-        mm = pc.mismatch
-        true = PlantParams(pc.m * mm.m, pc.I * mm.I, pc.b * mm.b, pc.r * mm.r, form, tau_max)
+        sim = cfg.sim
+        sampled = str(_plain(sim.mode)) == "sampled"
+        true, nominal = plant.build(cfg.plant, seed=int(cfg.seed), dt=float(sim.dt), sampled=sampled)
+        trajectory.validate(_TrajView(cfg.trajectory))
         traj = Trajectory(_TrajView(cfg.trajectory))
         ctrl = controllers.build(cfg.controller, nominal)
 
@@ -75,21 +73,23 @@ class Scenario:
         ctrl.pack(p)
         table = disturbance.build_table(cfg.disturbance, int(cfg.seed))
 
-        sim = cfg.sim
         x0 = np.zeros(cl.N_X)
         x0[cl.X_X:cl.X_X + 3] = [float(v) for v in sim.q0]
-        x0[cl.X_V:cl.X_V + 2] = [float(v) for v in sim.eta0]
+        x0[cl.X_VEL:cl.X_VEL + 3] = true.velocity_state(x0[cl.X_TH], *(float(v) for v in sim.eta0))
         x0[cl.X_XD:cl.X_XD + 3] = traj.q0
         sig0 = signals_at(0.0, x0, p, table)
         ctrl.init_state(x0, sig0)
         gamma0 = ctrl.gamma0() if hasattr(ctrl, "gamma0") else np.zeros(9)
         reset = float(getattr(cfg.controller, "reset_below", 0.0) or 0.0)
+        active = ctrl.active_states()
+        if true.model == "lagrangian":
+            active[cl.X_VEL:cl.X_VEL + 3] = True  # (ẋ, ẏ, θ̇)
         return cfg_cls(
             x0=x0, p=p, table=table, T=float(sim.T), dt=float(sim.dt),
-            sampled=str(_plain(sim.mode)) == "sampled", rtol=float(sim.rtol), atol=float(sim.atol),
+            sampled=sampled, rtol=float(sim.rtol), atol=float(sim.atol),
             h_min=float(sim.h_min), max_steps=int(sim.max_steps), bound=float(sim.bound),
             controller=ctrl, true_plant=true, nominal_plant=nominal, trajectory=traj,
-            active=ctrl.active_states(), breaks=_breakpoints(ctrl, table, float(sim.T)),
+            active=active, breaks=_breakpoints(ctrl, table, float(sim.T)),
             gamma0=gamma0, reset_below=reset,
         )
 
@@ -191,8 +191,9 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
                 sk = out[k]
                 hold[cl.H_USE] = 1.0
                 hold[cl.H_TAU1], hold[cl.H_TAU2] = sk[cl.S_TAU], sk[cl.S_TAU + 1]
-                hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EV], sk[cl.S_EW]
-                hold[cl.H_V], hold[cl.H_W] = sk[cl.S_V], sk[cl.S_W]
+                # what the controller measured at the tick (equal to the true values without noise)
+                hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EVM], sk[cl.S_EWM]
+                hold[cl.H_V], hold[cl.H_W] = sk[cl.S_VM], sk[cl.S_WM]
             status, h, st, rj = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
                                         hmin, fixed_h, max_steps - steps - rejected, wk)
             steps += st

@@ -1,16 +1,33 @@
-"""Performance indices (38)-(41) of the five tracking errors, from the sampled signals.
+"""Performance indices of a run, from the sampled signals (trapezoidal rule on the output grid).
 
-ISE = ∫ e² dt, ITSE = ∫ t e² dt, IAE = ∫ |e| dt, ITAE = ∫ t |e| dt over [0, T], by the
-trapezoidal rule on the output grid (ERRATA (40): IAE is the absolute-error integral).
+Per error signal (e_x, e_y, e_θ, e_v, e_w; one row each in metrics.csv):
+  ISE = ∫ e² dt, ITSE = ∫ t e² dt, IAE = ∫ |e| dt, ITAE = ∫ t |e| dt over [0, T]   (38)-(41)
+      (ERRATA (40): IAE is the absolute-error integral)
+  settling_time  first time after which |e| stays within SETTLING_BAND · max|e| (NaN: the run
+                 ends outside the band, i.e. not settled)
+  rms_ss         steady-state RMS error, √(∫ e² dt / (T/4)) over the last quarter [3T/4, T]
+Per run (the same value in every row, and in summary.json under "indices"):
+  J              the paper's cost (27) accumulated over the run, ∫ (e_ηᵀ Q e_η + τ_oᵀ R τ_o) dt
+                 (the integral of the signal cost_rate; true e_η, the optimal term τ_o)
+  effort         control effort ∫ τᵀτ dt of the applied wheel torques
+  chattering     total variation of the applied torques, Σ_k Σ_i |τ_i(t_k+1) − τ_i(t_k)|
+  peak_tau       peak applied wheel torque max_k,i |τ_i(t_k)|
+  saturated_fraction  share of output samples where a command exceeds the torque limit
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pandas as pd
 
 ERRORS = ("e_x", "e_y", "e_theta", "e_v", "e_w")
 INDICES = ("ISE", "ITSE", "IAE", "ITAE")
+ERROR_INDICES = INDICES + ("settling_time", "rms_ss")
+RUN_INDICES = ("J", "effort", "chattering", "peak_tau", "saturated_fraction")
+#: Settling band, relative to the signal's peak |e| (the usual 2 % criterion).
+SETTLING_BAND = 0.02
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
@@ -19,23 +36,65 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
+def settling_time(t: np.ndarray, e: np.ndarray, band: float = SETTLING_BAND) -> float:
+    """First time after which |e| ≤ band · max|e| for the rest of the run; NaN if never."""
+    a = np.abs(e)
+    if len(a) == 0:
+        return math.nan
+    lim = band * float(a.max())
+    outside = np.flatnonzero(a > lim)
+    if len(outside) == 0:
+        return float(t[0])
+    k = int(outside[-1])
+    return math.nan if k == len(a) - 1 else float(t[k + 1])
+
+
+def rms_steady(t: np.ndarray, e: np.ndarray) -> float:
+    """RMS of e over the last quarter of the run (trapezoidal)."""
+    if len(t) < 2:
+        return math.nan
+    t0 = t[0] + 0.75 * (t[-1] - t[0])
+    m = t >= t0 - 1e-12 * max(1.0, abs(t0))
+    span = t[m][-1] - t[m][0]
+    if span <= 0.0:
+        return float(abs(e[-1]))
+    return math.sqrt(_trapz(e[m] ** 2, t[m]) / span)
+
+
 def indices(t: np.ndarray, e: np.ndarray) -> dict[str, float]:
-    """The four indices of one error signal e(t)."""
+    """The indices of one error signal e(t)."""
     e2, ea = e * e, np.abs(e)
     return {
         "ISE": _trapz(e2, t),
         "ITSE": _trapz(t * e2, t),
         "IAE": _trapz(ea, t),
         "ITAE": _trapz(t * ea, t),
+        "settling_time": settling_time(t, e),
+        "rms_ss": rms_steady(t, e),
+    }
+
+
+def run_indices(frame: pd.DataFrame) -> dict[str, float]:
+    """Run-level indices: cost (27), control effort, chattering, peak torque, saturation share."""
+    t = frame["t"].to_numpy()
+    tau = frame[["tau_applied_1", "tau_applied_2"]].to_numpy()
+    cmd = frame[["tau_1", "tau_2"]].to_numpy()
+    return {
+        "J": _trapz(frame["cost_rate"].to_numpy(), t),
+        "effort": _trapz(np.sum(tau * tau, axis=1), t),
+        "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
+        "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,
+        "saturated_fraction": float(np.mean(np.any(cmd != tau, axis=1))) if len(t) else math.nan,
     }
 
 
 def table(frame: pd.DataFrame, labels: dict[str, object]) -> pd.DataFrame:
-    """One row per error signal, columns ISE..ITAE plus the run's labels (plant, controller, …)."""
+    """One row per error signal: its indices, the run-level indices, the run's labels."""
     t = frame["t"].to_numpy()
+    run = run_indices(frame)
     rows = []
     for name in ERRORS:
-        row = {"error": name, **indices(t, frame[name].to_numpy())}
+        row = {"error": name, **indices(t, frame[name].to_numpy()), **run}
         row.update(labels)
         rows.append(row)
     return pd.DataFrame(rows)

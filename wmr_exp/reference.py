@@ -7,6 +7,8 @@ and the baseline of the engine benchmark.  Supports the actor-critic, PD and LQR
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -18,6 +20,10 @@ class ReferenceLoop:
     """y = [q(3), η(2), q_d(3), ζ(2), Ŵc(3), Ŵa(3), Γ(9), z(2)]."""
 
     def __init__(self, sc: Scenario):
+        tp = sc.true_plant
+        if tp.model != "reduced" or math.isfinite(tp.tau_max) or tp.noise_pose or tp.noise_velocity:
+            raise ValueError("ReferenceLoop: covers the reduced plant without torque limit or sensor "
+                             "noise only; allowed: plant.model=reduced, plant.tau_max=null, plant.noise=0")
         c = sc.controller.cfg
         self.sc = sc
         self.kind = sc.controller.kind

@@ -69,8 +69,18 @@ class MismatchConf:
 
 
 @dataclass
+class PayloadConf:
+    """A carried load: true m, I = nominal × factor; ``known``: the controller's model includes it."""
+
+    m: float = 1.0
+    I: float = 1.0  # noqa: E741
+    known: bool = False
+
+
+@dataclass
 class NoiseConf:
-    """Seeded white measurement noise (standard deviations) on the measured pose and velocity."""
+    """Seeded white measurement noise (standard deviations) on the measured pose and velocity,
+    drawn per control tick (needs sim=sampled; see wmr_exp/noise.py)."""
 
     pose: float = 0.0
     velocity: float = 0.0
@@ -85,8 +95,10 @@ class PlantConf:
     r: float = 0.05  # wheel radius [m]
     input_matrix: InputMatrix = InputMatrix.paper
     model: PlantModel = PlantModel.reduced
+    baumgarte: float = 0.0  # lagrangian: Baumgarte rate α of the constraint [1/s]; 0: the paper's λ
     tau_max: Optional[float] = None  # wheel torque limit [N m]; null: none
     mismatch: MismatchConf = field(default_factory=MismatchConf)
+    payload: PayloadConf = field(default_factory=PayloadConf)
     noise: NoiseConf = field(default_factory=NoiseConf)
 
 
@@ -94,6 +106,10 @@ class PlantConf:
 @dataclass
 class PaperDist:
     scale: float = 1.0  # multiplies both amplitudes of Eq. (36)
+    carrier: float = 1.0  # carrier frequency of (36) [rad/s]
+    envelope: float = 0.2  # envelope frequency of (36) [rad/s]
+    t_on: float = 0.0  # active for t_on ≤ t < t_off [s]
+    t_off: Optional[float] = None  # null: never switched off
 
 
 @dataclass
@@ -105,6 +121,7 @@ class ConstantDist:
 class StepDist:
     amplitude: List[float] = field(default_factory=lambda: [0.3, 0.2])
     t_on: float = 5.0  # [s]
+    t_off: Optional[float] = None  # null: stays on
 
 
 @dataclass
@@ -112,6 +129,8 @@ class RandomDist:
     amplitude: List[float] = field(default_factory=lambda: [0.2, 0.2])  # RMS per wheel [N m]
     cutoff: float = 0.5  # highest frequency [Hz]
     n_modes: int = 16
+    t_on: float = 0.0
+    t_off: Optional[float] = None
 
 
 @dataclass
@@ -125,6 +144,8 @@ class ImpulseDist:
 class FastDist:
     amplitude: List[float] = field(default_factory=lambda: [0.3, 0.2])
     frequency: float = 5.0  # [Hz]
+    t_on: float = 0.0
+    t_off: Optional[float] = None
 
 
 @dataclass

@@ -25,7 +25,7 @@ N_TRAJ = 12
 DESCRIPTIONS = {
     "circle": "the paper's circle: constant v_r, w_r (Eq. 11)",
     "line": "straight line at constant v_r",
-    "sinusoid": "weaving path: constant v_r, heading θ_d = θ_d(0) + A sin(Ω t)",
+    "sinusoid": "weaving path: constant v_r, heading θ_d = θ_d(0) + w_r t + A sin(Ω t)",
     "figure8": "lemniscate of Gerono with size a and period",
     "varying": "time-varying v_r(t) = v0 + a_v sin(Ω_v t), w_r(t) = w0 + a_w sin(Ω_w t)",
 }
@@ -56,6 +56,41 @@ def velocity(tp, t):
     return vr, wr, vr_dot, (num_dot * v2 - num * v2_dot) / (v2 * v2)
 
 
+def validate(cfg) -> None:
+    """Refuse a reference the kinematic law (15) cannot track: it needs v_r(t) > 0 for all t
+    (w_d's corrections are scaled by v_r; with v_r ≤ 0 the Lyapunov argument (17) fails).
+    Raises ValueError with a one-line message naming the key and the allowed range."""
+    name = str(getattr(cfg.name, "value", cfg.name))
+
+    def finite(key, value):
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"trajectory.{key}: must be finite (got {value!r})")
+        return value
+
+    if name == "figure8":
+        for key in ("size", "period"):
+            if not finite(key, getattr(cfg, key)) > 0.0:
+                raise ValueError(f"trajectory.{key}: the figure eight needs {key} > 0 so that "
+                                 f"v_r(t) > 0 (got {float(getattr(cfg, key))!r}); allowed: > 0")
+        return
+    v0 = finite("v_r", cfg.v_r)
+    for key in ("w_r", "amplitude", "omega", "a_w", "omega_v", "omega_w"):
+        finite(key, getattr(cfg, key))
+    a_v = abs(finite("a_v", cfg.a_v)) if name == "varying" else 0.0
+    if name == "varying":
+        if not v0 - a_v > 0.0:
+            raise ValueError(f"trajectory.v_r: the kinematic law (15) needs v_r(t) = v_r + a_v sin(omega_v t) "
+                             f"> 0 for all t (got v_r = {v0!r}, a_v = {float(cfg.a_v)!r}); "
+                             f"allowed: v_r > |trajectory.a_v|")
+    elif name == "line" and float(cfg.w_r) != 0.0:
+        raise ValueError(f"trajectory.w_r: a line turns at w_r = 0 (got {float(cfg.w_r)!r}); allowed: 0 "
+                         f"(trajectory=circle turns at a constant rate)")
+    if not v0 > 0.0:
+        raise ValueError(f"trajectory.v_r: the kinematic law (15) needs v_r > 0 (got {v0!r}); "
+                         f"allowed: v_r > 0")
+
+
 class Trajectory:
     """A configured reference: packed parameters, start pose and checks."""
 
@@ -68,7 +103,8 @@ class Trajectory:
             tp[TR_KIND] = LEMNISCATE
             tp[TR_A] = cfg.size
             tp[TR_OM] = 2 * math.pi / cfg.period
-            q0[2] = math.atan2(1.0, 1.0)  # tangent of the lemniscate at t = 0
+            # start on the tangent (π/4 at t = 0); q_d0[2] rotates the whole figure
+            q0[2] = q0[2] + math.atan2(1.0, 1.0)
         else:
             tp[TR_KIND] = HARMONIC
             tp[TR_V0], tp[TR_W0] = cfg.v_r, cfg.w_r
@@ -77,8 +113,7 @@ class Trajectory:
             elif kind == "sinusoid":
                 tp[TR_AW] = cfg.amplitude * cfg.omega
                 tp[TR_OMW] = cfg.omega
-                tp[TR_PHW] = math.pi / 2
-                tp[TR_W0] = 0.0
+                tp[TR_PHW] = math.pi / 2  # θ_d = θ_d(0) + w_r t + A sin(Ω t)
             elif kind == "varying":
                 tp[TR_AV], tp[TR_OMV] = cfg.a_v, cfg.omega_v
                 tp[TR_AW], tp[TR_OMW] = cfg.a_w, cfg.omega_w

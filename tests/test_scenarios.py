@@ -1,0 +1,397 @@
+"""The scenario library: plant variants, disturbance profiles, reference trajectories, the LQR
+oracle, ablation switches and the extra indices, each checked against an independent truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import ROOT, make_cfg
+from wmr_exp import closedloop as cl
+from wmr_exp import disturbance, metrics, noise, plant, trajectory
+from wmr_exp.app import run
+from wmr_exp.engine import Scenario, simulate
+
+GROUPS = ("plant", "disturbance", "trajectory", "controller", "sim")
+
+
+def options(group):
+    return sorted(p.stem for p in (ROOT / "conf" / group).glob("*.yaml"))
+
+
+def sim(*overrides):
+    sc = Scenario.from_config(make_cfg(*overrides))
+    return sc, simulate(sc)
+
+
+# ---- every option ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in options(g)])
+def test_every_option_runs_and_writes_all_indices(group, option, tmp_path):
+    s = run(make_cfg(f"{group}={option}", "sim.T=0.5", "logging.timeseries=false"), tmp_path)
+    assert s["status"] == "ok", s["reason"]
+    m = pd.read_csv(tmp_path / "metrics.csv")
+    assert list(m["error"]) == list(metrics.ERRORS)
+    assert set(metrics.ERROR_INDICES + metrics.RUN_INDICES) <= set(m.columns)
+    assert set(s["indices"]) == set(metrics.RUN_INDICES)
+    assert all(np.isfinite(s["indices"][k]) for k in ("J", "effort", "chattering", "peak_tau"))
+
+
+def test_issue_command_line_composes_with_field_overrides():
+    cfg = make_cfg("controller=actor_critic", "trajectory=figure8", "disturbance=step", "plant=mismatch",
+                   "plant.mismatch.m=1.4", "trajectory.period=30", "disturbance.step.t_on=2")
+    sc = Scenario.from_config(cfg)
+    assert sc.true_plant.m == pytest.approx(4.5 * 1.4) and sc.nominal_plant.m == 4.5
+    assert sc.trajectory.params[trajectory.TR_OM] == pytest.approx(2 * math.pi / 30)
+    assert 2.0 in sc.breaks
+
+
+# ---- plant variants ---------------------------------------------------------------------------------
+def test_payload_and_mismatch_scale_the_true_plant_only():
+    sc = Scenario.from_config(make_cfg("plant=payload", "plant.payload.m=2", "plant.payload.I=3",
+                                       "plant.mismatch.r=0.5"))
+    assert (sc.true_plant.m, sc.true_plant.I, sc.true_plant.r) == pytest.approx((9.0, 8.1, 0.025))
+    assert (sc.nominal_plant.m, sc.nominal_plant.I, sc.nominal_plant.r) == (4.5, 2.7, 0.05)
+    known = Scenario.from_config(make_cfg("plant=payload", "plant.payload.m=2", "plant.payload.known=true"))
+    assert known.nominal_plant.m == known.true_plant.m == 9.0
+    # the oracle and the controller's model follow the nominal plant
+    np.testing.assert_allclose(known.controller.g, known.nominal_plant.g())
+    assert not np.allclose(sc.controller.g, sc.true_plant.g())
+
+
+@pytest.mark.parametrize("override,key", [("plant.mismatch.m=0", "plant.mismatch.m"),
+                                          ("plant.payload.I=-1", "plant.payload.I"),
+                                          ("plant.tau_max=0", "plant.tau_max"),
+                                          ("plant.noise.pose=-0.1", "plant.noise.pose")])
+def test_bad_plant_values_are_refused_naming_the_key(override, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")) as e:
+        Scenario.from_config(make_cfg("sim=sampled", override))
+    assert "allowed" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_lagrangian_rhs_satisfies_the_constraint_and_projects_to_the_reduced_model():
+    """Independent of the closed loop: d/dt (A q̇) = 0 on the constraint manifold, and
+    Sᵀ(M q̈ − B u) = 0, i.e. the projected dynamics are the reduced model (8)."""
+    rng = np.random.default_rng(1)
+    for form in ("paper", "textbook"):
+        pp = plant.PlantParams(4.5, 2.7, 0.1, 0.05, form, model="lagrangian").pack()
+        for _ in range(20):
+            th, v, w, t1, t2, d1, d2 = rng.normal(size=7)
+            xd, yd = v * math.cos(th), v * math.sin(th)
+            r = plant.lagrangian_rhs(pp, th, xd, yd, w, t1, t2, d1, d2)
+            qdd = np.array(r[3:6])
+            A = np.array([-math.sin(th), math.cos(th), 0.0])
+            Adot = np.array([-math.cos(th) * w, -math.sin(th) * w, 0.0])
+            assert abs(A @ qdd + Adot @ np.array([xd, yd, w])) < 1e-12
+            # v̇ = ẍ cθ + ÿ sθ + θ̇ (A q̇) and ẇ = θ̈ against the reduced model
+            red = plant.reduced_rhs(pp, th, v, w, t1, t2, d1, d2)
+            np.testing.assert_allclose([qdd[0] * math.cos(th) + qdd[1] * math.sin(th), qdd[2]], red[3:5],
+                                       rtol=1e-12, atol=1e-12)
+            assert r[6] == pytest.approx(-4.5 * v * w)  # λ = −m v θ̇
+
+
+def _agreement(*overrides):
+    _, ra = sim(*overrides)
+    _, rl = sim(*overrides, "plant=lagrangian")
+    assert ra.ok and rl.ok
+    pose = slice(cl.S_X, cl.S_X + 3)
+    dpose = np.abs(ra.signals[:, pose] - rl.signals[:, pose]).max()
+    deta = np.abs(ra.signals[:, cl.S_V:cl.S_V + 2] - rl.signals[:, cl.S_V:cl.S_V + 2]).max()
+    drift = np.abs(rl.column("constraint_drift")).max()
+    return dpose, deta, drift
+
+
+def test_lagrangian_agrees_with_the_reduced_model_on_the_paper_scenario():
+    dpose, deta, drift = _agreement("sim.T=2")
+    assert dpose < 1e-6 and deta < 1e-6 and drift < 1e-8, (dpose, deta, drift)
+
+
+def test_lagrangian_maps_the_initial_velocity():
+    # the drift is at the level of the integrator's local error: tight tolerances here
+    dpose, deta, drift = _agreement("controller=lqr", "sim.T=1", "sim.eta0=[0.4,-0.3]",
+                                    "sim.q0=[1.0,1.0,2.0]", "sim.rtol=1e-9", "sim.atol=1e-12")
+    assert dpose < 1e-6 and deta < 1e-6 and drift < 1e-8, (dpose, deta, drift)
+
+
+def test_baumgarte_stabilization_stops_the_drift_from_accumulating():
+    ov = ("controller=lqr", "sim.T=20", "sim.eta0=[0.4,-0.3]", "plant=lagrangian")
+    pure = np.abs(sim(*ov)[1].column("constraint_drift"))
+    stab = np.abs(sim(*ov, "plant.baumgarte=10")[1].column("constraint_drift"))
+    assert stab.max() < 0.5 * pure.max()
+    assert stab[-1000:].max() < 0.25 * pure[-1000:].max()
+
+
+@pytest.mark.slow
+def test_lagrangian_agrees_over_the_full_paper_run():
+    dpose, deta, drift = _agreement("sim.rtol=1e-9", "sim.atol=1e-12")
+    assert dpose < 1e-6 and deta < 1e-6 and drift < 1e-8, (dpose, deta, drift)
+
+
+@pytest.mark.parametrize("controller", ["actor_critic", "pd", "lqr"])
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_saturation_bounds_hold_in_the_logged_torques(controller, mode):
+    _, r = sim("plant=saturated", f"controller={controller}", f"sim={mode}", "sim.T=2")
+    assert r.ok
+    lim = 1.5
+    applied = r.signals[:, cl.S_TAUA:cl.S_TAUA + 2]
+    command = r.signals[:, cl.S_TAU:cl.S_TAU + 2]
+    assert np.abs(applied).max() <= lim
+    assert np.abs(command).max() > lim  # the limit is active in this scenario
+    np.testing.assert_array_equal(applied, np.clip(command, -lim, lim))
+    assert metrics.run_indices(r.frame())["saturated_fraction"] > 0
+
+
+# ---- sensor noise ---------------------------------------------------------------------------------------
+def test_noise_generator_is_standard_normal_and_deterministic():
+    key = noise.key_for_seed(0)
+    z = np.array([[noise.standard_normal(key, k, c) for c in range(5)] for k in range(20000)])
+    assert abs(z.mean()) < 0.02 and abs(z.std() - 1.0) < 0.02
+    assert np.abs(np.corrcoef(z.T) - np.eye(5)).max() < 0.03  # channels independent
+    assert abs(np.corrcoef(z[1:, 0], z[:-1, 0])[0, 1]) < 0.03  # white across ticks
+    # compiled and interpreted agree bit for bit; another seed gives another stream
+    with np.errstate(over="ignore"):  # uint64 wrap-around is the generator's arithmetic
+        assert noise.standard_normal(key, 123, 2) == noise.standard_normal.py_func(key, 123, 2)
+    other = noise.key_for_seed(1)
+    assert all(noise.standard_normal(other, k, 0) != z[k, 0] for k in range(100))
+
+
+def test_sensor_noise_is_seeded_and_measured_not_true():
+    ov = ("sim=sampled", "controller=lqr", "sim.T=2", "plant.noise.pose=0.01", "plant.noise.velocity=0.02")
+    _, a = sim(*ov, "seed=4")
+    _, b = sim(*ov, "seed=4")
+    _, c = sim(*ov, "seed=5")
+    assert a.ok and a.signals.tobytes() == b.signals.tobytes()
+    assert not np.allclose(a.column("x_m"), c.column("x_m"))
+    nx = a.column("x_m") - a.column("x")
+    nv = a.column("v_m") - a.column("v")
+    assert 0.008 < nx.std() < 0.012 and 0.016 < nv.std() < 0.024
+    _, clean = sim("sim=sampled", "controller=lqr", "sim.T=2")
+    np.testing.assert_array_equal(clean.column("x_m"), clean.column("x"))
+
+
+def test_sensor_noise_needs_the_sampled_mode():
+    with pytest.raises(ValueError, match=r"plant\.noise.*sim=sampled"):
+        Scenario.from_config(make_cfg("plant.noise.pose=0.01"))
+
+
+# ---- disturbance profiles ----------------------------------------------------------------------------------
+def _tau(table, ts):
+    return np.array([disturbance.evaluate(table, t) for t in ts])
+
+
+def test_random_profile_is_reproducible_for_a_seed_and_differs_across_seeds():
+    cfg = make_cfg("disturbance=random").disturbance
+    ts = np.linspace(0, 30, 301)
+    a, b, c = (disturbance.build_table(cfg, s) for s in (7, 7, 8))
+    assert a.tobytes() == b.tobytes()
+    assert np.abs(_tau(a, ts) - _tau(c, ts)).max() > 0.05
+    # band-limited below the cut-off, RMS = amplitude per channel (Σ (k a)²/2 = a²)
+    assert np.all(a[:, 3] <= 2 * math.pi * cfg.random.cutoff)
+    np.testing.assert_allclose(np.sqrt((a[:, 1:3] ** 2).sum(axis=0) / 2), cfg.random.amplitude, rtol=1e-12)
+
+
+def test_repeated_random_profiles_are_independent_draws():
+    cfg = make_cfg("disturbance=sum", "disturbance.profiles=[random,random]").disturbance
+    tab = disturbance.build_table(cfg, 0)
+    n = cfg.random.n_modes
+    assert not np.allclose(tab[:n], tab[n:])
+
+
+def test_sum_is_the_sum_of_its_profiles():
+    names = ["paper", "step", "bias", "random", "impulse", "fast"]
+    cfg = make_cfg("disturbance=sum", f"disturbance.profiles=[{','.join(names)}]").disturbance
+    ts = np.linspace(0, 20, 2001)
+    total = _tau(disturbance.build_table(cfg, 3), ts)
+    parts = sum(_tau(disturbance.build_table(make_cfg(f"disturbance={n}").disturbance, 3), ts) for n in names)
+    np.testing.assert_allclose(total, parts, atol=1e-12)
+
+
+def test_profile_fields_amplitude_timing_frequency():
+    ts = np.linspace(0, 20, 4001)
+    paper = _tau(disturbance.build_table(make_cfg("disturbance=paper").disturbance, 0), ts)
+    np.testing.assert_allclose(paper[:, 0], 0.3 * np.sin(ts + 0.5) * np.sin(0.2 * ts), atol=1e-14)
+    np.testing.assert_allclose(paper[:, 1], 0.2 * np.cos(ts + 0.4) * np.sin(0.2 * ts), atol=1e-14)
+    d = make_cfg("disturbance=paper", "disturbance.paper.scale=2", "disturbance.paper.carrier=3",
+                 "disturbance.paper.envelope=0.5", "disturbance.paper.t_on=1", "disturbance.paper.t_off=9")
+    got = _tau(disturbance.build_table(d.disturbance, 0), ts)
+    on = (ts >= 1) & (ts < 9)
+    np.testing.assert_allclose(got[on, 0], 0.6 * np.sin(3 * ts[on] + 0.5) * np.sin(0.5 * ts[on]), atol=1e-14)
+    assert np.all(got[~on] == 0)
+    step = _tau(disturbance.build_table(make_cfg("disturbance=step", "disturbance.step.t_on=2",
+                                                 "disturbance.step.t_off=4").disturbance, 0), ts)
+    np.testing.assert_array_equal(step[:, 0], np.where((ts >= 2) & (ts < 4), 0.3, 0.0))
+    imp = _tau(disturbance.build_table(make_cfg("disturbance=impulse", "disturbance.impulse.t_on=3",
+                                                "disturbance.impulse.width=0.5").disturbance, 0), ts)
+    np.testing.assert_array_equal(imp[:, 1], np.where((ts >= 3) & (ts < 3.5), -2.0, 0.0))
+    fast = _tau(disturbance.build_table(make_cfg("disturbance=fast", "disturbance.fast.frequency=7").disturbance, 0), ts)
+    np.testing.assert_allclose(fast[:, 0], 0.3 * np.sin(2 * math.pi * 7 * ts), atol=1e-12)
+    np.testing.assert_allclose(fast[:, 1], 0.2 * np.cos(2 * math.pi * 7 * ts), atol=1e-12)
+
+
+def test_bad_disturbance_window_is_refused():
+    with pytest.raises(ValueError, match=r"disturbance\.step\.t_off.*allowed"):
+        disturbance.build_table(make_cfg("disturbance=step", "disturbance.step.t_off=1").disturbance, 0)
+
+
+# ---- trajectories ----------------------------------------------------------------------------------------
+TRAJECTORIES = ["circle", "line", "sinusoid", "figure8", "varying"]
+
+
+@pytest.mark.parametrize("name", TRAJECTORIES)
+def test_trajectory_derivatives_are_analytic(name):
+    sc = Scenario.from_config(make_cfg(f"trajectory={name}"))
+    tp, h = sc.trajectory.params, 1e-5
+    for t in np.linspace(0.1, 60, 37):
+        vr, wr, vr_dot, wr_dot = trajectory.velocity(tp, t)
+        vp, wp, _, _ = trajectory.velocity(tp, t + h)
+        vm, wm, _, _ = trajectory.velocity(tp, t - h)
+        assert vr > 0
+        assert vr_dot == pytest.approx((vp - vm) / (2 * h), abs=1e-8)
+        assert wr_dot == pytest.approx((wp - wm) / (2 * h), abs=1e-8)
+
+
+@pytest.mark.parametrize("name", TRAJECTORIES)
+def test_trajectory_satisfies_the_constraint_and_feedforward_is_exact(name):
+    _, r = sim(f"trajectory={name}", "controller=lqr", "sim.T=6", "sim.dt=0.002", "sim.rtol=1e-10",
+               "sim.atol=1e-12")
+    assert r.ok
+    t, dt = r.column("t"), 0.002
+    xd, yd, thd = r.column("x_d"), r.column("y_d"), r.column("theta_d")
+    # (2) on the generated reference, by central differences of the logged path
+    c = np.gradient(xd, dt)[1:-1] * np.sin(thd[1:-1]) - np.gradient(yd, dt)[1:-1] * np.cos(thd[1:-1])
+    assert np.abs(c).max() < 1e-5
+    speed = np.hypot(np.gradient(xd, dt), np.gradient(yd, dt))[1:-1]
+    np.testing.assert_allclose(speed, r.column("v_r")[1:-1], atol=1e-5)
+    # η̇_d (feedforward input) against finite differences of the logged η_d; skip the
+    # probing signal's switch-off (none for lqr) — the signals are smooth
+    for sig, dsig in (("v_d", "v_d_dot"), ("w_d", "w_d_dot")):
+        fd = np.gradient(r.column(sig), dt)[2:-2]
+        an = r.column(dsig)[2:-2]
+        assert np.abs(fd - an).max() < 1e-4 * max(1.0, np.abs(an).max()), (sig, np.abs(fd - an).max())
+    assert t[-1] == pytest.approx(6.0)
+
+
+def test_figure8_is_the_lemniscate():
+    _, r = sim("trajectory=figure8", "trajectory.size=1.5", "trajectory.period=20", "controller=lqr",
+               "sim.T=20", "sim.rtol=1e-10", "sim.atol=1e-12")
+    t, om, a = r.column("t"), 2 * math.pi / 20, 1.5
+    np.testing.assert_allclose(r.column("x_d"), a * np.sin(om * t), atol=1e-7)
+    np.testing.assert_allclose(r.column("y_d"), a / 2 * np.sin(2 * om * t), atol=1e-7)
+
+
+@pytest.mark.parametrize("overrides,key", [
+    (("trajectory.v_r=0",), "trajectory.v_r"),
+    (("trajectory=line", "trajectory.v_r=-0.5"), "trajectory.v_r"),
+    (("trajectory=sinusoid", "trajectory.v_r=0"), "trajectory.v_r"),
+    (("trajectory=varying", "trajectory.a_v=0.6"), "trajectory.v_r"),
+    (("trajectory=figure8", "trajectory.size=0"), "trajectory.size"),
+    (("trajectory=figure8", "trajectory.period=-3"), "trajectory.period"),
+    (("trajectory=line", "trajectory.w_r=0.2"), "trajectory.w_r"),
+])
+def test_infeasible_trajectories_are_refused(overrides, key):
+    with pytest.raises(ValueError) as e:
+        Scenario.from_config(make_cfg(*overrides))
+    msg = str(e.value)
+    assert msg.startswith(key + ":") and "allowed" in msg and "\n" not in msg
+
+
+def test_min_forward_speed_bound_is_tight():
+    for name in TRAJECTORIES:
+        tr = Scenario.from_config(make_cfg(f"trajectory={name}")).trajectory
+        v = np.array([tr.velocity(t)[0] for t in np.linspace(0, 200, 20001)])
+        assert v.min() >= tr.min_forward_speed() - 1e-12
+        assert v.min() <= tr.min_forward_speed() + 1e-3
+
+
+# ---- controllers: the LQR oracle and the ablation switches -------------------------------------------------
+FAIR = ("disturbance=none", "controller.observer=true", "controller.feedforward=true",
+        "controller.exploration=false", "sim.T=12")
+
+
+def test_lqr_attains_the_lowest_cost_27():
+    """Nominal plant, no disturbance, observer and feedforward on, no probing: then
+    ė_η = g τ_o exactly for every controller, and the optimum of (27) from e_η(0) is
+    V*(e_η(0)) = e_η(0)ᵀ P e_η(0).  By dynamic programming every policy's cost over [0, T] plus
+    the optimal cost-to-go V*(e_η(T)) is ≥ V*(e_η(0)), with equality for the LQR."""
+    costs = {}
+    for name in ("actor_critic", "pd", "lqr"):
+        sc, r = sim(f"controller={name}", *FAIR)
+        assert r.ok
+        P = sc.controller.P
+        e0 = r.signals[0, cl.S_EV:cl.S_EV + 2]
+        eT = r.signals[-1, cl.S_EV:cl.S_EV + 2]
+        J = metrics.run_indices(r.frame())["J"]
+        costs[name] = (J, J + eT @ P @ eT, e0 @ P @ e0)
+    J_lqr, bound_lqr, v_star = costs["lqr"]
+    assert bound_lqr == pytest.approx(v_star, rel=1e-4)
+    for name, (J, bound, v0) in costs.items():
+        assert v0 == pytest.approx(v_star)  # same e_η(0) for every controller
+        assert bound >= v_star * (1 - 1e-4), name
+        if name != "lqr":
+            assert J > J_lqr * 1.01, (name, J, J_lqr)
+
+
+def test_lqr_gain_is_the_riccati_solution_of_the_nominal_model():
+    from scipy.linalg import solve_continuous_are
+
+    sc = Scenario.from_config(make_cfg("controller=lqr", "plant=mismatch"))
+    g = sc.nominal_plant.g()
+    P = solve_continuous_are(np.zeros((2, 2)), g, 5 * np.eye(2), np.eye(2))
+    np.testing.assert_allclose(sc.p[cl.P_CTRL + cl.C_K:cl.P_CTRL + cl.C_K + 4], (g.T @ P).ravel(), rtol=1e-10)
+
+
+@pytest.mark.parametrize("controller", ["actor_critic", "pd", "lqr"])
+def test_ablation_switches_work_on_every_controller(controller):
+    base = (f"controller={controller}", "disturbance=bias", "sim.T=3")
+    on = sim(*base, "controller.observer=true", "controller.feedforward=true", "controller.exploration=true")[1]
+    off = sim(*base, "controller.observer=false", "controller.feedforward=false", "controller.exploration=false")[1]
+    assert on.ok and off.ok
+    t = on.column("t")
+    for sig in ("d_hat_1", "tau_c_1", "tau_f_1", "tau_pe_1"):
+        assert np.abs(on.column(sig)).max() > 1e-3, sig
+        assert np.all(off.column(sig) == 0.0), sig
+    assert np.all(on.column("tau_pe_1")[t >= 2.0] == 0.0)  # probing only for t < t_explore
+    # the observer removes the constant disturbance's offset in the velocity error
+    tail = t > 2.5
+    assert np.abs(on.column("e_v")[tail]).max() < np.abs(off.column("e_v")[tail]).max()
+
+
+def test_frozen_actor_critic_keeps_its_weights():
+    _, r = sim("controller=actor_critic", "controller.freeze=true", "sim.T=1")
+    for i in range(3):  # constant up to the rounding of the linear solves
+        np.testing.assert_allclose(r.column(f"Wc_{i}"), r.column(f"Wc_{i}")[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r.column(f"Wa_{i}"), r.column(f"Wa_{i}")[0], rtol=0, atol=1e-12)
+
+
+# ---- indices ------------------------------------------------------------------------------------------------
+def test_indices_on_analytic_signals():
+    t = np.linspace(0, 10, 100001)
+    e = np.exp(-t)
+    assert metrics.settling_time(t, e) == pytest.approx(math.log(50), abs=1e-3)
+    assert math.isnan(metrics.settling_time(t, np.cos(t)))  # still moving at the end: not settled
+    assert metrics.rms_steady(t, np.full_like(t, 0.3)) == pytest.approx(0.3)
+    assert metrics.rms_steady(t, np.where(t < 7.5, 5.0, np.sin(2 * math.pi * t))) == pytest.approx(
+        math.sqrt(0.5), rel=1e-4)
+    frame = pd.DataFrame({"t": t, "cost_rate": 2 * t, "tau_1": 3 * np.sin(t), "tau_2": np.ones_like(t)})
+    frame["tau_applied_1"] = np.clip(frame["tau_1"], -2, 2)
+    frame["tau_applied_2"] = frame["tau_2"]
+    ri = metrics.run_indices(frame)
+    assert ri["J"] == pytest.approx(100.0)
+    ta = frame["tau_applied_1"].to_numpy()
+    assert ri["effort"] == pytest.approx(np.trapezoid(ta ** 2, t) + 10.0, rel=1e-9)
+    # total variation of clip(3 sin t): rises 0→2, falls 2→−2, rises −2→2, falls 2→3 sin 10
+    assert ri["chattering"] == pytest.approx(2 + 4 + 4 + (2 - 3 * math.sin(10.0)), rel=1e-6)
+    assert ri["peak_tau"] == 2.0
+    assert ri["saturated_fraction"] == pytest.approx(np.mean(np.abs(3 * np.sin(t)) > 2), abs=1e-9)
+
+
+def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
+    s = run(make_cfg("controller=lqr", "sim.T=2"), tmp_path)
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    q = ts.e_v ** 2 * 5 + ts.e_w ** 2 * 5 + ts.tau_o_1 ** 2 + ts.tau_o_2 ** 2
+    np.testing.assert_allclose(ts.cost_rate, q, rtol=1e-12, atol=1e-15)
+    assert s["indices"]["J"] == pytest.approx(np.trapezoid(q, ts.t), rel=1e-12)
+    m = pd.read_csv(tmp_path / "metrics.csv")
+    assert (m["J"] == s["indices"]["J"]).all()
