@@ -103,8 +103,9 @@ def _agreement(*overrides):
     return dpose, deta, drift
 
 
-def test_lagrangian_agrees_with_the_reduced_model_on_the_paper_scenario():
-    dpose, deta, drift = _agreement("sim.T=2")
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_lagrangian_agrees_with_the_reduced_model_on_the_paper_scenario(mode):
+    dpose, deta, drift = _agreement("sim.T=2", f"sim={mode}")
     assert dpose < 1e-6 and deta < 1e-6 and drift < 1e-8, (dpose, deta, drift)
 
 
