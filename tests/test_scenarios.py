@@ -396,3 +396,13 @@ def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
     assert s["indices"]["J"] == pytest.approx(np.trapezoid(q, ts.t), rel=1e-12)
     m = pd.read_csv(tmp_path / "metrics.csv")
     assert (m["J"] == s["indices"]["J"]).all()
+
+
+def test_scenario_variants_batch_bitwise_like_solo_runs():
+    from wmr_exp.batch import simulate_batch
+
+    scs = [Scenario.from_config(make_cfg(*ov, "sim.T=1")) for ov in
+           (("plant=lagrangian",), ("disturbance=sum", "disturbance.profiles=[paper,random,step]"),
+            ("plant=saturated", "trajectory=figure8"), ("plant=payload", "trajectory=varying"))]
+    for sc, rb in zip(scs, simulate_batch(scs)):
+        assert rb.signals.tobytes() == simulate(sc).signals.tobytes()

@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 from . import closedloop as cl
+from . import disturbance
 from . import _jit  # noqa: F401  (sets the cache directory before numba compiles)
 from .engine import N_RUNSTATE, R_K, R_REJ, R_STEPS, Scenario, SimResult, _run
 from .integrator import OK, STATUS_TEXT
@@ -62,7 +63,7 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
     P = np.stack([s.p for s in scenarios])
     # padding rows are never active (t_on = +inf), padding breaks are +inf: neither changes
     # a member's arithmetic, so results equal the solo runs bit for bit
-    never = np.array([1.0, 0, 0, 0, 0, 0, np.inf, np.inf])
+    never = disturbance.never_row()
     TABLES = _pad([s.table for s in scenarios], never)
     nb = max(1, max(len(s.breaks) for s in scenarios))
     BREAKS = np.full((B, nb), np.inf)

@@ -61,6 +61,11 @@ def _row(kind, a1=0.0, a2=0.0, omega=0.0, ph1=0.0, ph2=0.0, t_on=0.0, t_off=math
     return [float(kind), a1, a2, omega, ph1, ph2, t_on, t_off, carrier]
 
 
+def never_row() -> np.ndarray:
+    """A row that is never active (t_on = +inf): pads tables without changing τ_d."""
+    return np.asarray(_row(CONSTANT, t_on=math.inf), dtype=float)
+
+
 def _pair(key, v) -> tuple[float, float]:
     vals = [float(x) for x in v]
     if len(vals) != 2 or not all(math.isfinite(x) for x in vals):
@@ -138,5 +143,5 @@ def build_table(cfg, seed: int) -> np.ndarray:
         else:  # guarded by the schema's enum; kept as a clear failure for programmatic use
             raise ValueError(f"disturbance.profiles: unknown profile {name!r}; allowed: {sorted(PROFILES)}")
     if not rows:
-        rows.append(_row(CONSTANT, t_on=math.inf))  # a never-active row keeps the table non-empty
+        rows.append(list(never_row()))  # a never-active row keeps the table non-empty
     return np.asarray(rows, dtype=float)
