@@ -109,6 +109,30 @@ def test_lagrangian_agrees_with_the_reduced_model_on_the_paper_scenario(mode):
     assert dpose < 1e-6 and deta < 1e-6 and drift < 1e-8, (dpose, deta, drift)
 
 
+def test_drift_index_reports_the_constraint(tmp_path):
+    s = run(make_cfg("plant=lagrangian", "sim.T=1", "logging.timeseries=false"), tmp_path)
+    assert 0 < s["indices"]["constraint_drift"] < 1e-8
+    s = run(make_cfg("sim.T=1", "logging.timeseries=false"), tmp_path)
+    assert s["indices"]["constraint_drift"] < 1e-15  # reduced model: (2) by construction
+
+
+def test_issue_command_line_runs_from_the_cli(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "controller=actor_critic", "trajectory=figure8",
+                        "disturbance=step", "plant=mismatch", "plant.mismatch.I=0.7", "sim.T=0.5",
+                        f"hydra.run.dir={out}"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok" and s["config"]["plant"]["mismatch"]["I"] == 0.7
+    bad = subprocess.run([sys.executable, "-m", "wmr_exp", "trajectory=line", "trajectory.v_r=-1",
+                          f"hydra.run.dir={tmp_path / 'bad'}"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "trajectory.v_r" in bad.stderr
+
+
 def test_lagrangian_maps_the_initial_velocity():
     # the drift is at the level of the integrator's local error: tight tolerances here
     dpose, deta, drift = _agreement("controller=lqr", "sim.T=1", "sim.eta0=[0.4,-0.3]",

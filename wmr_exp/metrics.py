@@ -13,6 +13,9 @@ Per run (the same value in every row, and in summary.json under "indices"):
   chattering     total variation of the applied torques, Σ_k Σ_i |τ_i(t_k+1) − τ_i(t_k)|
   peak_tau       peak applied wheel torque max_k,i |τ_i(t_k)|
   saturated_fraction  share of output samples where a command exceeds the torque limit
+  constraint_drift    max |ẋ sθ − ẏ cθ| of the integrated state (the non-holonomic constraint
+                      (2); rounding-level for the reduced model, integration accuracy for the
+                      Euler-Lagrange one)
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import pandas as pd
 ERRORS = ("e_x", "e_y", "e_theta", "e_v", "e_w")
 INDICES = ("ISE", "ITSE", "IAE", "ITAE")
 ERROR_INDICES = INDICES + ("settling_time", "rms_ss")
-RUN_INDICES = ("J", "effort", "chattering", "peak_tau", "saturated_fraction")
+RUN_INDICES = ("J", "effort", "chattering", "peak_tau", "saturated_fraction", "constraint_drift")
 #: Settling band, relative to the signal's peak |e| (the usual 2 % criterion).
 SETTLING_BAND = 0.02
 
@@ -85,6 +88,8 @@ def run_indices(frame: pd.DataFrame) -> dict[str, float]:
         "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
         "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,
         "saturated_fraction": float(np.mean(np.any(cmd != tau, axis=1))) if len(t) else math.nan,
+        "constraint_drift": (float(np.abs(frame["constraint_drift"].to_numpy()).max())
+                             if "constraint_drift" in frame and len(t) else math.nan),
     }
 
 
