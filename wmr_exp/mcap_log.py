@@ -76,6 +76,11 @@ DESCRIPTIONS = {
     "delta": "HJB (Bellman) residual δ", "V_hat": "critic value V̂ = Ŵcᵀ Φ(e_η)",
     "cost_rate": "running cost e_ηᵀ Q e_η + τ_oᵀ R τ_o (integrand of (27))",
     "V1": "kinematic Lyapunov function V1 of (16)",
+    "x_m": "measured x (with sensor noise) [m]", "y_m": "measured y [m]", "theta_m": "measured heading [rad]",
+    "v_m": "measured linear velocity [m/s]", "w_m": "measured angular velocity [rad/s]",
+    "e_v_m": "velocity error from the measurements [m/s]", "e_w_m": "angular velocity error from the measurements [rad/s]",
+    "constraint_drift": "non-holonomic constraint drift ẋ sin θ − ẏ cos θ of the integrated state [m/s]",
+    "lambda": "constraint force λ (Lagrangian plant model)",
 }
 
 # Fields computed here from the signals (not columns of closedloop.SIGNALS).
@@ -112,6 +117,10 @@ TOPICS: tuple[Topic, ...] = (
            "delta", "V_hat", "cost_rate"),
           "actor-critic state: Ŵc, Ŵa, Γ, HJB residual δ, V̂, running cost"),
     Topic("/kinematics/lyapunov", "wmr_exp.Lyapunov", ("V1",), "kinematic Lyapunov function V1"),
+    Topic("/robot/measured", "wmr_exp.Measurements", ("x_m", "y_m", "theta_m", "v_m", "w_m", "e_v_m", "e_w_m"),
+          "what the controller measures (pose and velocity, with sensor noise) and the velocity error"),
+    Topic("/robot/constraint", "wmr_exp.Constraint", ("constraint_drift", "lambda"),
+          "non-holonomic constraint: drift of the integrated state and constraint force"),
 )
 OTHER_TOPIC = "/signals/other"  # any signal no topic above names (none today) lands here
 
