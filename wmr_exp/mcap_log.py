@@ -335,14 +335,15 @@ class McapFile:
 
 
 # ---- formatting -----------------------------------------------------------------------------------
-def _text_columns(flat: np.ndarray, k: int, n: int) -> list[pa.Array]:
+def _text_columns(flat: np.ndarray, k: int, n: int) -> tuple[list[pa.Array], np.ndarray]:
     """Shortest round-trip decimal text of the floats of ``flat`` (k columns of n values, one
-    after the other); JSON null for NaN and ±inf."""
+    after the other; JSON null for NaN and ±inf) and the (k, n) text lengths."""
     arr = pa.array(flat, type=pa.float64())
     s = pc.cast(arr, pa.string())
     if not np.isfinite(flat).all():
         s = pc.if_else(pc.is_finite(arr), s, pa.scalar("null"))
-    return [s.slice(j * n, n) for j in range(k)]
+    off = np.frombuffer(s.buffers()[1], dtype=np.int32)[s.offset:s.offset + k * n + 1]
+    return [s.slice(j * n, n) for j in range(k)], np.diff(off).astype(np.int64).reshape(k, n)
 
 
 class Col(str):
@@ -350,9 +351,8 @@ class Col(str):
 
 
 class Template:
-    """A message as literal text and text columns, concatenated element-wise for a whole chunk."""
-
-    _SEP = pa.scalar("")
+    """A message as literal text and text columns; the messages of a whole chunk are one
+    element-wise concatenation (their lengths are known before it, from the columns')."""
 
     def __init__(self, pieces: list[str]):
         merged: list[str] = []
@@ -361,10 +361,15 @@ class Template:
                 merged[-1] += p
             else:
                 merged.append(p)
-        self._args = [p if isinstance(p, Col) else pa.scalar(p) for p in merged]
+        self._args = [p if isinstance(p, Col) else pa.scalar(p.encode(), pa.binary()) for p in merged]
+        self._cols = [p for p in merged if isinstance(p, Col)]
+        self._literal = sum(len(p.encode()) for p in merged if not isinstance(p, Col))
 
-    def render(self, cols: dict[str, pa.Array]) -> pa.Array:
-        return pc.binary_join_element_wise(*[cols[a] if isinstance(a, Col) else a for a in self._args], self._SEP)
+    def args(self, cols: dict[str, pa.Array]) -> list:
+        return [cols[a] if isinstance(a, Col) else a for a in self._args]
+
+    def lengths(self, lens: dict[str, np.ndarray]) -> np.ndarray:
+        return self._literal + sum(lens[c] for c in self._cols)
 
 
 def _flat_template(tp: Topic) -> Template:
@@ -447,6 +452,10 @@ def _stamped(pieces: tuple[str, ...], stamp: str, lines: str = "") -> str:
     return stamp.join(pieces).replace(_LINES_TOKEN, lines)
 
 
+_EMPTY = pa.scalar(b"", pa.binary())
+_MAX_CHUNK_ROWS = 100_000  # an MCAP chunk holds at most this many samples
+
+
 # ---- the run log ----------------------------------------------------------------------------------
 class SignalLog:
     """Writes the rows of ``closedloop.SIGNALS`` handed to ``write`` as one MCAP chunk per call.
@@ -470,7 +479,8 @@ class SignalLog:
             raise ValueError(f"logging.zstd_level must be in -7..22, got {zstd_level}")
         self.path = Path(path)
         self.dt, self.decimation, self.tau_max = float(dt), int(decimation), float(tau_max)
-        self.scene_stride = max(1, int(round(scene_period / dt)))
+        # scene updates fall on logged samples: a multiple of the decimation
+        self.scene_stride = self.decimation * max(1, int(round(scene_period / dt / self.decimation)))
         self.path_stride = max(1, math.ceil(n_samples / path_points))
         self.topics = signal_topics()
         self.non_finite = 0  # non-finite signal values seen (logged as null)
@@ -574,23 +584,21 @@ class SignalLog:
             return
         k = np.arange(self._k, self._k + m)
         self._k += m
+        self._extend_paths(rows, k)
         keep = k % self.decimation == 0
-        parts: list[pa.Array] = []
-        chans: list[np.ndarray] = []
-        times: list[np.ndarray] = []
-        if keep.any():
-            self._format_samples(rows[keep], parts, chans, times)
-        self._format_scene(rows, k, parts, chans, times)
-        if parts:
-            self._write_chunk(parts, chans, times)
+        for start in range(0, int(keep.sum()), _MAX_CHUNK_ROWS):  # chunks stay far below 2 GiB
+            sel, ks = rows[keep][start:start + _MAX_CHUNK_ROWS], k[keep][start:start + _MAX_CHUNK_ROWS]
+            self._write_chunk(sel, ks)
 
-    def _format_samples(self, sel, parts, chans, times) -> None:
+    def _extend_paths(self, rows: np.ndarray, k: np.ndarray) -> None:
+        on = k % self.path_stride == 0
+        for x, y, xd, yd in rows[on][:, [cl.S_X, cl.S_Y, cl.S_XD, cl.S_YD]].tolist():
+            self._robot_path.append(_point(x, y))
+            self._ref_path.append(_point(xd, yd))
+
+    def _columns(self, sel: np.ndarray) -> tuple[dict[str, pa.Array], dict[str, np.ndarray]]:
+        """Every field of every message of these samples as text (binary) columns, and lengths."""
         n = sel.shape[0]
-        self.samples += n
-        finite = np.isfinite(sel)
-        if not finite.all():
-            self.non_finite += int((~finite).sum())
-        ns = np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64)
         half, half_d = 0.5 * sel[:, cl.S_TH], 0.5 * sel[:, cl.S_THD]
         extra = {
             "d_err_1": sel[:, cl.S_DHAT] - sel[:, cl.S_D], "d_err_2": sel[:, cl.S_DHAT + 1] - sel[:, cl.S_D + 1],
@@ -600,73 +608,87 @@ class SignalLog:
         # every float column becomes text in one call (per-call overhead dominates small casts)
         names = list(cl.SIGNALS) + list(extra)
         flat = np.concatenate([sel.T.ravel(), *extra.values()])
-        cols = dict(zip(names, _text_columns(flat, len(names), n)))
+        texts, text_lens = _text_columns(flat, len(names), n)
+        cols, lens = dict(zip(names, texts)), dict(zip(names, text_lens))
         sat = np.isfinite(self.tau_max) & (np.abs(sel[:, cl.S_TAUA:cl.S_TAUA + 2]) >= self.tau_max)
         for j in range(2):
             cols[f"saturated_{j + 1}"] = pc.if_else(pa.array(sat[:, j]), pa.scalar("true"), pa.scalar("false"))
-        sec, nsec = np.divmod(ns, 1_000_000_000)
-        cols["sec"], cols["nsec"] = pc.cast(pa.array(sec), pa.string()), pc.cast(pa.array(nsec), pa.string())
+            lens[f"saturated_{j + 1}"] = np.where(sat[:, j], 4, 5)
+        sec, nsec = np.divmod(np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64), 1_000_000_000)
+        for name, v in (("sec", sec), ("nsec", nsec)):
+            arr = pc.cast(pa.array(v), pa.string())
+            off = np.frombuffer(arr.buffers()[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
+            cols[name], lens[name] = arr, np.diff(off).astype(np.int64)
+        cols = {name: arr.view(pa.binary()) for name, arr in cols.items()}
+        return cols, lens
+
+    def _headers(self, cid: int, lengths: np.ndarray, ns: np.ndarray, present: np.ndarray | None = None) -> pa.Array:
+        """The fixed part of the message records (channel ``cid``, data ``lengths``) as a binary
+        column; rows not ``present`` get an empty entry."""
+        n = lengths.shape[0]
+        rows = np.arange(n) if present is None else np.flatnonzero(present)
+        hdr = np.empty(rows.shape[0], dtype=_MSG_HEADER)
+        hdr["op"], hdr["len"], hdr["ch"] = OP_MESSAGE, 22 + lengths[rows], cid
+        hdr["seq"] = (self._seq[cid] + np.arange(rows.shape[0])) % 2**32
+        hdr["lt"] = hdr["pt"] = ns[rows]
+        self._seq[cid] += rows.shape[0]
+        size = np.zeros(n + 1, dtype=np.int32)
+        size[1:][rows] = 31
+        return pa.Array.from_buffers(pa.binary(), n, [None, pa.py_buffer(np.cumsum(size, dtype=np.int32)),
+                                                      pa.py_buffer(hdr.tobytes())])
+
+    def _write_chunk(self, sel: np.ndarray, ks: np.ndarray) -> None:
+        """One MCAP chunk: for each sample, its message on every per-sample channel (and the scene
+        update, if one is due), in time order; records assembled in one concatenation."""
+        n = sel.shape[0]
+        self.samples += n
+        finite = np.isfinite(sel)
+        if not finite.all():
+            self.non_finite += int((~finite).sum())
+        ns = np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64)
+        cols, lens = self._columns(sel)
+        args, entry, ids = [], [], []
         for cid, template in self._templates:
-            parts.append(template.render(cols))
-            chans.append(np.full(n, cid, dtype=np.uint16))
-            times.append(ns)
+            length = template.lengths(lens)
+            args += [self._headers(cid, length, ns), *template.args(cols)]
+            entry.append(31 + length)
+            ids.append(cid)
+        due = ks % self.scene_stride == 0
+        if due.any():
+            texts = [b""] * n
+            for i in np.flatnonzero(due).tolist():
+                texts[i] = self._scene(int(ns[i]), int(ks[i]), sel[i]).encode()
+            length = np.array([len(t) for t in texts], dtype=np.int64)
+            args += [self._headers(self._ids[SCENE_TOPIC], length, ns, due), pa.array(texts, type=pa.binary())]
+            entry.append(np.where(due, 31 + length, 0))
+            ids.append(self._ids[SCENE_TOPIC])
+        recs = pc.binary_join_element_wise(*args, _EMPTY)
+        roff = np.frombuffer(recs.buffers()[1], dtype=np.int32)[recs.offset:recs.offset + n + 1]
+        data = memoryview(recs.buffers()[2])[roff[0]:roff[-1]]
+        sizes = np.stack(entry, axis=1).ravel()  # row-major: the order of the records
+        present = sizes > 0
+        offset = (np.cumsum(sizes) - sizes)[present]
+        channel = np.tile(np.array(ids, dtype=np.uint16), n)[present]
+        log_time = np.repeat(ns, len(ids))[present].astype(np.uint64)
+        assert int(sizes.sum()) == len(data)
+        self._file.add_chunk(data, channel, log_time, offset)
+        self._file.flush()
 
-    def _format_scene(self, rows, k, parts, chans, times) -> None:
-        texts, stamps = [], []
-        for i in np.flatnonzero((k % self.path_stride == 0) | (k % self.scene_stride == 0)):
-            r, ki = rows[i], int(k[i])
-            rp, dp = _point(r[cl.S_X], r[cl.S_Y]), _point(r[cl.S_XD], r[cl.S_YD])
-            on_path = ki % self.path_stride == 0
-            if on_path:
-                self._robot_path.append(rp)
-                self._ref_path.append(dp)
-            if ki % self.scene_stride == 0:
-                ns = int(round(r[cl.S_T] * 1e9))
-                texts.append(self._scene(ns, dp, [] if on_path else [rp], [] if on_path else [dp]))
-                stamps.append(ns)
-        if texts:
-            parts.append(pa.array(texts, type=pa.string()))
-            chans.append(np.full(len(texts), self._ids[SCENE_TOPIC], dtype=np.uint16))
-            times.append(np.array(stamps, dtype=np.int64))
-
-    def _scene(self, ns: int, here_ref: str, robot_tail: list[str], ref_tail: list[str]) -> str:
-        """Robot (locked to its frame), a marker at q_d, and both paths up to the current sample."""
+    def _scene(self, ns: int, k: int, r: np.ndarray) -> str:
+        """Robot (locked to its frame), a marker at q_d, and both paths up to this sample."""
         stamp = f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
+        here_robot, here_ref = _point(float(r[cl.S_X]), float(r[cl.S_Y])), _point(float(r[cl.S_XD]), float(r[cl.S_YD]))
+        tail = k % self.path_stride != 0  # the paths end at this sample
+        robot_line = _ROBOT_LINE[0] + ",".join(self._robot_path[:self._path_len(k)] + ([here_robot] if tail else [])) + _ROBOT_LINE[1]
+        ref_line = _REF_LINE[0] + ",".join(self._ref_path[:self._path_len(k)] + ([here_ref] if tail else [])) + _REF_LINE[1]
         marker = _MARKER.replace('"@position@"', here_ref)
-        robot_line = _ROBOT_LINE[0] + ",".join(self._robot_path + robot_tail) + _ROBOT_LINE[1]
-        ref_line = _REF_LINE[0] + ",".join(self._ref_path + ref_tail) + _REF_LINE[1]
         entities = [_stamped(_ROBOT_ENTITY, stamp), _stamped(_REF_ENTITY, stamp).replace('"@marker@"', marker),
                     _stamped(_ROBOT_PATH, stamp, robot_line), _stamped(_REF_PATH, stamp, ref_line)]
         return '{"deletions":[],"entities":[' + ",".join(entities) + "]}"
 
-    def _write_chunk(self, parts, chans, times) -> None:
-        ch = np.concatenate(chans)
-        lt = np.concatenate(times).astype(np.uint64)
-        order = np.lexsort((ch, lt))  # time order; at equal times, channel order
-        msgs = pc.take(pa.concat_arrays([p.cast(pa.large_binary()) for p in parts]), pa.array(order))
-        ch, lt = ch[order], lt[order]
-        n = ch.shape[0]
-        moff = np.frombuffer(msgs.buffers()[1], dtype=np.int64)[msgs.offset:msgs.offset + n + 1]
-        hdr = np.empty(n, dtype=_MSG_HEADER)
-        hdr["op"], hdr["len"], hdr["ch"] = OP_MESSAGE, 22 + np.diff(moff), ch
-        hdr["lt"] = hdr["pt"] = lt
-        # per-channel sequence numbers, continuing across chunks
-        by_ch = np.argsort(ch, kind="stable")
-        ids, starts, counts = np.unique(ch[by_ch], return_index=True, return_counts=True)
-        base = np.array([self._seq[c] for c in ids.tolist()], dtype=np.int64)
-        rank = np.arange(n) - np.repeat(starts, counts)
-        seq = np.empty(n, dtype=np.uint32)
-        seq[by_ch] = (np.repeat(base, counts) + rank) % 2**32
-        for c, k in zip(ids.tolist(), counts.tolist()):
-            self._seq[c] += k
-        hdr["seq"] = seq
-        heads = pa.Array.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(np.arange(n + 1, dtype=np.int64) * 31),
-                                                              pa.py_buffer(hdr.tobytes())])
-        recs = pc.binary_join_element_wise(heads, msgs, pa.scalar(b"", pa.large_binary()))
-        roff = np.frombuffer(recs.buffers()[1], dtype=np.int64)[recs.offset:recs.offset + n + 1]
-        data = memoryview(recs.buffers()[2])[roff[0]:roff[-1]]
-        self._file.add_chunk(data, ch, lt, roff[:-1] - roff[0])
-        self._file.flush()
+    def _path_len(self, k: int) -> int:
+        """Number of path points at samples 0..k (points are taken every path_stride samples)."""
+        return k // self.path_stride + 1
 
     def close(self, summary: dict | None = None) -> dict:
         """Wait for pending blocks, write the summary metadata record (if given) and finish the
