@@ -234,7 +234,21 @@ def read_topics(path: str | Path, *, topics: list[str] | None = None, recover: b
     """One DataFrame per topic (or per topic in ``topics``), rows in log-time order: column "t"
     (the message's log time in seconds, unless the message has its own "t") and every message
     field, nested fields flattened with dots; null (non-finite) values read as NaN."""
-    channels, messages, _ = _scan(path, recover)
+    return _read(path, topics, recover)[0]
+
+
+def _layout(metadata) -> tuple[dict[str, list[str]], list[str]]:
+    """Signal topics -> fields, and the signal list, as the file records them (else this version's)."""
+    for name, data in metadata:
+        if name == "wmr_exp.mcap" and "topics" in data and "signals" in data:
+            return json.loads(data["topics"]), json.loads(data["signals"])
+    return {tp.name: list(tp.fields) for tp in signal_topics()}, list(cl.SIGNALS)
+
+
+def _read(path, topics, recover, *, signal_topics_only=False):
+    channels, messages, metadata = _scan(path, recover)
+    if signal_topics_only:
+        topics = list(_layout(metadata)[0])
     by_channel: dict[int, list[tuple[int, bytes]]] = defaultdict(list)
     for cid, lt, data in messages:
         if cid not in channels:
@@ -252,7 +266,7 @@ def read_topics(path: str | Path, *, topics: list[str] | None = None, recover: b
     for cid, (topic, _) in channels.items():
         if topic not in out and (topics is None or topic in topics):
             out[topic] = pd.DataFrame({"t": pd.Series(dtype=float)})
-    return out
+    return out, metadata
 
 
 def _nullable_floats(col: pd.Series) -> pd.Series:
@@ -266,17 +280,18 @@ def _nullable_floats(col: pd.Series) -> pd.Series:
 
 def read_signals(path: str | Path, *, recover: bool = False) -> pd.DataFrame:
     """The logged samples as one wide frame with columns ``closedloop.SIGNALS`` (the same frame as
-    ``SimResult.frame()`` for the logged rows)."""
-    names = [tp.name for tp in signal_topics()]
-    frames = read_topics(path, topics=names, recover=recover)
-    missing = [n for n in names if n not in frames]
+    ``SimResult.frame()`` for the logged rows).  The topic layout and the signal list are the ones
+    the file records (its "wmr_exp.mcap" metadata), so files of other versions read back too."""
+    frames, metadata = _read(path, None, recover, signal_topics_only=True)
+    layout, signals = _layout(metadata)
+    missing = [n for n in layout if n not in frames]
     if missing:
         raise McapReadError(f"{path}: no signal topics {missing}")
-    n = min(len(frames[n]) for n in names)  # equal in any file; a cut chunk is dropped whole
+    n = min(len(frames[n]) for n in layout)  # equal in any file; a cut chunk is dropped whole
     if n == 0:  # a file cut before its first chunk
-        return pd.DataFrame({s: pd.Series(dtype=float) for s in cl.SIGNALS})
+        return pd.DataFrame({s: pd.Series(dtype=float) for s in signals})
     cols = {}
-    for topic in names:
+    for topic in layout:
         fr = frames[topic].iloc[:n]
         for c in fr.columns:
             if c == "t" and "t" in cols:
@@ -284,10 +299,10 @@ def read_signals(path: str | Path, *, recover: bool = False) -> pd.DataFrame:
                     raise McapReadError(f"{path}: {topic} is not sampled at the same times as the others")
                 continue
             cols.setdefault(c, fr[c].to_numpy())
-    absent = [s for s in cl.SIGNALS if s not in cols]
+    absent = [s for s in signals if s not in cols]
     if absent:
         raise McapReadError(f"{path}: signals {absent} are in no topic")
-    return pd.DataFrame({s: np.asarray(cols[s], dtype=float) for s in cl.SIGNALS})
+    return pd.DataFrame({s: np.asarray(cols[s], dtype=float) for s in signals})
 
 
 def read_metadata(path: str | Path, *, recover: bool = False) -> dict[str, dict]:
