@@ -227,7 +227,8 @@ def test_external_path_keeps_the_chunk_contract():
     assert a.signals.tobytes() == b.signals.tobytes()
     f = a.frame()
     assert list(f.columns[:cl.N_SIG]) == list(cl.SIGNALS) and "mlp_loss_critic" in f
-    assert np.isnan(f["Wc_0"]).all() and np.isfinite(f["delta"]).all()
+    assert (f["Wc_0"] == 0).all() and np.isfinite(f[list(cl.SIGNALS)].to_numpy()).all()
+    assert np.isfinite(f["delta"]).all() and (f["delta"] != 0).any()
 
 
 def test_mlp_run_directory(tmp_path):

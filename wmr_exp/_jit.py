@@ -18,6 +18,7 @@ _PKG = Path(__file__).resolve().parent
 _KERNEL_MODULES = (
     "_jit.py",
     "plant.py",
+    "noise.py",
     "disturbance.py",
     "trajectory.py",
     "kinematics.py",
@@ -26,6 +27,7 @@ _KERNEL_MODULES = (
     "closedloop.py",
     "integrator.py",
     "engine.py",
+    "batch.py",
 )
 
 
