@@ -52,6 +52,11 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
     """Run scenarios of one structure as one batch; results in the same order."""
     if not scenarios:
         return []
+    if any(getattr(s.controller, "external", False) for s in scenarios):
+        # external (Python) controllers run their own tick loop (engine._run_external), one by one
+        from .engine import simulate
+
+        return [simulate(s) for s in scenarios]
     keys = {structure_key(s) for s in scenarios}
     if len(keys) != 1:
         raise ValueError("simulate_batch: scenarios differ in structure (mode, horizon, dt, tolerances); "
