@@ -4,6 +4,7 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from . import schema  # noqa: F401  (registers the structured configs)
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+log = logging.getLogger("wmr_exp")
 
 
 def _name(v) -> str:
@@ -36,11 +38,31 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
-    """One run of the configured closed loop; writes the run directory and returns the summary."""
-    from . import metrics, rundir
-    from .engine import Scenario, simulate
+#: Simulated seconds per engine chunk: a signal takes effect at the next chunk boundary, so this
+#: bounds the delay of Ctrl-C (the paper run computes 0.1 s in under 0.1 s of wall time).
+CHUNK = 0.1
 
+
+def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
+    """One run of the configured closed loop; writes the run directory and returns the summary.
+
+    The config is validated first (:func:`validate.validate`); a bad value raises
+    :class:`validate.ConfigError` before anything is written (under Hydra, the job directory
+    Hydra made for it is removed when it holds only Hydra's files).  A run that diverges returns
+    normally (status ``diverged``).  SIGINT/SIGTERM stop the run at the next chunk boundary: the
+    files are written from the rows computed so far (status ``interrupted``) and
+    :class:`interrupts.Interrupted` is raised.
+    """
+    from . import metrics, rundir, validate
+    from .engine import Scenario, simulate
+    from .interrupts import Guard, Interrupted
+
+    try:
+        warnings = validate.validate(cfg)
+    except validate.ConfigError:
+        if out_dir is None:
+            rundir.discard_if_bare(output_dir())
+        raise
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -51,38 +73,85 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         "reason": "",
         "mode": _name(cfg.sim.mode),
         "T": float(cfg.sim.T),
+        "warnings": warnings,
     }
-    try:
-        sc = Scenario.from_config(cfg)
-        res = simulate(sc)
-        frame = res.frame()
-        ctrl = sc.controller
-        wc, wa = (None, None)
-        if hasattr(ctrl, "initial_weights"):
-            wc, wa = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy(), frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
-        summary.update(
-            status=res.status,
-            reason=res.reason,
-            t_end=res.t_end,
-            Wc=wc,
-            Wa=wa,
-            W_star=ctrl.W_star,
-            P=ctrl.P,
-            K_lqr=ctrl.K,
-            Q=ctrl.Q,
-            R=ctrl.R,
-            integrator={"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time},
-        )
-        table = metrics.table(frame, {**labels(cfg), "status": res.status})
-        rundir.write_csv(out / "metrics.csv", table)
-        if cfg.logging.timeseries:
-            rundir.write_parquet(out / "timeseries.parquet", frame)
-    except Exception as exc:  # recorded in the run directory, then re-raised
-        summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
-        _finish(out, summary, cfg, t_start)
-        raise
-    _finish(out, summary, cfg, t_start)
+    interrupted = None
+    with Guard() as guard:
+        blocks: list = []  # the rows delivered so far (an interrupted run is written from them)
+
+        def on_chunk(rows):
+            blocks.append(rows)
+            guard.check(float(rows[-1, 0]))
+
+        try:
+            sc = None
+            sc = Scenario.from_config(cfg)
+            try:
+                res = simulate(sc, chunk=CHUNK, on_chunk=on_chunk)
+                frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
+                integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
+            except Interrupted as exc:
+                with guard.deferred():
+                    interrupted = exc
+                    frame = _frame(blocks)
+                    t_end = float(frame["t"].iloc[-1]) if len(frame) else 0.0
+                    status, reason, integ = "interrupted", f"{exc.signame} at t = {t_end:.6g} s", None
+                    interrupted.t = t_end
+        except Interrupted as exc:  # a second signal, before the simulation started
+            interrupted, sc, frame = exc, None, _frame([])
+            status, reason, t_end, integ = "interrupted", f"{exc.signame} before the simulation started", 0.0, None
+        except Exception as exc:  # recorded in the run directory, then re-raised
+            with guard.deferred():
+                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                _finish(out, summary, cfg, t_start)
+            raise
+        with guard.deferred():  # from here on a signal only takes effect once the files are written
+            try:
+                ctrl = sc.controller if sc is not None else None
+                wc, wa = (None, None)
+                if ctrl is not None and hasattr(ctrl, "initial_weights") and len(frame):
+                    wc = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy()
+                    wa = frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
+                summary.update(
+                    status=status,
+                    reason=reason,
+                    t_end=t_end,
+                    Wc=wc,
+                    Wa=wa,
+                    W_star=getattr(ctrl, "W_star", None),
+                    P=getattr(ctrl, "P", None),
+                    K_lqr=getattr(ctrl, "K", None),
+                    Q=getattr(ctrl, "Q", None),
+                    R=getattr(ctrl, "R", None),
+                    integrator=integ,
+                )
+                table = metrics.table(frame, {**labels(cfg), "status": status})
+                rundir.write_csv(out / "metrics.csv", table)
+                if cfg.logging.timeseries:
+                    rundir.write_parquet(out / "timeseries.parquet", frame)
+            except Exception as exc:
+                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                _finish(out, summary, cfg, t_start)
+                raise
+            _finish(out, summary, cfg, t_start)
+        if status == "diverged":
+            log.warning("run diverged: %s (%s)", reason, out)
+        if interrupted is None and guard.pending:
+            # the signal came after the last chunk: the run is complete (status ok), then stop
+            interrupted = Interrupted(guard.signum, t_end)
+    if interrupted is not None:
+        raise interrupted
     return summary
+
+
+def _frame(blocks):
+    import numpy as np
+    import pandas as pd
+
+    from .closedloop import N_SIG, SIGNALS
+
+    rows = np.concatenate(blocks) if blocks else np.zeros((0, N_SIG))
+    return pd.DataFrame(rows, columns=list(SIGNALS))
 
 
 def _finish(out: Path, summary: dict, cfg, t_start: float) -> None:
@@ -91,10 +160,23 @@ def _finish(out: Path, summary: dict, cfg, t_start: float) -> None:
     summary["wall_time"] = time.perf_counter() - t_start
     summary["packages"] = rundir.package_versions()
     summary["git"] = rundir.git_revision()
+    summary["environment"] = rundir.environment()
+    summary["invocation"] = rundir.invocation()
     summary["config"] = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    summary["config_sha256"] = rundir.config_digest(summary["config"])
     rundir.write_json(out / "summary.json", summary)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def main(cfg: DictConfig) -> None:
-    run(cfg)
+def hydra_main(cfg: DictConfig) -> None:
+    from .cli import refusals
+
+    with refusals():
+        run(cfg)
+
+
+def main() -> None:
+    """The command line: Hydra's entry point with one-line errors and meaningful exit codes."""
+    from .cli import run_cli
+
+    run_cli(hydra_main)

@@ -7,27 +7,44 @@ written to a temporary name and renamed, so a reader never sees a half-written f
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import platform
+import shlex
+import shutil
 import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 SCHEMA_VERSION = 1
-PACKAGES = ("wmr_exp", "numpy", "scipy", "pandas", "hydra-core", "omegaconf", "numba", "mcap", "torch")
+PACKAGES = ("wmr_exp", "numpy", "scipy", "pandas", "hydra-core", "omegaconf", "numba", "llvmlite", "mcap",
+            "pyarrow", "torch")
+
+#: What Hydra writes into a job's directory before the task runs.
+HYDRA_SUBDIR, HYDRA_FILES = ".hydra", frozenset({"config.yaml", "hydra.yaml", "overrides.yaml"})
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    tmp = _tmp_name(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # an error or an interrupt mid-write: leave no stray temporary file
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -60,9 +77,37 @@ def write_csv(path: Path, frame) -> None:
 
 def write_parquet(path: Path, frame) -> None:
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    tmp = _tmp_name(path)
+    try:
+        frame.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def is_bare(path: Path) -> bool:
+    """Does the directory hold nothing but what Hydra writes before a job runs (.hydra/, *.log)?"""
+    path = Path(path)
+    if not path.is_dir():
+        return False
+    for e in path.iterdir():
+        if e.name == HYDRA_SUBDIR and e.is_dir():
+            if not {f.name for f in e.iterdir()} <= HYDRA_FILES:
+                return False
+        elif not (e.is_file() and e.suffix == ".log"):
+            return False
+    return True
+
+
+def discard_if_bare(path: Path) -> bool:
+    """Remove a job directory that holds only Hydra's pre-run files (a run refused before it
+    started); a directory holding anything else is left untouched.  Returns whether removed."""
+    path = Path(path)
+    if not is_bare(path):
+        return False
+    shutil.rmtree(path, ignore_errors=True)
+    return not path.exists()
 
 
 def package_versions() -> dict[str, str | None]:
@@ -76,14 +121,69 @@ def package_versions() -> dict[str, str | None]:
 
 
 def git_revision(start: Path | None = None) -> dict[str, object]:
-    """Revision and dirty flag of the checkout holding the code (None outside git)."""
+    """Revision and dirty flag of the checkout holding the code (None outside git).
+
+    Dirty means a change to a tracked file or an untracked file in the code or the configs
+    (an uncommitted new module changes what runs as much as an edit does); ``diff_sha256``
+    identifies the uncommitted state of tracked files (the hash of ``git diff HEAD``).
+    """
     where = Path(start or Path(__file__).resolve().parent)
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=where, capture_output=True, text=True, timeout=10)
+
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=5)
+        rev = git("rev-parse", "HEAD")
         if rev.returncode != 0:
             return {"revision": None, "dirty": None}
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=where,
-                               capture_output=True, text=True, timeout=5)
-        return {"revision": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+        top = git("rev-parse", "--show-toplevel").stdout.strip()
+        paths = [p for p in ("wmr_exp", "conf", "pyproject.toml") if (Path(top) / p).exists()]
+        status = git("-C", top, "status", "--porcelain", "--", *paths).stdout
+        diff = git("-C", top, "diff", "HEAD", "--", *paths).stdout
+        return {
+            "revision": rev.stdout.strip(),
+            "dirty": bool(status.strip()),
+            "changed": [line[3:] for line in status.splitlines()],
+            "diff_sha256": hashlib.sha256(diff.encode()).hexdigest() if diff else None,
+        }
     except (OSError, subprocess.SubprocessError):
         return {"revision": None, "dirty": None}
+
+
+def environment() -> dict[str, object]:
+    """The interpreter and machine a run used, and the environment variables that change how
+    the compiled kernel is built (NUMBA_*) or how this program behaves (WMR_EXP_*)."""
+    return {
+        "python": sys.version.split()[0],
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "env": {k: v for k, v in sorted(os.environ.items()) if k.startswith(("NUMBA_", "WMR_EXP_"))},
+    }
+
+
+def invocation() -> dict[str, object] | None:
+    """How Hydra launched this job: its overrides and a command that reruns it alone."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():
+            return None
+        hc = HydraConfig.get()
+        overrides = [str(o) for o in hc.overrides.task]
+        mode = str(getattr(hc.mode, "name", hc.mode))
+        num = hc.job.get("num", None) if mode == "MULTIRUN" else None
+    except Exception:  # outside a Hydra job: nothing to record
+        return None
+    return {
+        "overrides": overrides,
+        "command": " ".join(["python", "-m", "wmr_exp", *(shlex.quote(o) for o in overrides)]),
+        "mode": mode,
+        "job_num": num,
+        "argv": list(sys.argv) if mode == "RUN" else None,
+    }
+
+
+def config_digest(config: dict) -> str:
+    """sha256 of the resolved config (canonical JSON): equal digests, equal configs."""
+    return hashlib.sha256(json.dumps(_clean(config), sort_keys=True).encode()).hexdigest()

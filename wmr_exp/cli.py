@@ -1,0 +1,173 @@
+"""The command line's error contract around the Hydra entry point.
+
+Hydra prints its own multi-line report for a bad override and exits with status 1; a run that
+raises is reported with a stack trace.  Researchers launch thousands of runs unattended, so the
+command line answers instead with one line and a status that says what happened:
+
+  0    the run (or every run of a multirun) finished: status ``ok`` or ``diverged`` in summary.json
+  1    a run failed (an internal error: the stack trace is printed; or the run directory could
+       not be written: one line)
+  2    bad input: a wrong type, an unknown key or option, a value outside its range, an
+       unparsable override (one line naming the key, the value and what is allowed)
+  130  interrupted by SIGINT (Ctrl-C), 143 by SIGTERM: the run directory is finalized, status
+       ``interrupted``
+
+``WMR_EXP_DEBUG=1``, ``HYDRA_FULL_ERROR=1`` or the override ``hydra.verbose=true`` add the stack
+trace to every error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+import traceback
+
+from .interrupts import Interrupted
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+PROG = "wmr_exp"
+
+
+class Refused(BaseException):
+    """A config error of a single run, carried past Hydra's job runner (which catches every
+    ``Exception`` and prints a report of its own) to :func:`run_cli`."""
+
+    def __init__(self, error: Exception):
+        super().__init__(str(error))
+        self.error = error
+
+
+@contextlib.contextmanager
+def refusals():
+    """Around the task function: in a single run, a config error ends the program with one line;
+    in a multirun it stays an ordinary job failure (the other jobs go on)."""
+    from .validate import ConfigError
+
+    try:
+        yield
+    except ConfigError as exc:
+        if _hydra_mode() == "RUN":
+            raise Refused(exc) from exc
+        raise
+
+
+def _hydra_mode() -> str | None:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        mode = HydraConfig.get().mode
+        return str(getattr(mode, "name", mode))
+    except Exception:
+        return None
+
+
+def verbose(argv: list[str]) -> bool:
+    """Did the user ask for stack traces?"""
+    if os.environ.get("WMR_EXP_DEBUG", "").strip() not in ("", "0") or os.environ.get("HYDRA_FULL_ERROR") == "1":
+        return True
+    for a in argv:
+        m = re.fullmatch(r"\+*hydra\.verbose=(.*)", a)
+        if m and m.group(1).strip().lower() not in ("false", "null", "[]", "", "0"):
+            return True
+    return False
+
+
+def _first(text: str) -> str:
+    for line in str(text).splitlines():
+        if line.strip():
+            return line.strip()
+    return ""
+
+
+def one_line(exc: BaseException) -> str:
+    """One line naming the key, the bad value and what is allowed, for a config error."""
+    from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
+
+    from .validate import ConfigError, unknown_key
+
+    if isinstance(exc, ConfigError):
+        return str(exc)
+    if isinstance(exc, MissingConfigException):
+        text = str(exc)
+        head = _first(text)
+        m = re.search(r"Available options in '([^']*)':\n((?:\t.*\n?)*)", text)
+        if m:
+            opts = [o.strip() for o in m.group(2).splitlines() if o.strip() and not o.strip().startswith("base_")]
+            return f"{head}; available options in '{m.group(1)}': {', '.join(opts)}"
+        return head
+    if isinstance(exc, OverrideParseException):
+        return f"cannot parse override {exc.override!r}: {_first(str(exc))} (grammar: https://hydra.cc/docs/advanced/override_grammar/basic/)"
+    cause = exc.__cause__ if isinstance(exc, ConfigCompositionException) else exc
+    if isinstance(cause, OmegaConfBaseException):
+        full_key = getattr(cause, "full_key", None) or ""
+        object_type = getattr(getattr(cause, "object_type", None), "__name__", "")
+        if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and "not in" in str(cause):
+            return unknown_key(full_key, object_type).message
+        msg = _first(getattr(cause, "msg", None) or str(cause))
+        override = ""
+        if isinstance(exc, ConfigCompositionException):
+            m = re.match(r"Error merging override (.*)", _first(str(exc)))
+            override = f" (override {m.group(1)})" if m else ""
+        return f"{full_key}: {msg}{override}" if full_key else f"{msg}{override}"
+    return _first(str(exc)) or type(exc).__name__
+
+
+def _usage_errors() -> tuple[type[BaseException], ...]:
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from .validate import ConfigError
+
+    return (ConfigError, HydraException, OmegaConfBaseException)
+
+
+def _say(kind: str, text: str) -> None:
+    sys.stderr.write(f"{PROG}: {kind}: {text}\n")
+    sys.stderr.flush()
+
+
+def run_cli(hydra_main, argv: list[str] | None = None) -> None:
+    """Call a ``@hydra.main`` function; map every outcome to one line and an exit status."""
+    argv = sys.argv[1:] if argv is None else argv
+    debug = verbose(argv)
+    previous = os.environ.get("HYDRA_FULL_ERROR")
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra re-raises instead of printing its own report
+    code = EXIT_OK
+    try:
+        hydra_main()
+    except SystemExit:
+        raise
+    except Interrupted as exc:
+        _say("interrupted", f"{exc.describe()}; the run directory is finalized (status interrupted)")
+        code = exc.exit_code
+    except KeyboardInterrupt:
+        _say("interrupted", "by SIGINT before a run started; nothing was written")
+        code = 128 + 2
+    except Refused as refused:
+        if debug:
+            traceback.print_exception(refused.error)
+        _say("error", one_line(refused.error))
+        code = EXIT_USAGE
+    except _usage_errors() as exc:
+        if debug:
+            traceback.print_exception(exc)
+        _say("error", one_line(exc))
+        code = EXIT_USAGE
+    except OSError as exc:
+        if debug:
+            traceback.print_exception(exc)
+        _say("error", f"{exc} (the run directory could not be written)")
+        code = EXIT_FAILED
+    except Exception as exc:  # a bug: the trace is what a report needs
+        traceback.print_exception(exc)
+        _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} (summary.json records it)")
+        code = EXIT_FAILED
+    finally:
+        if previous is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = previous
+    sys.exit(code)

@@ -1,0 +1,90 @@
+"""Interrupts (Ctrl-C = SIGINT, SIGTERM) that stop a run cleanly at the next chunk boundary.
+
+The simulation runs inside compiled code in chunks of simulated time (``engine.simulate(...,
+chunk=, on_chunk=)``); a Python signal handler can only run between chunks.  So the handler
+only records the signal, and the run's ``on_chunk`` calls :meth:`Guard.check`, which raises
+:class:`Interrupted` there: the rows computed so far are complete, the files are finalized from
+them and the run is marked ``interrupted``.  A second signal raises at once (useful while the
+kernel compiles), except while the run directory is being finalized (:meth:`Guard.deferred`),
+so a summary is never abandoned half-way.  The process then exits with 128 + signal number
+(130 for SIGINT, 143 for SIGTERM).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """The run was stopped by a signal; ``t`` is the simulated time reached (if known)."""
+
+    def __init__(self, signum: int, t: float | None = None):
+        self.signum = int(signum)
+        self.t = t
+        super().__init__(self.describe())
+
+    @property
+    def signame(self) -> str:
+        return signal.Signals(self.signum).name
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    def describe(self) -> str:
+        where = "" if self.t is None else f" at t = {self.t:.6g} s"
+        return f"interrupted by {self.signame}{where}"
+
+
+class Guard:
+    """Context manager: while active, SIGINT/SIGTERM are recorded and raised at a safe point.
+
+    Outside the main thread signals cannot be caught (Python delivers them to the main thread
+    only), so the guard is inactive there and :meth:`check` never raises.
+    """
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+        self._defer = 0
+
+    @property
+    def pending(self) -> bool:
+        return self.signum is not None
+
+    def _handler(self, signum, frame):
+        first = self.signum is None
+        if first:
+            self.signum = signum
+        if not first and self._defer == 0:
+            raise Interrupted(signum)
+
+    def check(self, t: float | None = None) -> None:
+        """Raise :class:`Interrupted` if a signal arrived (called at chunk boundaries)."""
+        if self.signum is not None:
+            raise Interrupted(self.signum, t)
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """Signals are only recorded inside this block (the run directory is being finalized)."""
+        self._defer += 1
+        try:
+            yield
+        finally:
+            self._defer -= 1
+
+    def __enter__(self) -> "Guard":
+        if threading.current_thread() is threading.main_thread():
+            for s in SIGNALS:
+                self._previous[s] = signal.getsignal(s)
+                signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        self._previous.clear()

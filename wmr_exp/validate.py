@@ -1,0 +1,492 @@
+"""Range and consistency checks of a composed config, run before anything is written.
+
+The structured configs (:mod:`schema`) already enforce types, keys and option names at compose
+time; this module checks what a type cannot say: ranges (positive mass, gains, horizon...), list
+shapes, symmetric positive-definite weights, and consistency between values (the horizon is a
+whole number of output periods, the reference keeps ``v_r > 0``, the divergence bound lies above
+the initial state...).  Every problem is one line naming the key, the bad value and what is
+allowed.  The observer gain condition of Theorem 2 (λmin(Ξ) > 0.5) is a warning: the run is
+legitimate, only the paper's guarantee does not cover it.
+
+Use on its own::
+
+    from wmr_exp.validate import validate
+    warnings = validate(cfg)           # raises ConfigError (a ValueError) on the first error
+
+or from the shell, to check a config without running it (exit status 2 on an error)::
+
+    python -m wmr_exp.validate controller=pd controller.kp=[5,-1]
+
+This module imports no compiled code (numba) until every simpler check has passed (the last
+checks need the controller registry, the signal count and the learner's limits), so a typo
+fails fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import logging
+import math
+import re
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+log = logging.getLogger("wmr_exp")
+
+_MISSING = object()
+
+
+class ConfigError(ValueError):
+    """A config value outside what the pipeline accepts (one line: key, value, allowed)."""
+
+    def __init__(self, key: str, value, allowed: str, message: str | None = None):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(message or f"{key} = {_fmt(value)} is not allowed; allowed: {allowed}")
+
+
+_UNKNOWN = object()  # the value of an unknown key
+
+
+@dataclass(frozen=True)
+class Problem:
+    key: str
+    value: object
+    allowed: str
+    error: bool = True  # False: a warning
+    note: str = ""
+
+    @property
+    def message(self) -> str:
+        if self.value is _UNKNOWN:
+            return f"{self.key}: unknown key{self.note}; allowed: {self.allowed}"
+        if self.error:
+            return f"{self.key} = {_fmt(self.value)} is not allowed; allowed: {self.allowed}"
+        return f"{self.key} = {_fmt(self.value)}: {self.allowed}"
+
+    def exception(self) -> ConfigError:
+        return ConfigError(self.key, self.value, self.allowed, self.message)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (DictConfig, ListConfig)):
+        v = OmegaConf.to_container(v, resolve=False)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(getattr(v, "value", v))
+
+
+# ---- value checks: each is (predicate, text of what is allowed) -----------------------------------
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Check:
+    ok: Callable[[object], bool]
+    allowed: str
+
+
+def gt(lo: float) -> Check:
+    return Check(lambda v: _num(v) and v > lo, f"a finite number > {lo:g}")
+
+
+def ge(lo: float) -> Check:
+    return Check(lambda v: _num(v) and v >= lo, f"a finite number ≥ {lo:g}")
+
+
+def int_ge(lo: int) -> Check:
+    return Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"an integer ≥ {lo}")
+
+
+def interval(lo: float, hi: float) -> Check:
+    """lo < v < hi."""
+    return Check(lambda v: _num(v) and lo < v < hi, f"a number in ({lo:g}, {hi:g})")
+
+
+FINITE = Check(_num, "a finite number")
+
+
+def vec(n: int, elem: Check = FINITE) -> Check:
+    def ok(v):
+        return isinstance(v, (list, tuple, ListConfig)) and len(v) == n and all(elem.ok(x) for x in v)
+
+    return Check(ok, f"a list of {n} entries, each {elem.allowed}")
+
+
+def optional(c: Check, none_means: str) -> Check:
+    return Check(lambda v: v is None or c.ok(v), f"null ({none_means}) or {c.allowed}")
+
+
+def spd(n: int) -> Check:
+    def ok(v):
+        try:
+            a = np.array([[float(x) for x in row] for row in v], dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if a.shape != (n, n) or not np.all(np.isfinite(a)):
+            return False
+        if not np.allclose(a, a.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
+            return False
+        return bool(np.linalg.eigvalsh(a).min() > 0.0)
+
+    return Check(ok, f"a symmetric positive-definite {n}×{n} matrix [[a, b], [b, c]] (a > 0, ac > b²)")
+
+
+NAME = Check(lambda v: isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]*", v) is not None,
+             "a name of letters, digits and _ . + - (it names the run directory)")
+
+# ---- the ranges of every value ----------------------------------------------------------------------
+# A key absent from the composed config (e.g. controller.kc under controller=pd) is skipped.
+RULES: dict[str, Check] = {
+    "seed": int_ge(0),
+    # plant (Table 1)
+    "plant.name": NAME,
+    "plant.m": gt(0), "plant.I": gt(0), "plant.b": gt(0), "plant.r": gt(0),
+    "plant.tau_max": optional(gt(0), "no torque limit"),
+    "plant.mismatch.m": gt(0), "plant.mismatch.I": gt(0), "plant.mismatch.b": gt(0), "plant.mismatch.r": gt(0),
+    "plant.noise.pose": ge(0), "plant.noise.velocity": ge(0),
+    # disturbance
+    "disturbance.name": NAME,
+    "disturbance.paper.scale": FINITE,
+    "disturbance.bias.amplitude": vec(2),
+    "disturbance.step.amplitude": vec(2), "disturbance.step.t_on": ge(0),
+    "disturbance.random.amplitude": vec(2, ge(0)), "disturbance.random.cutoff": gt(0),
+    "disturbance.random.n_modes": int_ge(1),
+    "disturbance.impulse.amplitude": vec(2), "disturbance.impulse.t_on": ge(0), "disturbance.impulse.width": gt(0),
+    "disturbance.fast.amplitude": vec(2), "disturbance.fast.frequency": gt(0),
+    # trajectory (v_r > 0 over the horizon is checked below, per trajectory)
+    "trajectory.v_r": FINITE, "trajectory.w_r": FINITE, "trajectory.q_d0": vec(3),
+    "trajectory.size": gt(0), "trajectory.period": gt(0),
+    "trajectory.amplitude": FINITE, "trajectory.omega": ge(0),
+    "trajectory.a_v": FINITE, "trajectory.omega_v": ge(0), "trajectory.a_w": FINITE, "trajectory.omega_w": ge(0),
+    # every hierarchical controller: kinematic law (15) needs c1..c3 > 0 (V̇1 of (17) ≤ 0),
+    # the observer (18) a positive Ξ, the cost (27) Q, R ≻ 0
+    "controller.name": NAME,
+    "controller.c1": gt(0), "controller.c2": gt(0), "controller.c3": gt(0),
+    "controller.xi": vec(2, gt(0)),
+    "controller.t_explore": ge(0),
+    "controller.Q": spd(2), "controller.R": spd(2),
+    # actor-critic (32)-(35)
+    "controller.kc": gt(0), "controller.ka1": gt(0), "controller.ka2": gt(0),
+    "controller.sigma": gt(0), "controller.kappa": gt(0),
+    "controller.Wc0": vec(3), "controller.Wa0": optional(vec(3), "Ŵa(0) = Ŵc(0)"),
+    "controller.forgetting": ge(0), "controller.gamma_max": gt(0), "controller.reset_below": ge(0),
+    "controller.extrapolation.n": int_ge(0), "controller.extrapolation.extent": gt(0),
+    "controller.extrapolation.gain": ge(0),
+    # PD baseline
+    "controller.kp": vec(2, ge(0)), "controller.kd": vec(2, ge(0)), "controller.t_filter": gt(0),
+    # simulation
+    "sim.T": gt(0), "sim.dt": gt(0),
+    "sim.rtol": Check(lambda v: _num(v) and 1e-13 <= v < 1, "a number in [1e-13, 1)"),
+    "sim.atol": gt(0), "sim.h_min": gt(0), "sim.max_steps": int_ge(1), "sim.bound": gt(0),
+    "sim.q0": vec(3), "sim.eta0": vec(2),
+    # logging
+    "logging.decimation": int_ge(1),
+}
+
+#: A run holds its signals about this many times (the array, the DataFrame, the parquet buffer);
+#: together they may take at most MEMORY_SHARE of the machine's memory.
+COPIES, MEMORY_SHARE = 3, 0.5
+
+
+#: What a key means, appended to its message.
+MEANING = {
+    "plant.m": "mass m [kg]", "plant.I": "inertia I [kg m²]", "plant.b": "half-track b [m]",
+    "plant.r": "wheel radius r [m]", "plant.tau_max": "wheel torque limit [N m]",
+    "controller.c1": "kinematic gain of (15)", "controller.c2": "kinematic gain of (15)",
+    "controller.c3": "kinematic gain of (15)", "controller.xi": "observer gains, Ξ = diag(xi)",
+    "controller.Q": "state weight of the cost (27)", "controller.R": "input weight of the cost (27)",
+    "controller.kc": "critic gain of (33)", "controller.ka1": "actor gain of (34)",
+    "controller.ka2": "actor gain of (34)", "controller.sigma": "normalization of (33)",
+    "controller.kappa": "Γ(0) = κ I", "controller.kp": "PD proportional gains [1/s]",
+    "controller.kd": "PD derivative gains", "controller.t_filter": "PD derivative filter [s]",
+    "sim.T": "horizon [s]", "sim.dt": "output and control period [s]", "sim.rtol": "Rodas4 relative tolerance",
+    "sim.atol": "Rodas4 absolute tolerance", "sim.h_min": "smallest integrator step [s]",
+    "sim.bound": "divergence bound on |state|", "sim.q0": "initial pose [x, y, θ]",
+    "sim.eta0": "initial velocity [v, w]", "trajectory.q_d0": "initial reference pose [x, y, θ]",
+    "seed": "seeds every random choice", "logging.decimation": "log every n-th sample",
+}
+
+
+def _get(cfg, key):
+    return OmegaConf.select(cfg, key, default=_MISSING, throw_on_missing=False)
+
+
+def _plain(v):
+    if isinstance(v, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(v, resolve=True)
+    return getattr(v, "value", v)
+
+
+def _leaves(node, prefix=""):
+    """(dotted key, value) of every leaf of a config node."""
+    if isinstance(node, DictConfig):
+        for k in node.keys():
+            yield from _leaves(node._get_node(k), f"{prefix}{k}.")
+    elif isinstance(node, ListConfig) and any(isinstance(x, (DictConfig, ListConfig)) for x in node._iter_ex(resolve=False)):
+        yield prefix[:-1], node
+    else:
+        yield prefix[:-1], node._value() if hasattr(node, "_value") else node
+
+
+def _raw(cfg, key: str):
+    """The unresolved value at a dotted key (e.g. the text of a broken interpolation)."""
+    node = cfg
+    try:
+        for part in re.split(r"\.|\[(\d+)\]", key):
+            if part:
+                node = node._get_node(int(part) if part.isdigit() else part)
+        return node._value()
+    except Exception:
+        return "?"
+
+
+def fields_of(object_type) -> list[str] | None:
+    """The keys a schema node allows (None if ``object_type`` is not one of ours)."""
+    from . import schema
+
+    cls = getattr(schema, object_type, None) if isinstance(object_type, str) else object_type
+    if cls is None or not dataclasses.is_dataclass(cls) or getattr(cls, "__module__", "") != schema.__name__:
+        return None
+    return sorted(f.name for f in dataclasses.fields(cls) if f.name != "defaults")
+
+
+def unknown_key(full_key: str, object_type) -> Problem:
+    """An unknown key, with the allowed keys and the closest one."""
+    parent, _, key = full_key.rpartition(".")
+    fields = fields_of(object_type) or []
+    close = difflib.get_close_matches(key, fields, n=1)
+    hint = f" (did you mean {parent + '.' if parent else ''}{close[0]}?)" if close else ""
+    return Problem(full_key, _UNKNOWN, ", ".join(fields) if fields else "a key of the schema", note=hint)
+
+
+def _unknown_keys(cfg, prefix: str = "") -> list[Problem]:
+    """Keys added with ``+key=value`` that no schema declares (they would be silently ignored)."""
+    out: list[Problem] = []
+    if not isinstance(cfg, DictConfig):
+        return out
+    fields = fields_of(cfg._metadata.object_type)
+    for k in cfg.keys():
+        full = f"{prefix}{k}"
+        if fields is not None and k not in fields:
+            out.append(unknown_key(full, cfg._metadata.object_type))
+            continue
+        child = cfg._get_node(k)
+        if isinstance(child, DictConfig):
+            out.extend(_unknown_keys(child, f"{full}."))
+    return out
+
+
+# ---- consistency checks -----------------------------------------------------------------------------
+def _sim_grid(cfg, out: list[Problem]) -> None:
+    T, dt = _get(cfg, "sim.T"), _get(cfg, "sim.dt")
+    if not (gt(0).ok(T) and gt(0).ok(dt)):
+        return
+    if dt > T:
+        out.append(Problem("sim.dt", dt, f"a step ≤ sim.T = {T:g}"))
+        return
+    # engine.Scenario.n_samples = round(T/dt) + 1 samples at t_k = k dt: the grid ends at T only
+    # if T is a whole number of steps.
+    ratio = T / dt
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+        k = max(1, round(ratio))
+        out.append(Problem("sim.T", T, f"a whole multiple of sim.dt = {dt:g} (e.g. {k * dt:.10g}), "
+                                       "so that the output grid ends at T"))
+        return
+    h_min = _get(cfg, "sim.h_min")
+    if gt(0).ok(h_min) and h_min >= dt:
+        out.append(Problem("sim.h_min", h_min, f"a number in (0, sim.dt = {dt:g})"))
+
+
+def _physical_memory() -> float:
+    try:
+        import os
+
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8.0 * 2**30
+
+
+def _trajectory(cfg, out: list[Problem]) -> None:
+    """The kinematic law (15) needs v_r(t) > 0 at every t ((17) uses v_r > 0)."""
+    name = str(_plain(_get(cfg, "trajectory.name")))
+    if name == "figure8":
+        return  # |ṙ| ≥ a ω √(7/16) > 0 when size, period > 0 (checked as ranges)
+    v_r = _get(cfg, "trajectory.v_r")
+    if not _num(v_r):
+        return
+    if name == "varying":
+        a_v = _get(cfg, "trajectory.a_v")
+        if _num(a_v) and v_r - abs(a_v) <= 0:
+            out.append(Problem("trajectory.a_v", a_v, f"|a_v| < trajectory.v_r = {v_r:g}, so that "
+                                                      "v_r(t) = v_r + a_v sin(Ω_v t) stays > 0 (kinematic law (15))"))
+        if v_r <= 0:
+            out.append(Problem("trajectory.v_r", v_r, "a finite number > 0 (the kinematic law (15) needs v_r > 0)"))
+    elif v_r <= 0:
+        out.append(Problem("trajectory.v_r", v_r, "a finite number > 0 (the kinematic law (15) needs v_r > 0)"))
+
+
+def _disturbance(cfg, out: list[Problem]) -> None:
+    """A disturbance named after one profile must be that profile (the name labels every table)."""
+    name = str(_plain(_get(cfg, "disturbance.name")))
+    profiles = _get(cfg, "disturbance.profiles")
+    if profiles is _MISSING:
+        return
+    profiles = [str(_plain(p)) for p in profiles]
+    from .schema import Profile
+
+    if name in Profile.__members__ and profiles != [name]:
+        out.append(Problem("disturbance.profiles", profiles,
+                           f"[{name}] for disturbance={name} (use disturbance=sum to combine profiles)"))
+
+
+def _learner(cfg, out: list[Problem]) -> None:
+    kappa, reset = _get(cfg, "controller.kappa"), _get(cfg, "controller.reset_below")
+    if _num(kappa) and _num(reset) and kappa > 0 and reset >= kappa:
+        out.append(Problem("controller.reset_below", reset,
+                           f"a number in [0, controller.kappa = {kappa:g}) (Γ would be reset at every step)"))
+
+
+def _bound(cfg, out: list[Problem]) -> None:
+    """The divergence bound must lie above the initial state, or a run 'diverges' at t = 0."""
+    bound = _get(cfg, "sim.bound")
+    if not gt(0).ok(bound):
+        return
+    initial = {}
+    for key in ("sim.q0", "sim.eta0", "trajectory.q_d0", "controller.Wc0", "controller.Wa0"):
+        v = _get(cfg, key)
+        if v is not _MISSING and v is not None and vec(len(v)).ok(v):
+            initial[key] = max(abs(float(x)) for x in v)
+    kappa = _get(cfg, "controller.kappa")
+    if _num(kappa):
+        initial["controller.kappa"] = abs(kappa)
+    if initial:
+        key, top = max(initial.items(), key=lambda kv: kv[1])
+        if top >= bound:
+            out.append(Problem("sim.bound", bound, f"a number > every initial |state| (here {top:g}, from {key})"))
+
+
+def _theorem2(cfg, out: list[Problem]) -> None:
+    """Theorem 2: the estimation error of the DO (18) is UUB if λmin(Ξ) > 0.5 (Eq. 21)."""
+    xi, observer = _get(cfg, "controller.xi"), _get(cfg, "controller.observer")
+    if observer is True and vec(2, gt(0)).ok(xi) and min(xi) <= 0.5:
+        out.append(Problem("controller.xi", xi, f"λmin(Ξ) = {min(xi):g} ≤ 0.5 violates the observer gain "
+                                                 "condition of Theorem 2 (λmin(Ξ) > 0.5): the disturbance "
+                                                 "estimate is not guaranteed to converge", error=False))
+
+
+def _memory(cfg, out: list[Problem]) -> None:
+    """All signals of a run are held in memory: refuse a horizon that cannot fit."""
+    from .closedloop import N_SIG
+
+    T, dt = float(_get(cfg, "sim.T")), float(_get(cfg, "sim.dt"))
+    n = int(round(T / dt)) + 1  # engine.Scenario.n_samples
+    per_sample = COPIES * N_SIG * 8
+    limit = MEMORY_SHARE * _physical_memory()
+    if n * per_sample > limit:
+        n_max = int(limit // per_sample) - 1
+        out.append(Problem("sim.T", T, f"at most {n_max * dt:.6g} s at sim.dt = {dt:g} ({n_max} output periods; "
+                                       f"{n - 1} would need {n * per_sample / 2**30:.1f} GiB, over "
+                                       f"{MEMORY_SHARE:.0%} of this machine's memory)"))
+
+
+def _compiled(cfg, out: list[Problem]) -> None:
+    """Checks that need the compiled modules' constants (importing them imports numba)."""
+    _memory(cfg, out)
+    kind = _get(cfg, "controller.kind")
+    if kind is not _MISSING:
+        from .controllers import REGISTRY
+
+        k = str(_plain(kind))
+        if k not in REGISTRY:
+            out.append(Problem("controller.kind", k, f"one of {', '.join(sorted(REGISTRY))} (implemented controllers)"))
+    n = _get(cfg, "controller.extrapolation.n")
+    if isinstance(n, int) and n > 0:
+        from .learners import MAX_PTS
+
+        n_max = int(math.isqrt(MAX_PTS))
+        if n > n_max:
+            out.append(Problem("controller.extrapolation.n", n, f"an integer in [0, {n_max}] (n² ≤ {MAX_PTS} points)"))
+
+
+CONSISTENCY = (_sim_grid, _trajectory, _disturbance, _learner, _bound, _theorem2)
+
+
+def problems(cfg) -> list[Problem]:
+    """Every problem of a composed config: errors first (in key order), then warnings."""
+    out: list[Problem] = []
+    try:
+        OmegaConf.to_container(cfg, resolve=True)
+    except Exception as exc:  # an interpolation that cannot resolve
+        key = str(getattr(exc, "full_key", None) or "config")
+        out.append(Problem(key, _raw(cfg, key), f"a value whose interpolation resolves ({str(exc).splitlines()[0]})"))
+        return out
+    out.extend(_unknown_keys(cfg))
+    if out:
+        return out
+    covered = set()
+    for key, check in RULES.items():
+        v = _get(cfg, key)
+        if v is _MISSING:
+            continue
+        covered.add(key)
+        if not check.ok(_plain(v)):
+            meaning = f" ({MEANING[key]})" if key in MEANING else ""
+            out.append(Problem(key, _plain(v), check.allowed + meaning))
+    # every other number of the config (keys added later, values with no range) must be finite
+    for key, v in _leaves(cfg):
+        if key not in covered and isinstance(v, float) and not math.isfinite(v):
+            out.append(Problem(key, v, "a finite number"))
+    if not any(p.error for p in out):
+        for rule in CONSISTENCY:
+            rule(cfg, out)
+    if not any(p.error for p in out):
+        _compiled(cfg, out)
+    return sorted(out, key=lambda p: not p.error)
+
+
+def validate(cfg) -> list[str]:
+    """Raise :class:`ConfigError` for the first error of ``cfg``; log and return the warnings."""
+    found = problems(cfg)
+    for p in found:
+        if p.error:
+            raise p.exception()
+    warnings = [p.message for p in found]
+    for w in warnings:
+        log.warning(w)
+    return warnings
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m wmr_exp.validate [overrides]``: compose, print every problem, exit 2 on errors."""
+    import sys
+
+    from hydra import compose, initialize_config_dir
+
+    from . import cli, schema  # noqa: F401
+    from .app import CONF_DIR
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = compose(config_name="config", overrides=args)
+    except Exception as exc:
+        print(f"wmr_exp: error: {cli.one_line(exc)}", file=sys.stderr)
+        return 2
+    found = problems(cfg)
+    for p in found:
+        print(("wmr_exp: error: " if p.error else "wmr_exp: warning: ") + p.message, file=sys.stderr)
+    if any(p.error for p in found):
+        return 2
+    print("config ok")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
