@@ -86,6 +86,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         try:
             sc = None
             sc = Scenario.from_config(cfg)
+            log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
             try:
                 res = simulate(sc, chunk=CHUNK, on_chunk=on_chunk)
                 frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end

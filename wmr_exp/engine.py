@@ -24,7 +24,7 @@ from . import closedloop as cl
 from . import controllers, disturbance
 from ._jit import njit
 from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _f, _jacobian,
-                         _step, advance, interpolate, make_work, next_step)
+                         _step, advance, beyond, interpolate, make_work, next_step)
 from .plant import PlantParams
 from .trajectory import Trajectory
 
@@ -194,7 +194,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
                 hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EV], sk[cl.S_EW]
                 hold[cl.H_V], hold[cl.H_W] = sk[cl.S_V], sk[cl.S_W]
             status, h, st, rj = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
-                                        hmin, fixed_h, max_steps - steps - rejected, wk)
+                                        hmin, fixed_h, max_steps - steps - rejected, wk, bound)
             steps += st
             rejected += rj
             rs[R_H], rs[R_STEPS], rs[R_REJ] = h, steps, rejected
@@ -247,6 +247,9 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
             x[:] = xn
             t = t_new
             steps += 1
+            if beyond(x, bound):  # between grid points too: a blow-up stops at once
+                rs[R_K], rs[R_STEPS], rs[R_REJ] = k_next, steps, rejected
+                return BOUND, t
             h = next_step(h, hs, err, last_rejected)
             last_rejected = False
             need_jac = True

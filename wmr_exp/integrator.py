@@ -222,11 +222,22 @@ def next_step(h, hs, err, last_rejected):
 
 
 @njit
-def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk):
+def beyond(x, bound):
+    """Is any |x_i| above the divergence bound?"""
+    for i in range(x.shape[0]):
+        if abs(x[i]) > bound:
+            return True
+    return False
+
+
+@njit
+def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk, bound=math.inf):
     """Integrate x from t0 to t1 in place, landing exactly on t1.
 
     Returns (status, h_next, steps, rejected).  `h` is the step to try first; `fixed_h > 0`
     switches error control off and takes equal steps of at most that size (order checks).
+    Every accepted step is checked against `bound` (BOUND), so a solution blowing up inside a
+    long interval stops at once instead of grinding through ever smaller steps.
     """
     sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense = wk
     t = t0
@@ -262,6 +273,8 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
             h = next_step(h, hs, err, last_rejected)
             last_rejected = False
             need_jac = True
+            if beyond(x, bound):
+                return BOUND, h, steps, rejected
         else:
             # same (t, x): the Jacobian is still exact, only the step changes
             h = hs * (0.2 if not (ok and finite) else max(0.2, 0.9 * err ** -0.25))

@@ -29,6 +29,7 @@ import difflib
 import logging
 import math
 import re
+import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -133,9 +134,11 @@ def spd(n: int) -> Check:
             return False
         if not np.allclose(a, a.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
             return False
-        return bool(np.linalg.eigvalsh(a).min() > 0.0)
+        lam = np.linalg.eigvalsh(a)
+        return bool(lam.min() > 1e-12 * lam.max() > 0.0)
 
-    return Check(ok, f"a symmetric positive-definite {n}×{n} matrix [[a, b], [b, c]] (a > 0, ac > b²)")
+    return Check(ok, f"a symmetric positive-definite {n}×{n} matrix [[a, b], [b, c]] (a > 0, ac > b², "
+                     "condition number < 1e12)")
 
 
 NAME = Check(lambda v: isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]*", v) is not None,
@@ -157,7 +160,9 @@ RULES: dict[str, Check] = {
     "disturbance.bias.amplitude": vec(2),
     "disturbance.step.amplitude": vec(2), "disturbance.step.t_on": ge(0),
     "disturbance.random.amplitude": vec(2, ge(0)), "disturbance.random.cutoff": gt(0),
-    "disturbance.random.n_modes": int_ge(1),
+    # each mode is a row the right-hand side sums at every evaluation
+    "disturbance.random.n_modes": Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 1024,
+                                        "an integer in [1, 1024]"),
     "disturbance.impulse.amplitude": vec(2), "disturbance.impulse.t_on": ge(0), "disturbance.impulse.width": gt(0),
     "disturbance.fast.amplitude": vec(2), "disturbance.fast.frequency": gt(0),
     # trajectory (v_r > 0 over the horizon is checked below, per trajectory)
@@ -396,9 +401,38 @@ def _memory(cfg, out: list[Problem]) -> None:
                                        f"{MEMORY_SHARE:.0%} of this machine's memory)"))
 
 
+def _optimum(cfg, out: list[Problem]) -> None:
+    """Every controller reports the Riccati optimum of (27) for its Q, R on the nominal plant."""
+    from .optimal import riccati
+    from .plant import PlantParams
+
+    pc, c = cfg.plant, cfg.controller
+    form = str(_plain(pc.input_matrix))
+    try:
+        g = PlantParams(float(pc.m), float(pc.I), float(pc.b), float(pc.r), form).g()
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            P, K, _ = riccati(g, np.array(_plain(c.Q), dtype=float), np.array(_plain(c.R), dtype=float))
+        ok = bool(np.all(np.isfinite(P)) and np.all(np.isfinite(K)))
+        why = "non-finite solution"
+    except Exception as exc:  # scipy's CARE solver refuses (badly scaled weights or plant)
+        ok, why = False, _first_line(exc)
+    if not ok:
+        out.append(Problem("controller.Q", _plain(c.Q), f"weights with controller.R = {_fmt(_plain(c.R))} for which "
+                                                        f"the Riccati equation of the cost (27) has a finite "
+                                                        f"stabilizing solution ({why})"))
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
 def _compiled(cfg, out: list[Problem]) -> None:
-    """Checks that need the compiled modules' constants (importing them imports numba)."""
+    """Checks that need the compiled modules (importing them imports numba)."""
     _memory(cfg, out)
+    if _get(cfg, "controller.Q") is not _MISSING and _get(cfg, "controller.R") is not _MISSING:
+        _optimum(cfg, out)
     kind = _get(cfg, "controller.kind")
     if kind is not _MISSING:
         from .controllers import REGISTRY
@@ -457,10 +491,10 @@ def validate(cfg) -> list[str]:
     for p in found:
         if p.error:
             raise p.exception()
-    warnings = [p.message for p in found]
-    for w in warnings:
+    messages = [p.message for p in found]
+    for w in messages:
         log.warning(w)
-    return warnings
+    return messages
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,511 @@
+"""Reliability: bad input fails in one line with status 2 and leaves nothing behind; random valid
+configs run or fail cleanly; divergence and interrupts finalize the run directory; SIGKILL never
+leaves a half-written file; the same config and seed give the same bytes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import ROOT, make_cfg
+from wmr_exp import app, rundir, validate
+from wmr_exp.engine import Scenario
+from wmr_exp.interrupts import Guard, Interrupted
+from wmr_exp.metrics import ERRORS
+
+SHORT = "sim.T=0.05"
+
+
+def cli(capsys, args, run_dir):
+    """The command line in-process: exit status, stdout, stderr (the same code path as
+    ``python -m wmr_exp``; the subprocess test below checks the equivalence)."""
+    argv = ["wmr_exp", *args, f"hydra.run.dir={run_dir}"]
+    with mock.patch.object(sys, "argv", argv), pytest.raises(SystemExit) as exc:
+        app.main()
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def subprocess_cli(args, run_dir, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "wmr_exp", *args, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, timeout=300, cwd=run_dir.parent,
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}, **kw)
+
+
+# ---- bad input ------------------------------------------------------------------------------------
+# (overrides, the key the one line must name)
+BAD = [
+    (["plant.m=-1"], "plant.m"),
+    (["plant.m=0"], "plant.m"),
+    (["plant.m=abc"], "plant.m"),
+    (["plant.m=null"], "plant.m"),
+    (["plant.m=[1"], "plant.m"),
+    (["plant.m=${oops}"], "plant.m"),
+    (["plant.I=-2.7"], "plant.I"),
+    (["plant.b=0"], "plant.b"),
+    (["plant.r=nan"], "plant.r"),
+    (["plant.r=inf"], "plant.r"),
+    (["plant.tau_max=-1"], "plant.tau_max"),
+    (["plant.mismatch.m=0"], "plant.mismatch.m"),
+    (["plant.noise.pose=-0.1"], "plant.noise.pose"),
+    (["plant.input_matrix=sideways"], "plant.input_matrix"),
+    (["plant=foo"], "plant"),
+    (["controller=nope"], "controller"),
+    (["contoller=pd"], "contoller"),
+    (["controller.kc2=1"], "controller.kc2"),
+    (["+foo=1"], "foo"),
+    (["+controller.bar=2"], "controller.bar"),
+    (["controller=pd", "controller.kc=3"], "controller.kc"),
+    (["controller.c1=0"], "controller.c1"),
+    (["controller.c2=-4"], "controller.c2"),
+    (["controller.c3=nan"], "controller.c3"),
+    (["controller.xi=[10.0]"], "controller.xi"),
+    (["controller.xi=[10.0,-1.0]"], "controller.xi"),
+    (["controller.observer=maybe"], "controller.observer"),
+    (["controller.Q=[[1.0,2.0],[2.0,1.0]]"], "controller.Q"),  # indefinite
+    (["controller.Q=[[5.0,1.0],[0.0,5.0]]"], "controller.Q"),  # not symmetric
+    (["controller.Q=[[1e300,0.0],[0.0,1.0]]"], "controller.Q"),  # ill-conditioned
+    (["controller.R=[[1.0]]"], "controller.R"),
+    (["controller.R=[[0.0,0.0],[0.0,1.0]]"], "controller.R"),
+    (["controller.kc=0"], "controller.kc"),
+    (["controller.ka1=-50"], "controller.ka1"),
+    (["controller.sigma=-0.005"], "controller.sigma"),
+    (["controller.kappa=0"], "controller.kappa"),
+    (["controller.Wc0=[10.0,1.0]"], "controller.Wc0"),
+    (["controller.reset_below=5000"], "controller.reset_below"),
+    (["controller.extrapolation.n=20"], "controller.extrapolation.n"),
+    (["controller.name=../../elsewhere"], "controller.name"),
+    (["controller=pd", "controller.kp=[5.0,-1.0]"], "controller.kp"),
+    (["controller=pd", "controller.t_filter=0"], "controller.t_filter"),
+    (["sim.T=0"], "sim.T"),
+    (["sim.T=-5"], "sim.T"),
+    (["sim.T=1.0001"], "sim.T"),  # not a whole number of output periods
+    (["sim.T=1e12"], "sim.T"),  # the signals would not fit in memory
+    (["sim.dt=0"], "sim.dt"),
+    (["sim.dt=2", "sim.T=1"], "sim.dt"),
+    (["sim.rtol=0"], "sim.rtol"),
+    (["sim.atol=-1e-10"], "sim.atol"),
+    (["sim.h_min=0.01"], "sim.h_min"),
+    (["sim.bound=100"], "sim.bound"),  # below Γ(0) = 2000 I
+    (["sim.max_steps=0"], "sim.max_steps"),
+    (["sim.q0=[1.0,1.0]"], "sim.q0"),
+    (["sim.mode=fast"], "sim.mode"),
+    (["seed=-1"], "seed"),
+    (["seed=1.5"], "seed"),
+    (["trajectory.v_r=-0.5"], "trajectory.v_r"),
+    (["trajectory.v_r=0"], "trajectory.v_r"),
+    (["trajectory.name=varying", "trajectory.a_v=0.6"], "trajectory.a_v"),
+    (["trajectory.name=figure8", "trajectory.period=0"], "trajectory.period"),
+    (["trajectory.name=spiral"], "trajectory.name"),
+    (["disturbance.profiles=[pepper]"], "disturbance.profiles"),
+    (["disturbance=paper", "disturbance.profiles=[step]"], "disturbance.profiles"),
+    (["disturbance.random.n_modes=0"], "disturbance.random.n_modes"),
+    (["disturbance.impulse.width=0"], "disturbance.impulse.width"),
+    (["disturbance.fast.frequency=-5"], "disturbance.fast.frequency"),
+    (["disturbance.step.amplitude=[0.3]"], "disturbance.step.amplitude"),
+    (["logging.decimation=0"], "logging.decimation"),
+]
+
+
+def test_enough_bad_inputs():
+    assert len(BAD) >= 30
+
+
+@pytest.mark.parametrize("args,key", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    code, out, err = cli(capsys, [SHORT, *args], run_dir)
+    assert code == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("wmr_exp: error: ") and key in lines[0], lines[0]
+    assert "Traceback" not in err + out
+    assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
+
+
+@pytest.mark.parametrize("args,key", [(["plant.m=-1"], "plant.m"), (["controller.kc2=1"], "controller.kc2"),
+                                      (["controller=nope"], "controller")])
+def test_bad_input_subprocess(args, key, tmp_path):
+    """The real command line behaves like the in-process one: status 2, one line, nothing left."""
+    run_dir = tmp_path / "run"
+    p = subprocess_cli([SHORT, *args], run_dir)
+    assert p.returncode == 2, p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and key in lines[0] and "Traceback" not in p.stderr + p.stdout, p.stderr
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("how", [{"WMR_EXP_DEBUG": "1"}, "hydra.verbose=true"])
+def test_verbosity_adds_the_traceback(how, tmp_path, capsys):
+    args = ["plant.m=-1", SHORT] + ([how] if isinstance(how, str) else [])
+    with mock.patch.dict(os.environ, how if isinstance(how, dict) else {}):
+        code, _, err = cli(capsys, args, tmp_path / "run")
+    assert code == 2 and "Traceback" in err and err.strip().splitlines()[-1].startswith("wmr_exp: error: plant.m")
+
+
+def test_bad_value_leaves_existing_results_alone(tmp_path, capsys):
+    """A refused run never deletes a directory that holds more than Hydra's pre-run files."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "notes.txt").write_text("keep")
+    code, _, _ = cli(capsys, ["plant.m=-1", SHORT], run_dir)
+    assert code == 2 and (run_dir / "notes.txt").read_text() == "keep"
+
+
+def test_validate_on_its_own():
+    assert validate.validate(make_cfg()) == []
+    with pytest.raises(validate.ConfigError, match=r"^controller\.kc = -1\.0 is not allowed; allowed: "):
+        validate.validate(make_cfg("controller.kc=-1"))
+    found = validate.problems(make_cfg("plant.m=-1", "controller.kc=0", "sim.dt=0"))
+    assert [p.key for p in found] == ["plant.m", "controller.kc", "sim.dt"]
+
+
+def test_validate_module_cli(capsys):
+    assert validate.main(["controller=pd"]) == 0
+    assert validate.main(["plant.r=-1"]) == 2
+    assert "plant.r = -1.0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("group,option", [(g, p.stem) for g in ("plant", "disturbance", "trajectory", "controller",
+                                                                 "sim", "logging")
+                                          for p in sorted((ROOT / "conf" / g).glob("*.yaml"))])
+def test_every_shipped_option_is_valid(group, option):
+    assert not [p.message for p in validate.problems(make_cfg(f"{group}={option}")) if p.error]
+
+
+def test_every_value_has_a_range():
+    """Every leaf of every shipped config has a rule (a new key must get one here)."""
+    rules = set(validate.RULES)
+    enums_and_flags = {"plant.input_matrix", "plant.model", "disturbance.profiles", "trajectory.name",
+                       "controller.kind", "controller.observer", "controller.feedforward", "controller.exploration",
+                       "controller.freeze", "sim.mode", "logging.mcap", "logging.timeseries"}
+    for controller in ("actor_critic", "pd", "lqr"):
+        cfg = make_cfg(f"controller={controller}")
+        leaves = {k for k, _ in validate._leaves(cfg)}
+        assert leaves - rules - enums_and_flags == set()
+
+
+def test_grid_rule_matches_the_engine():
+    """A horizon the validator accepts is exactly the engine's output grid end."""
+    for T, dt in [(0.3, 0.1), (20.0, 0.005), (1.0, 0.001), (7.0, 0.7)]:
+        cfg = make_cfg(f"sim.T={T}", f"sim.dt={dt}")
+        validate.validate(cfg)
+        sc = Scenario.from_config(cfg)
+        assert abs((sc.n_samples - 1) * sc.dt - T) <= 1e-9 * T
+
+
+def test_theorem2_is_a_warning(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    code, out, err = cli(capsys, ["controller.xi=[0.3,10.0]", SHORT], run_dir)
+    assert code == 0, err
+    assert "Theorem 2" in out + err and "controller.xi" in out + err
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["status"] == "ok" and len(s["warnings"]) == 1 and "λmin(Ξ) > 0.5" in s["warnings"][0]
+    # the condition only concerns the observer
+    assert validate.validate(make_cfg("controller.xi=[0.3,10.0]", "controller.observer=false")) == []
+
+
+# ---- property-based: random configs ---------------------------------------------------------------------
+def _spd(lo, hi):
+    return st.tuples(st.floats(lo, hi), st.floats(lo, hi), st.floats(-0.9, 0.9)).map(
+        lambda t: f"[[{t[0]!r},{t[2] * (t[0] * t[1]) ** 0.5!r}],[{t[2] * (t[0] * t[1]) ** 0.5!r},{t[1]!r}]]")
+
+
+def _pair(lo, hi):
+    return st.tuples(st.floats(lo, hi), st.floats(lo, hi)).map(lambda t: f"[{t[0]!r},{t[1]!r}]")
+
+
+@st.composite
+def valid_overrides(draw):
+    ctrl = draw(st.sampled_from(["actor_critic", "pd", "lqr"]))
+    dt = draw(st.sampled_from([0.002, 0.005, 0.01, 0.02]))
+    k = draw(st.integers(1, 20))
+    ov = [f"controller={ctrl}", f"sim={draw(st.sampled_from(['continuous', 'sampled']))}", f"sim.dt={dt}",
+          f"sim.T={k * dt!r}", f"seed={draw(st.integers(0, 2**31))}",
+          f"disturbance={draw(st.sampled_from(['paper', 'none', 'step', 'bias', 'random', 'impulse', 'fast', 'sum']))}",
+          f"plant={draw(st.sampled_from(['paper', 'textbook']))}",
+          f"plant.m={draw(st.floats(0.5, 20))!r}", f"plant.I={draw(st.floats(0.2, 10))!r}",
+          f"plant.b={draw(st.floats(0.05, 0.5))!r}", f"plant.r={draw(st.floats(0.02, 0.2))!r}",
+          f"trajectory.v_r={draw(st.floats(0.1, 2))!r}", f"trajectory.w_r={draw(st.floats(-1, 1))!r}",
+          f"controller.c1={draw(st.floats(0.1, 10))!r}", f"controller.c2={draw(st.floats(0.1, 10))!r}",
+          f"controller.c3={draw(st.floats(0.1, 10))!r}", f"controller.xi={draw(_pair(0.6, 50))}",
+          f"controller.Q={draw(_spd(0.1, 20))}", f"controller.R={draw(_spd(0.1, 5))}"]
+    if ctrl == "actor_critic":
+        ov += [f"controller.kc={draw(st.floats(0.1, 50))!r}", f"controller.ka1={draw(st.floats(1, 100))!r}",
+               f"controller.ka2={draw(st.floats(0.1, 50))!r}", f"controller.sigma={draw(st.floats(1e-4, 0.1))!r}",
+               f"controller.kappa={draw(st.floats(1, 5000))!r}"]
+    if ctrl == "pd":
+        ov += [f"controller.kp={draw(_pair(0, 20))}", f"controller.kd={draw(_pair(0, 1))}"]
+    return ov
+
+
+def _run_cleanly(overrides, out):
+    """Either a one-line ConfigError naming a key, or a finished run directory."""
+    try:
+        cfg = make_cfg(*overrides)
+    except Exception as exc:  # compose errors are Hydra's (covered by the CLI table)
+        return "compose", str(exc)
+    try:
+        s = app.run(cfg, out)
+    except validate.ConfigError as exc:
+        assert "\n" not in str(exc) and not out.exists()
+        return "refused", str(exc)
+    assert s["status"] in ("ok", "diverged"), s
+    m = pd.read_csv(out / "metrics.csv")
+    assert list(m["error"]) == list(ERRORS) and (m["status"] == s["status"]).all()
+    assert json.loads((out / "summary.json").read_text())["status"] == s["status"]
+    return s["status"], s["reason"]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ov=valid_overrides())
+def test_random_valid_configs_run(ov, tmp_path_factory):
+    kind, why = _run_cleanly(ov, tmp_path_factory.mktemp("run") / "r")
+    assert kind in ("ok", "diverged"), why
+
+
+NASTY = st.sampled_from([float("nan"), float("inf"), -float("inf"), -1.0, 0.0, 1e-300, 1e300, 0.3, 2.0, 7.5])
+NUMERIC_KEYS = ["plant.m", "plant.I", "plant.b", "plant.r", "plant.tau_max", "plant.mismatch.r",
+                "controller.c1", "controller.c3", "controller.kc", "controller.ka1", "controller.sigma",
+                "controller.kappa", "controller.t_explore", "controller.forgetting", "controller.gamma_max",
+                "controller.reset_below", "trajectory.v_r", "trajectory.w_r", "sim.rtol", "sim.atol", "sim.h_min",
+                "sim.bound", "disturbance.paper.scale", "disturbance.step.t_on"]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(picks=st.lists(st.tuples(st.sampled_from(NUMERIC_KEYS), NASTY), min_size=1, max_size=3, unique_by=lambda t: t[0]),
+       T=st.sampled_from([-1.0, 0.0, 0.02, 0.05, 0.0333]), dt=st.sampled_from([-0.01, 0.0, 0.005, 0.01, 1.0]))
+def test_random_values_never_crash(picks, T, dt, tmp_path_factory):
+    """Any values, sensible or not: a run or a one-line refusal naming an offending key."""
+    ov = [f"{k}={v!r}" for k, v in picks] + [f"sim.T={T!r}", f"sim.dt={dt!r}"]
+    kind, why = _run_cleanly(ov, tmp_path_factory.mktemp("run") / "r")
+    if kind == "refused":
+        assert any(k in why for k, _ in picks) or "sim.T" in why or "sim.dt" in why, (ov, why)
+
+
+# ---- divergence ---------------------------------------------------------------------------------------------
+def test_forced_divergence_is_finalized(tmp_path):
+    """A PD loop sampled far too slowly for its gain grows without bound: status diverged at the
+    time the state crosses sim.bound, files complete and finite."""
+    s = app.run(make_cfg("controller=pd", "sim=sampled", "sim.dt=0.1", "controller.kp=[60.0,60.0]", "sim.T=5",
+                         "sim.bound=1e3"), tmp_path)
+    assert s["status"] == "diverged" and "divergence bound" in s["reason"] and "t = " in s["reason"]
+    assert 0 < s["t_end"] < 5
+    m = pd.read_csv(tmp_path / "metrics.csv")
+    assert (m["status"] == "diverged").all() and np.isfinite(m[["ISE", "ITSE", "IAE", "ITAE"]].to_numpy()).all()
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    assert ts["t"].iloc[-1] <= s["t_end"] + 1e-12 and np.isfinite(ts.to_numpy()).all()
+    assert json.loads((tmp_path / "summary.json").read_text())["reason"] == s["reason"]
+
+
+def test_tolerance_failure_is_a_divergence(tmp_path):
+    """An integrator that cannot meet its tolerance (h_min too large for the stiff loop)."""
+    s = app.run(make_cfg("sim.T=0.5", "sim.h_min=1e-3"), tmp_path)
+    assert s["status"] == "diverged" and "tolerance" in s["reason"]
+    assert len(pd.read_csv(tmp_path / "metrics.csv")) == 5
+
+
+def test_multirun_continues_past_a_divergence(tmp_path):
+    sweep = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "controller=pd", "sim=sampled", "sim.dt=0.1",
+                        "controller.kp=[60.0,60.0],[5.0,5.0]", "sim.bound=1e3", "sim.T=2", f"hydra.sweep.dir={sweep}"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 0, p.stderr
+    status = sorted(json.loads(f.read_text())["status"] for f in sweep.glob("*/summary.json"))
+    assert status == ["diverged", "ok"]
+
+
+# ---- interrupts ------------------------------------------------------------------------------------------
+LONG = ["controller=pd", "sim=sampled", "sim.T=2000", "sim.dt=0.01", "logging.timeseries=false"]
+
+
+def _start_long_run(run_dir):
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", *LONG, f"hydra.run.dir={run_dir}"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=run_dir.parent,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    deadline = time.monotonic() + 240
+    for line in p.stdout:  # the run logs this line just before the simulation starts
+        if "simulating" in line or time.monotonic() > deadline:
+            break
+    time.sleep(1.5)  # well inside the simulation (2000 s take far longer)
+    assert p.poll() is None, p.stderr.read()
+    return p
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130),
+                                      pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
+def test_interrupt_finalizes_the_run(sig, code, tmp_path):
+    run_dir = tmp_path / "run"
+    p = _start_long_run(run_dir)
+    t_sent = time.monotonic()
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    latency = time.monotonic() - t_sent
+    assert p.returncode == code, err
+    assert "interrupted by " + signal.Signals(sig).name in err and "Traceback" not in err
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["reason"].startswith(signal.Signals(sig).name)
+    assert 0 < s["t_end"] < 2000
+    m = pd.read_csv(run_dir / "metrics.csv")
+    assert list(m["error"]) == list(ERRORS) and (m["status"] == "interrupted").all()
+    assert np.isfinite(m[["ISE", "ITSE", "IAE", "ITAE"]].to_numpy()).all()
+    assert not list(run_dir.glob(".*.tmp-*"))
+    assert latency < 60  # generous: the machine may be loaded; the chunk itself is ~0.1 s of work
+
+
+def test_sigkill_leaves_no_half_written_file(tmp_path):
+    run_dir = tmp_path / "run"
+    p = _start_long_run(run_dir)
+    p.kill()
+    p.communicate(timeout=60)
+    assert p.returncode == -signal.SIGKILL
+    for name, load in (("summary.json", lambda f: json.loads(f.read_text())), ("metrics.csv", pd.read_csv)):
+        f = run_dir / name
+        if f.exists():  # absent (the run never finished) or complete
+            load(f)
+
+
+def test_atomic_write_survives_sigkill(tmp_path):
+    """Kill a writer at many moments: the target always holds the old or the new content whole."""
+    target = tmp_path / "big.csv"
+    old, new = b"old\n" * 10, b"x" * 50_000_000
+    rundir.atomic_write_bytes(target, old)
+    mid_write = 0
+    for delay in (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16):
+        pid = os.fork()
+        if pid == 0:  # child: write, then exit
+            try:
+                rundir.atomic_write_bytes(target, new)
+            finally:
+                os._exit(0)
+        time.sleep(delay)
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        assert target.read_bytes() in (old, new)
+        stray = list(tmp_path.glob(".*.tmp-*"))
+        mid_write += bool(stray)
+        for f in stray:
+            f.unlink()
+        rundir.atomic_write_bytes(target, old)
+    assert mid_write >= 1  # at least one kill landed inside a write
+
+
+def test_guard_raises_at_the_check_only():
+    before = signal.getsignal(signal.SIGINT)
+    with Guard() as g:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)  # the handler runs; nothing is raised here
+        assert g.pending
+        with pytest.raises(Interrupted) as exc:
+            g.check(1.5)
+    assert exc.value.exit_code == 130 and "SIGINT at t = 1.5 s" in str(exc.value)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_second_signal_raises_at_once_except_while_finalizing():
+    with Guard() as g:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)
+        with g.deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)  # recorded, not raised
+        with pytest.raises(Interrupted):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.5)
+
+
+def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch):
+    """The in-process path: a signal during the simulation gives status interrupted and raises."""
+    from wmr_exp import engine
+
+    real = engine.simulate
+
+    def simulate(sc, **kw):
+        chunks = []
+
+        def on_chunk(rows):
+            chunks.append(len(rows))
+            if len(chunks) == 3:
+                os.kill(os.getpid(), signal.SIGINT)
+            kw_on(rows)
+
+        kw_on = kw.pop("on_chunk")
+        return real(sc, on_chunk=on_chunk, **kw)
+
+    monkeypatch.setattr(engine, "simulate", simulate)
+    with pytest.raises(Interrupted):
+        app.run(make_cfg("controller=pd", "sim.T=2"), tmp_path)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["t_end"] == pytest.approx(3 * app.CHUNK)
+    assert len(pd.read_parquet(tmp_path / "timeseries.parquet")) == round(3 * app.CHUNK / 0.005) + 1
+
+
+# ---- reproducibility -------------------------------------------------------------------------------------
+REPRO = ["disturbance=random", "seed=7", "sim.T=0.5"]
+
+
+def test_two_processes_same_bytes(tmp_path):
+    """Two runs in separate processes (different hash seeds) write identical metrics.csv."""
+    outs = []
+    for i, hashseed in enumerate(("1", "2")):
+        run_dir = tmp_path / f"r{i}"
+        p = subprocess_cli(REPRO, run_dir, env={"PYTHONHASHSEED": hashseed})
+        assert p.returncode == 0, p.stderr
+        outs.append(run_dir)
+    a, b = ((d / "metrics.csv").read_bytes() for d in outs)
+    assert a == b
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in outs)
+    assert sa["config_sha256"] == sb["config_sha256"] and sa["Wc"] == sb["Wc"]
+
+
+def test_in_process_run_matches_the_command_line(tmp_path):
+    p = subprocess_cli(REPRO, tmp_path / "cli")
+    assert p.returncode == 0, p.stderr
+    app.run(make_cfg(*REPRO), tmp_path / "direct")
+    assert (tmp_path / "cli" / "metrics.csv").read_bytes() == (tmp_path / "direct" / "metrics.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_basic_and_joblib_launchers_same_bytes(tmp_path):
+    tables = {}
+    for launcher in ("basic", "joblib"):
+        sweep = tmp_path / launcher
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", f"hydra/launcher={launcher}", *REPRO[:-2],
+                            "seed=0,1", "sim.T=0.5", f"hydra.sweep.dir={sweep}"],
+                           capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert p.returncode == 0, p.stderr
+        tables[launcher] = {d.name: (d / "metrics.csv").read_bytes() for d in sweep.iterdir() if d.is_dir()}
+    assert len(tables["basic"]) == 2 and tables["basic"] == tables["joblib"]
+
+
+def test_summary_records_how_to_reproduce(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    code, _, err = cli(capsys, ["controller=pd", "seed=3", SHORT], run_dir)
+    assert code == 0, err
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["seed"] == 3 and s["config"]["seed"] == 3 and s["config"]["controller"]["name"] == "pd"
+    assert s["invocation"]["overrides"] == ["controller=pd", "seed=3", SHORT]
+    assert s["invocation"]["command"] == f"python -m wmr_exp controller=pd seed=3 {SHORT}"
+    assert s["environment"]["python"] == sys.version.split()[0] and s["environment"]["platform"]
+    assert {"numpy", "numba", "hydra-core"} <= set(s["packages"]) and s["packages"]["numpy"]
+    assert set(s["git"]) >= {"revision", "dirty"}
+    assert s["config_sha256"] == rundir.config_digest(s["config"])
+    # the recorded config composes back to the same config
+    again = make_cfg(*s["invocation"]["overrides"])
+    from omegaconf import OmegaConf
+
+    assert rundir.config_digest(OmegaConf.to_container(again, resolve=True, enum_to_str=True)) == s["config_sha256"]
