@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from conftest import ROOT, make_cfg
 from wmr_exp import app, rundir, validate
 from wmr_exp.engine import Scenario
-from wmr_exp.interrupts import Guard, Interrupted
+from wmr_exp.interrupts import REPEAT, Guard, Interrupted
 from wmr_exp.metrics import ERRORS
 
 SHORT = "sim.T=0.05"
@@ -422,6 +422,9 @@ def test_second_signal_raises_at_once_except_while_finalizing():
         with g.deferred():
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(0.01)  # recorded, not raised
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)  # a repeat within REPEAT s is the same interrupt (terminal + forwarded)
+        time.sleep(REPEAT)
         with pytest.raises(Interrupted):
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(0.5)
@@ -509,3 +512,32 @@ def test_summary_records_how_to_reproduce(tmp_path, capsys):
     from omegaconf import OmegaConf
 
     assert rundir.config_digest(OmegaConf.to_container(again, resolve=True, enum_to_str=True)) == s["config_sha256"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("group", [False, True], ids=["SIGTERM-to-parent", "SIGINT-to-group"])
+def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
+    """Ctrl-C in a terminal (SIGINT to the process group) or SIGTERM to the launcher process:
+    the runs in progress in the workers finalize as interrupted, queued jobs never start."""
+    sweep = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+                          *LONG, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    started = 0
+    for line in p.stdout:
+        started += "simulating" in line
+        if started == 2:
+            break
+    time.sleep(1.5)
+    if group:
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == (130 if group else 143), err
+    jobs = sorted(d for d in sweep.iterdir() if d.is_dir())
+    assert len(jobs) == 2  # the two queued jobs left nothing behind
+    for d in jobs:
+        s = json.loads((d / "summary.json").read_text())
+        assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()

@@ -53,13 +53,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     files are written from the rows computed so far (status ``interrupted``) and
     :class:`interrupts.Interrupted` is raised.
     """
-    from . import metrics, rundir, validate
+    from . import interrupts, metrics, rundir, validate
     from .engine import Scenario, simulate
     from .interrupts import Guard, Interrupted
 
     try:
+        if out_dir is None and interrupts.stopped() is not None and _multirun():
+            raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
         warnings = validate.validate(cfg)
-    except validate.ConfigError:
+    except (validate.ConfigError, Interrupted):
         if out_dir is None:
             rundir.discard_if_bare(output_dir())
         raise
@@ -143,6 +145,12 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     if interrupted is not None:
         raise interrupted
     return summary
+
+
+def _multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+
+    return HydraConfig.initialized() and str(getattr(HydraConfig.get().mode, "name", "")) == "MULTIRUN"
 
 
 def _frame(blocks):

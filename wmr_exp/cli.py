@@ -21,7 +21,9 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import signal
 import sys
+import threading
 import traceback
 
 from .interrupts import Interrupted
@@ -51,6 +53,12 @@ def refusals():
         if _hydra_mode() == "RUN":
             raise Refused(exc) from exc
         raise
+    except Interrupted:
+        # In a worker process (joblib), an interrupted job ends normally: its run directory is
+        # finalized, and the launcher then waits for the other workers to finalize theirs
+        # instead of killing them (the parent process exits with the signal's status).
+        if _cli_pid == os.getpid():
+            raise
 
 
 def _hydra_mode() -> str | None:
@@ -124,6 +132,38 @@ def _usage_errors() -> tuple[type[BaseException], ...]:
     return (ConfigError, HydraException, OmegaConfBaseException)
 
 
+def _children() -> list[int]:
+    """Process ids of this process's children (Linux /proc; empty elsewhere)."""
+    pids: list[int] = []
+    try:
+        for task in os.scandir(f"/proc/{os.getpid()}/task"):
+            with open(os.path.join(task.path, "children")) as f:
+                pids += [int(p) for p in f.read().split()]
+    except OSError:
+        return []
+    return pids
+
+
+_forwarded: int | None = None  # the signal passed on to worker processes
+_cli_pid: int | None = None  # the process that runs run_cli (a job anywhere else is a worker's)
+
+
+def _raise_interrupted(signum, frame):
+    """SIGINT/SIGTERM outside a run.  With worker processes (a joblib multirun) the first one is
+    passed on to them: their runs finalize as interrupted and their queued jobs do not start,
+    and the program exits with the signal's status once they are done.  Without workers, or
+    on a second signal, the program stops here."""
+    global _forwarded
+    children = _children()
+    if children and _forwarded is None:
+        _forwarded = signum
+        for pid in children:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signum)
+        return
+    raise Interrupted(signum)
+
+
 def _say(kind: str, text: str) -> None:
     sys.stderr.write(f"{PROG}: {kind}: {text}\n")
     sys.stderr.flush()
@@ -131,17 +171,31 @@ def _say(kind: str, text: str) -> None:
 
 def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     """Call a ``@hydra.main`` function; map every outcome to one line and an exit status."""
+    global _cli_pid, _forwarded
+    _cli_pid, _forwarded = os.getpid(), None
     argv = sys.argv[1:] if argv is None else argv
     debug = verbose(argv)
     previous = os.environ.get("HYDRA_FULL_ERROR")
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra re-raises instead of printing its own report
+    # SIGINT/SIGTERM outside a run (Hydra starting, between the jobs of a multirun, the process
+    # waiting for joblib workers): see _raise_interrupted.  Inside a run, run()'s guard acts.
+    previous_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            previous_handlers[s] = signal.signal(s, _raise_interrupted)
     code = EXIT_OK
     try:
         hydra_main()
+        if _forwarded is not None:
+            _say("interrupted", f"by {signal.Signals(_forwarded).name}: the runs in progress were finalized "
+                                "(status interrupted), the jobs not started were skipped")
+            code = 128 + _forwarded
     except SystemExit:
         raise
     except Interrupted as exc:
-        _say("interrupted", f"{exc.describe()}; the run directory is finalized (status interrupted)")
+        where = ("; the run directory is finalized (status interrupted)" if exc.t is not None
+                 else " (no run was in progress in this process)")
+        _say("interrupted", exc.describe() + where)
         code = exc.exit_code
     except KeyboardInterrupt:
         _say("interrupted", "by SIGINT before a run started; nothing was written")
@@ -166,6 +220,8 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
         _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} (summary.json records it)")
         code = EXIT_FAILED
     finally:
+        for s, h in previous_handlers.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
         if previous is None:
             os.environ.pop("HYDRA_FULL_ERROR", None)
         else:

@@ -6,8 +6,11 @@ only records the signal, and the run's ``on_chunk`` calls :meth:`Guard.check`, w
 :class:`Interrupted` there: the rows computed so far are complete, the files are finalized from
 them and the run is marked ``interrupted``.  A second signal raises at once (useful while the
 kernel compiles), except while the run directory is being finalized (:meth:`Guard.deferred`),
-so a summary is never abandoned half-way.  The process then exits with 128 + signal number
-(130 for SIGINT, 143 for SIGTERM).
+so a summary is never abandoned half-way; a repeat within REPEAT seconds counts as the same
+interrupt (Ctrl-C reaches a joblib worker twice: from the terminal and forwarded by the parent).
+Once a signal has stopped a run, the process stops: later runs in it (queued jobs of a joblib
+worker) do not start (:func:`stopped`).  The process then exits with 128 + signal number (130
+for SIGINT, 143 for SIGTERM).
 """
 
 from __future__ import annotations
@@ -15,8 +18,17 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import time
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+REPEAT = 1.0  # [s] a second signal sooner than this is the same interrupt
+
+_stopped: int | None = None  # the signal that stopped a run of this process, if any
+
+
+def stopped() -> int | None:
+    """The signal that interrupted a run of this process (later runs must not start)."""
+    return _stopped
 
 
 class Interrupted(KeyboardInterrupt):
@@ -26,6 +38,9 @@ class Interrupted(KeyboardInterrupt):
         self.signum = int(signum)
         self.t = t
         super().__init__(self.describe())
+
+    def __reduce__(self):  # picklable, so that a worker process (joblib) can report it
+        return (Interrupted, (self.signum, self.t))
 
     @property
     def signame(self) -> str:
@@ -51,16 +66,19 @@ class Guard:
         self.signum: int | None = None
         self._previous: dict[int, object] = {}
         self._defer = 0
+        self._first_at = 0.0
 
     @property
     def pending(self) -> bool:
         return self.signum is not None
 
     def _handler(self, signum, frame):
-        first = self.signum is None
-        if first:
-            self.signum = signum
-        if not first and self._defer == 0:
+        global _stopped
+        now = time.monotonic()
+        if self.signum is None:
+            self.signum, self._first_at = signum, now
+            _stopped = signum
+        elif self._defer == 0 and now - self._first_at >= REPEAT:
             raise Interrupted(signum)
 
     def check(self, t: float | None = None) -> None:
