@@ -43,8 +43,11 @@ def output_dir() -> Path:
 CHUNK = 0.1
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
+def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary.
+
+    ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
+    many runs at once and then writes each through this function).
 
     The config is validated first (:func:`validate.validate`); a bad value raises
     :class:`validate.ConfigError` before anything is written (under Hydra, the job directory
@@ -87,10 +90,13 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
 
         try:
             sc = None
-            sc = Scenario.from_config(cfg)
-            log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
+            if precomputed is not None:
+                sc = precomputed[0]
+            else:
+                sc = Scenario.from_config(cfg)
+                log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
             try:
-                res = simulate(sc, chunk=CHUNK, on_chunk=on_chunk)
+                res = precomputed[1] if precomputed is not None else simulate(sc, chunk=CHUNK, on_chunk=on_chunk)
                 frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
             except Interrupted as exc:
@@ -129,6 +135,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
                     integrator=integ,
                 )
                 table = metrics.table(frame, {**labels(cfg), "status": status})
+                summary["indices"] = metrics.run_indices(frame)
                 rundir.write_csv(out / "metrics.csv", table)
                 if cfg.logging.timeseries:
                     rundir.write_parquet(out / "timeseries.parquet", frame)

@@ -59,9 +59,12 @@ class Problem:
     allowed: str
     error: bool = True  # False: a warning
     note: str = ""
+    text: str = ""  # a complete message (from a model-side check)
 
     @property
     def message(self) -> str:
+        if self.text:
+            return self.text
         if self.value is _UNKNOWN:
             return f"{self.key}: unknown key{self.note}; allowed: {self.allowed}"
         if self.error:
@@ -154,18 +157,23 @@ RULES: dict[str, Check] = {
     "plant.tau_max": optional(gt(0), "no torque limit"),
     "plant.mismatch.m": gt(0), "plant.mismatch.I": gt(0), "plant.mismatch.b": gt(0), "plant.mismatch.r": gt(0),
     "plant.noise.pose": ge(0), "plant.noise.velocity": ge(0),
+    "plant.baumgarte": ge(0), "plant.payload.m": gt(0), "plant.payload.I": gt(0),
     # disturbance
     "disturbance.name": NAME,
-    "disturbance.paper.scale": FINITE,
+    "disturbance.paper.scale": FINITE, "disturbance.paper.carrier": FINITE, "disturbance.paper.envelope": FINITE,
+    "disturbance.paper.t_on": ge(0), "disturbance.paper.t_off": optional(ge(0), "never switched off"),
     "disturbance.bias.amplitude": vec(2),
     "disturbance.step.amplitude": vec(2), "disturbance.step.t_on": ge(0),
+    "disturbance.step.t_off": optional(ge(0), "stays on"),
     "disturbance.random.amplitude": vec(2, ge(0)), "disturbance.random.cutoff": gt(0),
+    "disturbance.random.t_on": ge(0), "disturbance.random.t_off": optional(ge(0), "never switched off"),
+    "disturbance.fast.t_on": ge(0), "disturbance.fast.t_off": optional(ge(0), "never switched off"),
     # each mode is a row the right-hand side sums at every evaluation
     "disturbance.random.n_modes": Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 1024,
                                         "an integer in [1, 1024]"),
     "disturbance.impulse.amplitude": vec(2), "disturbance.impulse.t_on": ge(0), "disturbance.impulse.width": gt(0),
     "disturbance.fast.amplitude": vec(2), "disturbance.fast.frequency": gt(0),
-    # trajectory (v_r > 0 over the horizon is checked below, per trajectory)
+    # trajectory (v_r(t) > 0 for the kinematic law (15): trajectory.validate, via the scenario)
     "trajectory.v_r": FINITE, "trajectory.w_r": FINITE, "trajectory.q_d0": vec(3),
     "trajectory.size": gt(0), "trajectory.period": gt(0),
     "trajectory.amplitude": FINITE, "trajectory.omega": ge(0),
@@ -279,6 +287,8 @@ def _unknown_keys(cfg, prefix: str = "") -> list[Problem]:
     fields = fields_of(cfg._metadata.object_type)
     for k in cfg.keys():
         full = f"{prefix}{k}"
+        if not prefix and k == "hydra":  # a config as Hydra's launchers hold it
+            continue
         if fields is not None and k not in fields:
             out.append(unknown_key(full, cfg._metadata.object_type))
             continue
@@ -316,25 +326,6 @@ def _physical_memory() -> float:
         return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):
         return 8.0 * 2**30
-
-
-def _trajectory(cfg, out: list[Problem]) -> None:
-    """The kinematic law (15) needs v_r(t) > 0 at every t ((17) uses v_r > 0)."""
-    name = str(_plain(_get(cfg, "trajectory.name")))
-    if name == "figure8":
-        return  # |ṙ| ≥ a ω √(7/16) > 0 when size, period > 0 (checked as ranges)
-    v_r = _get(cfg, "trajectory.v_r")
-    if not _num(v_r):
-        return
-    if name == "varying":
-        a_v = _get(cfg, "trajectory.a_v")
-        if _num(a_v) and v_r - abs(a_v) <= 0:
-            out.append(Problem("trajectory.a_v", a_v, f"|a_v| < trajectory.v_r = {v_r:g}, so that "
-                                                      "v_r(t) = v_r + a_v sin(Ω_v t) stays > 0 (kinematic law (15))"))
-        if v_r <= 0:
-            out.append(Problem("trajectory.v_r", v_r, "a finite number > 0 (the kinematic law (15) needs v_r > 0)"))
-    elif v_r <= 0:
-        out.append(Problem("trajectory.v_r", v_r, "a finite number > 0 (the kinematic law (15) needs v_r > 0)"))
 
 
 def _disturbance(cfg, out: list[Problem]) -> None:
@@ -428,11 +419,36 @@ def _first_line(exc) -> str:
     return text[0] if text else type(exc).__name__
 
 
+_KEYED = re.compile(r"^((?:plant|disturbance|trajectory|controller|sim|logging)(?:\.[A-Za-z_][\w]*|\[\d+\])*|seed): ")
+
+
+def _scenario(cfg, out: list[Problem]) -> None:
+    """Build the run's scenario as the run will: the model modules check what only they know
+    (trajectory.validate: v_r(t) > 0; plant.build: noise needs sim=sampled; disturbance windows
+    ...) and raise ValueError with a line that starts with the key; it becomes a problem here,
+    before anything is written."""
+    from .engine import Scenario
+
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            Scenario.from_config(cfg)
+    except ValueError as exc:
+        line = _first_line(exc)
+        m = _KEYED.match(line)
+        if m is None:
+            raise
+        v = _get(cfg, m.group(1))
+        out.append(Problem(m.group(1), None if v is _MISSING else _plain(v), "", text=line))
+
+
 def _compiled(cfg, out: list[Problem]) -> None:
     """Checks that need the compiled modules (importing them imports numba)."""
     _memory(cfg, out)
     if _get(cfg, "controller.Q") is not _MISSING and _get(cfg, "controller.R") is not _MISSING:
         _optimum(cfg, out)
+    if not any(p.error for p in out):
+        _scenario(cfg, out)
     kind = _get(cfg, "controller.kind")
     if kind is not _MISSING:
         from .controllers import REGISTRY
@@ -449,7 +465,7 @@ def _compiled(cfg, out: list[Problem]) -> None:
             out.append(Problem("controller.extrapolation.n", n, f"an integer in [0, {n_max}] (n² ≤ {MAX_PTS} points)"))
 
 
-CONSISTENCY = (_sim_grid, _trajectory, _disturbance, _learner, _bound, _theorem2)
+CONSISTENCY = (_sim_grid, _disturbance, _learner, _bound, _theorem2)
 
 
 def problems(cfg) -> list[Problem]:
