@@ -190,7 +190,7 @@ def test_every_value_has_a_range():
     rules = set(validate.RULES)
     enums_and_flags = {"plant.input_matrix", "plant.model", "disturbance.profiles", "trajectory.name",
                        "controller.kind", "controller.observer", "controller.feedforward", "controller.exploration",
-                       "controller.freeze", "sim.mode", "logging.mcap", "logging.timeseries"}
+                       "controller.freeze", "sim.mode", "logging.mcap", "logging.timeseries", "plant.payload.known"}
     for controller in ("actor_critic", "pd", "lqr"):
         cfg = make_cfg(f"controller={controller}")
         leaves = {k for k, _ in validate._leaves(cfg)}

@@ -48,7 +48,7 @@ class BatchLauncher(Launcher):
         self.task_function = task_function
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from wmr_exp import app
+        from wmr_exp import app, validate
         from wmr_exp.batch import simulate_batch, structure_key
         from wmr_exp.engine import Scenario
 
@@ -70,6 +70,9 @@ class BatchLauncher(Launcher):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
             configs.append(cfg)
+            if any(p.error for p in validate.problems(cfg)):  # refused by the job itself, never simulated
+                scenarios.append(None)
+                continue
             try:
                 sc = Scenario.from_config(cfg)
                 scenarios.append(None if getattr(sc.controller, "external", False) else sc)
