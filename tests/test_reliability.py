@@ -116,6 +116,11 @@ BAD = [
     (["disturbance.fast.frequency=-5"], "disturbance.fast.frequency"),
     (["disturbance.step.amplitude=[0.3]"], "disturbance.step.amplitude"),
     (["logging.decimation=0"], "logging.decimation"),
+    # the model modules' own checks, run by the validator through the scenario build
+    (["controller.kind=mlp"], "controller.kind"),
+    (["plant.noise.pose=0.01"], "plant.noise"),  # needs sim=sampled
+    (["trajectory.name=line", "trajectory.w_r=0.3"], "trajectory.w_r"),
+    (["disturbance=step", "disturbance.step.t_on=5", "disturbance.step.t_off=2"], "disturbance.step.t_off"),
 ]
 
 
@@ -166,6 +171,7 @@ def test_bad_value_leaves_existing_results_alone(tmp_path, capsys):
 
 def test_validate_on_its_own():
     assert validate.validate(make_cfg()) == []
+    assert validate.validate(make_cfg("controller.Q=[[10,0],[0,10]]")) == []  # ints are numbers too
     with pytest.raises(validate.ConfigError, match=r"^controller\.kc = -1\.0 is not allowed; allowed: "):
         validate.validate(make_cfg("controller.kc=-1"))
     found = validate.problems(make_cfg("plant.m=-1", "controller.kc=0", "sim.dt=0"))

@@ -193,8 +193,10 @@ class HierarchicalConf:
     feedforward: bool = True
     exploration: bool = True  # probing signal (37)
     t_explore: float = 2.0  # exploration only for t < t_explore [s]
-    Q: List[List[float]] = field(default_factory=lambda: [[5.0, 0.0], [0.0, 5.0]])
-    R: List[List[float]] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
+    # List[Any] rows: OmegaConf does not convert ints inside nested lists, so List[List[float]]
+    # would refuse controller.Q=[[10,0],[0,10]]; validate.py checks shape, numbers and Q, R ≻ 0.
+    Q: List[Any] = field(default_factory=lambda: [[5.0, 0.0], [0.0, 5.0]])
+    R: List[Any] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
 
 
 @dataclass

@@ -18,8 +18,8 @@ or from the shell, to check a config without running it (exit status 2 on an err
     python -m wmr_exp.validate controller=pd controller.kp=[5,-1]
 
 This module imports no compiled code (numba) until every simpler check has passed (the last
-checks need the controller registry, the signal count and the learner's limits), so a typo
-fails fast.
+checks need the signal count, the plant's input gain and the scenario builder), so a typo fails
+fast.
 """
 
 from __future__ import annotations
@@ -130,6 +130,8 @@ def optional(c: Check, none_means: str) -> Check:
 def spd(n: int) -> Check:
     def ok(v):
         try:
+            if any(isinstance(x, (str, bool)) for row in v for x in row):
+                return False
             a = np.array([[float(x) for x in row] for row in v], dtype=float)
         except (TypeError, ValueError):
             return False
@@ -449,20 +451,6 @@ def _compiled(cfg, out: list[Problem]) -> None:
         _optimum(cfg, out)
     if not any(p.error for p in out):
         _scenario(cfg, out)
-    kind = _get(cfg, "controller.kind")
-    if kind is not _MISSING:
-        from .controllers import REGISTRY
-
-        k = str(_plain(kind))
-        if k not in REGISTRY:
-            out.append(Problem("controller.kind", k, f"one of {', '.join(sorted(REGISTRY))} (implemented controllers)"))
-    n = _get(cfg, "controller.extrapolation.n")
-    if isinstance(n, int) and n > 0:
-        from .learners import MAX_PTS
-
-        n_max = int(math.isqrt(MAX_PTS))
-        if n > n_max:
-            out.append(Problem("controller.extrapolation.n", n, f"an integer in [0, {n_max}] (n² ≤ {MAX_PTS} points)"))
 
 
 CONSISTENCY = (_sim_grid, _disturbance, _learner, _bound, _theorem2)
