@@ -108,6 +108,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
                     interrupted.t = t_end
         except Interrupted as exc:  # a second signal, before the simulation started
             interrupted, sc, frame = exc, None, _frame([])
+            interrupted.t = 0.0
             status, reason, t_end, integ = "interrupted", f"{exc.signame} before the simulation started", 0.0, None
         except Exception as exc:  # recorded in the run directory, then re-raised
             with guard.deferred():
