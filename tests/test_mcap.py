@@ -342,5 +342,5 @@ def test_precomputed_runs_write_the_same_signals_file(paper_run, tmp_path):
                                            ("logging.zstd_level=40", "logging.zstd_level")])
 def test_bad_logging_settings_fail_naming_the_key(override, key, tmp_path):
     with pytest.raises(ValueError, match=key):
-        run(make_cfg("sim.T=0.1", override), tmp_path)
-    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "failed"
+        run(make_cfg("sim.T=0.1", override), tmp_path / "run")
+    assert not (tmp_path / "run").exists()  # refused before anything is written
