@@ -4,6 +4,7 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from . import schema  # noqa: F401  (registers the structured configs)
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+log = logging.getLogger("wmr_exp")
 
 
 def _name(v) -> str:
@@ -36,14 +38,36 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
+#: Simulated seconds per engine chunk: a signal takes effect at the next chunk boundary, so this
+#: bounds the delay of Ctrl-C (the paper run computes 0.1 s in under 0.1 s of wall time).
+CHUNK = 0.1
+
+
 def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary.
 
     ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
-    many runs at once and then writes each through this function)."""
-    from . import convergence, metrics, rundir
-    from .engine import Scenario, simulate
+    many runs at once and then writes each through this function).
 
+    The config is validated first (:func:`validate.validate`); a bad value raises
+    :class:`validate.ConfigError` before anything is written (under Hydra, the job directory
+    Hydra made for it is removed when it holds only Hydra's files).  A run that diverges returns
+    normally (status ``diverged``).  SIGINT/SIGTERM stop the run at the next chunk boundary: the
+    files are written from the rows computed so far (status ``interrupted``) and
+    :class:`interrupts.Interrupted` is raised.
+    """
+    from . import convergence, interrupts, metrics, rundir, validate
+    from .engine import Scenario, simulate
+    from .interrupts import Guard, Interrupted
+
+    try:
+        if out_dir is None and interrupts.stopped() is not None and _multirun():
+            raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
+        warnings = validate.validate(cfg)
+    except (validate.ConfigError, Interrupted):
+        if out_dir is None:
+            rundir.discard_if_bare(output_dir())
+        raise
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -54,63 +78,128 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
         "reason": "",
         "mode": _name(cfg.sim.mode),
         "T": float(cfg.sim.T),
+        "warnings": warnings,
     }
-    log = None  # signals.mcap, written while the run runs
-    try:
-        if precomputed is None:
-            sc = Scenario.from_config(cfg)
-            log = _open_log(out, cfg, sc)
-            res = simulate(sc, chunk=float(cfg.logging.chunk), on_chunk=None if log is None else log.write)
-        else:
-            sc, res = precomputed
-            log = _open_log(out, cfg, sc)
-            if log is not None:  # simulated elsewhere (batch): the same file, written afterwards
-                log.write_all(res.signals, chunk=float(cfg.logging.chunk))
-        summary["mode"] = "sampled" if sc.sampled else "continuous"  # external controllers: sampled
-        if log is not None and log.drain()["non_finite"] and res.status == "ok":
-            res.status, res.reason = "diverged", "non-finite signal values (logged as null in signals.mcap)"
-        frame = res.frame()
-        ctrl = sc.controller
-        wc, wa = (None, None)
-        if hasattr(ctrl, "initial_weights"):
-            wc, wa = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy(), frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
-        summary.update(
-            status=res.status,
-            reason=res.reason,
-            t_end=res.t_end,
-            Wc=wc,
-            Wa=wa,
-            W_star=ctrl.W_star,
-            P=ctrl.P,
-            K_lqr=ctrl.K,
-            Q=ctrl.Q,
-            R=ctrl.R,
-            integrator={"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time},
-        )
-        conv = convergence.summarize(frame, ctrl, res.learner)
-        summary["convergence"] = conv
-        table = metrics.table(frame, {**labels(cfg), "status": res.status})
-        summary["indices"] = metrics.run_indices(frame)
-        for key in convergence.KEYS:  # one value per run, repeated on each row like the labels
-            table[key] = conv[key]
-        if res.learner is not None and hasattr(res.learner, "state_dict"):
-            import torch  # only reached by torch learners
+    interrupted = None
+    learner = None  # an external controller's trained learner (SimResult.learner)
+    mlog = None  # signals.mcap, written while the run runs
+    with Guard() as guard:
+        blocks: list = []  # the rows delivered so far (an interrupted run is written from them)
+        feed = None  # rows to signals.mcap, regrouped into logging.chunk-second MCAP chunks
 
-            torch.save(res.learner.state_dict(), out / "learner.pt")
-        rundir.write_csv(out / "metrics.csv", table)
-        if cfg.logging.timeseries:
-            rundir.write_parquet(out / "timeseries.parquet", frame)
-    except Exception as exc:  # recorded in the run directory, then re-raised
-        summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
-        _finish(out, summary, cfg, t_start, log)
-        raise
-    except BaseException as exc:  # interrupted (KeyboardInterrupt): signals.mcap is still finished
-        summary.update(status="failed", reason=f"interrupted: {type(exc).__name__}")
-        if log is not None:
-            log.close(summary)
-        raise
-    _finish(out, summary, cfg, t_start, log)
+        def on_chunk(rows):
+            blocks.append(rows)
+            if feed is not None:
+                feed.push(rows)
+            guard.check(float(rows[-1, 0]))
+
+        try:
+            sc = None
+            if precomputed is not None:
+                sc = precomputed[0]
+            else:
+                sc = Scenario.from_config(cfg)
+                summary["mode"] = "sampled" if sc.sampled else "continuous"  # external controllers: sampled
+                log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
+            mlog = _open_log(out, cfg, sc)
+            if mlog is not None:
+                feed = _Rechunker(max(1, int(round(float(cfg.logging.chunk) / sc.dt))), mlog.write)
+            try:
+                if precomputed is not None:
+                    res = precomputed[1]
+                    if mlog is not None:  # simulated elsewhere (batch): the same file, written afterwards
+                        mlog.write_all(res.signals, chunk=float(cfg.logging.chunk))
+                        feed = None
+                else:
+                    res = simulate(sc, chunk=min(CHUNK, float(cfg.logging.chunk)), on_chunk=on_chunk)
+                if feed is not None:
+                    feed.flush()
+                if mlog is not None and mlog.drain()["non_finite"] and res.status == "ok":
+                    res.status, res.reason = "diverged", "non-finite signal values (logged as null in signals.mcap)"
+                frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
+                learner = res.learner
+                integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
+            except Interrupted as exc:
+                with guard.deferred():
+                    interrupted = exc
+                    if feed is not None:
+                        feed.flush()
+                    frame = _frame(blocks)
+                    t_end = float(frame["t"].iloc[-1]) if len(frame) else 0.0
+                    status, reason, integ = "interrupted", f"{exc.signame} at t = {t_end:.6g} s", None
+                    interrupted.t = t_end
+        except Interrupted as exc:  # a second signal, before the simulation started
+            interrupted, sc, frame = exc, None, _frame([])
+            interrupted.t = 0.0
+            status, reason, t_end, integ = "interrupted", f"{exc.signame} before the simulation started", 0.0, None
+        except Exception as exc:  # recorded in the run directory, then re-raised
+            with guard.deferred():
+                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                _finish(out, summary, cfg, t_start, mlog)
+            raise
+        with guard.deferred():  # from here on a signal only takes effect once the files are written
+            try:
+                ctrl = sc.controller if sc is not None else None
+                wc, wa = (None, None)
+                if ctrl is not None and hasattr(ctrl, "initial_weights") and len(frame):
+                    wc = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy()
+                    wa = frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
+                summary.update(
+                    status=status,
+                    reason=reason,
+                    t_end=t_end,
+                    Wc=wc,
+                    Wa=wa,
+                    W_star=getattr(ctrl, "W_star", None),
+                    P=getattr(ctrl, "P", None),
+                    K_lqr=getattr(ctrl, "K", None),
+                    Q=getattr(ctrl, "Q", None),
+                    R=getattr(ctrl, "R", None),
+                    integrator=integ,
+                )
+                table = metrics.table(frame, {**labels(cfg), "status": status})
+                summary["indices"] = metrics.run_indices(frame)
+                conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None
+                        else dict.fromkeys(convergence.KEYS))
+                summary["convergence"] = conv
+                for key in convergence.KEYS:  # one value per run, repeated on each row like the labels
+                    table[key] = conv[key]
+                if learner is not None and hasattr(learner, "state_dict"):
+                    import torch  # only reached by torch learners
+
+                    torch.save(learner.state_dict(), out / "learner.pt")
+                rundir.write_csv(out / "metrics.csv", table)
+                if cfg.logging.timeseries:
+                    rundir.write_parquet(out / "timeseries.parquet", frame)
+            except Exception as exc:
+                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                _finish(out, summary, cfg, t_start, mlog)
+                raise
+            _finish(out, summary, cfg, t_start, mlog)
+        if status == "diverged":
+            log.warning("run diverged: %s (%s)", reason, out)
+        if interrupted is None and guard.pending:
+            # the signal came after the last chunk: the run is complete (status ok), then stop
+            interrupted = Interrupted(guard.signum, t_end)
+    if interrupted is not None:
+        raise interrupted
     return summary
+
+
+def _multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+
+    return HydraConfig.initialized() and str(getattr(HydraConfig.get().mode, "name", "")) == "MULTIRUN"
+
+
+def _frame(blocks):
+    import numpy as np
+    import pandas as pd
+
+    from .closedloop import N_SIG, SIGNALS
+
+    rows = np.concatenate(blocks) if blocks else np.zeros((0, N_SIG))
+    return pd.DataFrame(rows, columns=list(SIGNALS))
 
 
 def _open_log(out: Path, cfg, sc):
@@ -122,18 +211,62 @@ def _open_log(out: Path, cfg, sc):
     return SignalLog.for_run(out / FILE_NAME, cfg, sc)
 
 
-def _finish(out: Path, summary: dict, cfg, t_start: float, log=None) -> None:
+class _Rechunker:
+    """Regroups the engine's blocks of rows into MCAP chunks of `per` samples (the first with the
+    t = 0 sample extra, as SignalLog.write_all does), so the file does not depend on how often
+    the engine hands rows over."""
+
+    def __init__(self, per: int, sink):
+        self.per, self.sink = per, sink
+        self.need = per + 1
+        self.pending: list = []
+        self.count = 0
+
+    def push(self, rows) -> None:
+        import numpy as np
+
+        self.pending.append(rows)
+        self.count += len(rows)
+        while self.count >= self.need:
+            allrows = np.concatenate(self.pending)
+            self.sink(allrows[:self.need])
+            rest = allrows[self.need:]
+            self.pending, self.count = ([rest] if len(rest) else []), len(rest)
+            self.need = self.per
+
+    def flush(self) -> None:
+        import numpy as np
+
+        if self.count:
+            self.sink(np.concatenate(self.pending))
+        self.pending, self.count = [], 0
+
+
+def _finish(out: Path, summary: dict, cfg, t_start: float, mlog=None) -> None:
     from . import rundir
 
     summary["wall_time"] = time.perf_counter() - t_start
     summary["packages"] = rundir.package_versions()
     summary["git"] = rundir.git_revision()
+    summary["environment"] = rundir.environment()
+    summary["invocation"] = rundir.invocation()
     summary["config"] = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    if log is not None:  # the summary goes into signals.mcap too, which is then finished
-        summary["signals_mcap"] = log.close(summary)
+    summary["config_sha256"] = rundir.config_digest(summary["config"])
+    if mlog is not None:  # the summary goes into signals.mcap too, which is then finished
+        summary["signals_mcap"] = mlog.close(summary)
     rundir.write_json(out / "summary.json", summary)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def main(cfg: DictConfig) -> None:
-    run(cfg)
+def hydra_main(cfg: DictConfig) -> None:
+    from .cli import refusals
+
+    with refusals():
+        run(cfg)
+
+
+def main() -> None:
+    """The command line: Hydra's entry point with one-line errors and meaningful exit codes."""
+    from .cli import run_cli
+
+    run_cli(hydra_main)
