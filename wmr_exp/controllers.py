@@ -161,6 +161,12 @@ class MLPActorCritic(Hierarchical):
     kind = cl.K_EXT
     external = True
 
+    def __init__(self, cfg, nominal: PlantParams):
+        if "critic" not in cfg or "actor" not in cfg:
+            raise ValueError("controller.kind: 'mlp' needs the MLP learner's keys (critic, actor, lr_*); "
+                             "allowed: select it with controller=mlp_actor_critic")
+        super().__init__(cfg, nominal)
+
     def start(self, seed: int):
         """A fresh learner for one run (torch is imported here, only when this runs)."""
         from .mlp import RobotMLP
