@@ -418,9 +418,20 @@ def _optimum(cfg, out: list[Problem]) -> None:
     except Exception as exc:  # scipy's CARE solver refuses (badly scaled weights or plant)
         ok, why = False, _first_line(exc)
     if not ok:
-        out.append(Problem("controller.Q", _plain(c.Q), f"weights with controller.R = {_fmt(_plain(c.R))} for which "
-                                                        f"the Riccati equation of the cost (27) has a finite "
-                                                        f"stabilizing solution ({why})"))
+        # blame the plant parameter furthest from Table 1 when it is off by orders of magnitude
+        # (then g = M̄⁻¹B̄ itself is degenerate), else the weights
+        table1 = {"plant.m": 4.5, "plant.I": 2.7, "plant.b": 0.1, "plant.r": 0.05}
+        off = {k: abs(math.log10(abs(float(_get(cfg, k))) / v)) if float(_get(cfg, k)) != 0 else math.inf
+               for k, v in table1.items()}
+        worst = max(off, key=off.get)
+        if off[worst] > 6:
+            out.append(Problem(worst, _get(cfg, worst), f"a value for which the Riccati equation of the cost (27) "
+                                                       f"on the nominal plant has a finite stabilizing solution "
+                                                       f"({why})"))
+        else:
+            out.append(Problem("controller.Q", _plain(c.Q), f"weights with controller.R = {_fmt(_plain(c.R))} "
+                                                            f"for which the Riccati equation of the cost (27) has a "
+                                                            f"finite stabilizing solution ({why})"))
 
 
 def _first_line(exc) -> str:
