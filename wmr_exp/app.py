@@ -56,7 +56,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
     files are written from the rows computed so far (status ``interrupted``) and
     :class:`interrupts.Interrupted` is raised.
     """
-    from . import interrupts, metrics, rundir, validate
+    from . import convergence, interrupts, metrics, rundir, validate
     from .engine import Scenario, simulate
     from .interrupts import Guard, Interrupted
 
@@ -81,6 +81,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
         "warnings": warnings,
     }
     interrupted = None
+    learner = None  # an external controller's trained learner (SimResult.learner)
     mlog = None  # signals.mcap, written while the run runs
     with Guard() as guard:
         blocks: list = []  # the rows delivered so far (an interrupted run is written from them)
@@ -98,6 +99,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
                 sc = precomputed[0]
             else:
                 sc = Scenario.from_config(cfg)
+                summary["mode"] = "sampled" if sc.sampled else "continuous"  # external controllers: sampled
                 log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
             mlog = _open_log(out, cfg, sc)
             if mlog is not None:
@@ -115,6 +117,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
                 if mlog is not None and mlog.drain()["non_finite"] and res.status == "ok":
                     res.status, res.reason = "diverged", "non-finite signal values (logged as null in signals.mcap)"
                 frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
+                learner = res.learner
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
             except Interrupted as exc:
                 with guard.deferred():
@@ -156,6 +159,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
                 )
                 table = metrics.table(frame, {**labels(cfg), "status": status})
                 summary["indices"] = metrics.run_indices(frame)
+                conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None
+                        else dict.fromkeys(convergence.KEYS))
+                summary["convergence"] = conv
+                for key in convergence.KEYS:  # one value per run, repeated on each row like the labels
+                    table[key] = conv[key]
+                if learner is not None and hasattr(learner, "state_dict"):
+                    import torch  # only reached by torch learners
+
+                    torch.save(learner.state_dict(), out / "learner.pt")
                 rundir.write_csv(out / "metrics.csv", table)
                 if cfg.logging.timeseries:
                     rundir.write_parquet(out / "timeseries.parquet", frame)

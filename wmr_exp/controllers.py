@@ -153,7 +153,35 @@ class ActorCritic(Hierarchical):
         return x[cl.X_WC:cl.X_WC + 3].copy(), x[cl.X_WA:cl.X_WA + 3].copy()
 
 
-REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical}
+class MLPActorCritic(Hierarchical):
+    """Torch MLP critic and actor (wmr_exp/mlp.py) learning online.  An *external* controller:
+    the engine runs it tick by tick in Python (sampled mode) and the compiled loop applies the
+    τ_o it returns through the hold vector (optimal kind K_EXT)."""
+
+    kind = cl.K_EXT
+    external = True
+
+    def __init__(self, cfg, nominal: PlantParams):
+        if "critic" not in cfg or "actor" not in cfg:
+            raise ValueError("controller.kind: 'mlp' needs the MLP learner's keys (critic, actor, lr_*); "
+                             "allowed: select it with controller=mlp_actor_critic")
+        super().__init__(cfg, nominal)
+
+    def start(self, seed: int):
+        """A fresh learner for one run (torch is imported here, only when this runs)."""
+        from .mlp import RobotMLP
+
+        return RobotMLP(self.cfg, self.g, self.Q, self.R, seed, P=self.P)
+
+
+REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical,
+            "mlp": MLPActorCritic}
+
+
+def is_external(cfg) -> bool:
+    """Whether the configured controller runs in the engine's Python tick loop."""
+    kind = str(getattr(cfg.kind, "value", cfg.kind))
+    return bool(getattr(REGISTRY.get(kind), "external", False))
 
 
 def build(cfg, nominal: PlantParams) -> Hierarchical:
