@@ -1,0 +1,260 @@
+"""The report: built from a tiny sweep made here (2 controllers × 2 seeds, 1 s), plus a run that
+diverges and four broken run directories; checked for links, tables, exclusions and rebuilds."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import shutil
+import subprocess
+import sys
+import types
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import ROOT, make_cfg
+from wmr_exp.app import run
+from wmr_exp.metrics import ERRORS, INDICES
+from wmr_exp.report import build_report, load_signals
+from wmr_exp.report import claims, loading, tables
+
+CONTROLLERS = ("actor_critic", "pd")
+SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    for i, (c, s) in enumerate((c, s) for c in CONTROLLERS for s in SEEDS):
+        run(make_cfg(f"controller={c}", f"seed={s}", "sim.T=1"), root / f"{i}_{c}_s{s}")
+    # same condition as pd, but the integrator's minimum step is set so that it gives up: diverged
+    summary = run(make_cfg("controller=pd", "seed=2", "sim.T=1", "sim.h_min=0.1"), root / "4_pd_s2")
+    assert summary["status"] == "diverged"
+    # broken directories: incomplete, corrupt JSON, old schema, unreadable signals
+    (root / "5_incomplete" / ".hydra").mkdir(parents=True)
+    (root / "5_incomplete" / ".hydra" / "overrides.yaml").write_text("- controller=pd\n")
+    shutil.copytree(root / "0_actor_critic_s0", root / "6_corrupt")
+    (root / "6_corrupt" / "summary.json").write_text('{"status": "ok", "seed": ')
+    shutil.copytree(root / "0_actor_critic_s0", root / "7_old_schema")
+    s = json.loads((root / "7_old_schema" / "summary.json").read_text())
+    s["schema_version"] = 0
+    (root / "7_old_schema" / "summary.json").write_text(json.dumps(s))
+    shutil.copytree(root / "2_pd_s0", root / "8_bad_signals")
+    (root / "8_bad_signals" / "timeseries.parquet").write_bytes(b"not a parquet file")
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(sweep, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports") / "tiny"
+    err = io.StringIO()
+    meta = build_report([sweep], out, formats=("png", "svg"), log=err)
+    return out, meta, err.getvalue()
+
+
+class _Refs(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.refs = []
+
+    def handle_starttag(self, tag, attrs):
+        for k, v in attrs:
+            if k in ("src", "href") and v:
+                self.refs.append(v)
+
+
+def _local_refs(page: Path) -> list[Path]:
+    p = _Refs()
+    p.feed(page.read_text())
+    return [(page.parent / r.split("#")[0]).resolve() for r in p.refs if not re.match(r"^[a-z]+:", r)]
+
+
+def test_every_file_the_pages_reference_exists(report):
+    out, _, _ = report
+    pages = [out / "index.html", *sorted((out / "runs").glob("*.html"))]
+    assert len(pages) >= 2
+    refs = [r for p in pages for r in _local_refs(p)]
+    imgs = [r for r in refs if r.suffix == ".png"]
+    assert len(imgs) >= 2 * 8 + 2  # Figs. 4-11 of the representatives and the cross-run figures
+    missing = [str(r) for r in refs if not r.exists()]
+    assert not missing, missing
+    md = (out / "report.md").read_text()
+    md_refs = re.findall(r"\]\(([^)]+)\)", md)
+    assert md_refs and all((out / r).exists() for r in md_refs if not re.match(r"^[a-z]+:", r))
+    # every PNG has its vector copy
+    for png in (out / "figures").glob("*.png"):
+        assert png.with_suffix(".svg").exists()
+
+
+def test_index_table_has_each_controller_with_its_seed_count(report, sweep):
+    out, _, _ = report
+    idx = pd.read_csv(out / "tables" / "indices.csv")
+    assert set(idx["controller"]) == set(CONTROLLERS)
+    assert len(idx) == len(CONTROLLERS) * len(ERRORS) * len(INDICES)
+    for c in CONTROLLERS:
+        sub = idx[idx["controller"] == c]
+        assert (sub["n"] == len(SEEDS)).all()
+        # the mean is the mean over the two ok seeds' metrics.csv
+        ms = [pd.read_csv(sweep / d / "metrics.csv").set_index("error")
+              for d in sorted(p.name for p in sweep.iterdir()) if d.endswith(tuple(f"{c}_s{s}" for s in SEEDS))]
+        assert len(ms) == len(SEEDS)
+        row = sub[(sub["error"] == "e_x") & (sub["index"] == "ITAE")].iloc[0]
+        assert row["mean"] == pytest.approx(np.mean([m.loc["e_x", "ITAE"] for m in ms]), rel=1e-12)
+    md = (out / "tables" / "indices.md").read_text().splitlines()
+    assert sum(1 for line in md[2:] if "| pd |" in line) == len(ERRORS)
+
+
+def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
+    out, _, _ = report
+    runs = pd.read_csv(out / "tables" / "runs.csv")
+    div = runs[runs["status"] == "diverged"]
+    assert len(div) == 1 and div.iloc[0]["seed"] == 2 and not div.iloc[0]["included"]
+    assert div.iloc[0]["condition"] == "pd"  # a guard setting does not make a new condition
+    idx = pd.read_csv(out / "tables" / "indices.csv")
+    pd_rows = idx[idx["controller"] == "pd"]
+    assert (pd_rows["n"] == 2).all() and (pd_rows["n_excluded"] == 1).all()
+    assert (pd_rows["seeds"] == "0 1").all()
+    # its metrics exist and differ, so leaving it out is visible in the mean
+    m_div = pd.read_csv(sweep / "4_pd_s2" / "metrics.csv").set_index("error")
+    mean = pd_rows[(pd_rows["error"] == "e_x") & (pd_rows["index"] == "ISE")]["mean"].iloc[0]
+    assert m_div.loc["e_x", "ISE"] != pytest.approx(mean)
+    assert "diverged" in (out / "index.html").read_text()
+
+
+def test_broken_run_dirs_are_skipped_with_one_line_each(report):
+    out, meta, err = report
+    runs = pd.read_csv(out / "tables" / "runs.csv")
+    skipped = runs[runs["status"] == "skipped"].set_index("run")
+    assert meta["skipped"] == 4 and len(skipped) == 4
+    reasons = {k.split("_", 1)[1]: v for k, v in skipped["reason"].items()}
+    assert "no summary.json" in reasons["incomplete"]
+    assert "corrupt summary.json" in reasons["corrupt"]
+    assert "schema_version 0" in reasons["old_schema"]
+    assert "unreadable signals" in reasons["bad_signals"]
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 4 and all(ln.startswith("wmr_exp.report: skipped ") for ln in lines)
+    assert not runs[runs["status"] == "skipped"]["included"].any()
+
+
+def _md_rows(text):
+    return [ln for ln in text.splitlines() if ln.startswith("|")]
+
+
+@pytest.mark.parametrize("name", ["indices", "convergence", "runs", "claims"])
+def test_markdown_and_latex_tables_parse(report, name):
+    out, _, _ = report
+    md = _md_rows((out / "tables" / f"{name}.md").read_text())
+    n = len(md[0].strip("|").split(" | "))
+    assert n >= 3 and len(md) >= 3
+    for line in md:  # unescaped pipes separate cells
+        assert len(re.split(r"(?<!\\)\|", line.strip())[1:-1]) == n
+    assert re.fullmatch(r"\|(:?-{3}:?\|)+", md[1]) and md[1].count("|") == n + 1
+    tex = (out / "tables" / f"{name}.tex").read_text().splitlines()
+    body = [ln for ln in tex if not ln.startswith("%")]
+    spec = re.fullmatch(r"\\begin\{tabular\}\{(.*)\}", body[0]).group(1)
+    ncols = len(re.findall(r"[lrc]|p\{[^}]*\}", spec))
+    assert ncols == n
+    assert body[1] == "\\toprule" and body[3] == "\\midrule" and body[-2] == "\\bottomrule"
+    assert body[-1] == "\\end{tabular}"
+    for line in [body[2], *body[4:-2]]:
+        assert line.endswith(" \\\\")
+        cells = re.split(r"(?<!\\)&", line[:-3])
+        assert len(cells) == n
+        assert line.count("$") % 2 == line.count("\\$") % 2  # math delimiters balanced
+        assert line.count("{") - line.count("\\{") == line.count("}") - line.count("\\}")
+    assert len(body) - 5 == len(md) - 1  # same rows (header + body) in both
+
+
+def test_claims_are_judged_and_short_horizons_are_not_covered(report):
+    out, _, _ = report
+    c = pd.read_csv(out / "tables" / "claims.csv")
+    assert set(c["verdict"]) <= set(claims.VERDICTS)
+    assert {cl.key for cl in claims.CLAIMS} == set(c["key"])
+    # 1 s runs cannot tell what happens after 5 s
+    for key in ("tracking_5s", "observer", "errors_to_zero", "pd_no_convergence", "weights_settle"):
+        assert (c[c["key"] == key]["verdict"] == "not covered").all(), key
+    # the index comparison is made, on the two conditions
+    cmp_ = c[c["key"] == "itse_itae"].iloc[0]
+    assert cmp_["verdict"] in ("reproduced", "not reproduced") and "vs pd" in cmp_["condition"]
+
+
+def test_report_rebuilds_into_the_same_folder(sweep, tmp_path):
+    out = tmp_path / "r"
+    build_report([sweep / "0_actor_critic_s0", sweep / "2_pd_s0"], out, formats=("png",), log=io.StringIO())
+    (out / "figures" / "stale.png").write_bytes(b"")
+    first = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    build_report([sweep / "0_actor_critic_s0", sweep / "2_pd_s0"], out, formats=("png",), log=io.StringIO())
+    second = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert not (out / "figures" / "stale.png").exists()  # rebuilt, not layered on the old one
+    assert set(second) == set(first) - {Path("figures/stale.png")}
+    assert not list(tmp_path.glob(".r.*"))  # no temporary folders left behind
+    # a folder that is not a report is never overwritten
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(loading.ReportInputError, match="not a report"):
+        build_report([sweep / "2_pd_s0"], other, log=io.StringIO())
+    assert (other / "notes.txt").read_text() == "keep"
+
+
+def test_cli(sweep, tmp_path):
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "wmr_exp.report", str(sweep / "2_pd_s0"), str(sweep / "3_pd_s1"),
+           "--out", str(out), "--formats", "png"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert "2 runs (2 ok" in p.stdout and (out / "index.html").exists()
+    bad = subprocess.run([sys.executable, "-m", "wmr_exp.report", str(tmp_path / "nope"), "--out", str(out)],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
+
+
+def test_load_signals_prefers_mcap_when_its_reader_exists(sweep, monkeypatch, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(sweep / "2_pd_s0", d)
+    (d / "signals.mcap").unlink(missing_ok=True)
+    frame, source = load_signals(d)  # no MCAP file: the parquet copy
+    assert source == "parquet" and list(frame.columns[:3]) == ["t", "x", "y"]
+    (d / "signals.mcap").write_bytes(b"")
+    calls = []
+
+    def read_signals(path):
+        calls.append(Path(path))
+        return pd.read_parquet(d / "timeseries.parquet").iloc[::2]
+
+    monkeypatch.setitem(sys.modules, "wmr_exp.mcap_io", types.SimpleNamespace(read_signals=read_signals))
+    import wmr_exp
+
+    monkeypatch.setattr(wmr_exp, "mcap_io", sys.modules["wmr_exp.mcap_io"], raising=False)
+    frame2, source2 = load_signals(d)
+    assert source2 == "mcap" and calls == [d / "signals.mcap"] and len(frame2) == (len(frame) + 1) // 2
+
+
+def _run(ctrl, seed, **flat):
+    r = loading.Run(path=Path(f"/x/{ctrl}{seed}{flat}"), status="ok", controller=ctrl, seed=seed)
+    r.flat = {"controller.name": ctrl, "seed": seed, "sim.T": 20.0, **flat}
+    return r
+
+
+def test_conditions_and_swept_parameters():
+    runs = [_run("actor_critic", s, **{"controller.xi": (x, x)}) for x in (5.0, 10.0, 20.0) for s in (0, 1)]
+    runs += [_run("pd", s) for s in (0, 1)] + [_run("pd", 0)]  # a duplicate seed
+    conds = loading.group(runs)
+    assert [c.label for c in conds] == ["actor_critic · xi=[5,5]", "actor_critic · xi=[10,10]",
+                                        "actor_critic · xi=[20,20]", "pd"]
+    assert [c.n for c in conds] == [2, 2, 2, 2]
+    dup = [r for r in conds[-1].runs if not r.included]
+    assert len(dup) == 1 and dup[0].seed == 0 and "duplicate" in dup[0].note
+    assert loading.swept_parameters(conds) == ["controller.xi"]
+
+
+def test_latex_escaping():
+    assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W$c"
+    assert tables.latex_escape("e_θ") == r"$e_\theta$"
+    assert tables.fmt(0.000123) == "1.23e-04" and tables.fmt(12.345) == "12.3" and tables.fmt(None) == "—"

@@ -1,0 +1,44 @@
+"""``python -m wmr_exp.report`` and the ``wmr-exp-report`` script."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import datetime
+from pathlib import Path
+
+
+def parse(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="wmr-exp-report",
+        description="Build a report (index.html, report.md, figures/, tables/) from run and sweep directories.")
+    ap.add_argument("paths", nargs="+", metavar="PATH", help="run directories and/or sweep directories")
+    ap.add_argument("--out", default=None,
+                    help="report folder (default: reports/<name of the first PATH>); rebuilt in place if it is a report")
+    ap.add_argument("--formats", default="png,pdf",
+                    help="figure formats, comma-separated, from png,pdf,svg (png always; default: png,pdf)")
+    ap.add_argument("--run-pages", default="auto", choices=("auto", "all", "representative"),
+                    help="which runs get a page with Figs. 4-11 (auto: all up to 12 readable runs)")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    from .build import build_report
+    from .loading import ReportInputError
+
+    out = Path(args.out) if args.out else Path("reports") / (Path(args.paths[0]).resolve().name or
+                                                          datetime.now().strftime("report-%Y%m%d-%H%M%S"))
+    try:
+        meta = build_report(args.paths, out, formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
+                            run_pages=args.run_pages)
+    except ReportInputError as exc:
+        print(f"wmr-exp-report: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"report: {meta['runs']} runs ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
+          f"{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,210 @@
+"""Building a report folder from run and sweep directories.
+
+The report is built in a temporary folder next to ``out`` and swapped in at the end, so a
+rebuild into the same folder never leaves a half-written or stale mix of files.  ``out`` must be
+new, empty, or a folder this function made before (it holds ``MARKER``); anything else is
+refused rather than overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..rundir import atomic_write_text
+from . import claims as claims_mod
+from . import figures, html, loading, tables
+
+MARKER = ".wmr_exp_report"
+FORMATS = ("png", "pdf", "svg")
+MAX_FEATURED = 6  # conditions shown with their Figs. 4-11 on the main page
+AUTO_ALL_PAGES = 12  # --run-pages auto: a page for every run up to this many readable runs
+
+
+@dataclass
+class Context:
+    title: str
+    subtitle: str
+    runs: list
+    conds: list
+    colors: dict
+    rep: dict = field(default_factory=dict)  # condition label -> representative Run
+    featured: list = field(default_factory=list)
+    pages: dict = field(default_factory=dict)  # run_id -> relative href of its page
+    run_figs: dict = field(default_factory=dict)  # run_id -> {fig key: [files]}
+    cross: dict = field(default_factory=dict)
+    tables: dict = field(default_factory=dict)
+    representative_note: str = ""
+    footer: str = ""
+
+
+def representative(cond):
+    """The seed whose indices are closest to the condition's median: the run minimising the sum
+    over the 20 (error, index) values of |log value − median log value|; ties go to the lowest seed."""
+    rs = cond.included
+    if len(rs) <= 2:
+        return rs[0]
+    m = np.log(np.array([r.metrics.to_numpy().ravel() for r in rs]) + 1e-300)
+    dist = np.abs(m - np.median(m, axis=0)).sum(axis=1)
+    return rs[int(np.argmin(dist))]
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise loading.ReportInputError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
+        raise loading.ReportInputError(f"--out {out}: folder exists, is not empty and is not a report; "
+                                       "choose another --out")
+
+
+def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto", log=None) -> dict:
+    """Build the report for the runs under ``paths`` into ``out``; returns a small summary dict.
+
+    formats: figure formats (png is always written: the pages show it; pdf/svg are the vector
+    copies).  run_pages: "auto" (a page with figures for every readable run when there are at
+    most AUTO_ALL_PAGES, else for the representative runs), "all" or "representative".
+    """
+    t0 = time.perf_counter()
+    log = log or sys.stderr
+    out = Path(out)
+    formats = tuple(dict.fromkeys(("png", *formats)))
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise loading.ReportInputError(f"--formats: unknown {', '.join(bad)}; allowed: {', '.join(FORMATS)}")
+    if run_pages not in ("auto", "all", "representative"):
+        raise loading.ReportInputError(f"--run-pages: unknown {run_pages!r}; allowed: auto, all, representative")
+    _check_out(out)
+    runs, conds = loading.load(paths, exclude=out, log=log)
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.building-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / "figures" / "runs").mkdir(parents=True)
+    (tmp / "runs").mkdir()
+    try:
+        ctx = _build(tmp, out, paths, runs, conds, formats, run_pages)
+        (tmp / MARKER).write_text("made by python -m wmr_exp.report; safe to rebuild into\n")
+        elapsed = time.perf_counter() - t0
+        stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "skipped")}
+        meta = {"runs": len(runs), **stats, "conditions": [c.label for c in conds], "seconds": elapsed,
+                "inputs": [str(Path(p).resolve()) for p in paths], "formats": list(formats),
+                "run_pages": len(ctx.pages), "built": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        atomic_write_text(tmp / "report.json", json.dumps(meta, indent=2) + "\n")
+        _swap(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    meta["seconds"] = time.perf_counter() - t0
+    return meta
+
+
+def _swap(tmp: Path, out: Path) -> None:
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Context:
+    colors = figures.condition_colors(conds)
+    n_ok = sum(r.included for r in runs)
+    stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "skipped")}
+    inputs = ", ".join(str(Path(p)) for p in paths)
+    ctx = Context(
+        title="wmr_exp report: " + (", ".join(Path(p).resolve().name for p in paths) if len(paths) <= 3
+                                    else f"{len(paths)} inputs"),
+        subtitle=(f"{len(runs)} runs from {inputs}: {stats['ok']} ok, {stats['diverged']} diverged, "
+                  f"{stats['failed']} failed, {stats['skipped']} skipped; {n_ok} counted in means over "
+                  f"{sum(c.n > 0 for c in conds)} condition(s)."),
+        runs=runs, conds=conds, colors=colors)
+    usable = [c for c in conds if c.n > 0]
+    ctx.rep = {c.label: representative(c) for c in usable}
+    ctx.featured = usable if len(usable) <= MAX_FEATURED else _one_per_controller(usable)
+    ctx.representative_note = (
+        "For each condition the representative seed is the one whose 20 indices (5 errors × 4 indices) are "
+        "closest to the condition's median in log scale (ties: lowest seed). "
+        + ("Every run has its own page (run table)." if run_pages == "all" or
+           (run_pages == "auto" and sum(r.readable for r in runs) <= AUTO_ALL_PAGES)
+           else "Other runs link to their run directories; rebuild with --run-pages all for a page each."))
+
+    # per-run figures and pages
+    readable = [r for r in runs if r.readable]
+    if run_pages == "all" or (run_pages == "auto" and len(readable) <= AUTO_ALL_PAGES):
+        paged = readable
+    else:
+        paged = list(ctx.rep.values())
+    ctrl_color = {c.label: colors[c.label] for c in conds}
+    reps = {id(r) for r in ctx.rep.values()}
+    for r in paged:
+        frame, _src = loading.load_signals(r.path)
+        # vector copies for the representative runs (the ones a paper would show); PNG for the rest
+        fmts = formats if id(r) in reps else ("png",)
+        ctx.run_figs[r.run_id] = figures.run_figures(root / "figures" / "runs" / r.run_id, r, frame,
+                                                     ctrl_color.get(r.condition, "#333333"), fmts)
+        ctx.pages[r.run_id] = f"runs/{r.run_id}.html"
+
+    # cross-run figures
+    if usable:
+        ctx.cross["fig12_indices"] = figures.fig_indices(root / "figures" / "fig12_indices", conds, colors, formats)
+        ctx.cross["overlay_errors"] = figures.fig_overlay_errors(root / "figures" / "overlay_errors", conds,
+                                                                 colors, formats)
+        ctx.cross["overlay_weights"] = figures.fig_overlay_weights(root / "figures" / "overlay_weights", conds,
+                                                                   colors, formats)
+        ctx.cross["sweeps"] = {
+            p: figures.fig_sweep(root / "figures" / f"sweep_{p.replace('.', '_')}", usable, colors, p, formats)
+            for p in loading.swept_parameters(usable)}
+    else:
+        ctx.cross = {"fig12_indices": [], "overlay_errors": [], "sweeps": {}}
+
+    # tables
+    ctx.tables["indices"] = tables.index_table(conds)
+    conv = tables.convergence_table(conds)
+    if conv is not None:
+        ctx.tables["convergence"] = conv
+    ctx.tables["claims"] = claims_table(conds)
+    ctx.tables["runs"] = tables.run_table(runs, ctx.pages)
+    for t in ctx.tables.values():
+        t.write(root / "tables")
+
+    ctx.footer = (f"Built {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by python -m wmr_exp.report. "
+                  "Figures: PNG on the page, vector copies beside them (links under each figure). "
+                  "Signals read from signals.mcap when wmr_exp.mcap_io is available, else timeseries.parquet "
+                  "(run table, column 'signals').")
+    for r in paged:
+        atomic_write_text(root / "runs" / f"{r.run_id}.html", html.run_page(ctx, r))
+    atomic_write_text(root / "index.html", html.index_page(ctx))
+    atomic_write_text(root / "report.md", html.markdown(ctx))
+    return ctx
+
+
+def _one_per_controller(conds):
+    seen, out = set(), []
+    for c in conds:
+        if c.controller not in seen:
+            seen.add(c.controller)
+            out.append(c)
+    return out
+
+
+def claims_table(conds) -> tables.Table:
+    rows = claims_mod.evaluate(conds)
+    cols = ["claim", "source", "criterion", "condition", "measured", "verdict"]
+    return tables.Table("claims", "Paper vs reproduction: each quantitative claim and its verdict", cols,
+                        [[r[c] for c in cols] for r in rows], pd.DataFrame(rows), align="l" * len(cols),
+                        latex_spec="p{3.2cm}p{1.5cm}p{3.4cm}p{2.0cm}p{4.0cm}p{1.6cm}",
+                        note="reproduced: the criterion holds for every seed of the condition; not reproduced: it "
+                             "fails for at least one; not covered: these runs cannot tell (no such run, another "
+                             "scenario, or too short a horizon).")

@@ -1,0 +1,387 @@
+"""The report's figures: per-run figures after the paper's Figs. 4-11 and cross-run figures
+(Fig. 12's index comparison, overlaid error and weight curves, indices against a swept parameter).
+
+Every function draws one figure, saves it in the requested formats and returns the file names.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from ..metrics import ERRORS, INDICES
+from . import style
+from .claims import W_PAPER
+
+UNIT = {"x": "m", "y": "m", "theta": "rad", "v": "m/s", "w": "rad/s",
+        "e_x": "m", "e_y": "m", "e_theta": "rad", "e_v": "m/s", "e_w": "rad/s"}
+TEX = {"x": "x", "y": "y", "theta": r"\theta", "v": "v", "w": r"\omega",
+       "e_x": "e_x", "e_y": "e_y", "e_theta": r"e_\theta", "e_v": "e_v", "e_w": r"e_\omega"}
+
+
+def ylabel(name: str) -> str:
+    return f"${TEX[name]}$ [{UNIT[name]}]"
+
+
+def _t_axis(axes, t):
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[0, 0].set_xlim(t[0], t[-1])
+
+
+def _legend_top(fig, handles, labels=None, ncol=None):
+    labels = labels if labels is not None else [h.get_label() for h in handles]
+    fig.legend(handles, labels, loc="outside upper center", ncol=ncol or len(handles),
+               columnspacing=1.2, handletextpad=0.5, borderaxespad=0.1)
+
+
+def _robust_ylim(ax, *series, q=0.5, pad=0.08):
+    """Limit the y axis to the q..100-q percentile band (with padding) when a short spike would
+    otherwise flatten the rest; returns True when data were clipped."""
+    y = np.concatenate([np.asarray(s, float)[np.isfinite(s)] for s in series])
+    if y.size == 0:
+        return False
+    lo_all, hi_all = y.min(), y.max()
+    lo, hi = np.percentile(y, [q, 100 - q])
+    span = max(hi - lo, 1e-12)
+    if (hi_all - lo_all) > 3.0 * span:
+        ax.set_ylim(lo - pad * span, hi + pad * span)
+        return True
+    return False
+
+
+# ---- per-run figures (paper Figs. 4-11) ---------------------------------------------------------
+def _tracking(stem, frame, color, pairs, formats, height, labels=("robot", "reference")):
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(height, nrows=len(pairs))
+    for ax, (sig, ref) in zip(axes[:, 0], pairs):
+        ax.plot(t, frame[ref], **style.REFERENCE, label=labels[1])
+        ax.plot(t, frame[sig], color=color, label=labels[0])
+        ax.set_ylabel(ylabel(sig))
+    _t_axis(axes, t)
+    h = [Line2D([], [], color=color, label=labels[0]), Line2D([], [], **style.REFERENCE, label=labels[1])]
+    _legend_top(fig, h)
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_pose(stem, frame, color, formats):
+    """Fig. 4: position and orientation vs the reference."""
+    return _tracking(stem, frame, color, [("x", "x_d"), ("y", "y_d"), ("theta", "theta_d")], formats, 3.3)
+
+
+@style.styled
+def fig_velocity(stem, frame, color, formats):
+    """Fig. 5: linear and angular velocity vs the desired velocities (15)."""
+    return _tracking(stem, frame, color, [("v", "v_d"), ("w", "w_d")], formats, 2.4,
+                     labels=("robot", "desired (15)"))
+
+
+def _errors(stem, frame, color, names, formats, height):
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(height, nrows=len(names))
+    for ax, n in zip(axes[:, 0], names):
+        ax.axhline(0.0, color="0.5", linewidth=0.6)
+        ax.plot(t, frame[n], color=color)
+        ax.set_ylabel(ylabel(n))
+    _t_axis(axes, t)
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_pose_errors(stem, frame, color, formats):
+    """Fig. 6: pose tracking errors (13)."""
+    return _errors(stem, frame, color, ["e_x", "e_y", "e_theta"], formats, 3.1)
+
+
+@style.styled
+def fig_velocity_errors(stem, frame, color, formats):
+    """Fig. 7: velocity tracking errors e_η = η − η_d."""
+    return _errors(stem, frame, color, ["e_v", "e_w"], formats, 2.2)
+
+
+@style.styled
+def fig_disturbance(stem, frame, color, formats, *, observer: bool):
+    """Fig. 8: the matched disturbance d = M̄⁻¹τ̄_d and the observer's estimate d̂."""
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(2.4, nrows=2)
+    for ax, i, unit in zip(axes[:, 0], (1, 2), ("m/s²", "rad/s²")):
+        ax.plot(t, frame[f"d_{i}"], **style.REFERENCE)
+        if observer:
+            ax.plot(t, frame[f"d_hat_{i}"], color=color)
+        ax.set_ylabel(f"$d_{i}$ [{unit}]")
+    _t_axis(axes, t)
+    h = [Line2D([], [], **style.REFERENCE, label="true $d$")]
+    if observer:
+        h.append(Line2D([], [], color=color, label=r"estimate $\hat d$ (18)"))
+    else:
+        h.append(Line2D([], [], color="none", label="(no observer in this run)"))
+    _legend_top(fig, h)
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_weights(stem, frame, color, formats, *, w_star):
+    """Fig. 9: critic and actor weights, with the Riccati optimum W* and the paper's values."""
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(3.3, nrows=3)
+    light = style.shades(color, 3)[2]
+    for i, ax in enumerate(axes[:, 0]):
+        if w_star is not None:
+            ax.axhline(w_star[i], **style.OPTIMUM)
+        ax.axhline(W_PAPER[i], **style.PAPER)
+        ax.plot(t, frame[f"Wa_{i}"], color=light, linewidth=1.6)
+        ax.plot(t, frame[f"Wc_{i}"], color=color, linewidth=0.9)
+        ax.set_ylabel(rf"$W_{i + 1}$ [–]")
+    _t_axis(axes, t)
+    h = [Line2D([], [], color=color, linewidth=0.9, label=r"critic $\hat W_c$"),
+         Line2D([], [], color=light, linewidth=1.6, label=r"actor $\hat W_a$"),
+         Line2D([], [], **style.OPTIMUM, label=r"optimum $W^*$"),
+         Line2D([], [], **style.PAPER, label="paper's final")]
+    _legend_top(fig, h, ncol=2)
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_torques(stem, frame, color, formats, *, t_explore: float | None):
+    """Fig. 10: wheel torques, with the exploration window (37) shaded."""
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(2.4, nrows=2)
+    clipped = False
+    for ax, i, name in zip(axes[:, 0], (1, 2), ("r", "l")):
+        if t_explore:
+            ax.axvspan(t[0], min(t_explore, t[-1]), **style.EXPLORE)
+        ax.plot(t, frame[f"tau_{i}"], color=color, linewidth=0.8)
+        ax.set_ylabel(rf"$\tau_{name}$ [N m]")
+        clipped |= _robust_ylim(ax, frame[f"tau_{i}"])
+    _t_axis(axes, t)
+    h = [Line2D([], [], color=color, label=r"commanded wheel torque $\tau$")]
+    if t_explore:
+        h.append(Patch(facecolor=style.EXPLORE["color"], alpha=style.EXPLORE["alpha"], label="exploration (37)"))
+    _legend_top(fig, h)
+    if clipped:
+        fig.text(0.99, 0.0, "y range clipped to the 0.5–99.5 % band", ha="right", va="bottom", fontsize=6, color="0.4")
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_path(stem, frame, color, formats):
+    """Fig. 11: the 2-D path with start, end and the reference."""
+    fig, axes = style.figure(3.0, sharex=False)
+    ax = axes[0, 0]
+    ax.plot(frame["x_d"], frame["y_d"], **style.REFERENCE, label="reference")
+    ax.plot(frame["x"], frame["y"], color=color, label="robot")
+    ax.plot(frame["x"].iloc[0], frame["y"].iloc[0], "o", color=color, markersize=4, label="start")
+    ax.plot(frame["x"].iloc[-1], frame["y"].iloc[-1], "s", color=color, markersize=4, label="end")
+    ax.plot(frame["x_d"].iloc[0], frame["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=4,
+            label="reference start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    h, lab = ax.get_legend_handles_labels()
+    _legend_top(fig, h, lab, ncol=3)
+    return style.save(fig, stem, formats)
+
+
+def run_figures(outdir: Path, run, frame, color, formats) -> dict[str, list[str]]:
+    """Figs. 4-11 of one run, as {figure key: [file names]} (weights only for learners)."""
+    outdir.mkdir(parents=True, exist_ok=True)
+    cfg = run.flat
+    t_explore = cfg.get("controller.t_explore") if cfg.get("controller.exploration") else None
+    out = {
+        "fig4_pose": fig_pose(outdir / "fig4_pose", frame, color, formats),
+        "fig5_velocity": fig_velocity(outdir / "fig5_velocity", frame, color, formats),
+        "fig6_pose_errors": fig_pose_errors(outdir / "fig6_pose_errors", frame, color, formats),
+        "fig7_velocity_errors": fig_velocity_errors(outdir / "fig7_velocity_errors", frame, color, formats),
+        "fig8_disturbance": fig_disturbance(outdir / "fig8_disturbance", frame, color, formats,
+                                            observer=bool(cfg.get("controller.observer", True))),
+    }
+    if run.is_learner:
+        out["fig9_weights"] = fig_weights(outdir / "fig9_weights", frame, color, formats,
+                                          w_star=run.summary.get("W_star"))
+    out["fig10_torques"] = fig_torques(outdir / "fig10_torques", frame, color, formats, t_explore=t_explore)
+    out["fig11_path"] = fig_path(outdir / "fig11_path", frame, color, formats)
+    return out
+
+
+CAPTIONS = {
+    "fig4_pose": "Pose $x, y, \\theta$ against the reference (cf. paper Fig. 4).",
+    "fig5_velocity": "Velocities $v, \\omega$ against the desired velocities of (15) (cf. Fig. 5).",
+    "fig6_pose_errors": "Pose tracking errors (13) (cf. Fig. 6).",
+    "fig7_velocity_errors": "Velocity tracking errors (cf. Fig. 7).",
+    "fig8_disturbance": "Matched disturbance $d$ and its estimate (cf. Fig. 8).",
+    "fig9_weights": "Critic and actor weights; dotted: Riccati optimum W*; dash-dot: the paper's reported "
+                    "final weights (cf. Fig. 9).",
+    "fig10_torques": "Wheel torques; shaded: exploration window (cf. Fig. 10).",
+    "fig11_path": "Path in the plane (cf. Fig. 11).",
+}
+
+
+# ---- cross-run figures -----------------------------------------------------------------------------
+def _cond_handles(conds, colors, n=True):
+    return [Patch(facecolor=colors[c.label], label=f"{c.label} (n={c.n})" if n else c.label) for c in conds]
+
+
+@style.styled
+def fig_indices(stem, conds, colors, formats):
+    """Fig. 12: the four indices per error, one bar per condition: mean over seeds, whiskers ±1 std
+    (shown for n ≥ 2), seeds as dots."""
+    conds = [c for c in conds if c.n > 0]
+    fig, axes = style.figure(0.95 * len(INDICES) + 0.5, nrows=len(INDICES), sharex=True)
+    k = len(conds)
+    width = 0.8 / max(k, 1)
+    x = np.arange(len(ERRORS))
+    for ax, idx in zip(axes[:, 0], INDICES):
+        allv = []
+        for j, c in enumerate(conds):
+            vals = np.array([[r.metrics.loc[e, idx] for e in ERRORS] for r in c.included])
+            mean = vals.mean(axis=0)
+            std = vals.std(axis=0, ddof=1) if len(vals) > 1 else None
+            pos = x - 0.4 + width * (j + 0.5)
+            ax.bar(pos, mean, width * 0.92, color=colors[c.label], yerr=std, ecolor="0.2",
+                   error_kw=dict(linewidth=0.6, capsize=1.5), zorder=2)
+            if len(vals) > 1:
+                ax.plot(np.repeat(pos[None, :], len(vals), 0).ravel(), vals.ravel(), ".", color="0.1",
+                        markersize=1.5, zorder=3)
+            allv.append(vals.ravel())
+        v = np.concatenate(allv)
+        v = v[v > 0]
+        if v.size and v.max() / v.min() > 30:
+            ax.set_yscale("log")
+        ax.set_ylabel(idx)
+        ax.grid(axis="x", visible=False)
+    axes[-1, 0].set_xticks(x, [f"${TEX[e]}$" for e in ERRORS])
+    _legend_top(fig, _cond_handles(conds, colors), ncol=min(k, 2))
+    return style.save(fig, stem, formats)
+
+
+def _stack(cond, name):
+    """Signals `name` of a condition's included runs on the first run's grid, (n_runs, n_t)."""
+    runs = cond.included
+    t = runs[0].signals["t"].to_numpy()
+    ys = [np.interp(t, r.signals["t"].to_numpy(), r.signals[name].to_numpy()) for r in runs]
+    return t, np.array(ys)
+
+
+@style.styled
+def fig_overlay_errors(stem, conds, colors, formats):
+    """Tracking errors of every condition overlaid: median over seeds, band min..max."""
+    conds = [c for c in conds if c.n > 0]
+    fig, axes = style.figure(4.6, nrows=len(ERRORS))
+    for ax, e in zip(axes[:, 0], ERRORS):
+        ax.axhline(0.0, color="0.5", linewidth=0.6)
+        for c in conds:
+            t, ys = _stack(c, e)
+            if len(ys) > 1:
+                ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
+            ax.plot(t, np.median(ys, 0), color=colors[c.label])
+        ax.set_ylabel(ylabel(e))
+    t_end = max(c.included[0].signals["t"].iloc[-1] for c in conds)
+    axes[0, 0].set_xlim(0, t_end)
+    axes[-1, 0].set_xlabel("t [s]")
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds],
+                ncol=min(len(conds), 2))
+    return style.save(fig, stem, formats)
+
+
+def _log_if_wide(ax, decades: float = 1.0):
+    """Log y scale when the plotted data span more than `decades` decades, else linear from 0."""
+    ys = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()] or [np.ones(1)])
+    ys = ys[np.isfinite(ys) & (ys > 0)]
+    if ys.size and ys.max() / ys.min() > 10 ** decades:
+        ax.set_yscale("log")
+    else:
+        ax.set_ylim(bottom=0)
+
+
+def relative_weight_error(frame, prefix, w_ref):
+    w = frame[[f"{prefix}_{i}" for i in range(3)]].to_numpy()
+    w_ref = np.asarray(w_ref, float)
+    return np.linalg.norm(w - w_ref, axis=1) / np.linalg.norm(w_ref)
+
+
+@style.styled
+def fig_overlay_weights(stem, conds, colors, formats):
+    """Relative weight error ‖Ŵ − W*‖/‖W*‖ of every learner condition over time (median, band)."""
+    conds = [c for c in conds if c.n > 0 and c.included[0].is_learner]
+    if not conds:
+        return []
+    fig, axes = style.figure(2.6, nrows=2)
+    for ax, prefix, name in zip(axes[:, 0], ("Wc", "Wa"), ("critic", "actor")):
+        for c in conds:
+            runs = c.included
+            t = runs[0].signals["t"].to_numpy()
+            ys = np.array([np.interp(t, r.signals["t"].to_numpy(),
+                                     relative_weight_error(r.signals, prefix, r.summary["W_star"])) for r in runs])
+            ys = np.maximum(ys, 1e-6)
+            if len(ys) > 1:
+                ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
+            ax.plot(t, np.median(ys, 0), color=colors[c.label])
+        w_star = np.asarray(conds[0].included[0].summary["W_star"], float)
+        ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
+        _log_if_wide(ax)
+        ax.set_ylabel(rf"{name}" "\n" rf"$\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$")
+    axes[0, 0].set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
+    axes[-1, 0].set_xlabel("t [s]")
+    h = [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds]
+    h.append(Line2D([], [], **style.PAPER, label="paper's final weights"))
+    _legend_top(fig, h, ncol=2)
+    return style.save(fig, stem, formats)
+
+
+@style.styled
+def fig_sweep(stem, conds, colors, param, formats):
+    """Each index of each error against a swept numeric parameter, one line per controller
+    (and per value of any other factor): mean over seeds, whiskers ±1 std."""
+    from .loading import numeric
+
+    conds = [c for c in conds if c.n > 0 and numeric(c.factors.get(param)) is not None]
+    series: dict[str, list] = {}
+    for c in conds:
+        others = " · ".join(f"{k.split('.')[-1]}={c.factors[k]}" for k in sorted(c.factors) if k != param)
+        series.setdefault(c.controller + (f" · {others}" if others else ""), []).append(c)
+    fig, axes = style.figure(0.95 * len(INDICES) + 0.5, width=style.PAGE, nrows=len(INDICES), ncols=len(ERRORS),
+                             sharex=True, sharey=False)
+    for name, cs in series.items():
+        cs = sorted(cs, key=lambda c: numeric(c.factors[param]))
+        xs = np.array([numeric(c.factors[param]) for c in cs])
+        color = colors[cs[len(cs) // 2].label]
+        for i, idx in enumerate(INDICES):
+            for j, e in enumerate(ERRORS):
+                vals = [np.array([r.metrics.loc[e, idx] for r in c.included]) for c in cs]
+                mean = np.array([v.mean() for v in vals])
+                std = np.array([v.std(ddof=1) if len(v) > 1 else 0.0 for v in vals])
+                axes[i, j].errorbar(xs, mean, yerr=std, color=color, marker="o", markersize=2.5,
+                                    linewidth=0.9, elinewidth=0.6, capsize=1.5, label=name)
+    for i, idx in enumerate(INDICES):
+        axes[i, 0].set_ylabel(idx)
+        for j, e in enumerate(ERRORS):
+            if i == 0:
+                axes[i, j].set_title(f"${TEX[e]}$")
+            lines = axes[i, j].get_lines()
+            ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
+            if ys.min() > 0 and ys.max() / ys.min() > 30:
+                axes[i, j].set_yscale("log")
+    xs_all = sorted({numeric(c.factors[param]) for c in conds})
+    if xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20:
+        for ax in axes.ravel():
+            ax.set_xscale("log")
+    for j in range(len(ERRORS)):
+        axes[-1, j].set_xlabel(param)
+    h = [Line2D([], [], color=colors[cs[len(cs) // 2].label], marker="o", markersize=2.5, label=n)
+         for n, cs in series.items()]
+    _legend_top(fig, h, ncol=min(len(h), 4))
+    return style.save(fig, stem, formats)
+
+
+def condition_colors(conds) -> dict[str, str]:
+    """A colour per condition: the controller's colour, shaded when a controller has several."""
+    base = style.controller_colors([c.controller for c in conds])
+    out = {}
+    for ctrl in base:
+        cs = [c for c in conds if c.controller == ctrl]
+        for c, col in zip(cs, style.shades(base[ctrl], len(cs))):
+            out[c.label] = col
+    return out

@@ -1,0 +1,181 @@
+"""The report's pages: index.html (self-contained, offline, images by relative path), one page
+per run with figures, and report.md with the same content."""
+
+from __future__ import annotations
+
+import html
+import os
+from pathlib import Path
+
+from ..metrics import ERRORS
+from .figures import CAPTIONS
+
+CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;max-width:1180px;margin:1.5em auto;
+padding:0 1em;color:#222;line-height:1.4;font-size:15px}
+h1{font-size:1.5em;margin-bottom:.2em} h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ccc}
+h3{font-size:1.05em}
+table{border-collapse:collapse;margin:.6em 0;font-size:13px} th,td{padding:3px 8px;border-bottom:1px solid #e3e3e3;
+text-align:left;vertical-align:top} th{border-bottom:2px solid #999;background:#fafafa} td.num{text-align:right;
+font-variant-numeric:tabular-nums;white-space:nowrap}
+td.v-reproduced,td.v-ok{color:#0a6b2d;font-weight:600} td.v-not-reproduced{color:#a61b1b;font-weight:600}
+td.v-diverged,td.v-failed,td.v-skipped{color:#a61b1b;font-weight:600} td.v-not-covered{color:#777;font-weight:600}
+.note{color:#555;font-size:13px} .files{font-size:12px;color:#555}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px}
+figure{margin:0} figure img{width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}
+table.figs td{border:none;padding:4px} table.figs img{width:100%;max-width:560px}
+.cross{display:grid;grid-template-columns:repeat(auto-fill,minmax(420px,1fr));gap:16px}
+code{background:#f3f3f3;padding:0 3px}
+"""
+
+
+def esc(s) -> str:
+    return html.escape(str(s))
+
+
+def page(title: str, body: str) -> str:
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+            f'<meta name="viewport" content="width=device-width,initial-scale=1">'
+            f"<title>{esc(title)}</title><style>{CSS}</style></head><body>\n{body}\n</body></html>\n")
+
+
+def rel(target: str, start: str) -> str:
+    """Path of target relative to the folder start (both relative to the report root), '/'-separated."""
+    return Path(os.path.relpath(target, start or ".")).as_posix()
+
+
+def fig_html(files: list[str], folder: str, here: str, caption: str) -> str:
+    png = next((f for f in files if f.endswith(".png")), None)
+    if png is None:
+        return ""
+    vec = [f for f in files if not f.endswith(".png")]
+    links = " ".join(f'<a href="{esc(rel(f"{folder}/{v}", here))}">{esc(v.rsplit(".", 1)[1].upper())}</a>' for v in vec)
+    src = esc(rel(f"{folder}/{png}", here))
+    return (f'<figure><a href="{src}"><img src="{src}" alt="{esc(caption)}" loading="lazy"></a>'
+            f'<figcaption>{esc(caption)} {links}</figcaption></figure>')
+
+
+def table_html(t, here: str) -> str:
+    files = " · ".join(f'<a href="{esc(rel(f"tables/{t.name}.{x}", here))}">{x.upper()}</a>' for x in ("csv", "md", "tex"))
+    note = f'<p class="note">{esc(t.note)}</p>' if t.note else ""
+    return f'{t.html()}<p class="files">{esc(t.title)} — {files}</p>{note}'
+
+
+def _plain(s: str) -> str:
+    return s.replace("$", "").replace("\\", "")
+
+
+def index_page(ctx) -> str:
+    """ctx: the builder's context (see build.py)."""
+    b = [f"<h1>{esc(ctx.title)}</h1>",
+         f'<p class="note">{esc(ctx.subtitle)}</p>',
+         "<h2>Paper vs reproduction</h2>",
+         '<p class="note">Each quantitative claim of the paper, the criterion it is checked by, and what the '
+         "runs in this report show. Thresholds are fixed in <code>wmr_exp/report/claims.py</code>.</p>",
+         table_html(ctx.tables["claims"], ""),
+         "<h2>Performance indices (Fig. 12)</h2>",
+         '<div class="cross">' + fig_html(ctx.cross["fig12_indices"], "figures", "",
+                                          "ISE, ITSE, IAE, ITAE per error; bars: mean over seeds, whiskers ±1 std, "
+                                          "dots: seeds (cf. paper Fig. 12).") + "</div>",
+         table_html(ctx.tables["indices"], "")]
+    b.append("<h2>Across runs</h2><div class=\"cross\">")
+    b.append(fig_html(ctx.cross["overlay_errors"], "figures", "",
+                      "Tracking errors of every condition: median over seeds, band min–max."))
+    if ctx.cross.get("overlay_weights"):
+        b.append(fig_html(ctx.cross["overlay_weights"], "figures", "",
+                          "Relative weight error to the Riccati optimum W* (log scale); dash-dot: where the paper's "
+                          "reported final weights sit."))
+    b.append("</div>")
+    if "convergence" in ctx.tables:
+        b.append("<h3>Learner convergence</h3>" + table_html(ctx.tables["convergence"], ""))
+    for param, files in ctx.cross.get("sweeps", {}).items():
+        b.append(f"<h3>Indices against {esc(param)}</h3>")
+        b.append(fig_html(files, "figures", "", f"Each index of each error against {param}; mean ± std over seeds."))
+    b.append("<h2>Representative runs (Figs. 4–11)</h2>")
+    b.append(f'<p class="note">{esc(ctx.representative_note)}</p>')
+    feat = ctx.featured
+    if feat:
+        head = "".join(f"<th>{esc(c.label)}<br><span class='note'>seed {esc(ctx.rep[c.label].seed)} — "
+                       f"<a href=\"{esc(ctx.pages[ctx.rep[c.label].run_id])}\">run page</a></span></th>" for c in feat)
+        rows = []
+        for key, cap in CAPTIONS.items():
+            cells = []
+            for c in feat:
+                r = ctx.rep[c.label]
+                files = ctx.run_figs[r.run_id].get(key)
+                cells.append("<td>" + (fig_html(files, f"figures/runs/{r.run_id}", "", _plain(cap)) if files else
+                                       '<span class="note">not applicable (no learner)</span>') + "</td>")
+            rows.append("<tr>" + "".join(cells) + "</tr>")
+        b.append(f'<table class="figs"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>')
+    others = [c for c in ctx.conds if c.n > 0 and c not in feat]
+    if others:
+        b.append("<h3>Other conditions</h3><ul>" + "".join(
+            f'<li><a href="{esc(ctx.pages[ctx.rep[c.label].run_id])}">{esc(c.label)}</a> (n={c.n}, representative '
+            f"seed {esc(ctx.rep[c.label].seed)})</li>" for c in others) + "</ul>")
+    b.append("<h2>Runs</h2>")
+    b.append(table_html(ctx.tables["runs"], ""))
+    b.append(f'<p class="note">{esc(ctx.footer)}</p>')
+    return page(ctx.title, "\n".join(b))
+
+
+def run_page(ctx, run) -> str:
+    here = "runs"
+    s = run.summary
+    meta = [("run directory", str(Path(run.path).resolve())), ("condition", run.condition), ("seed", run.seed),
+            ("status", run.status + (f" — {run.reason}" if run.reason else "")),
+            ("overrides", " ".join(run.overrides) or "—"), ("signals read from", run.signal_source),
+            ("t_end [s]", s.get("t_end")), ("wall time [s]", s.get("wall_time"))]
+    b = [f'<p><a href="../index.html">← report</a></p><h1>{esc(run.run_id)}</h1>', "<table>"]
+    b += [f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in meta]
+    b.append("</table>")
+    if run.metrics is not None:
+        m = run.metrics
+        b.append("<h2>Indices</h2><table><thead><tr><th>error</th>" + "".join(f"<th>{c}</th>" for c in m.columns)
+                 + "</tr></thead><tbody>")
+        b += ["<tr><td>" + esc(e) + "</td>" + "".join(f'<td class="num">{m.loc[e, c]:.4g}</td>' for c in m.columns)
+              + "</tr>" for e in ERRORS]
+        b.append("</tbody></table>")
+    if run.is_learner:
+        b.append(f"<p>Ŵc(T) = {esc(_vec(s.get('Wc')))}, Ŵa(T) = {esc(_vec(s.get('Wa')))}, "
+                 f"W* = {esc(_vec(s.get('W_star')))}</p>")
+    figs = ctx.run_figs.get(run.run_id, {})
+    b.append('<h2>Figures</h2><div class="grid">')
+    b += [fig_html(files, f"figures/runs/{run.run_id}", here, _plain(CAPTIONS[k])) for k, files in figs.items()]
+    b.append("</div>")
+    return page(f"{run.run_id} — {ctx.title}", "\n".join(b))
+
+
+def _vec(v):
+    return "—" if v is None else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+
+
+def markdown(ctx) -> str:
+    def fig(files, folder, caption):
+        png = next((f for f in files if f.endswith(".png")), None)
+        return f"![{caption}]({folder}/{png})\n\n*{caption}*\n" if png else ""
+
+    def tab(t):
+        return (f"{t.markdown()}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
+                f"[TeX](tables/{t.name}.tex)\n\n" + (f"{t.note}\n" if t.note else ""))
+
+    out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", tab(ctx.tables["claims"]),
+           "## Performance indices (Fig. 12)\n",
+           fig(ctx.cross["fig12_indices"], "figures", "Indices per error; mean over seeds, whiskers ±1 std"),
+           tab(ctx.tables["indices"]), "## Across runs\n",
+           fig(ctx.cross["overlay_errors"], "figures", "Tracking errors, median over seeds, band min–max")]
+    if ctx.cross.get("overlay_weights"):
+        out.append(fig(ctx.cross["overlay_weights"], "figures", "Relative weight error to W*"))
+    if "convergence" in ctx.tables:
+        out += ["### Learner convergence\n", tab(ctx.tables["convergence"])]
+    for param, files in ctx.cross.get("sweeps", {}).items():
+        out.append(fig(files, "figures", f"Indices against {param}"))
+    out += ["## Representative runs (Figs. 4–11)\n", ctx.representative_note + "\n"]
+    for c in ctx.featured:
+        r = ctx.rep[c.label]
+        out.append(f"### {c.label} — seed {r.seed} ([run page]({ctx.pages[r.run_id]}))\n")
+        for key, cap in CAPTIONS.items():
+            files = ctx.run_figs[r.run_id].get(key)
+            if files:
+                out.append(fig(files, f"figures/runs/{r.run_id}", _plain(cap)))
+    out += ["## Runs\n", tab(ctx.tables["runs"]), ctx.footer + "\n"]
+    return "\n".join(out)

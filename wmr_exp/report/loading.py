@@ -1,0 +1,408 @@
+"""Finding and reading run directories for a report.
+
+A run directory is any directory holding ``summary.json`` (the run-directory contract in the
+README), or one that looks like an interrupted run (``.hydra/``, ``metrics.csv`` or a signal file
+but no summary).  Sweep directories are walked; their runs are found wherever they sit.
+
+Every directory found becomes a :class:`Run`.  Runs that cannot be read (no summary, invalid
+JSON, an unsupported ``schema_version``, unreadable metrics or signals) are kept with
+``status = "skipped"`` and a one-line reason, so the report's run table lists them and nothing
+disappears silently; each is announced on stderr once.
+
+Replicates: runs whose resolved configs are equal except for ``seed`` (and the keys in
+``NOT_A_FACTOR``) form one *condition*; means and spreads are taken over a condition's seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from ..closedloop import SIGNALS
+from ..metrics import ERRORS, INDICES
+from ..rundir import SCHEMA_VERSION
+
+# The oldest run-directory schema this report reads (every key it uses exists since then).
+MIN_SCHEMA_VERSION = 1
+
+# Keys that never change a run's trajectory: divergence guards (they only decide when a run is
+# declared diverged) and output switches.  Runs differing only in these (and the seed) are
+# replicates of one condition, so a run that a guard stopped is counted against its condition.
+NOT_A_FACTOR = frozenset({
+    "seed", "sim.h_min", "sim.max_steps", "sim.bound", "logging.mcap", "logging.timeseries",
+})
+
+MARKERS = ("summary.json", ".hydra", "metrics.csv", "timeseries.parquet", "signals.mcap")
+
+# Signals the figures need; a run whose signals lack one of them is skipped.
+NEEDED_SIGNALS = (
+    "t", "x", "y", "theta", "x_d", "y_d", "theta_d", "e_x", "e_y", "e_theta", "v", "w",
+    "v_d", "w_d", "e_v", "e_w", "tau_1", "tau_2", "d_1", "d_2", "d_hat_1", "d_hat_2",
+    "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
+)
+# What is kept in memory per run for the cross-run curves (the rest is re-read per figure).
+KEPT_SIGNALS = ("t", *ERRORS, "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
+                "Gamma_00", "Gamma_11", "Gamma_22", "d_1", "d_2", "d_hat_1", "d_hat_2")
+
+
+class ReportInputError(ValueError):
+    """A path given to the report cannot be used (missing, or holds no runs)."""
+
+
+@dataclass
+class Run:
+    path: Path
+    run_id: str = ""
+    status: str = "skipped"  # ok, diverged, failed, skipped
+    reason: str = ""
+    summary: dict = field(default_factory=dict)
+    metrics: pd.DataFrame | None = None  # index = error, columns = INDICES
+    signals: pd.DataFrame | None = None  # KEPT_SIGNALS only
+    signal_source: str = ""  # "mcap" or "parquet"
+    overrides: list[str] = field(default_factory=list)
+    flat: dict = field(default_factory=dict)  # flattened resolved config
+    controller: str = ""
+    seed: int | None = None
+    condition: str = ""  # label of the condition (filled by group())
+    included: bool = False  # counted in means and spreads
+    note: str = ""  # why an ok run is not included (duplicate), or other remarks
+
+    @property
+    def readable(self) -> bool:
+        return self.status in ("ok", "diverged") and self.signals is not None
+
+    @property
+    def is_learner(self) -> bool:
+        return self.summary.get("Wc") is not None
+
+
+# ---- signals --------------------------------------------------------------------------------
+def _mcap_reader():
+    """``wmr_exp.mcap_io.read_signals`` when that module is installed, else None."""
+    try:
+        from .. import mcap_io
+    except ImportError as exc:
+        if getattr(exc, "name", None) in ("wmr_exp.mcap_io", "mcap_io"):
+            return None
+        raise
+    return getattr(mcap_io, "read_signals", None)
+
+
+def load_signals(run_dir: str | Path, *, columns=None) -> tuple[pd.DataFrame, str]:
+    """Every signal of a run as a wide frame (columns named like ``closedloop.SIGNALS``) and
+    where it came from: ``signals.mcap`` through ``wmr_exp.mcap_io.read_signals`` when both
+    exist, else ``timeseries.parquet``.  ``columns`` selects a subset.
+    """
+    run_dir = Path(run_dir)
+    mcap_file = run_dir / "signals.mcap"
+    reader = _mcap_reader() if mcap_file.exists() else None
+    if reader is not None:
+        frame, source = reader(mcap_file), "mcap"
+    elif (run_dir / "timeseries.parquet").exists():
+        frame, source = pd.read_parquet(run_dir / "timeseries.parquet", columns=list(columns) if columns else None), "parquet"
+    else:
+        raise FileNotFoundError("no signals.mcap (readable) or timeseries.parquet")
+    frame = pd.DataFrame(frame)
+    if columns is not None:
+        frame = frame[[c for c in columns if c in frame.columns]]
+    return frame.reset_index(drop=True), source
+
+
+def _check_signals(frame: pd.DataFrame) -> None:
+    missing = [c for c in NEEDED_SIGNALS if c not in frame.columns]
+    if missing:
+        raise ValueError(f"signals lack {', '.join(missing[:6])}{' …' if len(missing) > 6 else ''}")
+    t = frame["t"].to_numpy(dtype=float)
+    if len(t) < 2:
+        raise ValueError(f"signals hold {len(t)} sample(s)")
+    if not np.all(np.diff(t) > 0):
+        raise ValueError("signal time stamps are not increasing")
+
+
+# ---- discovery ------------------------------------------------------------------------------
+def _looks_like_run(d: Path) -> bool:
+    return any((d / m).exists() for m in MARKERS)
+
+
+def discover(paths, *, exclude: Path | None = None) -> list[Path]:
+    """Run directories under the given run or sweep directories, sorted, without duplicates.
+
+    A directory that looks like a run is not searched further.  Hidden directories (``.hydra``)
+    and ``exclude`` (the report's own output folder) are never entered.
+    """
+    found: list[Path] = []
+    seen: set[Path] = set()
+    exclude = exclude.resolve() if exclude is not None else None
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise ReportInputError(f"{p}: no such file or directory")
+        if p.is_file():
+            if p.name == "summary.json":
+                p = p.parent
+            else:
+                raise ReportInputError(f"{p}: not a directory (give run or sweep directories)")
+        hits = []
+        for root, dirs, _files in os.walk(p):
+            d = Path(root)
+            if exclude is not None and d.resolve() == exclude:
+                dirs[:] = []
+                continue
+            if _looks_like_run(d):
+                hits.append(d)
+                dirs[:] = []
+                continue
+            dirs[:] = sorted(x for x in dirs if not x.startswith("."))
+        if not hits:
+            raise ReportInputError(f"{p}: holds no run directory (no summary.json found below it)")
+        for d in hits:
+            r = d.resolve()
+            if r not in seen:
+                seen.add(r)
+                found.append(d)
+    return sorted(found, key=lambda d: _natural_key(str(d)))
+
+
+def _natural_key(s: str):
+    return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", s)]
+
+
+# ---- one run --------------------------------------------------------------------------------
+def _freeze(v):
+    if isinstance(v, list):
+        return tuple(_freeze(x) for x in v)
+    if isinstance(v, float) and math.isfinite(v) and v == int(v) and abs(v) < 1e15:
+        return float(v)
+    return v
+
+
+def flatten(cfg: dict, prefix: str = "") -> dict:
+    """Nested config dict to dotted keys; lists become tuples (hashable values)."""
+    out = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = _freeze(v)
+    return out
+
+
+def _read_metrics(path: Path) -> pd.DataFrame:
+    m = pd.read_csv(path)
+    missing = [c for c in ("error", *INDICES) if c not in m.columns]
+    if missing:
+        raise ValueError(f"metrics.csv lacks column(s) {', '.join(missing)}")
+    m = m.set_index("error")
+    absent = [e for e in ERRORS if e not in m.index]
+    if absent:
+        raise ValueError(f"metrics.csv lacks row(s) {', '.join(absent)}")
+    return m.loc[list(ERRORS), list(INDICES)].astype(float)
+
+
+def read_run(path: Path) -> Run:
+    """Read one run directory; never raises for a bad run (it comes back skipped, with a reason)."""
+    run = Run(path=Path(path))
+    sj = run.path / "summary.json"
+    if not sj.exists():
+        run.reason = "incomplete: no summary.json"
+        return run
+    try:
+        summary = json.loads(sj.read_text())
+        if not isinstance(summary, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, OSError) as exc:
+        run.reason = f"corrupt summary.json ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
+        return run
+    run.summary = summary
+    version = summary.get("schema_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        run.reason = "summary.json has no schema_version (older than the run-directory contract)"
+        return run
+    if not MIN_SCHEMA_VERSION <= version <= SCHEMA_VERSION:
+        run.reason = (f"schema_version {version}; this report reads {MIN_SCHEMA_VERSION}"
+                      f"{'' if MIN_SCHEMA_VERSION == SCHEMA_VERSION else f'..{SCHEMA_VERSION}'}")
+        return run
+    cfg = summary.get("config")
+    status = summary.get("status")
+    if not isinstance(cfg, dict) or status not in ("ok", "diverged", "failed"):
+        run.reason = "summary.json lacks a config or a valid status"
+        return run
+    run.flat = flatten(cfg)
+    run.controller = str(summary.get("controller") or run.flat.get("controller.name", "?"))
+    seed = summary.get("seed", run.flat.get("seed"))
+    run.seed = int(seed) if seed is not None else None
+    ov = run.path / ".hydra" / "overrides.yaml"
+    if ov.exists():
+        try:
+            run.overrides = [str(x) for x in (yaml.safe_load(ov.read_text()) or [])]
+        except yaml.YAMLError:
+            run.overrides = []
+    run.reason = str(summary.get("reason") or "")
+    if status == "failed":
+        run.status = "failed"
+        return run
+    try:
+        run.metrics = _read_metrics(run.path / "metrics.csv")
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        run.reason = f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
+        return run
+    try:
+        frame, run.signal_source = load_signals(run.path)
+        _check_signals(frame)
+    except Exception as exc:  # any reader error means the signals are unusable
+        msg = str(exc).splitlines()[0][:100] if str(exc) else ""
+        run.reason = f"unreadable signals ({type(exc).__name__}: {msg})"
+        return run
+    run.signals = frame[[c for c in KEPT_SIGNALS if c in frame.columns]].copy()
+    run.status = status
+    return run
+
+
+# ---- a set of runs --------------------------------------------------------------------------
+def _run_ids(runs: list[Run]) -> None:
+    """Short unique ids from the run paths relative to their common parent."""
+    paths = [r.path.resolve() for r in runs]
+    common = Path(os.path.commonpath([str(p) for p in paths])) if paths else Path("/")
+    if len(paths) == 1:
+        common = paths[0].parent
+    used: set[str] = set()
+    for r, p in zip(runs, paths):
+        rel = p.relative_to(common) if p != common else Path(p.name)
+        base = re.sub(r"[^A-Za-z0-9._-]+", "-", "__".join(rel.parts)).strip("-") or "run"
+        rid, k = base, 2
+        while rid in used:
+            rid, k = f"{base}-{k}", k + 1
+        used.add(rid)
+        r.run_id = rid
+
+
+def _fmt_value(v) -> str:
+    if isinstance(v, tuple):
+        return "[" + ",".join(_fmt_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+@dataclass
+class Condition:
+    """Runs that differ only in their seed."""
+
+    label: str
+    controller: str
+    factors: dict  # the keys that set this condition apart from others of its controller
+    runs: list[Run]
+    flat: dict
+
+    @property
+    def included(self) -> list[Run]:
+        return [r for r in self.runs if r.included]
+
+    @property
+    def n(self) -> int:
+        return len(self.included)
+
+    @property
+    def excluded(self) -> list[Run]:
+        return [r for r in self.runs if not r.included]
+
+
+CONTROLLER_ORDER = ("actor_critic", "actor_critic_plus", "mlp_actor_critic", "lqr", "pd")
+
+
+def _controller_rank(name: str):
+    return (CONTROLLER_ORDER.index(name), "") if name in CONTROLLER_ORDER else (len(CONTROLLER_ORDER), name)
+
+
+def _sortable(v):
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (0, float(v), "")
+    if isinstance(v, tuple) and v and all(isinstance(x, (int, float)) for x in v):
+        return (0, float(v[0]), _fmt_value(v))
+    return (1, 0.0, _fmt_value(v))
+
+
+def group(runs: list[Run]) -> list[Condition]:
+    """Conditions of the readable (ok or diverged) runs, labelled and ordered; marks which
+    runs are included in means (status ok, first of its seed in its condition)."""
+    by_key: dict[tuple, list[Run]] = {}
+    for r in runs:
+        if r.status not in ("ok", "diverged", "failed"):
+            continue
+        key = tuple(sorted((k, v) for k, v in r.flat.items() if k not in NOT_A_FACTOR))
+        by_key.setdefault(key, []).append(r)
+    per_ctrl: dict[str, list[tuple]] = {}
+    for key, rs in by_key.items():
+        per_ctrl.setdefault(rs[0].controller, []).append(key)
+    conds: list[Condition] = []
+    for ctrl, keys in per_ctrl.items():
+        dicts = [dict(k) for k in keys]
+        all_keys = set().union(*dicts)
+        varying = sorted(k for k in all_keys if len({_fmt_value(d.get(k)) for d in dicts}) > 1)
+        for key, d in zip(keys, dicts):
+            factors = {k: d.get(k) for k in varying}
+            label = ctrl + "".join(f" · {k.split('.', 1)[-1] if k.startswith('controller.') else k}={_fmt_value(v)}"
+                                   for k, v in factors.items())
+            rs = sorted(by_key[key], key=lambda r: (r.seed if r.seed is not None else -1, str(r.path)))
+            conds.append(Condition(label=label, controller=ctrl, factors=factors, runs=rs, flat=d))
+    conds.sort(key=lambda c: (_controller_rank(c.controller), [_sortable(c.factors[k]) for k in sorted(c.factors)]))
+    for c in conds:
+        seeds_seen: dict[int | None, Run] = {}
+        for r in c.runs:
+            r.condition = c.label
+            if r.status != "ok":
+                continue
+            if r.seed in seeds_seen:
+                r.note = f"duplicate of {seeds_seen[r.seed].run_id} (same config and seed); not counted"
+                continue
+            seeds_seen[r.seed] = r
+            r.included = True
+    return conds
+
+
+def load(paths, *, exclude: Path | None = None, log=None) -> tuple[list[Run], list[Condition]]:
+    """Discover, read and group the runs under ``paths``; skipped runs announced on ``log``."""
+    log = log or sys.stderr
+    runs = [read_run(d) for d in discover(paths, exclude=exclude)]
+    _run_ids(runs)
+    for r in runs:
+        if r.status == "skipped":
+            print(f"wmr_exp.report: skipped {r.path}: {r.reason}", file=log)
+    return runs, group(runs)
+
+
+def numeric(v) -> float | None:
+    """A factor's value as one number (a list of equal numbers counts), else None."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, tuple) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        if len(set(v)) == 1:
+            return float(v[0])
+    return None
+
+
+def swept_parameters(conds: list[Condition]) -> list[str]:
+    """Factors taking at least two distinct numeric values across the conditions."""
+    keys = sorted({k for c in conds for k in c.factors})
+    out = []
+    for k in keys:
+        vals = {numeric(c.factors.get(k)) for c in conds if k in c.factors}
+        if None not in vals and len(vals) >= 2:
+            out.append(k)
+    return out
+
+
+__all__ = ["Run", "Condition", "ReportInputError", "load", "load_signals", "discover", "read_run",
+           "group", "swept_parameters", "numeric", "flatten", "SIGNALS"]

@@ -1,0 +1,277 @@
+"""The report's tables, each written as CSV (full precision, tidy), Markdown and LaTeX (booktabs).
+
+A :class:`Table` holds display cells (strings) for Markdown, LaTeX and HTML, and a DataFrame
+with the numbers for CSV.
+"""
+
+from __future__ import annotations
+
+import html as _html
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from ..metrics import ERRORS, INDICES
+from ..rundir import atomic_write_text
+from .claims import W_PAPER
+
+ERROR_NAME = {"e_x": "e_x", "e_y": "e_y", "e_theta": "e_θ", "e_v": "e_v", "e_w": "e_ω"}
+ERROR_TEX = {"e_x": "$e_x$", "e_y": "$e_y$", "e_θ": r"$e_\theta$", "e_v": "$e_v$", "e_ω": r"$e_\omega$"}
+
+
+@dataclass
+class Table:
+    name: str
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+    data: pd.DataFrame
+    align: str = ""  # one of l/r per column
+    latex_spec: str = ""  # LaTeX column spec when it differs from align (e.g. p{} for long text)
+    note: str = ""
+    links: dict = field(default_factory=dict)  # (row, col) -> href, HTML only
+
+    def __post_init__(self):
+        if not self.align:
+            self.align = "l" * len(self.columns)
+
+    # ---- writers -------------------------------------------------------------------------
+    def markdown(self) -> str:
+        def cell(s):
+            return str(s).replace("|", "\\|").replace("\n", " ")
+
+        out = ["| " + " | ".join(cell(c) for c in self.columns) + " |",
+               "|" + "|".join("---:" if a == "r" else ":---" for a in self.align) + "|"]
+        out += ["| " + " | ".join(cell(c) for c in row) + " |" for row in self.rows]
+        return "\n".join(out) + "\n"
+
+    def latex(self) -> str:
+        lines = [f"% {self.title}", "% requires \\usepackage{booktabs}",
+                 f"\\begin{{tabular}}{{{self.latex_spec or self.align}}}", "\\toprule",
+                 " & ".join(latex_escape(c) for c in self.columns) + " \\\\", "\\midrule"]
+        lines += [" & ".join(latex_escape(c) for c in row) + " \\\\" for row in self.rows]
+        lines += ["\\bottomrule", "\\end{tabular}"]
+        return "\n".join(lines) + "\n"
+
+    def html(self) -> str:
+        esc = _html.escape
+        head = "".join(f"<th>{esc(c)}</th>" for c in self.columns)
+        body = []
+        for i, row in enumerate(self.rows):
+            cells = []
+            for j, (c, a) in enumerate(zip(row, self.align)):
+                text = esc(str(c))
+                href = self.links.get((i, j))
+                if href:
+                    text = f'<a href="{esc(href)}">{text}</a>'
+                cls = ' class="num"' if a == "r" else ""
+                if self.columns[j] in ("verdict", "status"):
+                    cls = f' class="v-{esc(str(c).replace(" ", "-"))}"'
+                cells.append(f"<td{cls}>{text}</td>")
+            body.append("<tr>" + "".join(cells) + "</tr>")
+        return f'<table id="t-{esc(self.name)}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+
+    def write(self, folder: Path) -> list[str]:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / f"{self.name}.csv", self.data.to_csv(index=False, float_format="%.17g"))
+        atomic_write_text(folder / f"{self.name}.md", self.markdown())
+        atomic_write_text(folder / f"{self.name}.tex", self.latex())
+        return [f"{self.name}.csv", f"{self.name}.md", f"{self.name}.tex"]
+
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+_LATEX_UNICODE = {"±": r"$\pm$", "·": r"$\cdot$", "≤": r"$\le$", "≥": r"$\ge$", "→": r"$\to$", "−": "-",
+                  "–": "--", "‖": r"$\|$", "Ŵ": r"$\hat W$", "θ": r"$\theta$", "ω": r"$\omega$",
+                  "Γ": r"$\Gamma$", "λ": r"$\lambda$", "τ": r"$\tau$", "η": r"$\eta$", "Ξ": r"$\Xi$",
+                  "*": r"$^*$", "…": r"\ldots{}", "²": r"$^2$", "√": r"$\surd$", "≈": r"$\approx$",
+                  "×": r"$\times$", "∞": r"$\infty$", "d̂": r"$\hat d$", "π": r"$\pi$", "—": "---",
+                  "δ": r"$\delta$", "σ": r"$\sigma$", "κ": r"$\kappa$", "β": r"$\beta$", "Φ": r"$\Phi$",
+                  "∈": r"$\in$", "≠": r"$\ne$", "μ": r"$\mu$", "³": r"$^3$"}
+
+
+def latex_escape(s) -> str:
+    s = str(s)
+    if s in ERROR_TEX:
+        return ERROR_TEX[s]
+    for k in ("d̂",):
+        s = s.replace(k, "\x00" + k + "\x00")
+    out = []
+    for part in s.split("\x00"):
+        if part in _LATEX_UNICODE:
+            out.append(_LATEX_UNICODE[part])
+            continue
+        out.append("".join(_LATEX_SPECIAL.get(ch, _LATEX_UNICODE.get(ch, ch)) for ch in part))
+    return re.sub(r"(?<!\\)\$\$", "", "".join(out))  # merge adjacent math: $a$$b$ -> $ab$
+
+
+def fmt(x, digits: int = 3) -> str:
+    """A number with `digits` significant figures; plain notation within 1e-3..1e5."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    x = float(x)
+    if x == 0:
+        return "0"
+    if 1e-3 <= abs(x) < 1e5:
+        d = max(digits - 1 - int(math.floor(math.log10(abs(x)))), 0)
+        return f"{x:.{d}f}"
+    return f"{x:.{digits - 1}e}"
+
+
+def mean_spread(v: np.ndarray) -> dict:
+    """Mean, sample std, 95 % t-interval, min, max of values over seeds."""
+    v = np.asarray(v, float)
+    n = len(v)
+    m = float(v.mean()) if n else math.nan
+    s = float(v.std(ddof=1)) if n > 1 else math.nan
+    if n > 1 and s <= 1e-12 * max(abs(m), 1e-300):
+        s = 0.0  # identical seeds: rounding noise is not spread
+    half = float(stats.t.ppf(0.975, n - 1) * s / math.sqrt(n)) if n > 1 else math.nan
+    return {"n": n, "mean": m, "std": s, "ci95_lo": m - half, "ci95_hi": m + half,
+            "min": float(v.min()) if n else math.nan, "max": float(v.max()) if n else math.nan}
+
+
+def pm(d: dict) -> str:
+    if d["n"] == 0:
+        return "—"
+    if d["n"] == 1 or not math.isfinite(d["std"]):
+        return fmt(d["mean"])
+    return f"{fmt(d['mean'])} ± {fmt(d['std'], 2)}"
+
+
+# ---- the index table -------------------------------------------------------------------------
+def index_table(conds) -> Table:
+    """Performance indices (38)-(41): per condition and error, mean ± std over the included seeds."""
+    data, rows = [], []
+    for c in conds:
+        if c.n == 0:
+            continue
+        excl = len(c.runs) - c.n
+        for e in ERRORS:
+            row = [ERROR_NAME[e], c.label, str(c.n)]
+            for idx in INDICES:
+                d = mean_spread([r.metrics.loc[e, idx] for r in c.included])
+                data.append({"condition": c.label, "controller": c.controller, "error": e, "index": idx,
+                             **d, "n_excluded": excl, "seeds": " ".join(str(r.seed) for r in c.included)})
+                row.append(pm(d))
+            rows.append(row)
+    order = list(ERROR_NAME.values())
+    rows.sort(key=lambda r: order.index(r[0]))  # grouped by error, conditions in their order
+    return Table("indices", "Performance indices (38)-(41), mean ± std over seeds (n = seeds counted)",
+                 ["error", "condition", "n", *INDICES], rows, pd.DataFrame(data), align="llr" + "r" * len(INDICES),
+                 note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed and "
+                      "skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
+                      "t-interval, min and max.")
+
+
+# ---- learner convergence -----------------------------------------------------------------------
+def _settle_time(t, w, tol):
+    """First time after which ‖w(t) − w(T)‖ ≤ tol·‖w(T)‖ holds to the end."""
+    dev = np.linalg.norm(w - w[-1], axis=1) / max(np.linalg.norm(w[-1]), 1e-12)
+    bad = np.nonzero(dev > tol)[0]
+    return float(t[0]) if bad.size == 0 else (float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else math.nan)
+
+
+def _reach_time(t, err, tol):
+    bad = np.nonzero(err > tol)[0]
+    return float(t[0]) if bad.size == 0 else (float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else math.nan)
+
+
+def convergence_rows(run) -> dict:
+    """Convergence metrics of one learner run (from summary Wc/Wa/W_star, times from signals)."""
+    s, f = run.summary, run.signals
+    w_star = np.asarray(s["W_star"], float)
+    wc = np.asarray(s.get("Wc") or f[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1], float)
+    wa = np.asarray(s.get("Wa") or f[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1], float)
+    nrm = np.linalg.norm
+    t = f["t"].to_numpy()
+    Wc = f[["Wc_0", "Wc_1", "Wc_2"]].to_numpy()
+    Wa = f[["Wa_0", "Wa_1", "Wa_2"]].to_numpy()
+    rc = nrm(Wc - w_star, axis=1) / nrm(w_star)
+    gam = [f[k].iloc[-1] for k in ("Gamma_00", "Gamma_11", "Gamma_22") if k in f]
+    return {
+        "run": run.run_id, "condition": run.condition, "seed": run.seed,
+        "Wc_T": wc.tolist(), "Wa_T": wa.tolist(), "W_star": w_star.tolist(),
+        "rel_err_critic": float(nrm(wc - w_star) / nrm(w_star)),
+        "rel_err_actor": float(nrm(wa - w_star) / nrm(w_star)),
+        "actor_critic_gap": float(nrm(wa - wc) / max(nrm(wc), 1e-12)),
+        "rel_err_critic_vs_paper": float(nrm(wc - np.asarray(W_PAPER)) / nrm(np.asarray(W_PAPER))),
+        "t_settle_critic": _settle_time(t, Wc, 0.02),
+        "t_settle_actor": _settle_time(t, Wa, 0.02),
+        "t_within_5pct_of_W_star": _reach_time(t, rc, 0.05),
+        "min_diag_Gamma_T": float(min(gam)) if gam else math.nan,
+    }
+
+
+def _vec(v):
+    return "[" + ", ".join(fmt(x) for x in v) + "]"
+
+
+def convergence_table(conds) -> Table | None:
+    per_run = [convergence_rows(r) for c in conds for r in c.included if r.is_learner]
+    if not per_run:
+        return None
+    df = pd.DataFrame(per_run)
+    rows = []
+    for c in conds:
+        sub = df[df["condition"] == c.label]
+        if sub.empty:
+            continue
+        def col(k):
+            return pm(mean_spread(sub[k].to_numpy()))
+
+        def times(k):
+            v = sub[k].to_numpy()
+            never = int(np.isnan(v).sum())
+            base = pm(mean_spread(v[~np.isnan(v)])) if never < len(v) else "never"
+            return base + (f" ({never} never)" if 0 < never < len(v) else "")
+
+        wc_mean = np.mean(np.array(sub["Wc_T"].tolist()), axis=0)
+        rows.append([c.label, str(len(sub)), _vec(wc_mean), _vec(sub["W_star"].iloc[0]),
+                     col("rel_err_critic"), col("rel_err_actor"), col("actor_critic_gap"),
+                     col("rel_err_critic_vs_paper"), times("t_settle_critic"), times("t_within_5pct_of_W_star"),
+                     col("min_diag_Gamma_T")])
+    for k in ("Wc_T", "Wa_T", "W_star"):
+        for i in range(3):
+            df[f"{k}_{i}"] = [v[i] for v in df[k]]
+        del df[k]
+    return Table("convergence", "Learner convergence at the end of each run",
+                 ["condition", "n", "Ŵc(T)", "W*", "‖Ŵc−W*‖/‖W*‖", "‖Ŵa−W*‖/‖W*‖", "‖Ŵa−Ŵc‖/‖Ŵc‖",
+                  "‖Ŵc−W_paper‖/‖W_paper‖", "t settle Ŵc [s]", "t to 5 % of W* [s]", "min diag Γ(T)"],
+                 rows, df, align="lrll" + "r" * 7,
+                 note="Ŵc(T): mean over seeds. W*: the Riccati optimum of the nominal velocity-error system "
+                      "(ERRATA); W_paper = [2.28, −0.03, 20.84], the paper's reported final weights. "
+                      "t settle: from then on the weights stay within 2 % of their final value; "
+                      "t to 5 % of W*: from then on ‖Ŵc−W*‖ ≤ 5 % ‖W*‖ ('never' if not by the end). "
+                      "min diag Γ(T): a collapsed gain matrix means the critic has stopped learning.")
+
+
+# ---- the run table -------------------------------------------------------------------------------
+def run_table(runs, pages: dict[str, str]) -> Table:
+    rows, data, links = [], [], {}
+    for i, r in enumerate(runs):
+        included = "yes" if r.included else "no"
+        why = r.note or (r.reason if r.status != "ok" else "")
+        rows.append([r.run_id, r.condition or "—", "—" if r.seed is None else str(r.seed), r.status,
+                     included, fmt(r.summary.get("t_end")) if r.summary.get("t_end") is not None else "—",
+                     fmt(r.summary.get("wall_time"), 2) if r.summary.get("wall_time") is not None else "—",
+                     r.signal_source or "—", why])
+        data.append({"run": r.run_id, "path": str(Path(r.path).resolve()), "condition": r.condition,
+                     "controller": r.controller, "seed": r.seed, "status": r.status, "included": r.included,
+                     "t_end": r.summary.get("t_end"), "wall_time": r.summary.get("wall_time"),
+                     "signals": r.signal_source, "reason": why,
+                     "overrides": " ".join(r.overrides)})
+        if r.run_id in pages:
+            links[(i, 0)] = pages[r.run_id]
+        else:
+            links[(i, 0)] = Path(r.path).resolve().as_uri()
+    return Table("runs", "Every run found, with its status",
+                 ["run", "condition", "seed", "status", "in means", "t_end [s]", "wall [s]", "signals", "reason / note"],
+                 rows, pd.DataFrame(data), align="llrllrrll", links=links,
+                 note="Only runs with status ok enter means and spreads; diverged and failed runs are listed "
+                      "here and excluded; skipped runs could not be read (reason given).")
