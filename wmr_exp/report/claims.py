@@ -94,6 +94,8 @@ def _w(frame, prefix):
 
 
 def _v(x):
+    x = np.asarray(x, float)
+    x = np.where(np.abs(x) < 1e-12 * max(np.abs(x).max(), 1e-300), 0.0, x)  # rounding noise of exact zeros
     return "[" + ", ".join(f"{v:.3g}" for v in x) + "]"
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import NullFormatter
 
 from ..metrics import ERRORS, INDICES
 from . import style
@@ -249,7 +250,7 @@ def fig_indices(stem, conds, colors, formats):
         v = np.concatenate(allv)
         v = v[v > 0]
         if v.size and v.max() / v.min() > 30:
-            ax.set_yscale("log")
+            _log(ax)
         ax.set_ylabel(idx)
         ax.grid(axis="x", visible=False)
     axes[-1, 0].set_xticks(x, [f"${TEX[e]}$" for e in ERRORS])
@@ -286,12 +287,18 @@ def fig_overlay_errors(stem, conds, colors, formats):
     return style.save(fig, stem, formats)
 
 
-def _log_if_wide(ax, decades: float = 1.0):
+def _log(ax, axis="y"):
+    (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
+    # minor-tick labels (2×10⁻¹, 3×10⁻¹, ...) clutter a column-wide panel; majors suffice
+    (ax.yaxis if axis == "y" else ax.xaxis).set_minor_formatter(NullFormatter())
+
+
+def _log_if_wide(ax, decades: float = 2.0):
     """Log y scale when the plotted data span more than `decades` decades, else linear from 0."""
     ys = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()] or [np.ones(1)])
     ys = ys[np.isfinite(ys) & (ys > 0)]
     if ys.size and ys.max() / ys.min() > 10 ** decades:
-        ax.set_yscale("log")
+        _log(ax)
     else:
         ax.set_ylim(bottom=0)
 
@@ -363,11 +370,14 @@ def fig_sweep(stem, conds, colors, param, formats):
             lines = axes[i, j].get_lines()
             ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
             if ys.min() > 0 and ys.max() / ys.min() > 30:
-                axes[i, j].set_yscale("log")
+                _log(axes[i, j])
     xs_all = sorted({numeric(c.factors[param]) for c in conds})
     if xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20:
         for ax in axes.ravel():
-            ax.set_xscale("log")
+            _log(ax, "x")
+    elif len(xs_all) <= 8:
+        for ax in axes[-1]:
+            ax.set_xticks(xs_all, [f"{x:g}" for x in xs_all])
     for j in range(len(ERRORS)):
         axes[-1, j].set_xlabel(param)
     h = [Line2D([], [], color=colors[cs[len(cs) // 2].label], marker="o", markersize=2.5, label=n)

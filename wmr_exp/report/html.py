@@ -23,7 +23,7 @@ td.v-diverged,td.v-failed,td.v-skipped{color:#a61b1b;font-weight:600} td.v-not-c
 .note{color:#555;font-size:13px} .files{font-size:12px;color:#555}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px}
 figure{margin:0} figure img{width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}
-table.figs td{border:none;padding:4px} table.figs img{width:100%;max-width:560px}
+table.figs{table-layout:fixed;width:100%} table.figs td{border:none;padding:4px} table.figs img{width:100%;max-width:560px}
 .cross{display:grid;grid-template-columns:repeat(auto-fill,minmax(420px,1fr));gap:16px}
 code{background:#f3f3f3;padding:0 3px}
 """

@@ -82,7 +82,9 @@ class Run:
 
     @property
     def is_learner(self) -> bool:
-        return self.summary.get("Wc") is not None
+        """A polynomial actor-critic: three critic/actor weights comparable with W*."""
+        wc, ws = self.summary.get("Wc"), self.summary.get("W_star")
+        return isinstance(wc, list) and isinstance(ws, list) and len(wc) == len(ws) == 3
 
 
 # ---- signals --------------------------------------------------------------------------------

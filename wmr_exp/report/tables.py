@@ -162,11 +162,15 @@ def index_table(conds) -> Table:
             rows.append(row)
     order = list(ERROR_NAME.values())
     rows.sort(key=lambda r: order.index(r[0]))  # grouped by error, conditions in their order
+    alike = [c.label for c in conds if c.n > 1 and
+             all(np.array_equal(r.metrics.to_numpy(), c.included[0].metrics.to_numpy()) for r in c.included)]
+    extra = (f" The seeds of {', '.join(alike)} gave identical indices (nothing in those runs draws on the "
+             "seed), so their spread is 0." if alike else "")
     return Table("indices", "Performance indices (38)-(41), mean ± std over seeds (n = seeds counted)",
                  ["error", "condition", "n", *INDICES], rows, pd.DataFrame(data), align="llr" + "r" * len(INDICES),
                  note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed and "
                       "skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
-                      "t-interval, min and max.")
+                      "t-interval, min and max." + extra)
 
 
 # ---- learner convergence -----------------------------------------------------------------------
@@ -209,6 +213,8 @@ def convergence_rows(run) -> dict:
 
 
 def _vec(v):
+    v = np.asarray(v, float)
+    v = np.where(np.abs(v) < 1e-12 * max(np.abs(v).max(), 1e-300), 0.0, v)  # rounding noise of exact zeros
     return "[" + ", ".join(fmt(x) for x in v) + "]"
 
 
