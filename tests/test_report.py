@@ -46,6 +46,12 @@ def sweep(tmp_path_factory):
     (root / "7_old_schema" / "summary.json").write_text(json.dumps(s))
     shutil.copytree(root / "2_pd_s0", root / "8_bad_signals")
     (root / "8_bad_signals" / "timeseries.parquet").write_bytes(b"not a parquet file")
+    # a run that failed (the app records the exception in summary.json and writes no metrics)
+    shutil.copytree(root / "2_pd_s0", root / "9_failed")
+    s = json.loads((root / "9_failed" / "summary.json").read_text())
+    s.update(status="failed", reason="RuntimeError: boom", seed=7)
+    (root / "9_failed" / "summary.json").write_text(json.dumps(s))
+    (root / "9_failed" / "metrics.csv").unlink()
     return root
 
 
@@ -117,13 +123,18 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert div.iloc[0]["condition"] == "pd"  # a guard setting does not make a new condition
     idx = pd.read_csv(out / "tables" / "indices.csv")
     pd_rows = idx[idx["controller"] == "pd"]
-    assert (pd_rows["n"] == 2).all() and (pd_rows["n_excluded"] == 1).all()
+    assert (pd_rows["n"] == 2).all() and (pd_rows["n_excluded"] == 2).all()  # diverged + failed
     assert (pd_rows["seeds"] == "0 1").all()
     # its metrics exist and differ, so leaving it out is visible in the mean
     m_div = pd.read_csv(sweep / "4_pd_s2" / "metrics.csv").set_index("error")
     mean = pd_rows[(pd_rows["error"] == "e_x") & (pd_rows["index"] == "ISE")]["mean"].iloc[0]
     assert m_div.loc["e_x", "ISE"] != pytest.approx(mean)
-    assert "diverged" in (out / "index.html").read_text()
+    failed = runs[runs["status"] == "failed"]
+    assert len(failed) == 1 and failed.iloc[0]["seed"] == 7 and not failed.iloc[0]["included"]
+    assert "boom" in failed.iloc[0]["reason"]
+    assert "7" not in pd_rows["seeds"].iloc[0].split()
+    page = (out / "index.html").read_text()
+    assert "diverged" in page and "failed" in page
 
 
 def test_broken_run_dirs_are_skipped_with_one_line_each(report):
@@ -175,12 +186,42 @@ def test_claims_are_judged_and_short_horizons_are_not_covered(report):
     c = pd.read_csv(out / "tables" / "claims.csv")
     assert set(c["verdict"]) <= set(claims.VERDICTS)
     assert {cl.key for cl in claims.CLAIMS} == set(c["key"])
-    # 1 s runs cannot tell what happens after 5 s
-    for key in ("tracking_5s", "observer", "errors_to_zero", "pd_no_convergence", "weights_settle"):
-        assert (c[c["key"] == key]["verdict"] == "not covered").all(), key
-    # the index comparison is made, on the two conditions
-    cmp_ = c[c["key"] == "itse_itae"].iloc[0]
-    assert cmp_["verdict"] in ("reproduced", "not reproduced") and "vs pd" in cmp_["condition"]
+    # 1 s runs cannot tell what happens after 5 s, nor make the paper's index comparison
+    assert (c["verdict"] == "not covered").all()
+    assert c[c["key"] == "itse_itae"]["measured"].str.contains("horizon 1 s").all()
+
+
+def _cond(ctrl, itse, itae, ise=1.0, iae=1.0, T=20.0, **flat):
+    """A condition of two seeds with given index values for every error (no simulation)."""
+    runs = []
+    for seed in (0, 1):
+        r = loading.Run(path=Path(f"/x/{ctrl}{seed}"), status="ok", controller=ctrl, seed=seed)
+        r.flat = {"controller.name": ctrl, "sim.T": T, "sim.dt": 0.005, "sim.mode": "continuous", **flat}
+        r.summary = {"t_end": T, **({"Wc": [1.0, 0.0, 1.0], "W_star": [1.0, 0.0, 1.0]} if ctrl != "pd" else {})}
+        r.metrics = pd.DataFrame({"ISE": ise, "ITSE": itse, "IAE": iae, "ITAE": itae}, index=list(ERRORS))
+        t = np.linspace(0.0, T, 201)
+        r.signals = pd.DataFrame({"t": t, **{e: 0.0 * t for e in ERRORS}, "d_1": np.sin(t), "d_2": np.cos(t),
+                                  "d_hat_1": np.sin(t), "d_hat_2": np.cos(t),
+                                  **{f"W{k}_{i}": t * 0 + w for k in "ca" for i, w in enumerate((1.0, 0.0, 1.0))}})
+        runs.append(r)
+    return runs
+
+
+def test_index_claims_on_known_numbers():
+    ac = _cond("actor_critic", itse=1.0, itae=np.array([1.0, 1.0, 1.0, 1.0, 3.0]), ise=1.5, iae=0.6)
+    pd_ = _cond("pd", itse=2.0, itae=2.0, ise=1.0, iae=1.0)
+    rows = {r["key"]: r for r in claims.evaluate(loading.group(ac + pd_)) if r["key"] in ("itse_itae", "ise_iae_comparable")}
+    assert rows["itse_itae"]["verdict"] == "not reproduced"
+    assert "ITSE lower in 5/5" in rows["itse_itae"]["measured"] and "ITAE lower in 4/5" in rows["itse_itae"]["measured"]
+    assert rows["ise_iae_comparable"]["verdict"] == "reproduced"  # ratios 1.5 and 0.6 lie in [0.5, 2]
+    ac = _cond("actor_critic", itse=1.0, itae=1.0)
+    rows = {r["key"]: r for r in claims.evaluate(loading.group(ac + pd_))}
+    assert rows["itse_itae"]["verdict"] == "reproduced"
+    # another scenario is not the paper's: not covered
+    other = _cond("actor_critic", itse=1.0, itae=1.0, **{"disturbance.profiles": ("step",)})
+    pd2 = _cond("pd", itse=2.0, itae=2.0, **{"disturbance.profiles": ("step",)})
+    rows = {r["key"]: r for r in claims.evaluate(loading.group(other + pd2))}
+    assert rows["itse_itae"]["verdict"] == "not covered" and "profiles" in rows["itse_itae"]["measured"]
 
 
 def test_report_rebuilds_into_the_same_folder(sweep, tmp_path):

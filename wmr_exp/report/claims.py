@@ -43,6 +43,9 @@ PAPER_LEARNER = {
 SAME_EXPERIMENT = ("sim.T", "sim.dt", "sim.mode")
 
 VERDICTS = ("reproduced", "not reproduced", "not covered")
+# Shortest horizon on which the index comparison of Fig. 12 (and the asymptotic claims) are judged:
+# the paper's figures run well past its 5 s marks into steady state; its T is not stated (ERRATA).
+MIN_COMPARE_T = 10.0
 
 
 def _equal(a, b) -> bool:
@@ -122,6 +125,7 @@ def weights_value(run) -> Check:
 
 
 def weights_optimal(run) -> Check:
+    _need(run, MIN_COMPARE_T, "(the claim is asymptotic)")
     w_star = np.asarray(run.summary["W_star"], float)
     wc = _w(run.signals, "Wc")[-1]
     r = float(np.linalg.norm(wc - w_star) / np.linalg.norm(w_star))
@@ -254,6 +258,10 @@ def compare(claim, prop, pd_) -> tuple[str, str]:
     return ("reproduced" if ok else "not reproduced"), "; ".join(parts)
 
 
+def _cond_horizon(cond) -> float:
+    return min(float(r.summary.get("t_end") or r.flat.get("sim.T") or 0.0) for r in cond.included)
+
+
 def _scenario_note(cond) -> list[str]:
     return differences(cond.flat, PAPER_SCENARIO)
 
@@ -300,6 +308,11 @@ def evaluate(conds) -> list[dict]:
                 continue
             if not partners:
                 row(claim, label_of(c), "not covered", "no PD run of the paper's scenario with the same sim.T, dt, mode")
+                continue
+            T = _cond_horizon(c)
+            if T < MIN_COMPARE_T:
+                row(claim, label_of(c), "not covered",
+                    f"horizon {T:g} s < {MIN_COMPARE_T:g} s: indices over a shorter run are not the paper's comparison")
                 continue
             for p in partners:
                 verdict, measured = compare(claim, c, p)
