@@ -156,7 +156,7 @@ def _md_rows(text):
     return [ln for ln in text.splitlines() if ln.startswith("|")]
 
 
-@pytest.mark.parametrize("name", ["indices", "convergence", "runs", "claims"])
+@pytest.mark.parametrize("name", ["indices", "run_indices", "convergence", "runs", "claims"])
 def test_markdown_and_latex_tables_parse(report, name):
     out, _, _ = report
     md = _md_rows((out / "tables" / f"{name}.md").read_text())

@@ -171,6 +171,9 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Con
 
     # tables
     ctx.tables["indices"] = tables.index_table(conds)
+    rl = tables.run_level_table(conds)
+    if rl is not None:
+        ctx.tables["run_indices"] = rl
     conv = tables.convergence_table(conds)
     if conv is not None:
         ctx.tables["convergence"] = conv

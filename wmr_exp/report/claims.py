@@ -24,8 +24,10 @@ W_PAPER = (2.28, -0.03, 20.84)  # Section 4: Ŵc = Ŵa → [2.28, −0.03, 20.84
 PAPER_SCENARIO = {
     "plant.m": 4.5, "plant.I": 2.7, "plant.b": 0.1, "plant.r": 0.05, "plant.input_matrix": "paper",
     "plant.tau_max": None, "plant.mismatch.m": 1.0, "plant.mismatch.I": 1.0, "plant.mismatch.b": 1.0,
-    "plant.mismatch.r": 1.0, "plant.noise.pose": 0.0, "plant.noise.velocity": 0.0,
-    "disturbance.profiles": ("paper",), "disturbance.paper.scale": 1.0,
+    "plant.mismatch.r": 1.0, "plant.payload.m": 1.0, "plant.payload.I": 1.0,
+    "plant.noise.pose": 0.0, "plant.noise.velocity": 0.0,
+    "disturbance.profiles": ("paper",), "disturbance.paper.scale": 1.0, "disturbance.paper.carrier": 1.0,
+    "disturbance.paper.envelope": 0.2, "disturbance.paper.t_on": 0.0, "disturbance.paper.t_off": None,
     "trajectory.name": "circle", "trajectory.v_r": 0.5, "trajectory.w_r": 0.4,
     "sim.q0": (1.0, 1.0, math.pi / 6), "sim.eta0": (0.0, 0.0),
 }

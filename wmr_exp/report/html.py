@@ -78,6 +78,8 @@ def index_page(ctx) -> str:
                                           "ISE, ITSE, IAE, ITAE per error; bars: mean over seeds, whiskers ±1 std, "
                                           "dots: seeds (cf. paper Fig. 12).") + "</div>",
          table_html(ctx.tables["indices"], "")]
+    if "run_indices" in ctx.tables:
+        b.append(table_html(ctx.tables["run_indices"], ""))
     b.append("<h2>Across runs</h2><div class=\"cross\">")
     b.append(fig_html(ctx.cross["overlay_errors"], "figures", "",
                       "Tracking errors of every condition: median over seeds, band min–max."))
@@ -161,7 +163,8 @@ def markdown(ctx) -> str:
     out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", tab(ctx.tables["claims"]),
            "## Performance indices (Fig. 12)\n",
            fig(ctx.cross["fig12_indices"], "figures", "Indices per error; mean over seeds, whiskers ±1 std"),
-           tab(ctx.tables["indices"]), "## Across runs\n",
+           tab(ctx.tables["indices"]), tab(ctx.tables["run_indices"]) if "run_indices" in ctx.tables else "",
+           "## Across runs\n",
            fig(ctx.cross["overlay_errors"], "figures", "Tracking errors, median over seeds, band min–max")]
     if ctx.cross.get("overlay_weights"):
         out.append(fig(ctx.cross["overlay_weights"], "figures", "Relative weight error to W*"))

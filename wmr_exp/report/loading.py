@@ -66,6 +66,7 @@ class Run:
     reason: str = ""
     summary: dict = field(default_factory=dict)
     metrics: pd.DataFrame | None = None  # index = error, columns = INDICES
+    run_indices: dict = field(default_factory=dict)  # run-level indices of metrics.csv (J, effort, ...), if any
     signals: pd.DataFrame | None = None  # KEPT_SIGNALS only
     signal_source: str = ""  # "mcap" or "parquet"
     overrides: list[str] = field(default_factory=list)
@@ -199,7 +200,11 @@ def flatten(cfg: dict, prefix: str = "") -> dict:
     return out
 
 
-def _read_metrics(path: Path) -> pd.DataFrame:
+# Run-level indices (same value in every row of metrics.csv) that newer runs carry.
+RUN_LEVEL = ("J", "effort", "chattering", "peak_tau", "saturated_fraction")
+
+
+def _read_metrics(path: Path) -> tuple[pd.DataFrame, dict]:
     m = pd.read_csv(path)
     missing = [c for c in ("error", *INDICES) if c not in m.columns]
     if missing:
@@ -208,7 +213,8 @@ def _read_metrics(path: Path) -> pd.DataFrame:
     absent = [e for e in ERRORS if e not in m.index]
     if absent:
         raise ValueError(f"metrics.csv lacks row(s) {', '.join(absent)}")
-    return m.loc[list(ERRORS), list(INDICES)].astype(float)
+    run_level = {k: float(m[k].iloc[0]) for k in RUN_LEVEL if k in m.columns}
+    return m.loc[list(ERRORS), list(INDICES)].astype(float), run_level
 
 
 def read_run(path: Path) -> Run:
@@ -254,7 +260,7 @@ def read_run(path: Path) -> Run:
         run.status = "failed"
         return run
     try:
-        run.metrics = _read_metrics(run.path / "metrics.csv")
+        run.metrics, run.run_indices = _read_metrics(run.path / "metrics.csv")
     except (OSError, ValueError, pd.errors.ParserError) as exc:
         run.reason = f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
         return run

@@ -173,6 +173,32 @@ def index_table(conds) -> Table:
                       "t-interval, min and max." + extra)
 
 
+# ---- run-level indices --------------------------------------------------------------------------
+RUN_LEVEL_COLUMNS = {"J": "J (27)", "effort": "effort ∫τᵀτ dt [N² m² s]", "chattering": "chattering Σ|Δτ| [N m]",
+                     "peak_tau": "peak |τ| [N m]", "saturated_fraction": "saturated share"}
+
+
+def run_level_table(conds) -> Table | None:
+    """The run-level indices of metrics.csv (cost (27), effort, chattering, peak torque) per condition."""
+    keys = [k for k in RUN_LEVEL_COLUMNS if any(k in r.run_indices for c in conds for r in c.included)]
+    if not keys:
+        return None
+    rows, data = [], []
+    for c in conds:
+        if c.n == 0:
+            continue
+        row = [c.label, str(c.n)]
+        for k in keys:
+            d = mean_spread([r.run_indices[k] for r in c.included if k in r.run_indices])
+            data.append({"condition": c.label, "controller": c.controller, "index": k, **d})
+            row.append(pm(d))
+        rows.append(row)
+    return Table("run_indices", "Run-level indices, mean ± std over seeds", ["condition", "n",
+                 *[RUN_LEVEL_COLUMNS[k] for k in keys]], rows, pd.DataFrame(data), align="lr" + "r" * len(keys),
+                 note="J: the paper's cost (27) accumulated over the run; effort and chattering of the applied "
+                      "torques; from metrics.csv.")
+
+
 # ---- learner convergence -----------------------------------------------------------------------
 def _settle_time(t, w, tol):
     """First time after which ‖w(t) − w(T)‖ ≤ tol·‖w(T)‖ holds to the end."""
