@@ -27,7 +27,6 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from ..closedloop import SIGNALS
 from ..metrics import ERRORS, INDICES
 from ..rundir import SCHEMA_VERSION
 
@@ -413,4 +412,4 @@ def swept_parameters(conds: list[Condition]) -> list[str]:
 
 
 __all__ = ["Run", "Condition", "ReportInputError", "load", "load_signals", "discover", "read_run",
-           "group", "swept_parameters", "numeric", "flatten", "SIGNALS"]
+           "group", "swept_parameters", "numeric", "flatten"]

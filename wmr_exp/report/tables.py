@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy.special import stdtrit  # Student-t quantile; lighter to import than scipy.stats
 
 from ..metrics import ERRORS, INDICES
 from ..rundir import atomic_write_text
@@ -131,7 +131,7 @@ def mean_spread(v: np.ndarray) -> dict:
     s = float(v.std(ddof=1)) if n > 1 else math.nan
     if n > 1 and s <= 1e-12 * max(abs(m), 1e-300):
         s = 0.0  # identical seeds: rounding noise is not spread
-    half = float(stats.t.ppf(0.975, n - 1) * s / math.sqrt(n)) if n > 1 else math.nan
+    half = float(stdtrit(n - 1, 0.975) * s / math.sqrt(n)) if n > 1 else math.nan
     return {"n": n, "mean": m, "std": s, "ci95_lo": m - half, "ci95_hi": m + half,
             "min": float(v.min()) if n else math.nan, "max": float(v.max()) if n else math.nan}
 
