@@ -299,3 +299,12 @@ def test_latex_escaping():
     assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W$c"
     assert tables.latex_escape("e_θ") == r"$e_\theta$"
     assert tables.fmt(0.000123) == "1.23e-04" and tables.fmt(12.345) == "12.3" and tables.fmt(None) == "—"
+
+
+def test_runs_older_than_a_config_key_join_their_condition():
+    new = _run("pd", 0, **{"plant.payload.m": 1.0})
+    old = _run("pd", 1)  # written before plant.payload existed
+    other = _run("pd", 2, **{"plant.payload.m": 1.5})
+    conds = loading.group([new, old, other])
+    assert sorted((c.label, c.n) for c in conds) == [("pd · plant.payload.m=1", 2), ("pd · plant.payload.m=1.5", 1)]
+    assert "today's defaults" in old.note and not new.note

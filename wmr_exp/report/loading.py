@@ -339,9 +339,47 @@ def _sortable(v):
     return (1, 0.0, _fmt_value(v))
 
 
+def _current_defaults(controller: str) -> dict | None:
+    """The flattened default config of today's code for a controller option (None if unknown)."""
+    try:
+        from hydra import compose, initialize_config_dir
+        from omegaconf import OmegaConf
+
+        from ..app import CONF_DIR
+
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = compose(config_name="config", overrides=[f"controller={controller}"])
+        return flatten(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+    except Exception:  # an option today's code does not have: nothing to fill from
+        return None
+
+
+def fill_missing_keys(runs: list[Run]) -> None:
+    """Runs written before a config key existed lack it; schema additions are made with defaults
+    that keep the old behaviour, so such a run gets today's default for the key (noted in the
+    run table) instead of looking like a different condition."""
+    cfg_runs = [r for r in runs if r.flat]
+    all_keys = set().union(*(r.flat for r in cfg_runs)) if cfg_runs else set()
+    cache: dict[str, dict | None] = {}
+    for r in cfg_runs:
+        missing = all_keys - set(r.flat)
+        if not missing:
+            continue
+        if r.controller not in cache:
+            cache[r.controller] = _current_defaults(r.controller)
+        defaults = cache[r.controller] or {}
+        filled = sorted(k for k in missing if k in defaults)
+        for k in filled:
+            r.flat[k] = defaults[k]
+        if filled:
+            extra = f"{len(filled)} config key(s) newer than this run taken at today's defaults"
+            r.note = f"{r.note}; {extra}" if r.note else extra
+
+
 def group(runs: list[Run]) -> list[Condition]:
     """Conditions of the readable (ok or diverged) runs, labelled and ordered; marks which
     runs are included in means (status ok, first of its seed in its condition)."""
+    fill_missing_keys([r for r in runs if r.status in ("ok", "diverged", "failed")])
     by_key: dict[tuple, list[Run]] = {}
     for r in runs:
         if r.status not in ("ok", "diverged", "failed"):
@@ -370,7 +408,8 @@ def group(runs: list[Run]) -> list[Condition]:
             if r.status != "ok":
                 continue
             if r.seed in seeds_seen:
-                r.note = f"duplicate of {seeds_seen[r.seed].run_id} (same config and seed); not counted"
+                dup = f"duplicate of {seeds_seen[r.seed].run_id or seeds_seen[r.seed].path} (same config and seed); not counted"
+                r.note = f"{dup}; {r.note}" if r.note else dup
                 continue
             seeds_seen[r.seed] = r
             r.included = True
