@@ -114,7 +114,17 @@ def weights_settle(run) -> Check:
     dev_a = float(np.max(nrm(wa - wa[-1], axis=1)) / max(nrm(wa[-1]), 1e-12))
     gap = float(np.max(nrm(wa - wc, axis=1) / np.maximum(nrm(wc, axis=1), 1e-12)))
     worst = max(dev_c, dev_a, gap)
-    return Check(worst <= 0.02, worst, f"after 2 s: Ŵc moves {dev_c:.1%}, Ŵa {dev_a:.1%}, ‖Ŵa−Ŵc‖/‖Ŵc‖ ≤ {gap:.1%}")
+    # when both have settled: the last time either leaves its 2 % band or the two differ by > 2 %
+    full = run.signals
+    Wc, Wa, t = _w(full, "Wc"), _w(full, "Wa"), full["t"].to_numpy()
+    bad = ((nrm(Wc - Wc[-1], axis=1) > 0.02 * nrm(Wc[-1])) | (nrm(Wa - Wa[-1], axis=1) > 0.02 * nrm(Wa[-1]))
+           | (nrm(Wa - Wc, axis=1) > 0.02 * np.maximum(nrm(Wc, axis=1), 1e-12)))
+    idx = np.flatnonzero(bad)
+    settled = (f"settled by t = {t[idx[-1] + 1]:.3g} s" if idx.size and idx[-1] + 1 < len(t)
+               else ("settled from the start" if not idx.size else "not settled by the end"))
+    return Check(worst <= 0.02, worst,
+                 f"for t ≥ 2 s: Ŵc within {dev_c:.1%} of its final value, Ŵa within {dev_a:.1%}, "
+                 f"max ‖Ŵa−Ŵc‖/‖Ŵc‖ = {gap:.1%}; {settled}")
 
 
 def weights_value(run) -> Check:

@@ -359,10 +359,12 @@ def fill_missing_keys(runs: list[Run]) -> None:
     that keep the old behaviour, so such a run gets today's default for the key (noted in the
     run table) instead of looking like a different condition."""
     cfg_runs = [r for r in runs if r.flat]
-    all_keys = set().union(*(r.flat for r in cfg_runs)) if cfg_runs else set()
+    keys_of: dict[str, set] = {}  # per controller: controllers have different keys by design
+    for r in cfg_runs:
+        keys_of.setdefault(r.controller, set()).update(r.flat)
     cache: dict[str, dict | None] = {}
     for r in cfg_runs:
-        missing = all_keys - set(r.flat)
+        missing = keys_of[r.controller] - set(r.flat)
         if not missing:
             continue
         if r.controller not in cache:
