@@ -83,7 +83,8 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
     if run_pages not in ("auto", "all", "representative"):
         raise loading.ReportInputError(f"--run-pages: unknown {run_pages!r}; allowed: auto, all, representative")
     _check_out(out)
-    runs, conds = loading.load(paths, exclude=out, log=log)
+    # few runs: each run's signals are read once and kept for its figures
+    runs, conds = loading.load(paths, exclude=out, log=log, keep_frames=AUTO_ALL_PAGES)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
@@ -149,7 +150,8 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Con
     ctrl_color = {c.label: colors[c.label] for c in conds}
     reps = {id(r) for r in ctx.rep.values()}
     for r in paged:
-        frame, _src = loading.load_signals(r.path)
+        frame = r.frame if r.frame is not None else loading.load_signals(r.path)[0]
+        r.frame = None  # drawn: free it
         # vector copies for the representative runs (the ones a paper would show); PNG for the rest
         fmts = formats if id(r) in reps else ("png",)
         ctx.run_figs[r.run_id] = figures.run_figures(root / "figures" / "runs" / r.run_id, r, frame,

@@ -34,11 +34,15 @@ from ..rundir import SCHEMA_VERSION
 MIN_SCHEMA_VERSION = 1
 
 # Keys that never change a run's trajectory: divergence guards (they only decide when a run is
-# declared diverged) and output switches.  Runs differing only in these (and the seed) are
-# replicates of one condition, so a run that a guard stopped is counted against its condition.
-NOT_A_FACTOR = frozenset({
-    "seed", "sim.h_min", "sim.max_steps", "sim.bound", "logging.mcap", "logging.timeseries",
-})
+# declared diverged) and the logging group (which files a run writes, and how).  Runs differing
+# only in these (and the seed) are replicates of one condition, so a run that a guard stopped is
+# counted against its condition.
+NOT_A_FACTOR = frozenset({"seed", "sim.h_min", "sim.max_steps", "sim.bound"})
+NOT_A_FACTOR_PREFIXES = ("logging.",)
+
+
+def is_factor(key: str) -> bool:
+    return key not in NOT_A_FACTOR and not key.startswith(NOT_A_FACTOR_PREFIXES)
 
 MARKERS = ("summary.json", ".hydra", "metrics.csv", "timeseries.parquet", "signals.mcap")
 
@@ -75,6 +79,7 @@ class Run:
     condition: str = ""  # label of the condition (filled by group())
     included: bool = False  # counted in means and spreads
     note: str = ""  # why an ok run is not included (duplicate), or other remarks
+    frame: pd.DataFrame | None = field(default=None, repr=False)  # all signals, kept when asked (read once)
 
     @property
     def readable(self) -> bool:
@@ -216,8 +221,9 @@ def _read_metrics(path: Path) -> tuple[pd.DataFrame, dict]:
     return m.loc[list(ERRORS), list(INDICES)].astype(float), run_level
 
 
-def read_run(path: Path) -> Run:
-    """Read one run directory; never raises for a bad run (it comes back skipped, with a reason)."""
+def read_run(path: Path, *, keep_frame: bool = False) -> Run:
+    """Read one run directory; never raises for a bad run (it comes back skipped, with a reason).
+    keep_frame: keep every signal in ``run.frame`` (else only KEPT_SIGNALS, in ``run.signals``)."""
     run = Run(path=Path(path))
     sj = run.path / "summary.json"
     if not sj.exists():
@@ -271,6 +277,7 @@ def read_run(path: Path) -> Run:
         run.reason = f"unreadable signals ({type(exc).__name__}: {msg})"
         return run
     run.signals = frame[[c for c in KEPT_SIGNALS if c in frame.columns]].copy()
+    run.frame = frame if keep_frame else None
     run.status = status
     return run
 
@@ -386,7 +393,7 @@ def group(runs: list[Run]) -> list[Condition]:
     for r in runs:
         if r.status not in ("ok", "diverged", "failed"):
             continue
-        key = tuple(sorted((k, v) for k, v in r.flat.items() if k not in NOT_A_FACTOR))
+        key = tuple(sorted((k, v) for k, v in r.flat.items() if is_factor(k)))
         by_key.setdefault(key, []).append(r)
     per_ctrl: dict[str, list[tuple]] = {}
     for key, rs in by_key.items():
@@ -418,10 +425,12 @@ def group(runs: list[Run]) -> list[Condition]:
     return conds
 
 
-def load(paths, *, exclude: Path | None = None, log=None) -> tuple[list[Run], list[Condition]]:
-    """Discover, read and group the runs under ``paths``; skipped runs announced on ``log``."""
+def load(paths, *, exclude: Path | None = None, log=None, keep_frames: int = 0) -> tuple[list[Run], list[Condition]]:
+    """Discover, read and group the runs under ``paths``; skipped runs announced on ``log``.
+    keep_frames: keep every signal of each run in memory when there are at most this many runs."""
     log = log or sys.stderr
-    runs = [read_run(d) for d in discover(paths, exclude=exclude)]
+    dirs = discover(paths, exclude=exclude)
+    runs = [read_run(d, keep_frame=len(dirs) <= keep_frames) for d in dirs]
     _run_ids(runs)
     for r in runs:
         if r.status == "skipped":
