@@ -45,7 +45,9 @@ def sweep(tmp_path_factory):
     s["schema_version"] = 0
     (root / "7_old_schema" / "summary.json").write_text(json.dumps(s))
     shutil.copytree(root / "2_pd_s0", root / "8_bad_signals")
-    (root / "8_bad_signals" / "timeseries.parquet").write_bytes(b"not a parquet file")
+    for name in ("timeseries.parquet", "signals.mcap"):  # whichever the reader uses
+        if (root / "8_bad_signals" / name).exists():
+            (root / "8_bad_signals" / name).write_bytes(b"not a signal file")
     # a run that failed (the app records the exception in summary.json and writes no metrics)
     shutil.copytree(root / "2_pd_s0", root / "9_failed")
     s = json.loads((root / "9_failed" / "summary.json").read_text())
@@ -308,3 +310,15 @@ def test_runs_older_than_a_config_key_join_their_condition():
     conds = loading.group([new, old, other])
     assert sorted((c.label, c.n) for c in conds) == [("pd · plant.payload.m=1", 2), ("pd · plant.payload.m=1.5", 1)]
     assert "today's defaults" in old.note and not new.note
+
+
+def test_signals_come_from_mcap_and_match_the_parquet_copy(sweep):
+    d = sweep / "2_pd_s0"
+    if not (d / "signals.mcap").exists():
+        pytest.skip("this checkout's runs write no signals.mcap")
+    frame, source = load_signals(d)
+    assert source == "mcap"
+    ref = pd.read_parquet(d / "timeseries.parquet")
+    assert len(frame) == len(ref)
+    for c in ("t", "x", "e_theta", "tau_1", "d_hat_1", "Wc_0"):
+        np.testing.assert_array_equal(frame[c].to_numpy(), ref[c].to_numpy())

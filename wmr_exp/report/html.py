@@ -61,6 +61,11 @@ def table_html(t, here: str) -> str:
     return f'{t.html()}<p class="files">{esc(t.title)} — {files}</p>{note}'
 
 
+def verdict_counts(t) -> str:
+    v = [row[t.columns.index("verdict")] for row in t.rows]
+    return ", ".join(f"{v.count(k)} {k}" for k in ("reproduced", "not reproduced", "not covered")) + f" (of {len(v)} checks)"
+
+
 def _plain(s: str) -> str:
     return s.replace("$", "").replace("\\", "")
 
@@ -70,6 +75,7 @@ def index_page(ctx) -> str:
     b = [f"<h1>{esc(ctx.title)}</h1>",
          f'<p class="note">{esc(ctx.subtitle)}</p>',
          "<h2>Paper vs reproduction</h2>",
+         f"<p><b>{esc(verdict_counts(ctx.tables['claims']))}</b></p>",
          '<p class="note">Each quantitative claim of the paper, the criterion it is checked by, and what the '
          "runs in this report show. Thresholds are fixed in <code>wmr_exp/report/claims.py</code>.</p>",
          table_html(ctx.tables["claims"], ""),
@@ -160,7 +166,7 @@ def markdown(ctx) -> str:
         return (f"{t.markdown()}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
                 f"[TeX](tables/{t.name}.tex)\n\n" + (f"{t.note}\n" if t.note else ""))
 
-    out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", tab(ctx.tables["claims"]),
+    out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(ctx.tables["claims"]),
            "## Performance indices (Fig. 12)\n",
            fig(ctx.cross["fig12_indices"], "figures", "Indices per error; mean over seeds, whiskers ±1 std"),
            tab(ctx.tables["indices"]), tab(ctx.tables["run_indices"]) if "run_indices" in ctx.tables else "",
