@@ -32,8 +32,8 @@ def sweep(tmp_path_factory):
     root = tmp_path_factory.mktemp("sweep")
     for i, (c, s) in enumerate((c, s) for c in CONTROLLERS for s in SEEDS):
         run(make_cfg(f"controller={c}", f"seed={s}", "sim.T=1"), root / f"{i}_{c}_s{s}")
-    # same condition as pd, but the integrator's minimum step is set so that it gives up: diverged
-    summary = run(make_cfg("controller=pd", "seed=2", "sim.T=1", "sim.h_min=0.1"), root / "4_pd_s2")
+    # same condition as pd, but a step budget the integrator runs out of: diverged
+    summary = run(make_cfg("controller=pd", "seed=2", "sim.T=1", "sim.max_steps=20"), root / "4_pd_s2")
     assert summary["status"] == "diverged"
     # broken directories: incomplete, corrupt JSON, old schema, unreadable signals
     (root / "5_incomplete" / ".hydra").mkdir(parents=True)
@@ -54,6 +54,10 @@ def sweep(tmp_path_factory):
     s.update(status="failed", reason="RuntimeError: boom", seed=7)
     (root / "9_failed" / "summary.json").write_text(json.dumps(s))
     (root / "9_failed" / "metrics.csv").unlink()
+    # a run stopped by SIGTERM (the app finalizes its directory with status "interrupted")
+    shutil.copytree(root / "2_pd_s0", root / "91_interrupted")
+    s.update(status="interrupted", reason="SIGTERM at t = 0.4 s", seed=8)
+    (root / "91_interrupted" / "summary.json").write_text(json.dumps(s))
     return root
 
 
@@ -125,7 +129,7 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert div.iloc[0]["condition"] == "pd"  # a guard setting does not make a new condition
     idx = pd.read_csv(out / "tables" / "indices.csv")
     pd_rows = idx[idx["controller"] == "pd"]
-    assert (pd_rows["n"] == 2).all() and (pd_rows["n_excluded"] == 2).all()  # diverged + failed
+    assert (pd_rows["n"] == 2).all() and (pd_rows["n_excluded"] == 3).all()  # diverged, failed, interrupted
     assert (pd_rows["seeds"] == "0 1").all()
     # its metrics exist and differ, so leaving it out is visible in the mean
     m_div = pd.read_csv(sweep / "4_pd_s2" / "metrics.csv").set_index("error")
@@ -135,6 +139,8 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert len(failed) == 1 and failed.iloc[0]["seed"] == 7 and not failed.iloc[0]["included"]
     assert "boom" in failed.iloc[0]["reason"]
     assert "7" not in pd_rows["seeds"].iloc[0].split()
+    stopped = runs[runs["status"] == "interrupted"]
+    assert len(stopped) == 1 and stopped.iloc[0]["seed"] == 8 and not stopped.iloc[0]["included"]
     page = (out / "index.html").read_text()
     assert "diverged" in page and "failed" in page
 

@@ -35,8 +35,9 @@ def main(argv=None) -> int:
     except ReportInputError as exc:
         print(f"wmr-exp-report: error: {exc}", file=sys.stderr)
         return 2
+    interrupted = f"{meta['interrupted']} interrupted, " if meta["interrupted"] else ""
     print(f"report: {meta['runs']} runs ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
-          f"{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
+          f"{interrupted}{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
     return 0
 
 

@@ -96,7 +96,7 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
         ctx = _build(tmp, out, paths, runs, conds, formats, run_pages)
         (tmp / MARKER).write_text("made by python -m wmr_exp.report; safe to rebuild into\n")
         elapsed = time.perf_counter() - t0
-        stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "skipped")}
+        stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "interrupted", "skipped")}
         meta = {"runs": len(runs), **stats, "conditions": [c.label for c in conds], "seconds": elapsed,
                 "inputs": [str(Path(p).resolve()) for p in paths], "formats": list(formats),
                 "run_pages": len(ctx.pages), "built": datetime.now(timezone.utc).isoformat(timespec="seconds")}
@@ -122,13 +122,15 @@ def _swap(tmp: Path, out: Path) -> None:
 def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Context:
     colors = figures.condition_colors(conds)
     n_ok = sum(r.included for r in runs)
-    stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "skipped")}
+    stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "interrupted", "skipped")}
     inputs = ", ".join(str(Path(p)) for p in paths)
     ctx = Context(
         title="wmr_exp report: " + (", ".join(Path(p).resolve().name for p in paths) if len(paths) <= 3
                                     else f"{len(paths)} inputs"),
         subtitle=(f"{len(runs)} runs from {inputs}: {stats['ok']} ok, {stats['diverged']} diverged, "
-                  f"{stats['failed']} failed, {stats['skipped']} skipped; {n_ok} counted in means over "
+                  f"{stats['failed']} failed, "
+                  + (f"{stats['interrupted']} interrupted, " if stats["interrupted"] else "")
+                  + f"{stats['skipped']} skipped; {n_ok} counted in means over "
                   f"{sum(c.n > 0 for c in conds)} condition(s)."),
         runs=runs, conds=conds, colors=colors)
     usable = [c for c in conds if c.n > 0]

@@ -19,7 +19,7 @@ table{border-collapse:collapse;margin:.6em 0;font-size:13px} th,td{padding:3px 8
 text-align:left;vertical-align:top} th{border-bottom:2px solid #999;background:#fafafa} td.num{text-align:right;
 font-variant-numeric:tabular-nums;white-space:nowrap}
 td.v-reproduced,td.v-ok{color:#0a6b2d;font-weight:600} td.v-not-reproduced{color:#a61b1b;font-weight:600}
-td.v-diverged,td.v-failed,td.v-skipped{color:#a61b1b;font-weight:600} td.v-not-covered{color:#777;font-weight:600}
+td.v-diverged,td.v-failed,td.v-interrupted,td.v-skipped{color:#a61b1b;font-weight:600} td.v-not-covered{color:#777;font-weight:600}
 .note{color:#555;font-size:13px} .files{font-size:12px;color:#555}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px}
 figure{margin:0} figure img{width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}

@@ -65,7 +65,7 @@ class ReportInputError(ValueError):
 class Run:
     path: Path
     run_id: str = ""
-    status: str = "skipped"  # ok, diverged, failed, skipped
+    status: str = "skipped"  # ok, diverged, failed, interrupted (summary.json), or skipped (unreadable)
     reason: str = ""
     summary: dict = field(default_factory=dict)
     metrics: pd.DataFrame | None = None  # index = error, columns = INDICES
@@ -247,8 +247,8 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         return run
     cfg = summary.get("config")
     status = summary.get("status")
-    if not isinstance(cfg, dict) or status not in ("ok", "diverged", "failed"):
-        run.reason = "summary.json lacks a config or a valid status"
+    if not isinstance(cfg, dict) or not isinstance(status, str) or not status or status == "skipped":
+        run.reason = "summary.json lacks a config or a status"
         return run
     run.flat = flatten(cfg)
     run.controller = str(summary.get("controller") or run.flat.get("controller.name", "?"))
@@ -261,8 +261,8 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         except yaml.YAMLError:
             run.overrides = []
     run.reason = str(summary.get("reason") or "")
-    if status == "failed":
-        run.status = "failed"
+    if status not in ("ok", "diverged"):  # failed, interrupted, ...: listed, never read further
+        run.status = status
         return run
     try:
         run.metrics, run.run_indices = _read_metrics(run.path / "metrics.csv")
@@ -388,10 +388,10 @@ def fill_missing_keys(runs: list[Run]) -> None:
 def group(runs: list[Run]) -> list[Condition]:
     """Conditions of the readable (ok or diverged) runs, labelled and ordered; marks which
     runs are included in means (status ok, first of its seed in its condition)."""
-    fill_missing_keys([r for r in runs if r.status in ("ok", "diverged", "failed")])
+    fill_missing_keys([r for r in runs if r.status != "skipped"])
     by_key: dict[tuple, list[Run]] = {}
     for r in runs:
-        if r.status not in ("ok", "diverged", "failed"):
+        if r.status == "skipped":
             continue
         key = tuple(sorted((k, v) for k, v in r.flat.items() if is_factor(k)))
         by_key.setdefault(key, []).append(r)
