@@ -168,8 +168,8 @@ def index_table(conds) -> Table:
              "seed), so their spread is 0." if alike else "")
     return Table("indices", "Performance indices (38)-(41), mean ± std over seeds (n = seeds counted)",
                  ["error", "condition", "n", *INDICES], rows, pd.DataFrame(data), align="llr" + "r" * len(INDICES),
-                 note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed and "
-                      "skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
+                 note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed, "
+                      "interrupted and skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
                       "t-interval, min and max." + extra)
 
 
@@ -305,5 +305,5 @@ def run_table(runs, pages: dict[str, str]) -> Table:
     return Table("runs", "Every run found, with its status",
                  ["run", "condition", "seed", "status", "in means", "t_end [s]", "wall [s]", "signals", "reason / note"],
                  rows, pd.DataFrame(data), align="llrllrrll", links=links,
-                 note="Only runs with status ok enter means and spreads; diverged and failed runs are listed "
-                      "here and excluded; skipped runs could not be read (reason given).")
+                 note="Only runs with status ok enter means and spreads; diverged, failed and interrupted runs "
+                      "are listed here and excluded; skipped runs could not be read (reason given).")
