@@ -132,7 +132,7 @@ def run_page(ctx, run) -> str:
     meta = [("run directory", str(Path(run.path).resolve())), ("condition", run.condition), ("seed", run.seed),
             ("status", run.status + (f" — {run.reason}" if run.reason else "")),
             ("overrides", " ".join(run.overrides) or "—"), ("signals read from", run.signal_source),
-            ("t_end [s]", s.get("t_end")), ("wall time [s]", s.get("wall_time"))]
+            ("t_end [s]", _num(s.get("t_end"))), ("wall time [s]", _num(s.get("wall_time")))]
     b = [f'<p><a href="../index.html">← report</a></p><h1>{esc(run.run_id)}</h1>', "<table>"]
     b += [f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in meta]
     b.append("</table>")
@@ -153,8 +153,15 @@ def run_page(ctx, run) -> str:
     return page(f"{run.run_id} — {ctx.title}", "\n".join(b))
 
 
+def _num(x):
+    return "—" if x is None else f"{x:.4g}"
+
+
 def _vec(v):
-    return "—" if v is None else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    if v is None:
+        return "—"
+    big = max((abs(x) for x in v), default=0.0)
+    return "[" + ", ".join(f"{(0.0 if abs(x) < 1e-12 * big else x):.4g}" for x in v) + "]"
 
 
 def markdown(ctx) -> str:
