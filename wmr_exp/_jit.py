@@ -40,9 +40,15 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+import sys  # noqa: E402
+
 if "NUMBA_CACHE_DIR" not in os.environ:
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     os.environ["NUMBA_CACHE_DIR"] = str(base / "wmr_exp" / "numba" / _source_hash())
+    if "numba" in sys.modules:  # numba was imported first: make it see the directory anyway
+        import numba.core.config
+
+        numba.core.config.reload_config()
 
 import numba  # noqa: E402  (must follow the cache-dir set-up)
 

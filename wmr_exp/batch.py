@@ -4,33 +4,27 @@ Members share the structure (mode, horizon, output period, tolerances, state lay
 differ in every numeric parameter (seed-dependent disturbances, gains, plant factors, initial
 pose...).  Each member runs the very same compiled loop as a run done alone (its own adaptive
 steps), so its results are bitwise identical to the solo run; members run in parallel on the
-machine's cores (numba ``prange``), and one member diverging leaves the others untouched.
+machine's cores (threads over the compiled, GIL-free solo kernel), and one member diverging leaves the others untouched.
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
+
+from . import _jit  # noqa: F401,I001  (sets the cache directory before numba is imported)
 
 import numba
 import numpy as np
 
 from . import closedloop as cl
 from . import disturbance
-from . import _jit  # noqa: F401  (sets the cache directory before numba compiles)
 from .engine import N_RUNSTATE, R_K, R_REJ, R_STEPS, Scenario, SimResult, _run
 from .integrator import OK, STATUS_TEXT
 
-_pjit = numba.njit(cache=True, nogil=True, parallel=True)
 
-
-@_pjit
-def _run_batch(X, RS, P, TABLES, ACTIVE, BREAKS, dt, n, sampled, rtol, atol, hmin, BOUND,
-               max_steps, GAMMA0, RESET, OUT, STATUS, TFAIL):
-    for b in numba.prange(X.shape[0]):
-        st, tf = _run(X[b], RS[b], n, P[b], TABLES[b], dt, n, sampled, ACTIVE[b], BREAKS[b],
-                      rtol, atol, hmin, 0.0, BOUND[b], max_steps, GAMMA0[b], RESET[b], OUT[b])
-        STATUS[b] = st
-        TFAIL[b] = tf
+def _threads() -> int:
+    return max(1, numba.get_num_threads())
 
 
 def structure_key(sc: Scenario) -> tuple:
@@ -81,8 +75,18 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
     STATUS = np.zeros(B, dtype=np.int64)
     TFAIL = np.zeros(B)
     t0 = time.perf_counter()
-    _run_batch(X, RS, P, TABLES, ACTIVE, BREAKS, s0.dt, n, s0.sampled, s0.rtol, s0.atol,
-               s0.h_min, np.array([s.bound for s in scenarios]), s0.max_steps, GAMMA0, RESET, OUT, STATUS, TFAIL)
+    bounds = np.array([s.bound for s in scenarios])
+
+    def member(b: int) -> None:
+        # the very dispatcher a solo run uses (compiled nogil): threads run members truly in
+        # parallel, and no member is compiled differently from a run done alone
+        STATUS[b], TFAIL[b] = _run(X[b], RS[b], n, P[b], TABLES[b], s0.dt, n, s0.sampled, ACTIVE[b],
+                                   BREAKS[b], s0.rtol, s0.atol, s0.h_min, 0.0, bounds[b], s0.max_steps,
+                                   GAMMA0[b], RESET[b], OUT[b])
+
+    member(0)  # compiles or loads the kernel once, outside the pool
+    with ThreadPoolExecutor(max_workers=min(_threads(), B)) as pool:
+        list(pool.map(member, range(1, B)))
     wall = (time.perf_counter() - t0) / B
     results = []
     for b, s in enumerate(scenarios):

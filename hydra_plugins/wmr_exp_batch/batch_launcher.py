@@ -70,11 +70,14 @@ class BatchLauncher(Launcher):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
             configs.append(cfg)
-            if any(p.error for p in validate.problems(cfg)):  # refused by the job itself, never simulated
+            job_cfg = cfg.copy()  # what the job itself sees: the config without Hydra's node
+            with open_dict(job_cfg):
+                del job_cfg["hydra"]
+            if any(p.error for p in validate.problems(job_cfg)):  # refused by the job itself, never simulated
                 scenarios.append(None)
                 continue
             try:
-                sc = Scenario.from_config(cfg)
+                sc = Scenario.from_config(job_cfg)
                 scenarios.append(None if getattr(sc.controller, "external", False) else sc)
             except Exception:  # reported by the job itself when it runs
                 scenarios.append(None)
