@@ -5,6 +5,7 @@ defaults:
   - _self_
 
 seed: 0
+resume: false  # true: skip runs whose run directory is already complete (README, "Sweeps")
 
 hydra:
   run:
@@ -15,4 +16,9 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [hydra.launcher, hydra/launcher, resume]
+        exclude_keys: [hydra.launcher, hydra/launcher, resume, experiment]
+  # End of a multirun: one table of every run (sweep_metrics.parquet/.csv), a count of failed
+  # runs and a non-zero exit status if any failed; a progress line while it runs.
+  callbacks:
+    sweep:
+      _target_: wmr_exp.sweep.SweepCallback

@@ -4,6 +4,7 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -11,6 +12,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from . import schema  # noqa: F401  (registers the structured configs)
+
+log = logging.getLogger("wmr_exp")
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -40,6 +43,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary."""
     from . import metrics, rundir
     from .engine import Scenario, simulate
+    from .progress import RunProgress
 
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
@@ -54,7 +58,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     }
     try:
         sc = Scenario.from_config(cfg)
-        res = simulate(sc)
+        res = simulate(sc, on_chunk=RunProgress(out.name, sc.T, cfg.logging.progress))
         frame = res.frame()
         ctrl = sc.controller
         wc, wa = (None, None)
@@ -64,6 +68,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             status=res.status,
             reason=res.reason,
             t_end=res.t_end,
+            cost=metrics.cost(frame),
             Wc=wc,
             Wa=wa,
             W_star=ctrl.W_star,
@@ -96,5 +101,26 @@ def _finish(out: Path, summary: dict, cfg, t_start: float) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def main(cfg: DictConfig) -> None:
-    run(cfg)
+def main(cfg: DictConfig) -> float | None:
+    """One job.  Returns the run's objective (sweep.objective) for sweepers such as Optuna.
+
+    ``resume=true`` skips a complete run directory.  In a multirun a run that raises is logged
+    and recorded (summary.json, status failed) and the job returns None, so the sweep goes on
+    and its end-of-sweep callback reports the failure and exits non-zero; a single run re-raises.
+    """
+    from . import sweep
+
+    out = output_dir()
+    if cfg.resume:
+        done = sweep.completed(out, cfg)
+        if done is not None:
+            log.info("resume: %s is complete (status %s), skipped", out, done["status"])
+            return sweep.objective(done)
+    try:
+        summary = run(cfg, out)
+    except Exception:
+        if not sweep.in_multirun():
+            raise
+        log.exception("run %s failed (recorded in its summary.json); the sweep goes on", out)
+        return None
+    return sweep.objective(summary)

@@ -30,6 +30,12 @@ def indices(t: np.ndarray, e: np.ndarray) -> dict[str, float]:
     }
 
 
+def cost(frame: pd.DataFrame) -> float:
+    """∫ cost_rate dt over the run: the cost (27) the paper's learner minimises, accumulated
+    along the actual trajectory (trapezoidal rule on the output grid)."""
+    return _trapz(frame["cost_rate"].to_numpy(), frame["t"].to_numpy())
+
+
 def table(frame: pd.DataFrame, labels: dict[str, object]) -> pd.DataFrame:
     """One row per error signal, columns ISE..ITAE plus the run's labels (plant, controller, …)."""
     t = frame["t"].to_numpy()

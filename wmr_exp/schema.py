@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -239,6 +239,7 @@ class LoggingConf:
     mcap: bool = True
     decimation: int = 1  # log every n-th control sample
     timeseries: bool = True  # timeseries.parquet with every signal
+    progress: float = 10.0  # seconds between progress lines of a run and of a sweep (0: none)
 
 
 @dataclass
@@ -261,6 +262,12 @@ class Config:
     sim: SimConf = MISSING
     logging: LoggingConf = MISSING
     seed: int = 0
+    # Skip the run when its run directory is already complete for this config (sweep.py).
+    resume: bool = False
+    # Free scalars for sweeps: presets interpolate them into list-valued fields, e.g.
+    # controller.xi: [${vars.xi}, ${vars.xi}], so a grid or an Optuna sampler sets one number
+    # and the sweep table gets one numeric column.
+    vars: Dict[str, Any] = field(default_factory=dict)
 
 
 def register() -> None:

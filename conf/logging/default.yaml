@@ -5,3 +5,4 @@ defaults:
 mcap: true
 decimation: 1
 timeseries: true
+progress: 10.0  # seconds between progress lines (0: none)

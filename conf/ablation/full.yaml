@@ -1,0 +1,2 @@
+# @package _global_
+# The controller as configured (the reference row of an ablation).

@@ -1,0 +1,4 @@
+# @package _global_
+# Without the feedforward term (24) built from η̇_d.
+controller:
+  feedforward: false

@@ -1,0 +1,168 @@
+"""One table per sweep: ``python -m wmr_exp.aggregate SWEEP_DIR``.
+
+Gathers every run directory under SWEEP_DIR (any directory holding ``.hydra/overrides.yaml``)
+into ``sweep_metrics.parquet`` and ``sweep_metrics.csv`` in SWEEP_DIR: one row per run and
+error signal, with
+
+* ``run`` (the run directory, relative to SWEEP_DIR) and ``job`` (Hydra's job number);
+* one column per overridden parameter, read from the run's ``.hydra/overrides.yaml``
+  (``+experiment=x`` gives the column ``experiment``; group choices that are already run labels,
+  e.g. ``controller``, keep the label column);
+* the run labels ``plant, disturbance, trajectory, controller, seed``;
+* ``error`` and the indices ``ISE, ITSE, IAE, ITAE`` from metrics.csv;
+* ``status`` (ok / diverged / failed), ``reason``, ``cost`` (∫ cost_rate dt, (27)), ``t_end``,
+  ``wall_time`` from summary.json.
+
+A run that failed before writing metrics still has its rows (indices empty, status failed and
+the reason); a run directory without summary.json (killed, out of memory, still running) is
+reported as failed with that reason.  The command prints the counts per status and exits 1 if
+any run failed (like the sweep itself), 2 if SWEEP_DIR holds no run directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from .metrics import ERRORS, INDICES
+
+TABLE_NAME = "sweep_metrics"
+LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")
+SUMMARY_COLUMNS = ("status", "reason", "cost", "t_end", "wall_time")
+NEUTRAL_OVERRIDES = ("resume", "logging.progress")
+
+
+def run_dirs(sweep_dir: Path) -> list[Path]:
+    """Run directories under ``sweep_dir``, in job order."""
+    found = [p.parent.parent for p in Path(sweep_dir).rglob(".hydra/overrides.yaml")
+             if ".submitit" not in p.parts]
+
+    def key(p: Path):
+        m = re.match(r"(\d+)", p.name)
+        return (int(m.group(1)) if m else math.inf, str(p))
+
+    return sorted(found, key=key)
+
+
+def _overrides(run_dir: Path) -> dict[str, object]:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    lines = yaml.safe_load((run_dir / ".hydra" / "overrides.yaml").read_text()) or []
+    parser = OverridesParser.create()
+    out: dict[str, object] = {}
+    for line in lines:
+        o = parser.parse_override(str(line))
+        key = o.key_or_group
+        if key in NEUTRAL_OVERRIDES or o.is_delete():
+            continue
+        value = o.value()
+        out[key] = value if isinstance(value, (bool, int, float, str)) or value is None else o.get_value_element_as_str()
+    return out
+
+
+def _labels_from_config(run_dir: Path) -> dict[str, object]:
+    try:
+        cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+    out = {k: (cfg.get(k) or {}).get("name") for k in LABELS if k != "seed"}
+    out["seed"] = cfg.get("seed")
+    return out
+
+
+def _run_rows(sweep_dir: Path, run_dir: Path) -> list[dict]:
+    m = re.match(r"(\d+)", run_dir.name)
+    head: dict[str, object] = {"run": str(run_dir.relative_to(sweep_dir)), "job": int(m.group(1)) if m else None}
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = {"status": "failed", "reason": "no summary.json: the run did not finish (killed or still running)"}
+    tail = {k: summary.get(k) for k in SUMMARY_COLUMNS}
+    labels = {k: summary[k] for k in LABELS if k in summary} or _labels_from_config(run_dir)
+    overrides = {k: v for k, v in _overrides(run_dir).items() if k not in LABELS}
+    base = {**head, **overrides, **labels}
+    metrics_file = run_dir / "metrics.csv"
+    if metrics_file.is_file() and summary.get("status") in ("ok", "diverged"):
+        metrics = pd.read_csv(metrics_file)
+        return [{**base, "error": r["error"], **{i: r[i] for i in INDICES}, **tail}
+                for r in metrics.to_dict("records")]
+    return [{**base, "error": e, **{i: math.nan for i in INDICES}, **tail} for e in ERRORS]
+
+
+def collect(sweep_dir: str | Path) -> pd.DataFrame:
+    """The sweep table (see the module doc) of every run directory under ``sweep_dir``."""
+    sweep_dir = Path(sweep_dir)
+    rows = [row for d in run_dirs(sweep_dir) for row in _run_rows(sweep_dir, d)]
+    frame = pd.DataFrame(rows)
+    if frame.empty:
+        return frame
+    fixed = ["run", "job", *LABELS, "error", *INDICES, *SUMMARY_COLUMNS]
+    params = [c for c in frame.columns if c not in fixed]
+    frame = frame[["run", "job", *params, *[c for c in fixed[2:] if c in frame.columns]]]
+    for c in params:  # a parameter column is numeric only if every value is a number
+        vals = frame[c].dropna()
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            frame[c] = frame[c].map(lambda v: v if v is None or (isinstance(v, float) and math.isnan(v)) else str(v))
+    frame["reason"] = frame["reason"].fillna("").astype(str)
+    return frame
+
+
+def write(sweep_dir: str | Path) -> pd.DataFrame:
+    """Collect the sweep table and write ``sweep_metrics.parquet`` and ``.csv`` in ``sweep_dir``."""
+    from .rundir import write_csv, write_parquet
+
+    sweep_dir = Path(sweep_dir)
+    frame = collect(sweep_dir)
+    if not frame.empty:
+        write_parquet(sweep_dir / f"{TABLE_NAME}.parquet", frame)
+        write_csv(sweep_dir / f"{TABLE_NAME}.csv", frame)
+    return frame
+
+
+def status_counts(frame: pd.DataFrame) -> dict[str, int]:
+    """Runs per status (``ok``, ``diverged``, ``failed``)."""
+    counts = {"ok": 0, "diverged": 0, "failed": 0}
+    if not frame.empty:
+        for status, n in frame.drop_duplicates("run")["status"].value_counts().items():
+            counts[str(status)] = counts.get(str(status), 0) + int(n)
+    return counts
+
+
+def failed_runs(frame: pd.DataFrame) -> list[tuple[str, str]]:
+    runs = frame.drop_duplicates("run")
+    runs = runs[runs["status"] == "failed"]
+    return list(zip(runs["run"], runs["reason"]))
+
+
+def describe(counts: dict[str, int]) -> str:
+    return f"{sum(counts.values())} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m wmr_exp.aggregate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("sweep_dir", type=Path, help="a multirun's sweep directory (hydra.sweep.dir)")
+    args = ap.parse_args(argv)
+    if not args.sweep_dir.is_dir():
+        print(f"error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
+        return 2
+    frame = write(args.sweep_dir)
+    if frame.empty:
+        print(f"error: no run directory (with .hydra/overrides.yaml) under {args.sweep_dir}", file=sys.stderr)
+        return 2
+    counts = status_counts(frame)
+    print(f"{args.sweep_dir}: {describe(counts)}; {len(frame)} rows -> "
+          f"{args.sweep_dir / TABLE_NAME}.parquet, .csv")
+    for run, reason in failed_runs(frame):
+        print(f"failed: {run}: {reason}")
+    return 1 if counts["failed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""Progress of long runs and sweeps as periodic log lines (done/total, elapsed, ETA).
+
+Log lines, not carriage-return bars: they stay readable in Hydra's per-job log files, in the
+interleaved console of parallel launchers and in SLURM output files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+
+log = logging.getLogger("wmr_exp.progress")
+
+
+def duration(seconds: float) -> str:
+    """A short human duration: 42 s, 3 min 05 s, 2 h 10 min."""
+    s = max(0, int(round(seconds)))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {(s % 3600) // 60:02d} min"
+
+
+class RunProgress:
+    """``simulate(..., on_chunk=RunProgress(...))``: a line every ``period`` s of wall time with
+    the simulated time reached and an ETA from the rate so far (period 0: silent)."""
+
+    def __init__(self, name: str, T: float, period: float):
+        self.name, self.T, self.period = name, float(T), float(period)
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, rows) -> None:
+        if self.period <= 0 or len(rows) == 0:
+            return
+        now = time.perf_counter()
+        if now - self.last < self.period:
+            return
+        self.last = now
+        t_sim = float(rows[-1, 0])
+        frac = t_sim / self.T if self.T > 0 else 1.0
+        elapsed = now - self.t0
+        eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
+        log.info("run %s: t = %.4g of %.4g s (%.0f%%), %s elapsed, ETA %s",
+                 self.name, t_sim, self.T, 100 * frac, duration(elapsed), duration(eta))
+
+
+def _final_status(run_dir: Path) -> str | None:
+    try:
+        return json.loads((run_dir / "summary.json").read_text()).get("status")
+    except (OSError, ValueError):
+        return None
+
+
+class SweepProgress:
+    """Polls a sweep directory from a background thread and logs how many runs have finished.
+
+    Works with every launcher (the jobs may run in other processes or on other nodes: only the
+    shared sweep directory is read).  A run counts as finished when its summary.json was
+    written after the sweep started; with ``skipped`` runs known complete at the start
+    (resume), done = skipped + finished and the ETA uses the rate of this session's runs.
+    """
+
+    def __init__(self, sweep_dir: Path, total: int | None, period: float, skipped: int = 0):
+        self.sweep_dir, self.total, self.period, self.skipped = Path(sweep_dir), total, float(period), skipped
+        self.t0 = time.time()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def counts(self) -> dict[str, int]:
+        out = {"ok": 0, "diverged": 0, "failed": 0}
+        for summary in self.sweep_dir.glob("*/summary.json"):
+            try:
+                if summary.stat().st_mtime < self.t0 - 1e-3:
+                    continue
+            except OSError:
+                continue
+            status = _final_status(summary.parent)
+            if status in out:
+                out[status] += 1
+        return out
+
+    def line(self) -> str:
+        c = self.counts()
+        finished = sum(c.values())
+        done = self.skipped + finished
+        elapsed = time.time() - self.t0
+        of = f"/{self.total}" if self.total else ""
+        text = f"sweep {self.sweep_dir}: {done}{of} runs done ({c['failed']} failed, {c['diverged']} diverged"
+        text += f", {self.skipped} skipped)" if self.skipped else ")"
+        text += f", {duration(elapsed)} elapsed"
+        if self.total and finished > 0 and done < self.total:
+            text += f", ETA {duration(elapsed / finished * (self.total - done))}"
+        return text
+
+    def start(self) -> None:
+        if self.period <= 0:
+            return
+        self._thread = threading.Thread(target=self._loop, name="sweep-progress", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period):
+            log.info(self.line())
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)

@@ -1,0 +1,151 @@
+"""Multirun sweeps: resume, failure isolation, progress and the end-of-sweep table.
+
+* A run directory is *complete* when its summary.json has a final status (``ok`` or
+  ``diverged``) for the same resolved config (keys that cannot change results aside) and its
+  metrics.csv is present; both are written atomically, so present means whole.  With
+  ``resume=true`` the job of a complete run directory is skipped.
+* Inside a multirun a run that raises is recorded (summary.json, status ``failed``) and the job
+  returns normally, so the other jobs go on; :class:`SweepCallback` then counts the failures
+  and makes the sweep exit non-zero.  A single run that raises still exits non-zero.
+* A diverged run is a result, not a failure: it is counted and tabulated, the exit status is 0.
+* The job's return value is the run's objective (``summary["cost"]``, the cost (27) the
+  paper's learner minimises; +inf if the run diverged), which is what the Optuna sweeper reads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+from hydra.errors import CompactHydraException
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger("wmr_exp.sweep")
+
+FINAL = ("ok", "diverged")
+STATUSES = ("ok", "diverged", "failed")
+# Config keys that never change a run's results (so they do not make a run directory stale).
+NEUTRAL = ("resume", "logging.progress")
+
+
+class SweepFailed(CompactHydraException):
+    """Raised at the end of a multirun with failed runs (Hydra prints the message, exits 1)."""
+
+
+def _comparable(config: dict) -> dict:
+    config = json.loads(json.dumps(config))  # same JSON round trip as summary.json
+    for key in NEUTRAL:
+        node, *path = key.split(".")
+        parent = config
+        for part in [node, *path][:-1]:
+            parent = parent.get(part, {}) if isinstance(parent, dict) else {}
+        if isinstance(parent, dict):
+            parent.pop([node, *path][-1], None)
+    return config
+
+
+def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
+    """The summary of ``run_dir`` if it is complete for ``cfg`` (see the module doc), else None."""
+    from .rundir import _clean
+
+    run_dir = Path(run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if summary.get("status") not in FINAL or not (run_dir / "metrics.csv").is_file():
+        return None
+    current = _clean(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+    if _comparable(summary.get("config") or {}) != _comparable(current):
+        return None
+    return summary
+
+
+def objective(summary: dict) -> float:
+    """What a sweeper minimises: the run's cost (27); +inf when the run did not reach T."""
+    cost = summary.get("cost")
+    if summary.get("status") != "ok" or cost is None or not math.isfinite(cost):
+        return math.inf
+    return float(cost)
+
+
+def in_multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def expected_jobs(config: DictConfig) -> int | None:
+    """How many jobs the configured sweeper will launch (None if it cannot be told)."""
+    sweeper = config.hydra.sweeper
+    target = str(sweeper.get("_target_", ""))
+    if target.endswith("BasicSweeper"):
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.global_hydra import GlobalHydra
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        args = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
+        args += list(config.hydra.overrides.task)
+        loader = GlobalHydra.instance().config_loader() if GlobalHydra.instance().is_initialized() else None
+        try:
+            parsed = OverridesParser.create(config_loader=loader).parse_overrides(args)
+            return sum(len(b) for b in BasicSweeper.split_arguments(parsed, None))
+        except Exception:  # the sweeper itself reports bad sweeps; progress just has no total
+            return None
+    if "n_trials" in sweeper:
+        return int(sweeper.n_trials)
+    return None
+
+
+def count_complete(sweep_dir: Path) -> int:
+    """Run directories under ``sweep_dir`` with a final status and metrics (config unchecked)."""
+    n = 0
+    for summary in Path(sweep_dir).glob("*/summary.json"):
+        try:
+            status = json.loads(summary.read_text()).get("status")
+        except (OSError, ValueError):
+            continue
+        n += status in FINAL and (summary.parent / "metrics.csv").is_file()
+    return n
+
+
+class SweepCallback(Callback):
+    """``hydra.callbacks.sweep`` (conf/config.yaml): progress while a multirun goes on; at its
+    end the sweep table, the count of failed runs and a non-zero exit status if any failed."""
+
+    def __init__(self) -> None:
+        self._progress = None
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        from .progress import SweepProgress
+
+        sweep_dir = Path(config.hydra.sweep.dir)
+        skipped = count_complete(sweep_dir) if config.get("resume", False) else 0
+        period = float(OmegaConf.select(config, "logging.progress", default=10.0) or 0.0)
+        total = expected_jobs(config)
+        self._progress = SweepProgress(sweep_dir, total, period, skipped=skipped)
+        log.info("sweep %s: %s jobs%s", sweep_dir, total if total is not None else "?",
+                 f", {skipped} complete run directories found (resume)" if skipped else "")
+        self._progress.start()
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        from . import aggregate
+
+        if self._progress is not None:
+            self._progress.stop()
+            log.info(self._progress.line())
+        sweep_dir = Path(config.hydra.sweep.dir)
+        table = aggregate.write(sweep_dir)
+        counts = aggregate.status_counts(table)
+        log.info("sweep %s: %s; table %s.parquet, .csv", sweep_dir, aggregate.describe(counts),
+                 sweep_dir / aggregate.TABLE_NAME)
+        if counts["failed"]:
+            failed = aggregate.failed_runs(table)
+            for run, reason in failed[:10]:
+                log.error("failed run %s: %s", run, reason)
+            raise SweepFailed(f"sweep {sweep_dir}: {counts['failed']} of {sum(counts.values())} runs failed "
+                              f"(column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv)")
