@@ -62,7 +62,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         frame = res.frame()
         ctrl = sc.controller
         wc, wa = (None, None)
-        if hasattr(ctrl, "initial_weights"):
+        if hasattr(ctrl, "initial_weights") and len(frame):  # a run can diverge at t = 0
             wc, wa = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy(), frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
         summary.update(
             status=res.status,

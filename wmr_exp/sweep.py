@@ -19,7 +19,6 @@ import logging
 import math
 from pathlib import Path
 
-from hydra.errors import CompactHydraException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
@@ -31,8 +30,11 @@ STATUSES = ("ok", "diverged", "failed")
 NEUTRAL = ("resume", "logging.progress")
 
 
-class SweepFailed(CompactHydraException):
-    """Raised at the end of a multirun with failed runs (Hydra prints the message, exits 1)."""
+class SweepFailed(SystemExit):
+    """Raised at the end of a multirun with failed runs: Python prints the message and exits 1.
+
+    A SystemExit because Hydra turns a callback's ordinary exception into a warning (exit 0),
+    and the callback is the one place that sees the end of every launcher's sweep."""
 
 
 def _comparable(config: dict) -> dict:
@@ -118,6 +120,14 @@ class SweepCallback(Callback):
     end the sweep table, the count of failed runs and a non-zero exit status if any failed."""
 
     def __init__(self) -> None:
+        self._progress = None
+
+    # Parallel launchers (joblib, submitit) pickle the callbacks to their workers; the progress
+    # thread stays in the process that started the sweep.
+    def __getstate__(self) -> dict:
+        return {}
+
+    def __setstate__(self, state: dict) -> None:
         self._progress = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:

@@ -1,0 +1,265 @@
+"""Multirun sweeps: launchers, the sweep table, resume, failure isolation, presets, tuning."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
+
+from conftest import ROOT, make_cfg
+from wmr_exp import aggregate, sweep
+from wmr_exp.app import CONF_DIR, run
+from wmr_exp.metrics import ERRORS, INDICES
+from wmr_exp.progress import RunProgress, SweepProgress
+
+TINY = ["sim.T=0.3", "logging.timeseries=false"]
+SWEEP = ["controller=pd,lqr", "seed=0,1"]
+PRESETS = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+
+
+def multirun(sweep_dir: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run([sys.executable, "-m", "wmr_exp", "-m", *args, f"hydra.sweep.dir={sweep_dir}"],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
+
+
+def table(sweep_dir: Path) -> pd.DataFrame:
+    t = pd.read_parquet(sweep_dir / "sweep_metrics.parquet")
+    assert t.shape == pd.read_csv(sweep_dir / "sweep_metrics.csv").shape
+    return t
+
+
+def summaries(sweep_dir: Path) -> dict[str, tuple[float, dict]]:
+    return {p.parent.name: (p.stat().st_mtime_ns, json.loads(p.read_text()))
+            for p in sweep_dir.glob("*/summary.json")}
+
+
+@pytest.fixture(scope="module")
+def basic_sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("basic")
+    p = multirun(d, *SWEEP, *TINY)
+    assert p.returncode == 0, p.stderr
+    return d, p
+
+
+def test_basic_launcher_sweep_and_table(basic_sweep):
+    d, p = basic_sweep
+    t = table(d)
+    assert t.shape[0] == 4 * len(ERRORS)
+    for col in ("run", "job", "sim.T", "logging.timeseries", "plant", "disturbance", "trajectory", "controller",
+                "seed", "error", *INDICES, "status", "reason", "cost", "t_end", "wall_time"):
+        assert col in t.columns, col
+    assert "resume" not in t.columns
+    runs = t.drop_duplicates("run")
+    assert sorted(zip(runs["controller"], runs["seed"])) == [("lqr", 0), ("lqr", 1), ("pd", 0), ("pd", 1)]
+    assert (t["status"] == "ok").all() and (t["sim.T"] == 0.3).all()
+    assert np.isfinite(t["cost"]).all() and (t["cost"] > 0).all()
+    # the table holds each run's own metrics and summary
+    for run_name, rows in t.groupby("run"):
+        m = pd.read_csv(d / run_name / "metrics.csv")
+        assert list(rows["error"]) == list(m["error"])
+        np.testing.assert_array_equal(rows[list(INDICES)].to_numpy(), m[list(INDICES)].to_numpy())
+        s = json.loads((d / run_name / "summary.json").read_text())
+        assert rows["cost"].iloc[0] == s["cost"]
+    assert "4 runs: 4 ok, 0 diverged, 0 failed" in p.stderr + p.stdout
+
+
+def _same_results(a: Path, b: Path) -> None:
+    ta, tb = table(a).set_index(["run", "error"]), table(b).set_index(["run", "error"])
+    assert sorted(ta.index) == sorted(tb.index)
+    tb = tb.loc[ta.index]
+    np.testing.assert_array_equal(ta[list(INDICES) + ["cost"]].to_numpy(), tb[list(INDICES) + ["cost"]].to_numpy())
+
+
+def test_joblib_two_workers_gives_the_same_table(basic_sweep, tmp_path):
+    p = multirun(tmp_path, *SWEEP, *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    assert p.returncode == 0, p.stderr
+    assert "Joblib.Parallel(n_jobs=2" in p.stderr + p.stdout
+    _same_results(basic_sweep[0], tmp_path)
+
+
+def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
+    p = multirun(tmp_path, "controller=pd", "seed=0,1", *TINY, "hydra/launcher=submitit_local",
+                 "hydra.launcher.timeout_min=10")
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / ".submitit").is_dir()
+    t = table(tmp_path)
+    assert len(t) == 2 * len(ERRORS) and (t["status"] == "ok").all()
+    ref = table(basic_sweep[0])
+    for seed in (0, 1):
+        a = t[t["seed"] == seed][list(INDICES)].to_numpy()
+        b = ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][list(INDICES)].to_numpy()
+        np.testing.assert_array_equal(a, b)
+
+
+def test_resume_skips_complete_runs(tmp_path):
+    args = ["controller=pd", "seed=0,1,2", *TINY]
+    assert multirun(tmp_path, *args).returncode == 0
+    before = summaries(tmp_path)
+    assert len(before) == 3
+
+    p = multirun(tmp_path, *args, "resume=true")  # everything complete: nothing runs
+    assert p.returncode == 0, p.stderr
+    after = summaries(tmp_path)
+    assert after == before
+    assert (p.stderr + p.stdout).count("skipped") >= 3
+
+    victim = sorted(before)[1]
+    (tmp_path / victim / "metrics.csv").unlink()  # incomplete now
+    p = multirun(tmp_path, *args, "resume=true")
+    assert p.returncode == 0, p.stderr
+    again = summaries(tmp_path)
+    executed = [k for k in again if again[k][0] != before[k][0]]
+    assert executed == [victim]
+    assert (tmp_path / victim / "metrics.csv").is_file()
+    assert len(table(tmp_path)) == 3 * len(ERRORS)
+
+
+def test_completed_checks_status_metrics_and_config(tmp_path):
+    cfg = make_cfg("controller=pd", *TINY)
+    run(cfg, tmp_path)
+    assert sweep.completed(tmp_path, cfg)["status"] == "ok"
+    assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "resume=true", "logging.progress=0")) is not None
+    assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "seed=1")) is None  # another config
+    s = json.loads((tmp_path / "summary.json").read_text())
+    (tmp_path / "summary.json").write_text(json.dumps({**s, "status": "failed"}))
+    assert sweep.completed(tmp_path, cfg) is None
+
+
+def test_failures_are_isolated_and_reported(tmp_path):
+    # q0 of the wrong length makes run() raise at start; bound = 0.5 makes the run diverge
+    p = multirun(tmp_path, "controller=pd", "sim.q0=[1.0,1.0,0.5],[1.0,1.0]", "sim.bound=1e6,0.5", *TINY)
+    assert p.returncode != 0
+    assert "2 of 4 runs failed" in p.stderr
+    t = table(tmp_path)
+    assert len(t) == 4 * len(ERRORS)
+    runs = t.drop_duplicates("run").set_index(["sim.q0", "sim.bound"])
+    assert runs.loc[("[1.0,1.0,0.5]", 1e6), "status"] == "ok"
+    assert runs.loc[("[1.0,1.0,0.5]", 0.5), "status"] == "diverged"
+    failed = runs[runs["status"] == "failed"]
+    assert len(failed) == 2 and all(q == "[1.0,1.0]" for q, _ in failed.index)
+    assert all(r for r in failed["reason"])
+    assert t[t["status"] == "failed"][list(INDICES)].isna().all().all()
+    assert aggregate.main([str(tmp_path)]) == 1
+
+
+def test_single_failed_run_exits_nonzero(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "sim.q0=[1.0,1.0]", *TINY, f"hydra.run.dir={tmp_path}"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    assert p.returncode != 0
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "failed"
+
+
+def test_aggregate_reports_runs_without_summary(tmp_path):
+    good = tmp_path / "0_seed=0"
+    run(make_cfg("controller=pd", *TINY), good)
+    (good / ".hydra").mkdir()
+    (good / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["controller=pd", "seed=0"]))
+    killed = tmp_path / "1_seed=1"
+    (killed / ".hydra").mkdir(parents=True)
+    (killed / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["controller=pd", "seed=1"]))
+    (killed / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"controller": {"name": "pd"}, "seed": 1}))
+    t = aggregate.write(tmp_path)
+    assert len(t) == 2 * len(ERRORS)
+    k = t[t["run"] == "1_seed=1"]
+    assert (k["status"] == "failed").all() and k["reason"].str.contains("no summary.json").all()
+    assert (k["controller"] == "pd").all() and (k["seed"] == 1).all()
+    assert aggregate.status_counts(t) == {"ok": 1, "diverged": 0, "failed": 1}
+    assert (tmp_path / "sweep_metrics.parquet").is_file()
+
+
+# ---- presets -------------------------------------------------------------------------------------
+def _jobs(name: str) -> tuple[list[list[str]], object]:
+    """The first and the last job of a preset's sweep (intervals: their ends), and its hydra config."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        hc = compose(config_name="config", overrides=[f"+experiment={name}"], return_hydra_config=True).hydra
+        parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+        first, last = [f"+experiment={name}"], [f"+experiment={name}"]
+        for o in parser.parse_overrides([f"{k}={v}" for k, v in hc.sweeper.params.items()]):
+            key = o.get_key_element()
+            if o.is_interval_sweep():
+                values = [o.value().start, o.value().end]
+            elif not o.is_sweep_override():
+                values = [o.get_value_element_as_str()]
+            else:
+                values = list(o.sweep_string_iterator())
+            first.append(f"{key}={values[0]}")
+            last.append(f"{key}={values[-1]}")
+    return [first, last], hc
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_preset_composes_and_runs(name, tmp_path):
+    text = (ROOT / "conf" / "experiment" / f"{name}.yaml").read_text()
+    assert "# Question:" in text  # each preset says what it answers
+    jobs, hc = _jobs(name)
+    assert hc.sweep.dir == f"runs/sweeps/{name}"  # deterministic: resume finds its runs
+    for i, job in enumerate(jobs):
+        s = run(make_cfg(*job, "sim.T=0.05", "logging.timeseries=false"), tmp_path / str(i))
+        assert s["status"] == "ok", (job, s["reason"])
+
+
+def test_comparison_presets_take_every_controller():
+    options = sorted(p.stem for p in (ROOT / "conf" / "controller").glob("*.yaml"))
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        for name in ("paper_comparison", "robustness"):
+            hc = compose(config_name="config", overrides=[f"+experiment={name}"], return_hydra_config=True).hydra
+            o = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader()).parse_overrides(
+                [f"controller={hc.sweeper.params.controller}"])[0]
+            assert sorted(o.sweep_string_iterator()) == options
+
+
+# ---- tuning, progress ------------------------------------------------------------------------------
+def test_tune_pd_with_optuna_and_export(tmp_path):
+    d = tmp_path / "tune"
+    p = multirun(d, "+experiment=tune_pd", *TINY, "hydra.sweeper.n_trials=3", "hydra.sweeper.sampler.n_startup_trials=2")
+    assert p.returncode == 0, p.stderr
+    results = yaml.safe_load((d / "optimization_results.yaml").read_text())
+    t = table(d)
+    assert t["run"].nunique() == 3
+    assert math.isclose(results["best_value"], t["cost"].min(), rel_tol=1e-12)
+    from wmr_exp.tuned import export
+
+    (tmp_path / "conf" / "controller").mkdir(parents=True)
+    out = export(d, "pd_tuned", tmp_path / "conf")
+    tuned = yaml.safe_load(out.read_text())
+    assert tuned["defaults"] == ["pd", "_self_"] and tuned["name"] == "pd_tuned"
+    best = results["best_params"]
+    assert tuned["kp"] == [best["vars.kp_v"], best["vars.kp_w"]]
+    assert tuned["kd"] == [best["vars.kd_v"], best["vars.kd_w"]]
+    assert "untuned `pd`: J = " in out.read_text()
+
+
+def test_committed_pd_tuned_composes():
+    cfg = make_cfg("controller=pd_tuned")
+    assert cfg.controller.name == "pd_tuned" and str(cfg.controller.kind.value) == "pd"
+    assert list(cfg.controller.kp) != [5.0, 5.0]
+
+
+def test_progress_lines(caplog, tmp_path):
+    caplog.set_level(logging.INFO, logger="wmr_exp.progress")
+    p = RunProgress("r", T=2.0, period=1e-9)
+    p(np.array([[0.5]]))
+    p(np.array([[1.0]]))
+    assert "t = 1 of 2 s (50%)" in caplog.text and "ETA" in caplog.text
+    run(make_cfg("controller=pd", "sim.T=2", "logging.timeseries=false", "logging.progress=1e-9"), tmp_path / "r")
+    assert "of 2 s (100%)" in caplog.text
+
+    sp = SweepProgress(tmp_path, total=4, period=0)
+    (tmp_path / "r" / "summary.json").touch()
+    assert "1/4 runs done (0 failed, 0 diverged)" in sp.line() and "ETA" in sp.line()

@@ -1,0 +1,134 @@
+"""Save the best run of a tuning sweep as a named controller config.
+
+    python -m wmr_exp.tuned runs/sweeps/tune_pd [--name pd_tuned] [--conf-dir conf]
+
+Takes the run of SWEEP_DIR with status ok and the smallest objective (``summary["cost"]``,
+the cost (27) over the run; the same run Optuna reports in optimization_results.yaml) and
+writes ``<conf-dir>/controller/<name>.yaml``: the controller option the sweep started from
+(e.g. ``pd``) as its default, plus every controller field whose tuned value differs from it.
+The header says how the gains were obtained, and compares their cost with the untuned option's
+on the same scenario (one extra run, in a temporary directory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+from omegaconf import OmegaConf
+
+from . import aggregate
+
+
+def best_run(sweep_dir: Path) -> tuple[Path, dict]:
+    best: tuple[Path, dict] | None = None
+    for d in aggregate.run_dirs(sweep_dir):
+        try:
+            s = json.loads((d / "summary.json").read_text())
+        except (OSError, ValueError):
+            continue
+        cost = s.get("cost")
+        if s.get("status") == "ok" and cost is not None and math.isfinite(cost):
+            if best is None or cost < best[1]["cost"]:
+                best = (d, s)
+    if best is None:
+        raise SystemExit(f"error: no run with status ok and a finite cost under {sweep_dir}")
+    return best
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    from .app import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+def _plain(node) -> dict:
+    return json.loads(json.dumps(OmegaConf.to_container(node, resolve=True, enum_to_str=True)))
+
+
+def reference_cost(overrides: list[str]) -> float | None:
+    """Cost of the untuned option on the sweep's scenario (the run's overrides less the tuned ones)."""
+    from .app import run
+
+    cfg = _compose([*overrides, "logging.timeseries=false", "logging.progress=0"])
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run(cfg, tmp)
+    return s.get("cost") if s.get("status") == "ok" else None
+
+
+def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
+    run_dir, summary = best_run(sweep_dir)
+    hydra_cfg = yaml.safe_load((run_dir / ".hydra" / "hydra.yaml").read_text())["hydra"]
+    source = hydra_cfg["runtime"]["choices"]["controller"]
+    overrides = [str(o) for o in yaml.safe_load((run_dir / ".hydra" / "overrides.yaml").read_text())]
+    results_file = sweep_dir / "optimization_results.yaml"
+    results = yaml.safe_load(results_file.read_text()) if results_file.is_file() else {}
+    searched = set((results or {}).get("best_params", {}))
+    if results and not math.isclose(results["best_value"], summary["cost"], rel_tol=1e-9):
+        print(f"warning: {results_file} best_value {results['best_value']} is not the best run's cost "
+              f"{summary['cost']} (more runs in {sweep_dir} than in the study?)", file=sys.stderr)
+
+    tuned = summary["config"]["controller"]
+    base = _plain(_compose([f"controller={source}"]).controller)
+    changed = {k: v for k, v in tuned.items() if k != "name" and base.get(k) != v}
+    hydra_args = [o for o in hydra_cfg["overrides"]["hydra"] if not o.startswith("hydra.mode=")]
+    untuned = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in searched]
+    ref = reference_cost(untuned) if searched else None
+
+    cfg = summary["config"]
+    n_trials = hydra_cfg.get("sweeper", {}).get("n_trials")
+    seed = (hydra_cfg.get("sweeper", {}).get("sampler") or {}).get("seed")
+    git = summary.get("git") or {}
+    lines = [
+        f"# `{source}` with gains tuned for the cost (27), J = ∫ (e_ηᵀ Q e_η + τ_oᵀ R τ_o) dt over the",
+        f"# run (signal cost_rate), on plant={cfg['plant']['name']}, disturbance={cfg['disturbance']['name']},",
+        f"# trajectory={cfg['trajectory']['name']}, T = {cfg['sim']['T']:g} s, mode {cfg['sim']['mode']}, seed {cfg['seed']}.",
+        f"# Obtained by `python -m wmr_exp -m {' '.join(untuned + hydra_args)}`"
+        + (f" ({n_trials} trials, sampler seed {seed})" if n_trials else ""),
+        f"# and `python -m wmr_exp.tuned {sweep_dir}` from run {run_dir.name}",
+        f"# on {dt.date.today().isoformat()}, code revision {str(git.get('revision'))[:12]}"
+        + (" (dirty)" if git.get("dirty") else "") + ".",
+        f"# J = {summary['cost']:.6g}" + (f" (untuned `{source}`: J = {ref:.6g})." if ref is not None else "."),
+        "defaults:",
+        f"  - {source}",
+        "  - _self_",
+        "",
+        f"name: {name}",
+    ]
+    body = yaml.safe_dump(changed, sort_keys=False, default_flow_style=None).strip()
+    text = "\n".join(lines) + "\n" + (body + "\n" if changed else "")
+    out = conf_dir / "controller" / f"{name}.yaml"
+    from .rundir import atomic_write_text
+
+    atomic_write_text(out, text)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .app import CONF_DIR
+
+    ap = argparse.ArgumentParser(prog="python -m wmr_exp.tuned", description=__doc__.strip().split("\n\n")[0])
+    ap.add_argument("sweep_dir", type=Path, help="the tuning sweep's directory (e.g. runs/sweeps/tune_pd)")
+    ap.add_argument("--name", default="pd_tuned", help="name of the controller option to write (default pd_tuned)")
+    ap.add_argument("--conf-dir", type=Path, default=Path(CONF_DIR), help="config directory (default: the package's conf/)")
+    args = ap.parse_args(argv)
+    if not args.sweep_dir.is_dir():
+        print(f"error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
+        return 2
+    out = export(args.sweep_dir, args.name, args.conf_dir)
+    print(f"wrote {out}")
+    print(out.read_text(), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
