@@ -224,6 +224,14 @@ def test_comparison_presets_take_every_controller():
             assert sorted(o.sweep_string_iterator()) == options
 
 
+def test_slurm_example_launcher_composes():
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        hc = compose(config_name="config", overrides=["hydra/launcher=slurm_cpu"], return_hydra_config=True).hydra
+    assert hc.launcher._target_.endswith("submitit_launcher.SlurmLauncher")
+    assert hc.launcher.partition == "cpu" and hc.launcher.cpus_per_task == 1 and hc.launcher.timeout_min == 30
+
+
 # ---- tuning, progress ------------------------------------------------------------------------------
 def test_tune_pd_with_optuna_and_export(tmp_path):
     d = tmp_path / "tune"

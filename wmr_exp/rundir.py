@@ -7,6 +7,7 @@ written to a temporary name and renamed, so a reader never sees a half-written f
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -65,19 +66,32 @@ def write_parquet(path: Path, frame) -> None:
     os.replace(tmp, path)
 
 
-def package_versions() -> dict[str, str | None]:
-    out = {}
+@functools.lru_cache(maxsize=None)  # once per process: the jobs of a sweep share it
+def _package_versions() -> tuple[tuple[str, str | None], ...]:
+    out = []
     for name in PACKAGES:
         try:
-            out[name] = metadata.version(name)
+            out.append((name, metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+            out.append((name, None))
+    return tuple(out)
+
+
+def package_versions() -> dict[str, str | None]:
+    return dict(_package_versions())
 
 
 def git_revision(start: Path | None = None) -> dict[str, object]:
     """Revision and dirty flag of the checkout holding the code (None outside git)."""
-    where = Path(start or Path(__file__).resolve().parent)
+    return dict(_git_revision(str(Path(start or Path(__file__).resolve().parent))))
+
+
+@functools.lru_cache(maxsize=None)  # once per process: the code a process runs does not change
+def _git_revision(where: str) -> tuple:
+    return tuple(_ask_git(Path(where)).items())
+
+
+def _ask_git(where: Path) -> dict[str, object]:
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=5)
         if rev.returncode != 0:

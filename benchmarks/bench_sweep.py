@@ -1,0 +1,77 @@
+"""A 20-run sweep with the basic (serial) launcher vs the joblib launcher with 2 workers.
+
+Both are the user's command, ``python -m wmr_exp -m ... [hydra/launcher=joblib
+hydra.launcher.n_jobs=2]``, timed wall-clock end to end (start-up, worker start-up, every run,
+the sweep table) in this one invocation, into temporary sweep directories.  The script checks
+that both sweeps produce the same table (the launcher never changes a result) and prints the
+speed-up (target ≥ 1.8× on 2 free cores).  The machine's load average is printed with it: on
+a shared machine other processes take cores away from the parallel sweep.
+
+    python benchmarks/bench_sweep.py [--T 100] [--repeat 1] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+# 20 runs: four controllers × five seeded realisations of the random disturbance
+SWEEP = ["controller=actor_critic,lqr,pd,pd_tuned", "disturbance=random", "seed=range(5)", "logging.progress=0"]
+
+
+def sweep(sweep_dir: Path, T: float, launcher: list[str]) -> float:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", *SWEEP, f"sim.T={T}", *launcher,
+                        f"hydra.sweep.dir={sweep_dir}"], capture_output=True, text=True, cwd=ROOT, env=env)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        sys.exit(f"sweep failed ({' '.join(launcher) or 'basic'}):\n{p.stderr[-3000:]}")
+    return wall
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    # Hydra composes every job's config in the launching process before it launches any (a
+    # serial part of ~0.2 s per job), and each joblib worker starts a Python with numba once:
+    # runs must be long against that for two workers to approach 2x.
+    ap.add_argument("--T", type=float, default=100.0, help="horizon of each run [s] (default 100)")
+    ap.add_argument("--repeat", type=int, default=1, help="pairs of sweeps; the median ratio is reported")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    parallel = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.workers}"]
+    # warm the numba cache so neither side pays the one-off compilation
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([sys.executable, "-m", "wmr_exp", "sim.T=0.1", f"hydra.run.dir={tmp}/warm"], cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, check=True)
+    ratios = []
+    for i in range(args.repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            a, b = Path(tmp) / "serial", Path(tmp) / "joblib"
+            load0 = os.getloadavg()[0]
+            t_serial = sweep(a, args.T, [])
+            t_par = sweep(b, args.T, parallel)
+            ta = pd.read_parquet(a / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
+            tb = pd.read_parquet(b / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
+            cols = ["ISE", "ITSE", "IAE", "ITAE", "cost"]
+            assert ta.index.equals(tb.index) and len(ta.index.get_level_values(0).unique()) == 20
+            assert np.array_equal(ta[cols].to_numpy(), tb[cols].to_numpy()), "launchers disagree"
+            ratios.append(t_serial / t_par)
+            print(f"pair {i + 1}: 20 runs of T = {args.T:g} s: serial {t_serial:.1f} s, "
+                  f"joblib×{args.workers} {t_par:.1f} s, speed-up {t_serial / t_par:.2f}x "
+                  f"(load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores)")
+    print(f"sweep speed-up, joblib with {args.workers} workers vs serial: {np.median(ratios):.2f}x "
+          f"(median of {len(ratios)}; target >= 1.8x); tables identical")
+
+
+if __name__ == "__main__":
+    main()
