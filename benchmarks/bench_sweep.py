@@ -62,7 +62,7 @@ def main() -> None:
             t_par = sweep(b, args.T, parallel)
             ta = pd.read_parquet(a / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
             tb = pd.read_parquet(b / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
-            cols = ["ISE", "ITSE", "IAE", "ITAE", "cost"]
+            cols = ["ISE", "ITSE", "IAE", "ITAE", "J"]
             assert ta.index.equals(tb.index) and len(ta.index.get_level_values(0).unique()) == 20
             assert np.array_equal(ta[cols].to_numpy(), tb[cols].to_numpy()), "launchers disagree"
             ratios.append(t_serial / t_par)

@@ -21,7 +21,9 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from conftest import ROOT, make_cfg
 from wmr_exp import aggregate, sweep
 from wmr_exp.app import CONF_DIR, run
-from wmr_exp.metrics import ERRORS, INDICES
+from wmr_exp.metrics import ERROR_INDICES, ERRORS, INDICES, RUN_INDICES
+
+ALL = list(ERROR_INDICES + RUN_INDICES)
 from wmr_exp.progress import RunProgress, SweepProgress
 
 TINY = ["sim.T=0.3", "logging.timeseries=false"]
@@ -59,20 +61,20 @@ def test_basic_launcher_sweep_and_table(basic_sweep):
     t = table(d)
     assert t.shape[0] == 4 * len(ERRORS)
     for col in ("run", "job", "sim.T", "logging.timeseries", "plant", "disturbance", "trajectory", "controller",
-                "seed", "error", *INDICES, "status", "reason", "cost", "t_end", "wall_time"):
+                "seed", "error", *ALL, "status", "reason", "t_end", "wall_time"):
         assert col in t.columns, col
     assert "resume" not in t.columns
     runs = t.drop_duplicates("run")
     assert sorted(zip(runs["controller"], runs["seed"])) == [("lqr", 0), ("lqr", 1), ("pd", 0), ("pd", 1)]
     assert (t["status"] == "ok").all() and (t["sim.T"] == 0.3).all()
-    assert np.isfinite(t["cost"]).all() and (t["cost"] > 0).all()
+    assert np.isfinite(t["J"]).all() and (t["J"] > 0).all()
     # the table holds each run's own metrics and summary
     for run_name, rows in t.groupby("run"):
         m = pd.read_csv(d / run_name / "metrics.csv")
         assert list(rows["error"]) == list(m["error"])
-        np.testing.assert_array_equal(rows[list(INDICES)].to_numpy(), m[list(INDICES)].to_numpy())
+        np.testing.assert_array_equal(rows[ALL].to_numpy(), m[ALL].to_numpy())
         s = json.loads((d / run_name / "summary.json").read_text())
-        assert rows["cost"].iloc[0] == s["cost"]
+        assert (rows["J"] == s["indices"]["J"]).all()
     assert "4 runs: 4 ok, 0 diverged, 0 failed" in p.stderr + p.stdout
 
 
@@ -80,7 +82,7 @@ def _same_results(a: Path, b: Path) -> None:
     ta, tb = table(a).set_index(["run", "error"]), table(b).set_index(["run", "error"])
     assert sorted(ta.index) == sorted(tb.index)
     tb = tb.loc[ta.index]
-    np.testing.assert_array_equal(ta[list(INDICES) + ["cost"]].to_numpy(), tb[list(INDICES) + ["cost"]].to_numpy())
+    np.testing.assert_array_equal(ta[ALL].to_numpy(), tb[ALL].to_numpy())
 
 
 def test_joblib_two_workers_gives_the_same_table(basic_sweep, tmp_path):
@@ -99,8 +101,8 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
     assert len(t) == 2 * len(ERRORS) and (t["status"] == "ok").all()
     ref = table(basic_sweep[0])
     for seed in (0, 1):
-        a = t[t["seed"] == seed][list(INDICES)].to_numpy()
-        b = ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][list(INDICES)].to_numpy()
+        a = t[t["seed"] == seed][ALL].to_numpy()
+        b = ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][ALL].to_numpy()
         np.testing.assert_array_equal(a, b)
 
 
@@ -151,7 +153,7 @@ def test_failures_are_isolated_and_reported(tmp_path):
     failed = runs[runs["status"] == "failed"]
     assert len(failed) == 2 and all(q == "[1.0,1.0]" for q, _ in failed.index)
     assert all(r for r in failed["reason"])
-    assert t[t["status"] == "failed"][list(INDICES)].isna().all().all()
+    assert t[t["status"] == "failed"][ALL].isna().all().all()
     assert aggregate.main([str(tmp_path)]) == 1
 
 
@@ -240,7 +242,7 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     results = yaml.safe_load((d / "optimization_results.yaml").read_text())
     t = table(d)
     assert t["run"].nunique() == 3
-    assert math.isclose(results["best_value"], t["cost"].min(), rel_tol=1e-12)
+    assert math.isclose(results["best_value"], t["J"].min(), rel_tol=1e-12)
     from wmr_exp.tuned import export
 
     (tmp_path / "conf" / "controller").mkdir(parents=True)

@@ -9,9 +9,9 @@ error signal, with
   (``+experiment=x`` gives the column ``experiment``; group choices that are already run labels,
   e.g. ``controller``, keep the label column);
 * the run labels ``plant, disturbance, trajectory, controller, seed``;
-* ``error`` and the indices ``ISE, ITSE, IAE, ITAE`` from metrics.csv;
-* ``status`` (ok / diverged / failed), ``reason``, ``cost`` (∫ cost_rate dt, (27)), ``t_end``,
-  ``wall_time`` from summary.json.
+* ``error`` and every index column of metrics.csv (per error: ``ISE, ITSE, IAE, ITAE,
+  settling_time, rms_ss``; per run: ``J`` (the cost (27), ∫ cost_rate dt), ``effort``, ...);
+* ``status`` (ok / diverged / failed), ``reason``, ``t_end``, ``wall_time`` from summary.json.
 
 A run that failed before writing metrics still has its rows (indices empty, status failed and
 the reason); a run directory without summary.json (killed, out of memory, still running) is
@@ -31,12 +31,13 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from .metrics import ERRORS, INDICES
+from .metrics import ERROR_INDICES, ERRORS, RUN_INDICES
 
 TABLE_NAME = "sweep_metrics"
 LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")
-SUMMARY_COLUMNS = ("status", "reason", "cost", "t_end", "wall_time")
+SUMMARY_COLUMNS = ("status", "reason", "t_end", "wall_time")
 NEUTRAL_OVERRIDES = ("resume", "logging.progress")
+INDEX_COLUMNS = (*ERROR_INDICES, *RUN_INDICES)
 
 
 def run_dirs(sweep_dir: Path) -> list[Path]:
@@ -77,7 +78,8 @@ def _labels_from_config(run_dir: Path) -> dict[str, object]:
     return out
 
 
-def _run_rows(sweep_dir: Path, run_dir: Path) -> list[dict]:
+def _run_rows(sweep_dir: Path, run_dir: Path) -> tuple[list[dict], list[str]]:
+    """The run's rows and the names of its override columns."""
     m = re.match(r"(\d+)", run_dir.name)
     head: dict[str, object] = {"run": str(run_dir.relative_to(sweep_dir)), "job": int(m.group(1)) if m else None}
     try:
@@ -91,21 +93,29 @@ def _run_rows(sweep_dir: Path, run_dir: Path) -> list[dict]:
     metrics_file = run_dir / "metrics.csv"
     if metrics_file.is_file() and summary.get("status") in ("ok", "diverged"):
         metrics = pd.read_csv(metrics_file)
-        return [{**base, "error": r["error"], **{i: r[i] for i in INDICES}, **tail}
+        index_columns = [c for c in metrics.columns if c not in (*LABELS, "error", "status")]
+        rows = [{**base, "error": r["error"], **{i: r[i] for i in index_columns}, **tail}
                 for r in metrics.to_dict("records")]
-    return [{**base, "error": e, **{i: math.nan for i in INDICES}, **tail} for e in ERRORS]
+    else:
+        rows = [{**base, "error": e, **{i: math.nan for i in INDEX_COLUMNS}, **tail} for e in ERRORS]
+    return rows, list(overrides)
 
 
 def collect(sweep_dir: str | Path) -> pd.DataFrame:
     """The sweep table (see the module doc) of every run directory under ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
-    rows = [row for d in run_dirs(sweep_dir) for row in _run_rows(sweep_dir, d)]
+    rows: list[dict] = []
+    params: dict[str, None] = {}  # override columns in order of first appearance
+    for d in run_dirs(sweep_dir):
+        r, p = _run_rows(sweep_dir, d)
+        rows += r
+        params.update(dict.fromkeys(p))
     frame = pd.DataFrame(rows)
     if frame.empty:
         return frame
-    fixed = ["run", "job", *LABELS, "error", *INDICES, *SUMMARY_COLUMNS]
-    params = [c for c in frame.columns if c not in fixed]
-    frame = frame[["run", "job", *params, *[c for c in fixed[2:] if c in frame.columns]]]
+    head = ["run", "job", *params, *LABELS, "error"]
+    indices = [c for c in frame.columns if c not in head and c not in SUMMARY_COLUMNS]
+    frame = frame[[*head, *indices, *SUMMARY_COLUMNS]]
     for c in params:  # a parameter column is numeric only if every value is a number
         vals = frame[c].dropna()
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):

@@ -39,8 +39,11 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
-    """One run of the configured closed loop; writes the run directory and returns the summary."""
+def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
+    """One run of the configured closed loop; writes the run directory and returns the summary.
+
+    ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
+    many runs at once and then writes each through this function)."""
     from . import metrics, rundir
     from .engine import Scenario, simulate
     from .progress import RunProgress
@@ -57,8 +60,11 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         "T": float(cfg.sim.T),
     }
     try:
-        sc = Scenario.from_config(cfg)
-        res = simulate(sc, on_chunk=RunProgress(out.name, sc.T, cfg.logging.progress))
+        if precomputed is None:
+            sc = Scenario.from_config(cfg)
+            res = simulate(sc, on_chunk=RunProgress(out.name, sc.T, cfg.logging.progress))
+        else:
+            sc, res = precomputed
         frame = res.frame()
         ctrl = sc.controller
         wc, wa = (None, None)
@@ -68,7 +74,6 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             status=res.status,
             reason=res.reason,
             t_end=res.t_end,
-            cost=metrics.cost(frame),
             Wc=wc,
             Wa=wa,
             W_star=ctrl.W_star,
@@ -79,6 +84,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             integrator={"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time},
         )
         table = metrics.table(frame, {**labels(cfg), "status": res.status})
+        summary["indices"] = metrics.run_indices(frame)
         rundir.write_csv(out / "metrics.csv", table)
         if cfg.logging.timeseries:
             rundir.write_parquet(out / "timeseries.parquet", frame)

@@ -8,8 +8,9 @@
   returns normally, so the other jobs go on; :class:`SweepCallback` then counts the failures
   and makes the sweep exit non-zero.  A single run that raises still exits non-zero.
 * A diverged run is a result, not a failure: it is counted and tabulated, the exit status is 0.
-* The job's return value is the run's objective (``summary["cost"]``, the cost (27) the
-  paper's learner minimises; +inf if the run diverged), which is what the Optuna sweeper reads.
+* The job's return value is the run's objective (the index ``J`` of summary.json: the cost
+  (27) the paper's learner minimises, over the run; +inf if the run diverged), which is what
+  the Optuna sweeper reads.
 """
 
 from __future__ import annotations
@@ -66,12 +67,17 @@ def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
     return summary
 
 
+def cost(summary: dict) -> float | None:
+    """The run's cost (27), ∫ cost_rate dt (index J), from its summary."""
+    return (summary.get("indices") or {}).get("J")
+
+
 def objective(summary: dict) -> float:
     """What a sweeper minimises: the run's cost (27); +inf when the run did not reach T."""
-    cost = summary.get("cost")
-    if summary.get("status") != "ok" or cost is None or not math.isfinite(cost):
+    cost_ = cost(summary)
+    if summary.get("status") != "ok" or cost_ is None or not math.isfinite(cost_):
         return math.inf
-    return float(cost)
+    return float(cost_)
 
 
 def in_multirun() -> bool:

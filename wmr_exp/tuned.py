@@ -2,7 +2,7 @@
 
     python -m wmr_exp.tuned runs/sweeps/tune_pd [--name pd_tuned] [--conf-dir conf]
 
-Takes the run of SWEEP_DIR with status ok and the smallest objective (``summary["cost"]``,
+Takes the run of SWEEP_DIR with status ok and the smallest objective (index J of its summary,
 the cost (27) over the run; the same run Optuna reports in optimization_results.yaml) and
 writes ``<conf-dir>/controller/<name>.yaml``: the controller option the sweep started from
 (e.g. ``pd``) as its default, plus every controller field whose tuned value differs from it.
@@ -24,6 +24,7 @@ import yaml
 from omegaconf import OmegaConf
 
 from . import aggregate
+from .sweep import objective
 
 
 def best_run(sweep_dir: Path) -> tuple[Path, dict]:
@@ -33,9 +34,8 @@ def best_run(sweep_dir: Path) -> tuple[Path, dict]:
             s = json.loads((d / "summary.json").read_text())
         except (OSError, ValueError):
             continue
-        cost = s.get("cost")
-        if s.get("status") == "ok" and cost is not None and math.isfinite(cost):
-            if best is None or cost < best[1]["cost"]:
+        if s.get("status") == "ok" and math.isfinite(objective(s)):
+            if best is None or objective(s) < objective(best[1]):
                 best = (d, s)
     if best is None:
         raise SystemExit(f"error: no run with status ok and a finite cost under {sweep_dir}")
@@ -62,7 +62,7 @@ def reference_cost(overrides: list[str]) -> float | None:
     cfg = _compose([*overrides, "logging.timeseries=false", "logging.progress=0"])
     with tempfile.TemporaryDirectory() as tmp:
         s = run(cfg, tmp)
-    return s.get("cost") if s.get("status") == "ok" else None
+    return objective(s) if s.get("status") == "ok" else None
 
 
 def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
@@ -73,9 +73,9 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
     results_file = sweep_dir / "optimization_results.yaml"
     results = yaml.safe_load(results_file.read_text()) if results_file.is_file() else {}
     searched = set((results or {}).get("best_params", {}))
-    if results and not math.isclose(results["best_value"], summary["cost"], rel_tol=1e-9):
+    if results and not math.isclose(results["best_value"], objective(summary), rel_tol=1e-9):
         print(f"warning: {results_file} best_value {results['best_value']} is not the best run's cost "
-              f"{summary['cost']} (more runs in {sweep_dir} than in the study?)", file=sys.stderr)
+              f"{objective(summary)} (more runs in {sweep_dir} than in the study?)", file=sys.stderr)
 
     tuned = summary["config"]["controller"]
     base = _plain(_compose([f"controller={source}"]).controller)
@@ -97,7 +97,7 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
         f"# and `python -m wmr_exp.tuned {sweep_dir}` from run {run_dir.name}",
         f"# on {dt.date.today().isoformat()}, code revision {str(git.get('revision'))[:12]}"
         + (" (dirty)" if git.get("dirty") else "") + ".",
-        f"# J = {summary['cost']:.6g}" + (f" (untuned `{source}`: J = {ref:.6g})." if ref is not None else "."),
+        f"# J = {objective(summary):.6g}" + (f" (untuned `{source}`: J = {ref:.6g})." if ref is not None else "."),
         "defaults:",
         f"  - {source}",
         "  - _self_",

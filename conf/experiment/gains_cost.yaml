@@ -1,7 +1,7 @@
 # @package _global_
 # Question: how do the weights of the cost (27), Q = q I and R = r I (paper: q = 5, r = 1),
 # trade tracking accuracy against control effort, for the learner and for the LQR optimum of
-# the same cost?  (The cost column is in each run's own Q, R: compare it within a row of q, r;
+# the same cost?  (The J column is in each run's own Q, R: compare it within a row of q, r;
 # the indices (38)-(41) compare across.)
 #   python -m wmr_exp -m +experiment=gains_cost
 sim:
