@@ -4,16 +4,20 @@ Both are the user's command, ``python -m wmr_exp -m ... [hydra/launcher=joblib
 hydra.launcher.n_jobs=2]``, timed wall-clock end to end (start-up, worker start-up, every run,
 the sweep table) in this one invocation, into temporary sweep directories.  The script checks
 that both sweeps produce the same table (the launcher never changes a result) and prints the
-speed-up (target ≥ 1.8× on 2 free cores).  The machine's load average is printed with it: on
-a shared machine other processes take cores away from the parallel sweep.
+speed-up (target ≥ 1.8× on 2 free cores).  With it the script prints the machine's capacity at
+that moment (how much faster 2 CPU-bound processes finish than 1: ≈ 2 on free cores, less when
+other processes share them), the CPU seconds of each sweep and the load average: on a shared
+machine no launcher can beat the capacity, and each joblib worker's start-up (Python, numba's
+cached kernels) costs CPU that the serial sweep pays once.
 
-    python benchmarks/bench_sweep.py [--T 100] [--repeat 1] [--workers 2]
+    python benchmarks/bench_sweep.py [--T 300] [--repeat 1] [--workers 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -24,8 +28,8 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
-# 20 runs: four controllers × five seeded realisations of the random disturbance
-SWEEP = ["controller=actor_critic,lqr,pd,pd_tuned", "disturbance=random", "seed=range(5)", "logging.progress=0"]
+# 20 runs: the learner under 20 seeded realisations of the random disturbance
+SWEEP = ["controller=actor_critic", "disturbance=random", "seed=range(20)", "logging.progress=0"]
 
 
 def sweep(sweep_dir: Path, T: float, launcher: list[str]) -> float:
@@ -39,12 +43,33 @@ def sweep(sweep_dir: Path, T: float, launcher: list[str]) -> float:
     return wall
 
 
+SPIN = "x = 0\nfor i in range(20_000_000):\n    x += i\n"
+
+
+def capacity(workers: int) -> float:
+    """How much faster ``workers`` CPU-bound processes finish than one does, alone, on this
+    machine now: the ceiling for any launcher (≈ workers on free cores, less when shared)."""
+    def spin(n: int) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(n)]
+        for p in procs:
+            p.wait()
+        return time.perf_counter() - t0
+    return workers * spin(1) / spin(workers)
+
+
+def cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    # Hydra composes every job's config in the launching process before it launches any (a
-    # serial part of ~0.2 s per job), and each joblib worker starts a Python with numba once:
-    # runs must be long against that for two workers to approach 2x.
-    ap.add_argument("--T", type=float, default=100.0, help="horizon of each run [s] (default 100)")
+    # A 20 s run costs well under a second of CPU, while Hydra composes every job's config in
+    # the launching process before it launches any (~0.2 s per job, serial) and each joblib
+    # worker starts a Python with numba's cached kernels (a few CPU seconds): by Amdahl's law
+    # two workers approach 2x only when the runs are long against that, hence T = 300 s.
+    ap.add_argument("--T", type=float, default=300.0, help="horizon of each run [s] (default 300)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs of sweeps; the median ratio is reported")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
@@ -58,16 +83,21 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             a, b = Path(tmp) / "serial", Path(tmp) / "joblib"
             load0 = os.getloadavg()[0]
+            cap = capacity(args.workers)
+            c0 = cpu_children()
             t_serial = sweep(a, args.T, [])
+            c1 = cpu_children()
             t_par = sweep(b, args.T, parallel)
+            c2 = cpu_children()
             ta = pd.read_parquet(a / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
             tb = pd.read_parquet(b / "sweep_metrics.parquet").set_index(["run", "error"]).sort_index()
             cols = ["ISE", "ITSE", "IAE", "ITAE", "J"]
             assert ta.index.equals(tb.index) and len(ta.index.get_level_values(0).unique()) == 20
             assert np.array_equal(ta[cols].to_numpy(), tb[cols].to_numpy()), "launchers disagree"
             ratios.append(t_serial / t_par)
-            print(f"pair {i + 1}: 20 runs of T = {args.T:g} s: serial {t_serial:.1f} s, "
-                  f"joblib×{args.workers} {t_par:.1f} s, speed-up {t_serial / t_par:.2f}x "
+            print(f"pair {i + 1}: 20 runs of T = {args.T:g} s: serial {t_serial:.1f} s ({c1 - c0:.1f} CPU s), "
+                  f"joblib×{args.workers} {t_par:.1f} s ({c2 - c1:.1f} CPU s), speed-up {t_serial / t_par:.2f}x; "
+                  f"machine capacity for {args.workers} processes now {cap:.2f}x "
                   f"(load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores)")
     print(f"sweep speed-up, joblib with {args.workers} workers vs serial: {np.median(ratios):.2f}x "
           f"(median of {len(ratios)}; target >= 1.8x); tables identical")

@@ -32,11 +32,11 @@ import pandas as pd
 import yaml
 
 from .metrics import ERROR_INDICES, ERRORS, RUN_INDICES
+from .sweep import NEUTRAL
 
 TABLE_NAME = "sweep_metrics"
 LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")
 SUMMARY_COLUMNS = ("status", "reason", "t_end", "wall_time")
-NEUTRAL_OVERRIDES = ("resume", "logging.progress")
 INDEX_COLUMNS = (*ERROR_INDICES, *RUN_INDICES)
 
 
@@ -61,7 +61,7 @@ def _overrides(run_dir: Path) -> dict[str, object]:
     for line in lines:
         o = parser.parse_override(str(line))
         key = o.key_or_group
-        if key in NEUTRAL_OVERRIDES or o.is_delete():
+        if key in NEUTRAL or o.is_delete():
             continue
         value = o.value()
         out[key] = value if isinstance(value, (bool, int, float, str)) or value is None else o.get_value_element_as_str()

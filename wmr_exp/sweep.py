@@ -39,14 +39,15 @@ class SweepFailed(SystemExit):
 
 
 def _comparable(config: dict) -> dict:
-    config = json.loads(json.dumps(config))  # same JSON round trip as summary.json
+    """The config as summary.json stores it (JSON round trip), less the NEUTRAL keys."""
+    config = json.loads(json.dumps(config))
     for key in NEUTRAL:
-        node, *path = key.split(".")
-        parent = config
-        for part in [node, *path][:-1]:
-            parent = parent.get(part, {}) if isinstance(parent, dict) else {}
-        if isinstance(parent, dict):
-            parent.pop([node, *path][-1], None)
+        *path, leaf = key.split(".")
+        node = config
+        for part in path:
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict):
+            node.pop(leaf, None)
     return config
 
 
