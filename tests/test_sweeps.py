@@ -141,28 +141,29 @@ def test_completed_checks_status_metrics_and_config(tmp_path):
 
 
 def test_failures_are_isolated_and_reported(tmp_path):
-    # q0 of the wrong length makes run() raise at start; bound = 0.5 makes the run diverge
-    p = multirun(tmp_path, "controller=pd", "sim.q0=[1.0,1.0,0.5],[1.0,1.0]", "sim.bound=1e6,0.5", *TINY)
-    assert p.returncode != 0
+    # q0 of the wrong length is refused when the job starts (failed); a PD loop sampled far too
+    # slowly for a high gain grows past sim.bound (diverged: a result, not a failure)
+    p = multirun(tmp_path, "controller=pd", "sim=sampled", "sim.dt=0.1", "sim.T=2", "sim.bound=1e3",
+                 "logging.timeseries=false", "controller.kp=[5.0,5.0],[60.0,60.0]", "sim.q0=[1.0,1.0,0.5],[1.0,1.0]")
+    assert p.returncode == 1
     assert "2 of 4 runs failed" in p.stderr
     t = table(tmp_path)
     assert len(t) == 4 * len(ERRORS)
-    runs = t.drop_duplicates("run").set_index(["sim.q0", "sim.bound"])
-    assert runs.loc[("[1.0,1.0,0.5]", 1e6), "status"] == "ok"
-    assert runs.loc[("[1.0,1.0,0.5]", 0.5), "status"] == "diverged"
+    runs = t.drop_duplicates("run").set_index(["sim.q0", "controller.kp"])
+    assert runs.loc[("[1.0,1.0,0.5]", "[5.0,5.0]"), "status"] == "ok"
+    assert runs.loc[("[1.0,1.0,0.5]", "[60.0,60.0]"), "status"] == "diverged"
     failed = runs[runs["status"] == "failed"]
     assert len(failed) == 2 and all(q == "[1.0,1.0]" for q, _ in failed.index)
-    assert all(r for r in failed["reason"])
+    assert all("sim.q0" in r for r in failed["reason"])
     assert t[t["status"] == "failed"][ALL].isna().all().all()
     assert aggregate.main([str(tmp_path)]) == 1
 
 
-def test_single_failed_run_exits_nonzero(tmp_path):
+def test_single_refused_run_exits_nonzero(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "sim.q0=[1.0,1.0]", *TINY, f"hydra.run.dir={tmp_path}"],
                        capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
-    assert p.returncode != 0
-    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "failed"
+    assert p.returncode == 2 and "sim.q0" in p.stderr  # outside a multirun a bad job still stops it
 
 
 def test_aggregate_reports_runs_without_summary(tmp_path):

@@ -193,8 +193,10 @@ class HierarchicalConf:
     feedforward: bool = True
     exploration: bool = True  # probing signal (37)
     t_explore: float = 2.0  # exploration only for t < t_explore [s]
-    Q: List[List[float]] = field(default_factory=lambda: [[5.0, 0.0], [0.0, 5.0]])
-    R: List[List[float]] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
+    # List[Any] rows: OmegaConf does not convert ints inside nested lists, so List[List[float]]
+    # would refuse controller.Q=[[10,0],[0,10]]; validate.py checks shape, numbers and Q, R ≻ 0.
+    Q: List[Any] = field(default_factory=lambda: [[5.0, 0.0], [0.0, 5.0]])
+    R: List[Any] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
 
 
 @dataclass
@@ -257,9 +259,17 @@ class SimConf:
 
 @dataclass
 class LoggingConf:
-    mcap: bool = True
+    mcap: bool = True  # signals.mcap (every signal, Foxglove-ready; see mcap_log.py)
     decimation: int = 1  # log every n-th control sample
     timeseries: bool = True  # timeseries.parquet with every signal
+    # signals.mcap: one zstd chunk per `chunk` seconds of simulated time, flushed to the OS as soon
+    # as the engine produces it (a killed run loses at most the chunk in progress)
+    chunk: float = 1.0
+    background: bool = True  # format and compress chunk k on a worker thread while k+1 is computed
+    fsync: bool = False  # also fsync each chunk (survives power loss, not only a killed process)
+    zstd_level: int = 1
+    scene_period: float = 0.5  # one /viz/scene update per this many simulated seconds
+    path_points: int = 500  # at most this many points per path in the scene
     progress: float = 10.0  # seconds between progress lines of a run and of a sweep (0: none)
 
 

@@ -73,6 +73,28 @@ def cost(summary: dict) -> float | None:
     return (summary.get("indices") or {}).get("J")
 
 
+def record_failure(run_dir: str | Path, cfg: DictConfig, exc: BaseException) -> None:
+    """Make sure a job that raised leaves summary.json with status failed and the reason.
+
+    run() writes it for an error during the run; a config refused before the run started
+    (validate.ConfigError) leaves none, and the sweep table must still show that job."""
+    from . import rundir
+    from .app import labels
+
+    run_dir = Path(run_dir)
+    if (run_dir / "summary.json").is_file():
+        return
+    summary: dict = {"schema_version": rundir.SCHEMA_VERSION}
+    try:
+        summary.update(labels(cfg))
+    except Exception:  # a config bad enough to break the labels still gets its summary
+        pass
+    summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}",
+                   config=OmegaConf.to_container(cfg, resolve=False, enum_to_str=True))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rundir.write_json(run_dir / "summary.json", summary)
+
+
 def objective(summary: dict) -> float:
     """What a sweeper minimises: the run's cost (27); +inf when the run did not reach T."""
     cost_ = cost(summary)
