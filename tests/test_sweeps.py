@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -271,6 +272,9 @@ def test_progress_lines(caplog, tmp_path):
     run(make_cfg("controller=pd", "sim.T=2", "logging.timeseries=false", "logging.progress=1e-9"), tmp_path / "r")
     assert "of 2 s (100%)" in caplog.text
 
+    time.sleep(0.1)  # the run's summary.json predates the sweep
     sp = SweepProgress(tmp_path, total=4, period=0)
+    assert "0/4 runs done" in sp.line()
+    time.sleep(0.1)
     (tmp_path / "r" / "summary.json").touch()
     assert "1/4 runs done (0 failed, 0 diverged)" in sp.line() and "ETA" in sp.line()

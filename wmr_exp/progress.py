@@ -74,7 +74,7 @@ class SweepProgress:
         out = {"ok": 0, "diverged": 0, "failed": 0}
         for summary in self.sweep_dir.glob("*/summary.json"):
             try:
-                if summary.stat().st_mtime < self.t0 - 1e-3:
+                if summary.stat().st_mtime < self.t0 - 0.05:  # file times can lag the clock a little
                     continue
             except OSError:
                 continue

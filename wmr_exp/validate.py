@@ -203,6 +203,8 @@ RULES: dict[str, Check] = {
     "sim.q0": vec(3), "sim.eta0": vec(2),
     # logging (signals.mcap)
     "logging.decimation": int_ge(1),
+    "logging.progress": ge(0),
+    "resume": Check(lambda v: isinstance(v, bool), "true or false"),
     "logging.chunk": gt(0),
     "logging.scene_period": gt(0),
     "logging.path_points": int_ge(2),
@@ -233,6 +235,8 @@ MEANING = {
     "seed": "seeds every random choice", "logging.decimation": "log every n-th sample",
     "logging.chunk": "simulated seconds per MCAP chunk [s]", "logging.scene_period": "3D scene update period [s]",
     "logging.path_points": "points per drawn path", "logging.zstd_level": "zstd compression level",
+    "logging.progress": "seconds between progress lines (0: none)",
+    "resume": "skip a complete run directory",
 }
 
 
