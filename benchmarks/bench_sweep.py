@@ -28,8 +28,10 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
-# 20 runs: the learner under 20 seeded realisations of the random disturbance
-SWEEP = ["controller=actor_critic", "disturbance=random", "seed=range(20)", "logging.progress=0"]
+# 20 runs: the learner under 20 seeded realisations of the random disturbance.  Without
+# signals.mcap: its writer compresses on a second thread (logging.background), so with it even
+# the "serial" sweep keeps more than one core busy and the ratio would not measure the launcher.
+SWEEP = ["controller=actor_critic", "disturbance=random", "seed=range(20)", "logging.progress=0", "logging.mcap=false"]
 
 
 def sweep(sweep_dir: Path, T: float, launcher: list[str]) -> float:
