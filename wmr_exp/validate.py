@@ -192,8 +192,18 @@ RULES: dict[str, Check] = {
     "controller.sigma": gt(0), "controller.kappa": gt(0),
     "controller.Wc0": vec(3), "controller.Wa0": optional(vec(3), "Ŵa(0) = Ŵc(0)"),
     "controller.forgetting": ge(0), "controller.gamma_max": gt(0), "controller.reset_below": ge(0),
-    "controller.extrapolation.n": int_ge(0), "controller.extrapolation.extent": gt(0),
+    "controller.extrapolation.n": int_ge(0),
+    # a half-width (polynomial grid) or one per error (MLP sampling box)
+    "controller.extrapolation.extent": Check(lambda v: gt(0).ok(v) or vec(2, gt(0)).ok(v),
+                                             "a finite number > 0 or a list of 2 such numbers"),
     "controller.extrapolation.gain": ge(0),
+    # MLP actor-critic (mlp.py)
+    "controller.critic.depth": int_ge(1), "controller.critic.width": int_ge(1),
+    "controller.critic.features": int_ge(1), "controller.actor.depth": int_ge(1),
+    "controller.actor.width": int_ge(1), "controller.lr_critic": gt(0), "controller.lr_actor": gt(0),
+    "controller.lr_halving": ge(0), "controller.updates": int_ge(1),
+    "controller.prior": optional(vec(3), "seeded random initial weights"),
+    "controller.prior_steps": int_ge(0),
     # PD baseline
     "controller.kp": vec(2, ge(0)), "controller.kd": vec(2, ge(0)), "controller.t_filter": gt(0),
     # simulation
@@ -255,6 +265,8 @@ def _leaves(node, prefix=""):
     if isinstance(node, DictConfig):
         for k in node.keys():
             yield from _leaves(node._get_node(k), f"{prefix}{k}.")
+    elif isinstance(node, ListConfig) and node._is_none():  # an Optional list set to null
+        yield prefix[:-1], None
     elif isinstance(node, ListConfig) and any(isinstance(x, (DictConfig, ListConfig)) for x in node._iter_ex(resolve=False)):
         yield prefix[:-1], node
     else:
