@@ -59,13 +59,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
     from . import convergence, interrupts, metrics, rundir, validate
     from .engine import Scenario, simulate
     from .interrupts import Guard, Interrupted
+    from .progress import RunProgress
 
     try:
         if out_dir is None and interrupts.stopped() is not None and _multirun():
             raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
         warnings = validate.validate(cfg)
-    except (validate.ConfigError, Interrupted):
-        if out_dir is None:
+    except (validate.ConfigError, Interrupted) as exc:
+        # a refused job of a multirun keeps its directory: the sweep records and counts it
+        if out_dir is None and not (isinstance(exc, validate.ConfigError) and _multirun()):
             rundir.discard_if_bare(output_dir())
         raise
     out = Path(out_dir) if out_dir is not None else output_dir()
@@ -87,10 +89,13 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
         blocks: list = []  # the rows delivered so far (an interrupted run is written from them)
         feed = None  # rows to signals.mcap, regrouped into logging.chunk-second MCAP chunks
 
+        progress = RunProgress(out.name, float(cfg.sim.T), float(cfg.logging.progress))
+
         def on_chunk(rows):
             blocks.append(rows)
             if feed is not None:
                 feed.push(rows)
+            progress(rows)
             guard.check(float(rows[-1, 0]))
 
         try:
@@ -258,11 +263,31 @@ def _finish(out: Path, summary: dict, cfg, t_start: float, mlog=None) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def hydra_main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> float | None:
+    """One job.  Returns the run's objective (sweep.objective) for sweepers such as Optuna.
+
+    ``resume=true`` skips a complete run directory.  In a multirun a run that raises is logged
+    and recorded (summary.json, status failed) and the job returns None, so the other jobs go on
+    and the end-of-sweep callback (sweep.SweepCallback) counts it and exits non-zero; a single
+    run that raises ends the program as before (cli.run_cli)."""
+    from . import sweep
     from .cli import refusals
 
     with refusals():
-        run(cfg)
+        if cfg.resume:
+            done = sweep.completed(output_dir(), cfg)
+            if done is not None:
+                log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
+                return sweep.objective(done)
+        try:
+            summary = run(cfg)
+        except Exception as exc:
+            if not sweep.in_multirun():
+                raise
+            sweep.record_failure(output_dir(), cfg, exc)
+            log.exception("run %s failed (recorded in its summary.json); the sweep goes on", output_dir())
+            return None
+        return sweep.objective(summary)
 
 
 def main() -> None:

@@ -7,6 +7,7 @@ written to a temporary name and renamed, so a reader never sees a half-written f
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -110,14 +111,19 @@ def discard_if_bare(path: Path) -> bool:
     return not path.exists()
 
 
-def package_versions() -> dict[str, str | None]:
-    out = {}
+@functools.lru_cache(maxsize=None)  # once per process: the jobs of a sweep share it
+def _package_versions() -> tuple[tuple[str, str | None], ...]:
+    out = []
     for name in PACKAGES:
         try:
-            out[name] = metadata.version(name)
+            out.append((name, metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+            out.append((name, None))
+    return tuple(out)
+
+
+def package_versions() -> dict[str, str | None]:
+    return dict(_package_versions())
 
 
 def git_revision(start: Path | None = None) -> dict[str, object]:

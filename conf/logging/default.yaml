@@ -11,3 +11,4 @@ fsync: false        # fsync every chunk too (power-loss safety; SIGKILL safety n
 zstd_level: 1       # 1: fastest, and on these messages also smaller than 3
 scene_period: 0.5   # /viz/scene: one update per this many simulated seconds
 path_points: 500    # /viz/scene: at most this many points per drawn path
+progress: 10.0      # seconds between progress lines of a run and of a sweep (0: none)
