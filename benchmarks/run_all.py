@@ -98,7 +98,24 @@ def bench_mcap(quick: bool) -> Row:
                f"{r['bytes'] / 1e6:.2f} MB; writer {r['messages_per_s']:,.0f} messages/s")
 
 
-BENCHES = [bench_engine, bench_cli, bench_batch, bench_mcap]
+def bench_sweep(quick: bool) -> Row:
+    import bench_sweep
+
+    T = 0.5 if quick else 300.0
+    with tempfile.TemporaryDirectory() as d:
+        serial = bench_sweep.sweep(Path(d) / "serial", T, [])
+        par = bench_sweep.sweep(Path(d) / "joblib", T, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"])
+    return Row(f"20-run sweep (T={T:g} s): serial vs 2 joblib workers", serial / par, ">= 1.8x",
+               f"serial {serial:.1f} s vs 2 workers {par:.1f} s")
+
+
+def bench_mlp_batch(quick: bool) -> Row:
+    # the MLP learner runs its Python tick loop per member; batched networks are not built yet
+    return Row("MLP learner: 32 seeds batched vs one seed", None, "<= 3x",
+               "not implemented: MLP members are not batched (each runs its own loop)")
+
+
+BENCHES = [bench_engine, bench_cli, bench_batch, bench_mcap, bench_sweep, bench_mlp_batch]
 
 
 def machine() -> str:

@@ -23,5 +23,8 @@ def test_benchmark_suite_quick_mode_writes_its_table(tmp_path):
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert len(cells) == 5
+        if "not implemented" in cells[4]:  # said so in the table, never silently missing
+            assert cells[1] == "n/a" and cells[3] == "n/a"
+            continue
         assert cells[1].endswith("x"), row  # every benchmark produced a ratio
         assert cells[3] in ("yes", "no")
