@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 import pandas as pd
 import pytest
 from jsonschema import Draft202012Validator
@@ -120,6 +121,8 @@ def test_metadata_holds_the_config_and_the_summary(paper_run):
     path, cfg, _, summary = paper_run
     meta = mcap_io.read_metadata(path)
     assert meta["config"] == OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    raw = dict(mcap_io._scan(path, False)[2])  # the human-readable copy says the same
+    assert yaml.safe_load(raw["config"]["yaml"]) == meta["config"]
     on_disk = json.loads((path.parent / "summary.json").read_text())
     assert meta["summary"]["status"] == on_disk["status"] == "ok"
     assert meta["summary"]["Wc"] == on_disk["Wc"] and meta["summary"]["seed"] == 0

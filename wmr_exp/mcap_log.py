@@ -527,8 +527,13 @@ class SignalLog:
                   tau_max=scenario.true_plant.tau_max, scene_period=float(lc.scene_period),
                   path_points=int(lc.path_points), zstd_level=int(lc.zstd_level), fsync=bool(lc.fsync),
                   background=bool(lc.background))
+        import yaml
+
         container = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-        log.add_metadata("config", {"json": json.dumps(container), "yaml": OmegaConf.to_yaml(container)})
+        # libyaml's emitter when present: OmegaConf's pure-Python one takes ~30 ms a run
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+        text = yaml.dump(container, Dumper=dumper, sort_keys=False, default_flow_style=False)
+        log.add_metadata("config", {"json": json.dumps(container), "yaml": text})
         return log
 
     @property

@@ -129,12 +129,18 @@ def package_versions() -> dict[str, str | None]:
 def git_revision(start: Path | None = None) -> dict[str, object]:
     """Revision and dirty flag of the checkout holding the code (None outside git).
 
+    Taken once per process (four ``git`` calls cost ~25 ms, a lot for a batch of short runs):
+    a process runs the code it imported at its start, so that state is the one to record.
+
     Dirty means a change to a tracked file or an untracked file in the code or the configs
     (an uncommitted new module changes what runs as much as an edit does); ``diff_sha256``
     identifies the uncommitted state of tracked files (the hash of ``git diff HEAD``).
     """
-    where = Path(start or Path(__file__).resolve().parent)
+    return dict(_git_revision(str(Path(start or Path(__file__).resolve().parent))))
 
+
+@functools.lru_cache(maxsize=None)
+def _git_revision(where: str) -> dict[str, object]:
     def git(*args):
         return subprocess.run(["git", *args], cwd=where, capture_output=True, text=True, timeout=10)
 

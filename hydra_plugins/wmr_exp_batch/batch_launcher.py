@@ -8,6 +8,7 @@ Jobs are grouped by structure (mode, horizon, dt, tolerances); each group is one
 that runs its members in parallel (``hydra.launcher.threads``, default: all cores).  Every
 member's results are bitwise identical to the same run done alone.  Jobs that cannot be
 batched (an external, Python-side controller) or whose scenario cannot be built run as usual.
+Job configs are composed once per shape (:mod:`wmr_exp.compose_cache`), not twice per job.
 """
 
 
@@ -43,9 +44,14 @@ class BatchLauncher(Launcher):
         self.hydra_context: Optional[HydraContext] = None
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        from wmr_exp.compose_cache import SweepConfigCache
+
         self.config = config
         self.hydra_context = hydra_context
         self.task_function = task_function
+        # jobs that differ only in values are derived from one composition (also for the
+        # sweeper's legality check, which shares this loader)
+        self.cache = SweepConfigCache(hydra_context.config_loader).install()
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from wmr_exp import app, validate

@@ -1,0 +1,115 @@
+"""Compose a sweep's job configs once per shape instead of once per job.
+
+Hydra composes every job of a multirun from scratch (defaults tree, YAML files, schema merges:
+0.1-0.5 s a job here), and the basic sweeper does it twice per job: once to check the batch is
+legal, once more in the launcher.  For a batch of hundreds of short runs this is most of the
+wall time.  Jobs of one sweep usually differ only in the values of a few keys (``seed=3``,
+``controller.kc=2``): such a job's config is the first composed job's config with those values
+re-applied, by Hydra's own override code and then the Hydra node's per-job fields
+(``overrides.task``, ``job.override_dirname``) set as Hydra sets them.
+
+`SweepConfigCache` wraps a config loader's ``load_sweep_config`` with that shortcut.  Anything
+else (a different config-group choice, ``+key``/``~key``, a Hydra override, a value Hydra
+rejects) goes through the real composition, so errors read exactly as without the cache.
+Equality with Hydra's own composition is checked in ``tests/test_compose_cache.py``.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any, Sequence
+
+from omegaconf import DictConfig, OmegaConf
+
+
+class SweepConfigCache:
+    """Drop-in ``load_sweep_config`` for one master config (see the module docstring)."""
+
+    def __init__(self, loader: Any) -> None:
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        self._loader = loader
+        self._compose = loader.load_sweep_config  # the real composition
+        self._parser = OverridesParser.create()
+        self._bases: dict[tuple, tuple[DictConfig, list]] = {}  # shape -> (config, overrides)
+        self._pending: dict[tuple, DictConfig] = {}  # composed for validation, kept for the launch
+        self.composed = 0  # full compositions (tests count them)
+        self.derived = 0
+
+    def install(self) -> "SweepConfigCache":
+        """Route the loader's ``load_sweep_config`` through this cache (the sweeper and the
+        launcher share the loader, so the sweeper's legality check uses it too)."""
+        self._loader.load_sweep_config = self.load_sweep_config
+        return self
+
+    def _shape(self, parsed: list) -> tuple | None:
+        """Key of jobs derivable from each other; None if this job must be composed."""
+        from hydra.core.override_parser.types import OverrideType
+
+        shape = []
+        for o in parsed:
+            if o.is_hydra_override() or o.type != OverrideType.CHANGE or o.package is not None:
+                return None
+            shape.append(o.key_or_group)
+        return tuple(shape)
+
+    def load_sweep_config(self, master_config: DictConfig, sweep_overrides: Sequence[str]) -> DictConfig:
+        overrides = list(sweep_overrides)
+        key = (id(master_config), tuple(overrides))
+        if key in self._pending:  # composed for the legality check: hand the same config over once
+            return self._pending.pop(key)
+        cfg = self._derive(master_config, overrides)
+        if cfg is None:
+            cfg = self._compose(master_config, overrides)
+            self.composed += 1
+            self._remember(master_config, overrides, cfg)
+        else:
+            self.derived += 1
+        self._pending[key] = cfg
+        return cfg
+
+    def _remember(self, master_config: DictConfig, overrides: list, cfg: DictConfig) -> None:
+        parsed = self._parser.parse_overrides(overrides=overrides)
+        shape = self._shape(parsed)
+        if shape is None:
+            return
+        choices = cfg.hydra.runtime.choices
+        # overrides of config groups (controller=pd) change the defaults tree: not derivable
+        groups = tuple(o.value() if o.key_or_group in choices else None for o in parsed)
+        self._bases[(id(master_config), shape, groups)] = (copy.deepcopy(cfg), parsed)
+
+    def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+
+        try:
+            parsed = self._parser.parse_overrides(overrides=overrides)
+        except Exception:
+            return None  # Hydra reports it
+        shape = self._shape(parsed)
+        if shape is None:
+            return None
+        for (mid, bshape, groups), (base, _) in self._bases.items():
+            if mid != id(master_config) or bshape != shape:
+                continue
+            choices = base.hydra.runtime.choices
+            mine = tuple(o.value() if o.key_or_group in choices else None for o in parsed)
+            if mine != groups:
+                continue
+            cfg = copy.deepcopy(base)
+            try:
+                ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if o.key_or_group not in choices], cfg)
+            except Exception:
+                return None  # a value Hydra rejects: let the real composition say so
+            job = cfg.hydra.job
+            cfg.hydra.overrides.task = [o.input_line for o in parsed]
+            job.override_dirname = get_overrides_dirname(
+                overrides=parsed,
+                kv_sep=job.config.override_dirname.kv_sep,
+                item_sep=job.config.override_dirname.item_sep,
+                exclude_keys=job.config.override_dirname.exclude_keys,
+            )
+            cfg.hydra.runtime.cwd = os.getcwd()
+            OmegaConf.copy_cache(from_config=master_config, to_config=cfg)
+            return cfg
+        return None
