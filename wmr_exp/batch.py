@@ -5,6 +5,9 @@ differ in every numeric parameter (seed-dependent disturbances, gains, plant fac
 pose...).  Each member runs the very same compiled loop as a run done alone (its own adaptive
 steps), so its results are bitwise identical to the solo run; members run in parallel on the
 machine's cores (threads over the compiled, GIL-free solo kernel), and one member diverging leaves the others untouched.
+Runs of an external controller (the MLP learner) go through :func:`wmr_exp.external.run_external`:
+one lockstep tick loop whose controller call is batched across members (the same code a solo
+run takes, as its batch of one).
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ def _threads() -> int:
 
 def structure_key(sc: Scenario) -> tuple:
     """Scenarios with equal keys can share one batch."""
+    external = getattr(sc.controller, "external", False)
+    # external controllers batch their learners too: those must share an architecture
     return (sc.n_samples, sc.dt, sc.sampled, sc.rtol, sc.atol, sc.h_min, sc.max_steps,
-            getattr(sc.controller, "external", False))
+            external, sc.controller.batch_key() if external else ())
 
 
 def _pad(rows: list[np.ndarray], fill_row: np.ndarray) -> np.ndarray:
@@ -46,15 +51,16 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
     """Run scenarios of one structure as one batch; results in the same order."""
     if not scenarios:
         return []
-    if any(getattr(s.controller, "external", False) for s in scenarios):
-        # external (Python) controllers run their own tick loop (engine._run_external), one by one
-        from .engine import simulate
-
-        return [simulate(s) for s in scenarios]
     keys = {structure_key(s) for s in scenarios}
     if len(keys) != 1:
-        raise ValueError("simulate_batch: scenarios differ in structure (mode, horizon, dt, tolerances); "
-                         "group them with structure_key first")
+        raise ValueError("simulate_batch: scenarios differ in structure (mode, horizon, dt, tolerances, "
+                         "learner architecture); group them with structure_key first")
+    if getattr(scenarios[0].controller, "external", False):
+        # external (Python) controllers: one lockstep tick loop with one batched controller call
+        # per tick (the MLP learner's networks batched across members)
+        from .external import run_external
+
+        return run_external(scenarios, workers=_threads())
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples
     X = np.stack([s.x0 for s in scenarios]).copy()

@@ -168,10 +168,29 @@ class MLPActorCritic(Hierarchical):
         super().__init__(cfg, nominal)
 
     def start(self, seed: int):
-        """A fresh learner for one run (torch is imported here, only when this runs)."""
+        """A fresh learner for one run (the batch of one)."""
+        return self.start_batch([self], [seed])
+
+    @staticmethod
+    def start_batch(ctrls: list, seeds: list[int], workers: int = 1):
+        """Fresh learners for runs of these controllers, batched (one network call per tick for
+        all of them, on `workers` threads; torch is imported here, only when this runs)."""
         from .mlp import RobotMLP
 
-        return RobotMLP(self.cfg, self.g, self.Q, self.R, seed, P=self.P)
+        return RobotMLP([(c.cfg, c.g, c.Q, c.R, int(s), c.P) for c, s in zip(ctrls, seeds)], workers=workers)
+
+    def batch_key(self) -> tuple:
+        """Runs whose controllers have equal keys can share one learner batch."""
+        return mlp_key(self.cfg)
+
+
+def mlp_key(cfg) -> tuple:
+    """What the runs of one MLP learner batch must share (the architecture and the schedule);
+    everything else (seed, Q, R, step sizes, box, prior weights, plant) may differ."""
+    return ("mlp", int(cfg.critic.depth), int(cfg.critic.width), int(cfg.critic.features),
+            int(cfg.actor.depth), int(cfg.actor.width), str(getattr(cfg.activation, "value", cfg.activation)),
+            int(cfg.updates), int(cfg.extrapolation.n), cfg.prior is None, int(cfg.prior_steps),
+            bool(cfg.freeze))
 
 
 REGISTRY = {"pd": PD, "actor_critic": ActorCritic, "lqr": LQR, "none": Hierarchical,

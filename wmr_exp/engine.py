@@ -347,73 +347,8 @@ def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk
 
 
 def _run_external(sc: Scenario, *, fixed_h: float, chunk: float, on_chunk) -> SimResult:
-    """The sampled loop with the optimal term computed in Python (optimal kind K_EXT).
+    """The sampled loop with the optimal term computed in Python (optimal kind K_EXT): the
+    batch of one of :func:`wmr_exp.external.run_external`, which documents the tick."""
+    from .external import run_external
 
-    At each tick t_k: the compiled loop gives the signals with τ_o = 0 (the measurement), the
-    controller returns τ_o(e_η(t_k)) and learns, the signals are recomputed with that τ_o (the
-    row recorded at t_k), and the plant and observer are integrated to t_{k+1} by Rodas4 with
-    the total torque, the measurements and τ_o held (the compiled sampled mode's hold vector).
-    The learner's own signals go to ``SimResult.extra`` (columns ``controller.COLUMNS``);
-    ``delta`` and ``V_hat`` hold the learner's HJB residual and value at the live error; the
-    polynomial learner's ``Wc_*``, ``Wa_*``, ``Gamma_*`` stay 0 (its states are unused).
-    """
-    policy = sc.controller.start(sc.seed)
-    names = tuple(policy.COLUMNS)
-    n = sc.n_samples
-    out = np.full((n, cl.N_SIG), np.nan)
-    extra = np.full((n, len(names)), np.nan)
-    x = sc.x0.copy()
-    nx = x.shape[0]
-    hold = np.zeros(cl.N_HOLD)
-    dx = np.empty(nx)
-    wk = make_work(nx)
-    meas = np.empty(cl.N_SIG)
-    per_chunk = max(1, int(round(chunk / sc.dt)))
-    h = min(sc.dt, 1e-4)
-    steps = rejected = 0
-    status, t_fail = OK, 0.0
-    done = 0  # rows already handed to on_chunk
-    k = 0
-    t0 = time.perf_counter()
-    while k < n:
-        t = k * sc.dt
-        hold[cl.H_TO1] = hold[cl.H_TO2] = 0.0
-        status = _record(t, x, sc.p, sc.table, hold, meas, dx, sc.bound)
-        if status != OK:
-            t_fail = t
-            break
-        # the controller acts on what it measures (equal to the true errors without noise)
-        tau_o, cols = policy.tick(t, meas[[cl.S_EVM, cl.S_EWM]].copy())
-        hold[cl.H_TO1], hold[cl.H_TO2] = float(tau_o[0]), float(tau_o[1])
-        row = out[k]
-        _record(t, x, sc.p, sc.table, hold, row, dx, sc.bound)
-        extra[k] = cols
-        row[cl.S_DELTA] = cols[names.index("mlp_delta")]
-        row[cl.S_VHAT] = cols[names.index("mlp_V_hat")]
-        k += 1
-        if on_chunk is not None and (k - done >= per_chunk + (1 if done == 0 else 0) or k == n):
-            on_chunk(out[done:k])
-            done = k
-        if k == n:
-            break
-        hold[cl.H_USE] = 1.0
-        hold[cl.H_TAU1], hold[cl.H_TAU2] = row[cl.S_TAU], row[cl.S_TAU + 1]
-        hold[cl.H_EV], hold[cl.H_EW] = row[cl.S_EVM], row[cl.S_EWM]
-        hold[cl.H_V], hold[cl.H_W] = row[cl.S_VM], row[cl.S_WM]
-        status, h, st, rj = advance(x, t, k * sc.dt, h, sc.p, sc.table, hold, sc.active, sc.rtol,
-                                    sc.atol, sc.h_min, fixed_h, sc.max_steps - steps - rejected, wk,
-                                    sc.bound)
-        steps += st
-        rejected += rj
-        if status != OK:
-            t_fail = t
-            break
-    if on_chunk is not None and k > done:
-        on_chunk(out[done:k])
-    wall = time.perf_counter() - t0
-    extras = {name: extra[:k, i].copy() for i, name in enumerate(names)}
-    learner = getattr(policy, "learner", policy)
-    if status == OK:
-        return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x, extras, learner)
-    reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
-    return SimResult(out[:k], "diverged", reason, t_fail, steps, rejected, wall, x, extras, learner)
+    return run_external([sc], fixed_h=fixed_h, chunk=chunk, on_chunk=[on_chunk])[0]

@@ -16,15 +16,27 @@ with ρ = 1 + xᵀx normalising the residual like the polynomial critic's 1 + σ
 points do not dominate.  Both by Adam.  Everything is float64 and seeded: the same seed gives
 the same weights bit for bit (single-threaded torch inside the learner's calls).
 
+Batched members.  :class:`MLPBatch` holds B independent learners of one architecture (depth,
+width, activation, number of points) as stacked weight tensors (B, out, in): every operation of
+a tick runs once for all members (batched matrix products, one autograd pass; the losses of
+the members are summed, so each member's gradient is its own loss's gradient exactly), and
+Adam is elementwise with a per-member step size.  Members keep their own seed (initial weights,
+sampled states), Q, R, step sizes and box.  A member's arithmetic does not depend on the other
+members nor on B (checked by tests/test_mlp_batch.py), so a member of a batch gives the results
+of the same learner alone; :class:`MLPActorCritic` (one learner, numpy in and out) is the
+batch of one.
+
 This module imports torch; it is only imported when an MLP learner is selected.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 
 import numpy as np
 import torch
+import torch.nn.functional as tF
 
 ACTIVATIONS = {
     "tanh": torch.nn.Tanh,
@@ -33,8 +45,11 @@ ACTIVATIONS = {
     "elu": torch.nn.ELU,
     "gelu": torch.nn.GELU,
 }
+#: the same functions as ACTIVATIONS' modules with their default arguments
+_ACT_FN = {"tanh": torch.tanh, "softplus": tF.softplus, "silu": tF.silu, "elu": tF.elu, "gelu": tF.gelu}
 DTYPE = torch.float64
 EVAL_EVERY = 20  # ticks between evaluations of the mlp_V_err diagnostic
+BETAS, EPS = (0.9, 0.999), 1e-8  # Adam's defaults
 
 
 def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torch.nn.Sequential:
@@ -53,8 +68,13 @@ def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torc
 
 @contextlib.contextmanager
 def _single_thread():
-    """Small networks are fastest single-threaded, and it makes reductions deterministic."""
+    """Small networks are fastest single-threaded, and it makes reductions deterministic.
+    (Torch's intra-op thread count is per calling thread, so RobotMLP's worker threads each
+    set their own.)"""
     n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
     torch.set_num_threads(1)
     try:
         yield
@@ -62,49 +82,187 @@ def _single_thread():
         torch.set_num_threads(n)
 
 
-class MLPActorCritic:
-    """The learner; system-agnostic (the caller provides f and g at the batch states)."""
+class _Stack:
+    """B MLPs of one architecture: weights (B, out, in) and biases (B, 1, out) per layer, the
+    layers of `_net` (torch's default initialisation, drawn per member from its own seed)."""
 
-    def __init__(self, *, n_x: int, n_u: int, Q, R, critic_depth: int = 2, critic_width: int = 32,
+    def __init__(self, params: list[torch.Tensor], activation: str):
+        self.params = params  # W0, b0, W1, b1, ...
+        self.act = _ACT_FN[activation]
+
+    @classmethod
+    def of(cls, nets: list[torch.nn.Sequential], activation: str) -> "_Stack":
+        per = [[p.detach() for p in net.parameters()] for net in nets]
+        params = []
+        for i in range(len(per[0])):
+            t = torch.stack([m[i] for m in per])
+            if i % 2 == 1:  # bias (B, out) -> (B, 1, out): broadcast over the points
+                t = t.unsqueeze(1)
+            params.append(t.contiguous().requires_grad_(True))
+        return cls(params, activation)
+
+    def __call__(self, X: torch.Tensor) -> torch.Tensor:
+        """X (B, N, in) -> (B, N, out)."""
+        h = X
+        last = len(self.params) // 2 - 1
+        for i in range(0, len(self.params), 2):
+            h = torch.baddbmm(self.params[i + 1], h, self.params[i].transpose(1, 2))
+            if i // 2 < last:
+                h = self.act(h)
+        return h
+
+    def take(self, idx) -> "_Stack":
+        return _Stack([p.detach()[idx].clone().requires_grad_(True) for p in self.params],
+                      _act_name(self.act))
+
+    def state_dict(self, b: int) -> dict:
+        """Member b's weights with the keys of the equivalent torch.nn.Sequential."""
+        out = {}
+        for j in range(0, len(self.params), 2):
+            out[f"{j}.weight"] = self.params[j].detach()[b].clone()
+            out[f"{j}.bias"] = self.params[j + 1].detach()[b, 0].clone()
+        return out
+
+    def sq_norm(self) -> torch.Tensor:
+        """Σ of the squared weights per member, (B,)."""
+        return sum((p.detach() * p.detach()).flatten(1).sum(1) for p in self.params)
+
+
+def _act_name(fn) -> str:
+    return next(k for k, v in _ACT_FN.items() if v is fn)
+
+
+class _Adam:
+    """Adam (torch.optim.Adam's default single-tensor update) over stacked members, with a
+    step size per member; every member takes a step at each call."""
+
+    def __init__(self, params: list[torch.Tensor]):
+        self.params = params
+        self.m = [torch.zeros_like(p, requires_grad=False) for p in params]
+        self.v = [torch.zeros_like(p, requires_grad=False) for p in params]
+        self.t = 0
+
+    def step(self, grads, lr: torch.Tensor) -> None:
+        self.t += 1
+        b1, b2 = BETAS
+        bc1 = 1.0 - b1 ** self.t
+        bc2 = (1.0 - b2 ** self.t) ** 0.5
+        with torch.no_grad():
+            for p, g, m, v in zip(self.params, grads, self.m, self.v):
+                m.lerp_(g, 1.0 - b1)
+                v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+                denom = (v.sqrt() / bc2).add_(EPS)
+                step = (lr / bc1).view(-1, *([1] * (p.dim() - 1)))
+                p.sub_(step * (m / denom))
+
+    def take(self, params, idx) -> "_Adam":
+        new = _Adam.__new__(_Adam)
+        new.params = params
+        new.m = [m[idx].clone() for m in self.m]
+        new.v = [v[idx].clone() for v in self.v]
+        new.t = self.t
+        return new
+
+
+def _per_member(v, B: int, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        a = np.full(B, float(a))
+    if a.shape != (B,):
+        raise ValueError(f"{name}: expected one value or {B} (one per member); got shape {a.shape}")
+    return a
+
+
+def _tensor(a) -> torch.Tensor:
+    # a copy: inputs may be read-only views (np.broadcast_to), which torch must not share
+    return torch.from_numpy(np.array(a, dtype=float))
+
+
+def _quad(X, M):
+    """xᵀ M x per point: X (B, N, n), M (B, n, n) -> (B, N)."""
+    return (torch.bmm(X, M) * X).sum(-1)
+
+
+def _apply(G, U):
+    """g(x) u per point: G (B, N, n_x, n_u), U (B, N, n_u) -> (B, N, n_x)."""
+    return (G * U.unsqueeze(-2)).sum(-1)
+
+
+class MLPBatch:
+    """B learners of one architecture, evaluated and trained together.
+
+    Arrays are per member along the first axis: states X (B, N, n_x), drifts F (B, N, n_x),
+    input matrices G (B, N, n_x, n_u).  Per-member (one value or B values): ``seeds``, ``Q``
+    (n_x×n_x or B of them), ``R``, ``lr_critic``, ``lr_actor``, ``lr_halving``, ``extent``
+    (n_x values or B rows of them)."""
+
+    def __init__(self, *, n_x: int, n_u: int, Q, R, seeds, critic_depth: int = 2, critic_width: int = 32,
                  critic_features: int = 8, actor_depth: int = 2, actor_width: int = 32,
-                 activation: str = "tanh", lr_critic: float = 1e-2, lr_actor: float = 1e-2,
-                 updates: int = 1, n_points: int = 0, extent=1.0, lr_halving: float = 0.0,
-                 seed: int = 0):
+                 activation: str = "tanh", lr_critic=1e-2, lr_actor=1e-2, updates: int = 1,
+                 n_points: int = 0, extent=1.0, lr_halving=0.0):
         self.n_x, self.n_u = int(n_x), int(n_u)
-        self.Q = torch.as_tensor(np.asarray(Q, dtype=float), dtype=DTYPE)
-        self.R = torch.as_tensor(np.asarray(R, dtype=float), dtype=DTYPE)
-        self.Q_np, self.R_np = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
-        if self.Q.shape != (self.n_x, self.n_x) or self.R.shape != (self.n_u, self.n_u):
+        seeds = [int(s) for s in np.atleast_1d(seeds)]
+        B = self.B = len(seeds)
+        if B < 1:
+            raise ValueError("seeds: at least one member is needed")
+        Qn = np.broadcast_to(np.asarray(Q, dtype=float), (B, *np.shape(Q)[-2:])) if np.ndim(Q) >= 2 else None
+        Rn = np.broadcast_to(np.asarray(R, dtype=float), (B, *np.shape(R)[-2:])) if np.ndim(R) >= 2 else None
+        if Qn is None or Rn is None or Qn.shape[1:] != (self.n_x, self.n_x) or Rn.shape[1:] != (self.n_u, self.n_u):
             raise ValueError(f"Q must be {self.n_x}×{self.n_x} and R {self.n_u}×{self.n_u}; "
-                             f"got {tuple(self.Q.shape)} and {tuple(self.R.shape)}")
+                             f"got {np.shape(Q)} and {np.shape(R)}")
+        self.Q_np, self.R_np = Qn.copy(), Rn.copy()
+        self.Q, self.R = _tensor(self.Q_np), _tensor(self.R_np)
         self.Rinv_np = np.linalg.inv(self.R_np)
         self.updates = int(updates)
         if self.updates < 1:
             raise ValueError(f"updates must be ≥ 1; got {updates}")
         self.n_points = int(n_points)
-        ext = np.broadcast_to(np.asarray(extent, dtype=float), (self.n_x,))
+        ext = np.asarray(extent, dtype=float)
+        ext = np.broadcast_to(ext if ext.ndim == 2 else np.broadcast_to(ext, (self.n_x,)), (B, self.n_x))
         self.lo, self.hi = -ext.copy(), ext.copy()
-        self.rng = np.random.default_rng(seed)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            self.phi = _net(self.n_x, critic_features, critic_depth, critic_width, activation)
-            self.psi = _net(self.n_x, self.n_u, actor_depth, actor_width, activation)
-        self.opt_c = torch.optim.Adam(self.phi.parameters(), lr=lr_critic)
-        self.opt_a = torch.optim.Adam(self.psi.parameters(), lr=lr_actor)
-        self.lr0 = (float(lr_critic), float(lr_actor))
+        self.rngs = [np.random.default_rng(s) for s in seeds]
+        nets_c, nets_a = [], []
+        for s in seeds:  # the draws of a learner alone: critic then actor from the member's seed
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(s)
+                nets_c.append(_net(self.n_x, critic_features, critic_depth, critic_width, activation))
+                nets_a.append(_net(self.n_x, self.n_u, actor_depth, actor_width, activation))
+        self.phi, self.psi = _Stack.of(nets_c, activation), _Stack.of(nets_a, activation)
+        self.opt_c, self.opt_a = _Adam(self.phi.params), _Adam(self.psi.params)
         # step sizes lr/(1 + k/k_half) after k learning steps (0: constant): Adam with a
         # constant step leaves a noise floor; the decay lets the weights settle
-        self.lr_halving = float(lr_halving)
+        self.lr0 = (_per_member(lr_critic, B, "lr_critic"), _per_member(lr_actor, B, "lr_actor"))
+        self.lr_halving = _per_member(lr_halving, B, "lr_halving")
         self.k = 0
-        self._zero = torch.zeros(1, self.n_x, dtype=DTYPE)
 
-    # ---- the two approximators -------------------------------------------------------------
+    # ---- membership ------------------------------------------------------------------------
+    def take(self, idx) -> "MLPBatch":
+        """A new batch of the members `idx` (a list of indices), with their full state."""
+        idx = list(idx)
+        new = copy.copy(self)
+        new.B = len(idx)
+        new.Q_np, new.R_np, new.Rinv_np = self.Q_np[idx], self.R_np[idx], self.Rinv_np[idx]
+        new.Q, new.R = self.Q[idx], self.R[idx]
+        new.lo, new.hi = self.lo[idx], self.hi[idx]
+        new.rngs = [copy.deepcopy(self.rngs[i]) for i in idx]
+        new.phi, new.psi = self.phi.take(idx), self.psi.take(idx)
+        new.opt_c, new.opt_a = self.opt_c.take(new.phi.params, idx), self.opt_a.take(new.psi.params, idx)
+        new.lr0 = (self.lr0[0][idx], self.lr0[1][idx])
+        new.lr_halving = self.lr_halving[idx]
+        return new
+
+    # ---- the two approximators (torch, batched) --------------------------------------------
     def _value(self, X: torch.Tensor) -> torch.Tensor:
-        d = self.phi(X) - self.phi(self._zero)
+        # φ(0) in the same call as φ(X): one pass over the network instead of two
+        Z = torch.cat([torch.zeros_like(X[:, :1]), X], 1)
+        out = self.phi(Z)
+        d = out[:, 1:] - out[:, :1]
         return (d * d).sum(-1)
 
     def _policy(self, X: torch.Tensor) -> torch.Tensor:
-        return self.psi(X) - self.psi(self._zero)
+        Z = torch.cat([torch.zeros_like(X[:, :1]), X], 1)
+        out = self.psi(Z)
+        return out[:, 1:] - out[:, :1]
 
     def _value_grad(self, X: torch.Tensor, create_graph: bool):
         X = X.detach().requires_grad_(True)
@@ -112,174 +270,354 @@ class MLPActorCritic:
         (dV,) = torch.autograd.grad(V.sum(), X, create_graph=create_graph)
         return V, dV
 
-    # ---- numpy interface -------------------------------------------------------------------
+    def _delta(self, X, F, G, U, dV):
+        return _quad(X, self.Q) + _quad(U, self.R) + (dV * (F + _apply(G, U))).sum(-1)
+
+    # ---- numpy interface (batched) ---------------------------------------------------------
     def value(self, X) -> np.ndarray:
-        """V̂ at the rows of X."""
-        with _single_thread():
-            with torch.no_grad():
-                return self._value(torch.as_tensor(np.atleast_2d(X), dtype=DTYPE)).numpy()
+        """V̂ at X (B, N, n_x) -> (B, N)."""
+        with _single_thread(), torch.no_grad():
+            return self._value(_tensor(X)).numpy()
 
     def value_grad(self, X) -> np.ndarray:
         with _single_thread():
-            _, dV = self._value_grad(torch.as_tensor(np.atleast_2d(X), dtype=DTYPE), False)
-            return dV.numpy()
+            return self._value_grad(_tensor(X), False)[1].numpy()
 
     def policy(self, X) -> np.ndarray:
-        """û at the rows of X."""
-        with _single_thread():
-            with torch.no_grad():
-                return self._policy(torch.as_tensor(np.atleast_2d(X), dtype=DTYPE)).numpy()
+        """û at X (B, N, n_x) -> (B, N, n_u)."""
+        with _single_thread(), torch.no_grad():
+            return self._policy(_tensor(X)).numpy()
 
     def greedy(self, X, G) -> np.ndarray:
-        """The critic's greedy policy −½ R⁻¹ gᵀ ∇V̂ at the rows of X (G: (B, n_x, n_u))."""
+        """The critic's greedy policy −½ R⁻¹ gᵀ ∇V̂ at X (G: (B, N, n_x, n_u))."""
         dV = self.value_grad(X)
-        return -0.5 * np.einsum("ij,bkj,bk->bi", self.Rinv_np, np.asarray(G), dV)
+        return -0.5 * np.einsum("bij,bnkj,bnk->bni", self.Rinv_np, np.asarray(G), dV)
 
     def residual(self, X, F, G) -> np.ndarray:
-        """HJB residual δ of the current critic and actor at the rows of X."""
+        """HJB residual δ of the current critic and actor at X -> (B, N)."""
         with _single_thread():
-            Xt = torch.as_tensor(np.atleast_2d(X), dtype=DTYPE)
+            Xt = _tensor(X)
             _, dV = self._value_grad(Xt, False)
             with torch.no_grad():
-                return self._delta(Xt, torch.as_tensor(np.array(F, dtype=float), dtype=DTYPE),
-                                   torch.as_tensor(np.array(G, dtype=float), dtype=DTYPE),
-                                   self._policy(Xt), dV).numpy()
-
-    def _delta(self, X, F, G, U, dV):
-        cost = torch.einsum("bi,ij,bj->b", X, self.Q, X) + torch.einsum("bi,ij,bj->b", U, self.R, U)
-        xdot = F + torch.einsum("bij,bj->bi", G, U)
-        return cost + (dV * xdot).sum(-1)
+                return self._delta(Xt, _tensor(F), _tensor(G), self._policy(Xt), dV).numpy()
 
     def sample(self) -> np.ndarray:
-        """Extrapolation states for one learning step (uniform in the box; seeded)."""
-        return self.rng.uniform(self.lo, self.hi, size=(self.n_points, self.n_x))
+        """Extrapolation states for one learning step (uniform in each member's box; seeded)
+        -> (B, n_points, n_x)."""
+        return np.stack([r.uniform(lo, hi, size=(self.n_points, self.n_x))
+                         for r, lo, hi in zip(self.rngs, self.lo, self.hi)])
 
-    def learn(self, X, F, G) -> tuple[float, float]:
-        """`updates` critic and actor steps at the batch (X, f(X), g(X)); returns the last
-        (critic loss, actor loss)."""
+    def learn(self, X, F, G, *, train: bool = True):
+        """`updates` critic and actor steps at (X, f(X), g(X)) (train=False: none).
+
+        Returns (V, U, δ) at X with the weights before the step — the value, policy and HJB
+        residual of the current learner, by-products of the critic step — and the last
+        (critic loss, actor loss) per member (NaN without training)."""
         with _single_thread():
-            X = torch.as_tensor(np.atleast_2d(X), dtype=DTYPE)
-            F = torch.as_tensor(np.array(F, dtype=float), dtype=DTYPE)
-            G = torch.as_tensor(np.array(G, dtype=float), dtype=DTYPE)
+            X, F, G = _tensor(X), _tensor(F), _tensor(G)
             rho = 1.0 + (X * X).sum(-1)
-            lc = la = 0.0
-            for _ in range(self.updates):
-                if self.lr_halving > 0.0:
-                    f = 1.0 / (1.0 + self.k / self.lr_halving)
-                    self.opt_c.param_groups[0]["lr"] = self.lr0[0] * f
-                    self.opt_a.param_groups[0]["lr"] = self.lr0[1] * f
-                self.k += 1
+            lc = la = np.full(self.B, np.nan)
+            first = None
+            for _ in range(self.updates if train else 1):
                 # policy evaluation: δ → 0 with the actor fixed
                 with torch.no_grad():
                     U = self._policy(X)
-                _, dV = self._value_grad(X, True)
+                V, dV = self._value_grad(X, train)
                 delta = self._delta(X, F, G, U, dV)
-                loss_c = ((delta / rho) ** 2).mean()
-                self.opt_c.zero_grad(set_to_none=True)
-                loss_c.backward()
-                self.opt_c.step()
+                if first is None:
+                    first = (V.detach().numpy(), U.numpy(), delta.detach().numpy())
+                if not train:
+                    break
+                f = np.ones(self.B)
+                on = self.lr_halving > 0.0
+                f[on] = 1.0 / (1.0 + self.k / self.lr_halving[on])
+                self.k += 1
+                loss_c = ((delta / rho) ** 2).mean(-1)
+                grads = torch.autograd.grad(loss_c.sum(), self.phi.params)
+                self.opt_c.step(grads, _tensor(self.lr0[0] * f))
                 # policy improvement: minimise the Hamiltonian with the critic fixed
                 _, dV = self._value_grad(X, False)
                 U = self._policy(X)
-                ham = torch.einsum("bi,ij,bj->b", U, self.R, U) + (dV * torch.einsum("bij,bj->bi", G, U)).sum(-1)
-                loss_a = (ham / rho).mean()
-                self.opt_a.zero_grad(set_to_none=True)
-                loss_a.backward()
-                self.opt_a.step()
-                lc, la = float(loss_c.detach()), float(loss_a.detach())
-            return lc, la
+                ham = _quad(U, self.R) + (dV * _apply(G, U)).sum(-1)
+                loss_a = (ham / rho).mean(-1)
+                grads = torch.autograd.grad(loss_a.sum(), self.psi.params)
+                self.opt_a.step(grads, _tensor(self.lr0[1] * f))
+                lc, la = loss_c.detach().numpy(), loss_a.detach().numpy()
+            return first, (lc, la)
 
-    def fit_prior(self, P0, G_fn, steps: int = 500, lr: float = 1e-2) -> tuple[float, float]:
+    def fit_prior(self, P0, G_fn, steps: int = 500, lr: float = 1e-2):
         """Warm start (before learning): fit the critic to the quadratic prior xᵀP0x and the
         actor to its greedy policy −R⁻¹g(x)ᵀP0x on states sampled in the box, by Adam from the
         seeded initial weights.  This is the MLP counterpart of the polynomial learner's
         Ŵc(0), Ŵa(0): policy iteration needs an admissible (stabilizing) initial policy, and a
-        random actor is not one.  Returns the final (critic, actor) fit errors (relative RMS)."""
-        P0 = torch.as_tensor(np.asarray(P0, dtype=float), dtype=DTYPE)
-        Rinv = torch.as_tensor(self.Rinv_np, dtype=DTYPE)
-        opt_c = torch.optim.Adam(self.phi.parameters(), lr=lr)
-        opt_a = torch.optim.Adam(self.psi.parameters(), lr=lr)
-        ec = ea = float("nan")
+        random actor is not one.  ``P0``: n_x×n_x or one per member; ``G_fn(X)``: g at X
+        (B, N, n_x) -> (B, N, n_x, n_u).  Returns the final (critic, actor) fit errors
+        (relative RMS) per member."""
+        P0 = _tensor(np.broadcast_to(np.asarray(P0, dtype=float), (self.B, self.n_x, self.n_x)))
+        Rinv = _tensor(self.Rinv_np)
+        opt_c, opt_a = _Adam(self.phi.params), _Adam(self.psi.params)
+        lr_t = _tensor(np.full(self.B, float(lr)))
+        ec = ea = np.full(self.B, np.nan)
         n = max(self.n_points, 64)
         with _single_thread():
             for _ in range(int(steps)):
-                Xn = self.rng.uniform(self.lo, self.hi, size=(n, self.n_x))
-                X = torch.as_tensor(Xn, dtype=DTYPE)
-                G = torch.as_tensor(np.array(G_fn(Xn), dtype=float), dtype=DTYPE)
-                V0 = torch.einsum("bi,ij,bj->b", X, P0, X)
-                U0 = -torch.einsum("ij,bkj,bk->bi", Rinv, G, X @ P0)
-                lc = ((self._value(X) - V0) ** 2).mean()
-                la = ((self._policy(X) - U0) ** 2).sum(-1).mean()
-                opt_c.zero_grad(set_to_none=True)
-                lc.backward()
-                opt_c.step()
-                opt_a.zero_grad(set_to_none=True)
-                la.backward()
-                opt_a.step()
-                ec = float(torch.sqrt(lc.detach() / (V0 ** 2).mean()))
-                ea = float(torch.sqrt(la.detach() / (U0 ** 2).sum(-1).mean()))
+                Xn = np.stack([r.uniform(lo, hi, size=(n, self.n_x))
+                               for r, lo, hi in zip(self.rngs, self.lo, self.hi)])
+                X = _tensor(Xn)
+                G = _tensor(G_fn(Xn))
+                XP = torch.bmm(X, P0)
+                V0 = (XP * X).sum(-1)
+                # U0 = −R⁻¹ gᵀ P0 x
+                U0 = -torch.bmm((G * XP.unsqueeze(-1)).sum(-2), Rinv.transpose(1, 2))
+                lc = ((self._value(X) - V0) ** 2).mean(-1)
+                la = ((self._policy(X) - U0) ** 2).sum(-1).mean(-1)
+                opt_c.step(torch.autograd.grad(lc.sum(), self.phi.params), lr_t)
+                opt_a.step(torch.autograd.grad(la.sum(), self.psi.params), lr_t)
+                ec = torch.sqrt(lc.detach() / (V0 ** 2).mean(-1)).numpy()
+                ea = torch.sqrt(la.detach() / (U0 ** 2).sum(-1).mean(-1)).numpy()
         return ec, ea
 
-    def weight_norms(self) -> tuple[float, float]:
+    def weight_norms(self) -> tuple[np.ndarray, np.ndarray]:
+        """‖critic weights‖, ‖actor weights‖ per member."""
         with torch.no_grad():
-            nc = float(torch.sqrt(sum((q * q).sum() for q in self.phi.parameters())))
-            na = float(torch.sqrt(sum((q * q).sum() for q in self.psi.parameters())))
-        return nc, na
+            return torch.sqrt(self.phi.sq_norm()).numpy(), torch.sqrt(self.psi.sq_norm()).numpy()
+
+    def state_dict(self, b: int = 0) -> dict:
+        """Member b's weights (keys of torch.nn.Sequential: loadable into `_net`)."""
+        return {"critic": self.phi.state_dict(b), "actor": self.psi.state_dict(b)}
+
+
+class MLPActorCritic:
+    """One learner (the batch of one), numpy in and out: states X (N, n_x), F (N, n_x),
+    G (N, n_x, n_u)."""
+
+    def __init__(self, *, n_x: int, n_u: int, Q, R, critic_depth: int = 2, critic_width: int = 32,
+                 critic_features: int = 8, actor_depth: int = 2, actor_width: int = 32,
+                 activation: str = "tanh", lr_critic: float = 1e-2, lr_actor: float = 1e-2,
+                 updates: int = 1, n_points: int = 0, extent=1.0, lr_halving: float = 0.0,
+                 seed: int = 0, batch: MLPBatch | None = None):
+        self.batch = batch if batch is not None else MLPBatch(
+            n_x=n_x, n_u=n_u, Q=Q, R=R, seeds=[seed], critic_depth=critic_depth,
+            critic_width=critic_width, critic_features=critic_features, actor_depth=actor_depth,
+            actor_width=actor_width, activation=activation, lr_critic=lr_critic, lr_actor=lr_actor,
+            updates=updates, n_points=n_points, extent=extent, lr_halving=lr_halving)
+        if self.batch.B != 1:
+            raise ValueError(f"MLPActorCritic is one learner; got a batch of {self.batch.B}")
+
+    @classmethod
+    def member(cls, batch: MLPBatch, b: int) -> "MLPActorCritic":
+        """Member b of a batch as a learner of its own (a copy of its full state)."""
+        return cls(n_x=batch.n_x, n_u=batch.n_u, Q=None, R=None, batch=batch.take([b]))
+
+    @property
+    def n_points(self) -> int:
+        return self.batch.n_points
+
+    @property
+    def n_x(self) -> int:
+        return self.batch.n_x
+
+    @property
+    def Q_np(self) -> np.ndarray:
+        return self.batch.Q_np[0]
+
+    @property
+    def R_np(self) -> np.ndarray:
+        return self.batch.R_np[0]
+
+    @property
+    def Rinv_np(self) -> np.ndarray:
+        return self.batch.Rinv_np[0]
+
+    def value(self, X) -> np.ndarray:
+        """V̂ at the rows of X."""
+        return self.batch.value(np.atleast_2d(X)[None])[0]
+
+    def value_grad(self, X) -> np.ndarray:
+        return self.batch.value_grad(np.atleast_2d(X)[None])[0]
+
+    def policy(self, X) -> np.ndarray:
+        """û at the rows of X."""
+        return self.batch.policy(np.atleast_2d(X)[None])[0]
+
+    def greedy(self, X, G) -> np.ndarray:
+        """The critic's greedy policy −½ R⁻¹ gᵀ ∇V̂ at the rows of X (G: (N, n_x, n_u))."""
+        return self.batch.greedy(np.atleast_2d(X)[None], np.asarray(G)[None])[0]
+
+    def residual(self, X, F, G) -> np.ndarray:
+        """HJB residual δ of the current critic and actor at the rows of X."""
+        return self.batch.residual(np.atleast_2d(X)[None], np.asarray(F)[None], np.asarray(G)[None])[0]
+
+    def sample(self) -> np.ndarray:
+        return self.batch.sample()[0]
+
+    def learn(self, X, F, G) -> tuple[float, float]:
+        """`updates` critic and actor steps; returns the last (critic loss, actor loss)."""
+        _, (lc, la) = self.batch.learn(np.atleast_2d(X)[None], np.asarray(F)[None], np.asarray(G)[None])
+        return float(lc[0]), float(la[0])
+
+    def fit_prior(self, P0, G_fn, steps: int = 500, lr: float = 1e-2) -> tuple[float, float]:
+        """:meth:`MLPBatch.fit_prior` with ``G_fn`` of the rows X (N, n_x) -> (N, n_x, n_u)."""
+        ec, ea = self.batch.fit_prior(P0, lambda X: np.asarray(G_fn(X[0]), dtype=float)[None],
+                                      steps=steps, lr=lr)
+        return float(ec[0]), float(ea[0])
+
+    def weight_norms(self) -> tuple[float, float]:
+        nc, na = self.batch.weight_norms()
+        return float(nc[0]), float(na[0])
 
     def state_dict(self) -> dict:
-        return {"critic": {k: v.clone() for k, v in self.phi.state_dict().items()},
-                "actor": {k: v.clone() for k, v in self.psi.state_dict().items()}}
+        return self.batch.state_dict(0)
+
+
+class _RobotGroup:
+    """Members of a RobotMLP that share one MLPBatch (one call per tick)."""
+
+    def __init__(self, members: list[tuple]):
+        cfgs = [m[0] for m in members]
+        c0 = cfgs[0]
+        self.g = np.stack([np.asarray(m[1], dtype=float) for m in members])
+        self.B = len(members)
+        self.learner = MLPBatch(
+            n_x=2, n_u=2, Q=np.stack([np.asarray(m[2], dtype=float) for m in members]),
+            R=np.stack([np.asarray(m[3], dtype=float) for m in members]), seeds=[m[4] for m in members],
+            critic_depth=c0.critic.depth, critic_width=c0.critic.width, critic_features=c0.critic.features,
+            actor_depth=c0.actor.depth, actor_width=c0.actor.width,
+            activation=str(getattr(c0.activation, "value", c0.activation)),
+            lr_critic=[c.lr_critic for c in cfgs], lr_actor=[c.lr_actor for c in cfgs],
+            lr_halving=[c.lr_halving for c in cfgs], updates=c0.updates, n_points=c0.extrapolation.n,
+            extent=[[float(v) for v in c.extrapolation.extent] for c in cfgs])
+        self.prior_fit = (np.full(self.B, np.nan), np.full(self.B, np.nan))
+        self.P0 = None
+        if c0.prior is not None:
+            P0 = []
+            for c in cfgs:
+                w = [float(v) for v in c.prior]
+                P0.append([[w[0], 0.5 * w[1]], [0.5 * w[1], w[2]]])
+            self.P0, self.prior_steps = np.array(P0), int(c0.prior_steps)
+        self.freeze = bool(c0.freeze)
+        # progress diagnostic: relative L2 error of V̂ against eᵀPe on a grid of each member's box
+        self.k = 0
+        E, Vs = [], []
+        for c, m in zip(cfgs, members):
+            P = np.asarray(m[5], dtype=float)
+            ext = np.asarray([float(v) for v in c.extrapolation.extent])
+            a, b = (np.linspace(-x, x, 11) for x in ext)
+            e = np.array(np.meshgrid(a, b, indexing="ij")).reshape(2, -1).T
+            E.append(e)
+            Vs.append(np.einsum("bi,ij,bj->b", e, P, e))
+        self.E, self.Vs = np.stack(E), np.stack(Vs)
+
+    def warm_start(self) -> None:
+        """The prior fit (MLPBatch.fit_prior), if configured."""
+        if self.P0 is not None:
+            self.prior_fit = self.learner.fit_prior(
+                self.P0, lambda X: np.broadcast_to(self.g[:, None], (*X.shape[:2], 2, 2)),
+                steps=self.prior_steps)
+
+    def keep(self, idx) -> None:
+        """Go on with the members `idx` only (the others stopped: diverged)."""
+        idx = list(idx)
+        self.learner = self.learner.take(idx)
+        self.g, self.E, self.Vs = self.g[idx], self.E[idx], self.Vs[idx]
+        self.B = len(idx)
+
+    def member(self, b: int) -> MLPActorCritic:
+        """Member b's learner as it is now (a copy)."""
+        return MLPActorCritic.member(self.learner, b)
+
+    def tick(self, t: float, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """τ_o at the measured errors e (B, 2) = (e_v, e_w) per member with the current actor,
+        then one learning step; returns (τ_o (B, 2), extra columns (B, len(COLUMNS)))."""
+        L = self.learner
+        X = np.concatenate([e[:, None, :], L.sample()], 1) if L.n_points else e[:, None, :]
+        F = np.zeros_like(X)
+        G = np.broadcast_to(self.g[:, None], (*X.shape[:2], 2, 2))
+        (V, U, delta), (lc, la) = L.learn(X, F, G, train=not self.freeze)
+        nc, na = L.weight_norms()
+        verr = np.full(self.B, np.nan)
+        if self.k % EVAL_EVERY == 0:
+            verr = np.linalg.norm(L.value(self.E) - self.Vs, axis=1) / np.linalg.norm(self.Vs, axis=1)
+        self.k += 1
+        return U[:, 0], np.stack([lc, la, delta[:, 0], V[:, 0], nc, na, verr], 1)
 
 
 class RobotMLP:
     """The MLP learner in the robot's dynamic loop: the velocity-error system ė = g τ_o (f = 0,
-    g = M̄⁻¹B̄ of the nominal plant), driven tick by tick by the engine's external path."""
+    g = M̄⁻¹B̄ of the nominal plant), driven tick by tick by the engine's external path, for B
+    runs at once (members: one (cfg, g, Q, R, seed, P) each, of one :func:`controllers.mlp_key`).
+
+    ``workers`` > 1 splits the members into that many batches ticked on threads (torch releases
+    the GIL inside its kernels, so the batches run on separate cores); each is single-threaded,
+    and a member's arithmetic does not depend on its batch, so the split never changes results."""
 
     #: extra signal columns (one value per tick), documented in the README
     COLUMNS = ("mlp_loss_critic", "mlp_loss_actor", "mlp_delta", "mlp_V_hat",
                "mlp_norm_critic", "mlp_norm_actor", "mlp_V_err")
 
-    def __init__(self, cfg, g, Q, R, seed: int, P=None):
-        ext = cfg.extrapolation
-        self.g = np.asarray(g, dtype=float)
-        self.learner = MLPActorCritic(
-            n_x=2, n_u=2, Q=Q, R=R, critic_depth=cfg.critic.depth, critic_width=cfg.critic.width,
-            critic_features=cfg.critic.features, actor_depth=cfg.actor.depth, actor_width=cfg.actor.width,
-            activation=str(getattr(cfg.activation, "value", cfg.activation)), lr_critic=cfg.lr_critic,
-            lr_actor=cfg.lr_actor, lr_halving=cfg.lr_halving, updates=cfg.updates, n_points=ext.n,
-            extent=[float(v) for v in ext.extent], seed=seed)
-        self.prior_fit = (float("nan"), float("nan"))
-        if cfg.prior is not None:
-            w = [float(v) for v in cfg.prior]
-            P0 = np.array([[w[0], 0.5 * w[1]], [0.5 * w[1], w[2]]])
-            self.prior_fit = self.learner.fit_prior(
-                P0, lambda X: np.broadcast_to(self.g, (len(X), 2, 2)), steps=cfg.prior_steps)
-        self.freeze = bool(cfg.freeze)
-        # progress diagnostic: relative L2 error of V̂ against eᵀPe on a grid of the box
-        self.k = 0
-        self.P = None if P is None else np.asarray(P, dtype=float)
-        if self.P is not None:
-            ext = np.asarray([float(v) for v in cfg.extrapolation.extent])
-            a, b = (np.linspace(-x, x, 11) for x in ext)
-            self.E = np.array(np.meshgrid(a, b, indexing="ij")).reshape(2, -1).T
-            self.Vs = np.einsum("bi,ij,bj->b", self.E, self.P, self.E)
+    def __init__(self, members: list[tuple], *, workers: int = 1):
+        from .controllers import mlp_key
 
-    def tick(self, t: float, e: np.ndarray) -> tuple[np.ndarray, tuple]:
-        """τ_o at the measured error e = (e_v, e_w) with the current actor, then one learning
-        step; returns (τ_o, extra columns)."""
-        L = self.learner
-        tau = L.policy(e)[0]
-        X = np.vstack([e[None, :], L.sample()]) if L.n_points else e[None, :]
-        F = np.zeros_like(X)
-        G = np.broadcast_to(self.g, (X.shape[0], 2, 2))
-        live_delta = float(L.residual(X[:1], F[:1], G[:1])[0])
-        vhat = float(L.value(e)[0])
-        lc = la = float("nan")
-        if not self.freeze:
-            lc, la = L.learn(X, F, G)
-        nc, na = L.weight_norms()
-        verr = float("nan")
-        if self.P is not None and self.k % EVAL_EVERY == 0:
-            verr = float(np.linalg.norm(L.value(self.E) - self.Vs) / np.linalg.norm(self.Vs))
-        self.k += 1
-        return tau, (lc, la, live_delta, vhat, nc, na, verr)
+        if not members:
+            raise ValueError("RobotMLP: no members")
+        if len({mlp_key(m[0]) for m in members}) != 1:
+            raise ValueError("RobotMLP: members differ in the learner's architecture or schedule; "
+                             "group them with controllers.mlp_key first")
+        parts = [list(p) for p in np.array_split(np.arange(len(members)), max(1, min(int(workers), len(members))))]
+        self._pool = None
+        if len(parts) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            # single-threaded torch in each worker, set once (never restored while others compute)
+            self._pool = ThreadPoolExecutor(max_workers=len(parts), initializer=torch.set_num_threads,
+                                            initargs=(1,))
+        # the initial weights are drawn from torch's global generator: serially
+        self.groups = [_RobotGroup([members[i] for i in p]) for p in parts]
+        self._map(lambda gr: gr.warm_start(), self.groups)
+
+    def _map(self, fn, items) -> list:
+        if self._pool is None:
+            return [fn(x) for x in items]
+        return list(self._pool.map(fn, items))
+
+    @property
+    def B(self) -> int:
+        return sum(gr.B for gr in self.groups)
+
+    def _locate(self, b: int) -> tuple[int, int]:
+        for i, gr in enumerate(self.groups):
+            if b < gr.B:
+                return i, b
+            b -= gr.B
+        raise IndexError(b)
+
+    def member(self, b: int) -> MLPActorCritic:
+        """Member b's learner as it is now (a copy)."""
+        i, j = self._locate(b)
+        return self.groups[i].member(j)
+
+    def keep(self, idx) -> None:
+        """Go on with the members `idx` only (the others stopped: diverged)."""
+        per: dict[int, list[int]] = {}
+        for b in idx:
+            i, j = self._locate(int(b))
+            per.setdefault(i, []).append(j)
+        groups = []
+        for i, gr in enumerate(self.groups):
+            if i in per:
+                if len(per[i]) < gr.B:
+                    gr.keep(per[i])
+                groups.append(gr)
+        self.groups = groups
+
+    def tick(self, t: float, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """τ_o at the measured errors e (B, 2) = (e_v, e_w) per member with the current actor,
+        then one learning step; returns (τ_o (B, 2), extra columns (B, len(COLUMNS)))."""
+        cuts = np.cumsum([gr.B for gr in self.groups])[:-1]
+        outs = self._map(lambda a: a[0].tick(t, a[1]), list(zip(self.groups, np.split(e, cuts))))
+        return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None

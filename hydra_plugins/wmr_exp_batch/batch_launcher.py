@@ -6,8 +6,10 @@ process, then written one by one through Hydra's usual job machinery (same run d
 
 Jobs are grouped by structure (mode, horizon, dt, tolerances); each group is one compiled call
 that runs its members in parallel (``hydra.launcher.threads``, default: all cores).  Every
-member's results are bitwise identical to the same run done alone.  Jobs that cannot be
-batched (an external, Python-side controller) or whose scenario cannot be built run as usual.
+member's results are bitwise identical to the same run done alone.  Runs of the MLP learner
+(an external, Python-side controller) are batched too: one tick loop, the members' networks
+evaluated and trained as batched tensors (:mod:`wmr_exp.external`).  Jobs whose scenario cannot
+be built run as usual.
 Job configs are composed once per shape (:mod:`wmr_exp.compose_cache`), not twice per job.
 """
 
@@ -84,7 +86,7 @@ class BatchLauncher(Launcher):
                 continue
             try:
                 sc = Scenario.from_config(job_cfg)
-                scenarios.append(None if getattr(sc.controller, "external", False) else sc)
+                scenarios.append(sc)
             except Exception:  # reported by the job itself when it runs
                 scenarios.append(None)
 
