@@ -50,6 +50,16 @@ _ACT_FN = {"tanh": torch.tanh, "softplus": tF.softplus, "silu": tF.silu, "elu": 
 DTYPE = torch.float64
 EVAL_EVERY = 20  # ticks between evaluations of the mlp_V_err diagnostic
 BETAS, EPS = (0.9, 0.999), 1e-8  # Adam's defaults
+#: Elementwise kernels (tanh, softplus, their derivatives, ...) take a vectorized path over
+#: whole SIMD blocks and a scalar one for the tail, and the two may round differently.  Every
+#: member's block of points and of weights is a multiple of ALIGN elements, so each element of
+#: each member is computed on the same path whether the member is alone or in a batch.
+ALIGN = 16
+
+
+def _rows(N: int) -> int:
+    """Rows of a member's point block: the origin, N points, padding to a multiple of ALIGN."""
+    return -(-(N + 1) // ALIGN) * ALIGN
 
 
 def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torch.nn.Sequential:
@@ -83,53 +93,66 @@ def _single_thread():
 
 
 class _Stack:
-    """B MLPs of one architecture: weights (B, out, in) and biases (B, 1, out) per layer, the
-    layers of `_net` (torch's default initialisation, drawn per member from its own seed)."""
+    """B MLPs of one architecture: the layers of `_net` (torch's default initialisation, drawn
+    per member from its own seed), every member's weights in one row of a (B, P) tensor (one
+    Adam update and one norm per network, not one per layer); the forward pass views them as
+    weights (B, out, in) and biases (B, 1, out)."""
 
-    def __init__(self, params: list[torch.Tensor], activation: str):
-        self.params = params  # W0, b0, W1, b1, ...
+    def __init__(self, theta: torch.Tensor, shapes: list[tuple], activation: str):
+        self.theta = theta  # (B, P), requires grad
+        self.shapes = shapes  # per layer: weight (out, in), bias (1, out)
+        self.params = [theta]
+        self.activation = activation
         self.act = _ACT_FN[activation]
 
     @classmethod
     def of(cls, nets: list[torch.nn.Sequential], activation: str) -> "_Stack":
-        per = [[p.detach() for p in net.parameters()] for net in nets]
-        params = []
-        for i in range(len(per[0])):
-            t = torch.stack([m[i] for m in per])
-            if i % 2 == 1:  # bias (B, out) -> (B, 1, out): broadcast over the points
-                t = t.unsqueeze(1)
-            params.append(t.contiguous().requires_grad_(True))
-        return cls(params, activation)
+        shapes = []
+        for j, p in enumerate(nets[0].parameters()):
+            shapes.append(tuple(p.shape) if j % 2 == 0 else (1, p.shape[0]))
+        rows = [torch.cat([p.detach().reshape(-1) for p in net.parameters()]) for net in nets]
+        theta = torch.stack(rows)
+        # padded to a multiple of ALIGN (see there); the padding gets zero gradients, so Adam
+        # leaves it at 0
+        theta = torch.cat([theta, theta.new_zeros(len(nets), -theta.shape[1] % ALIGN)], 1)
+        return cls(theta.contiguous().requires_grad_(True), shapes, activation)
+
+    def _views(self, theta) -> list[torch.Tensor]:
+        B, out, a = theta.shape[0], [], 0
+        for shp in self.shapes:
+            n = shp[0] * shp[1]
+            # contiguous: a strided batch would let the matrix-product kernel vary with B
+            out.append(theta[:, a:a + n].reshape(B, *shp).contiguous())
+            a += n
+        return out
 
     def __call__(self, X: torch.Tensor) -> torch.Tensor:
         """X (B, N, in) -> (B, N, out)."""
+        ps = self._views(self.theta)
         h = X
-        last = len(self.params) // 2 - 1
-        for i in range(0, len(self.params), 2):
-            h = torch.baddbmm(self.params[i + 1], h, self.params[i].transpose(1, 2))
+        last = len(ps) // 2 - 1
+        for i in range(0, len(ps), 2):
+            h = torch.baddbmm(ps[i + 1], h, ps[i].transpose(1, 2))
             if i // 2 < last:
                 h = self.act(h)
         return h
 
     def take(self, idx) -> "_Stack":
-        return _Stack([p.detach()[idx].clone().requires_grad_(True) for p in self.params],
-                      _act_name(self.act))
+        return _Stack(self.theta.detach()[idx].clone().requires_grad_(True), self.shapes, self.activation)
 
     def state_dict(self, b: int) -> dict:
         """Member b's weights with the keys of the equivalent torch.nn.Sequential."""
+        ps = self._views(self.theta.detach()[b:b + 1])
         out = {}
-        for j in range(0, len(self.params), 2):
-            out[f"{j}.weight"] = self.params[j].detach()[b].clone()
-            out[f"{j}.bias"] = self.params[j + 1].detach()[b, 0].clone()
+        for j in range(0, len(ps), 2):
+            out[f"{j}.weight"] = ps[j][0].clone()
+            out[f"{j}.bias"] = ps[j + 1][0, 0].clone()
         return out
 
     def sq_norm(self) -> torch.Tensor:
         """Σ of the squared weights per member, (B,)."""
-        return sum((p.detach() * p.detach()).flatten(1).sum(1) for p in self.params)
-
-
-def _act_name(fn) -> str:
-    return next(k for k, v in _ACT_FN.items() if v is fn)
+        t = self.theta.detach()
+        return (t * t).sum(1)
 
 
 class _Adam:
@@ -252,22 +275,37 @@ class MLPBatch:
         return new
 
     # ---- the two approximators (torch, batched) --------------------------------------------
-    def _value(self, X: torch.Tensor) -> torch.Tensor:
-        # φ(0) in the same call as φ(X): one pass over the network instead of two
-        Z = torch.cat([torch.zeros_like(X[:, :1]), X], 1)
+    # Point layout: the N points of a member sit in rows 1..N of a block of _rows(N) rows; row 0
+    # is the origin (φ(0), ψ(0) in the same pass as the points) and the rest are padding at the
+    # origin, weighted 0.  The block keeps every elementwise kernel on its vectorized path for
+    # every element of every member (see ALIGN), whatever the number of members.
+    def _layout(self, X) -> tuple[torch.Tensor, int]:
+        X = np.asarray(X, dtype=float)
+        B, N = X.shape[:2]
+        Z = np.zeros((B, _rows(N), *X.shape[2:]))
+        Z[:, 1:N + 1] = X
+        return torch.from_numpy(Z), N
+
+    @staticmethod
+    def _weights(Z: torch.Tensor, N: int) -> torch.Tensor:
+        w = torch.zeros(Z.shape[1], dtype=DTYPE)
+        w[1:N + 1] = 1.0
+        return w
+
+    def _value(self, Z: torch.Tensor) -> torch.Tensor:
         out = self.phi(Z)
-        d = out[:, 1:] - out[:, :1]
+        d = out - out[:, :1]
         return (d * d).sum(-1)
 
-    def _policy(self, X: torch.Tensor) -> torch.Tensor:
-        Z = torch.cat([torch.zeros_like(X[:, :1]), X], 1)
+    def _policy(self, Z: torch.Tensor) -> torch.Tensor:
         out = self.psi(Z)
-        return out[:, 1:] - out[:, :1]
+        return out - out[:, :1]
 
-    def _value_grad(self, X: torch.Tensor, create_graph: bool):
-        X = X.detach().requires_grad_(True)
-        V = self._value(X)
-        (dV,) = torch.autograd.grad(V.sum(), X, create_graph=create_graph)
+    def _value_grad(self, Z: torch.Tensor, create_graph: bool):
+        Z = Z.detach().requires_grad_(True)
+        V = self._value(Z)
+        # rows ≥ 1 depend on their own point only (row 0's entry is not ∇V̂(0), and is unused)
+        (dV,) = torch.autograd.grad(V.sum(), Z, create_graph=create_graph)
         return V, dV
 
     def _delta(self, X, F, G, U, dV):
@@ -276,17 +314,20 @@ class MLPBatch:
     # ---- numpy interface (batched) ---------------------------------------------------------
     def value(self, X) -> np.ndarray:
         """V̂ at X (B, N, n_x) -> (B, N)."""
+        Z, N = self._layout(X)
         with _single_thread(), torch.no_grad():
-            return self._value(_tensor(X)).numpy()
+            return self._value(Z)[:, 1:N + 1].numpy().copy()
 
     def value_grad(self, X) -> np.ndarray:
+        Z, N = self._layout(X)
         with _single_thread():
-            return self._value_grad(_tensor(X), False)[1].numpy()
+            return self._value_grad(Z, False)[1][:, 1:N + 1].numpy().copy()
 
     def policy(self, X) -> np.ndarray:
         """û at X (B, N, n_x) -> (B, N, n_u)."""
+        Z, N = self._layout(X)
         with _single_thread(), torch.no_grad():
-            return self._policy(_tensor(X)).numpy()
+            return self._policy(Z)[:, 1:N + 1].numpy().copy()
 
     def greedy(self, X, G) -> np.ndarray:
         """The critic's greedy policy −½ R⁻¹ gᵀ ∇V̂ at X (G: (B, N, n_x, n_u))."""
@@ -295,11 +336,11 @@ class MLPBatch:
 
     def residual(self, X, F, G) -> np.ndarray:
         """HJB residual δ of the current critic and actor at X -> (B, N)."""
+        (Z, N), (Fz, _), (Gz, _) = self._layout(X), self._layout(F), self._layout(G)
         with _single_thread():
-            Xt = _tensor(X)
-            _, dV = self._value_grad(Xt, False)
+            _, dV = self._value_grad(Z, False)
             with torch.no_grad():
-                return self._delta(Xt, _tensor(F), _tensor(G), self._policy(Xt), dV).numpy()
+                return self._delta(Z, Fz, Gz, self._policy(Z), dV)[:, 1:N + 1].numpy().copy()
 
     def sample(self) -> np.ndarray:
         """Extrapolation states for one learning step (uniform in each member's box; seeded)
@@ -314,35 +355,37 @@ class MLPBatch:
         residual of the current learner, by-products of the critic step — and the last
         (critic loss, actor loss) per member (NaN without training)."""
         with _single_thread():
-            X, F, G = _tensor(X), _tensor(F), _tensor(G)
-            rho = 1.0 + (X * X).sum(-1)
+            (Z, N), (F, _), (G, _) = self._layout(X), self._layout(F), self._layout(G)
+            w = self._weights(Z, N) / N  # the mean over the N points
+            rho = 1.0 + (Z * Z).sum(-1)
             lc = la = np.full(self.B, np.nan)
             first = None
             for _ in range(self.updates if train else 1):
-                # policy evaluation: δ → 0 with the actor fixed
-                with torch.no_grad():
-                    U = self._policy(X)
-                V, dV = self._value_grad(X, train)
-                delta = self._delta(X, F, G, U, dV)
+                # policy evaluation: δ → 0 with the actor fixed (its graph is kept for the
+                # improvement step below, which sees the same actor)
+                with torch.set_grad_enabled(train):
+                    U_a = self._policy(Z)
+                U = U_a.detach()
+                V, dV = self._value_grad(Z, train)
+                delta = self._delta(Z, F, G, U, dV)
                 if first is None:
-                    first = (V.detach().numpy(), U.numpy(), delta.detach().numpy())
+                    first = tuple(a.detach()[:, 1:N + 1].numpy().copy() for a in (V, U, delta))
                 if not train:
                     break
                 f = np.ones(self.B)
                 on = self.lr_halving > 0.0
                 f[on] = 1.0 / (1.0 + self.k / self.lr_halving[on])
                 self.k += 1
-                loss_c = ((delta / rho) ** 2).mean(-1)
+                loss_c = (w * (delta / rho) ** 2).sum(-1)
                 grads = torch.autograd.grad(loss_c.sum(), self.phi.params)
                 self.opt_c.step(grads, _tensor(self.lr0[0] * f))
                 # policy improvement: minimise the Hamiltonian with the critic fixed
-                _, dV = self._value_grad(X, False)
-                U = self._policy(X)
-                ham = _quad(U, self.R) + (dV * _apply(G, U)).sum(-1)
-                loss_a = (ham / rho).mean(-1)
+                _, dV = self._value_grad(Z, False)
+                ham = _quad(U_a, self.R) + (dV * _apply(G, U_a)).sum(-1)
+                loss_a = (w * ham / rho).sum(-1)
                 grads = torch.autograd.grad(loss_a.sum(), self.psi.params)
                 self.opt_a.step(grads, _tensor(self.lr0[1] * f))
-                lc, la = loss_c.detach().numpy(), loss_a.detach().numpy()
+                lc, la = loss_c.detach().numpy().copy(), loss_a.detach().numpy().copy()
             return first, (lc, la)
 
     def fit_prior(self, P0, G_fn, steps: int = 500, lr: float = 1e-2):
@@ -363,23 +406,23 @@ class MLPBatch:
             for _ in range(int(steps)):
                 Xn = np.stack([r.uniform(lo, hi, size=(n, self.n_x))
                                for r, lo, hi in zip(self.rngs, self.lo, self.hi)])
-                X = _tensor(Xn)
-                G = _tensor(G_fn(Xn))
+                (X, _), (G, _) = self._layout(Xn), self._layout(G_fn(Xn))
+                w = self._weights(X, n) / n
                 XP = torch.bmm(X, P0)
                 V0 = (XP * X).sum(-1)
-                # U0 = −R⁻¹ gᵀ P0 x
+                # U0 = −R⁻¹ gᵀ P0 x (0 at the origin rows)
                 U0 = -torch.bmm((G * XP.unsqueeze(-1)).sum(-2), Rinv.transpose(1, 2))
-                lc = ((self._value(X) - V0) ** 2).mean(-1)
-                la = ((self._policy(X) - U0) ** 2).sum(-1).mean(-1)
+                lc = (w * (self._value(X) - V0) ** 2).sum(-1)
+                la = (w * ((self._policy(X) - U0) ** 2).sum(-1)).sum(-1)
                 opt_c.step(torch.autograd.grad(lc.sum(), self.phi.params), lr_t)
                 opt_a.step(torch.autograd.grad(la.sum(), self.psi.params), lr_t)
-                ec = torch.sqrt(lc.detach() / (V0 ** 2).mean(-1)).numpy()
-                ea = torch.sqrt(la.detach() / (U0 ** 2).sum(-1).mean(-1)).numpy()
+                ec = torch.sqrt(lc.detach() / (w * V0 ** 2).sum(-1)).numpy().copy()
+                ea = torch.sqrt(la.detach() / (w * (U0 ** 2).sum(-1)).sum(-1)).numpy().copy()
         return ec, ea
 
     def weight_norms(self) -> tuple[np.ndarray, np.ndarray]:
         """‖critic weights‖, ‖actor weights‖ per member."""
-        with torch.no_grad():
+        with _single_thread(), torch.no_grad():
             return torch.sqrt(self.phi.sq_norm()).numpy(), torch.sqrt(self.psi.sq_norm()).numpy()
 
     def state_dict(self, b: int = 0) -> dict:

@@ -1,0 +1,146 @@
+"""The MLP learner batched across runs: every member of a batch gives the results of the same
+run done alone (bitwise: a member's arithmetic depends neither on the other members nor on the
+batch size), a diverging member stops alone, and the batch launcher writes the run directories
+of solo runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import make_cfg
+from wmr_exp.batch import simulate_batch, structure_key
+from wmr_exp.convergence import summarize
+from wmr_exp.engine import Scenario, simulate
+from wmr_exp.external import run_external
+
+MLP = ("controller=mlp_actor_critic", "controller.prior_steps=40")
+
+
+def scenarios(*overrides_per_member):
+    return [Scenario.from_config(make_cfg(*MLP, *o)) for o in overrides_per_member]
+
+
+def assert_same_run(a, b):
+    """Bitwise equality of two SimResults of the MLP learner (signals, extra columns, learner)."""
+    assert a.status == b.status and a.reason == b.reason and a.t_end == b.t_end
+    assert (a.steps, a.rejected) == (b.steps, b.rejected)
+    assert a.signals.shape == b.signals.shape and a.signals.tobytes() == b.signals.tobytes()
+    assert list(a.extra) == list(b.extra)
+    for name in a.extra:
+        assert a.extra[name].tobytes() == b.extra[name].tobytes(), name
+    sa, sb = a.learner.state_dict(), b.learner.state_dict()
+    for part in ("critic", "actor"):
+        assert list(sa[part]) == list(sb[part])
+        for k in sa[part]:
+            assert sa[part][k].numpy().tobytes() == sb[part][k].numpy().tobytes(), (part, k)
+
+
+def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
+    members = [("sim.T=0.3", f"seed={s}") for s in range(3)]
+    members += [("sim.T=0.3", "controller.lr_critic=0.05", "controller.lr_halving=20", "disturbance=random"),
+                ("sim.T=0.3", "plant.mismatch.m=1.3", "controller.extrapolation.extent=[1.5,3.0]",
+                 "controller.prior=[8.0,0.5,15.0]", "controller.R=[[0.05,0.0],[0.0,0.2]]"),
+                ("sim.T=0.3", "controller.c1=500", "seed=4")]  # the sampled loop is unstable: diverges at t ≈ 0.155 s
+    scs = scenarios(*members)
+    assert len({structure_key(s) for s in scs}) == 1
+    batch = simulate_batch(scs)
+    assert [r.status for r in batch] == ["ok"] * 5 + ["diverged"]
+    assert "bound" in batch[-1].reason and 0 < len(batch[-1].signals) < scs[-1].n_samples
+    for sc, b in zip(scs, batch):
+        solo = simulate(sc)
+        assert_same_run(b, solo)  # bitwise, hence within 1e-9
+        assert len(b.extra["mlp_delta"]) == len(b.signals)
+        fb, fs = b.frame(), solo.frame()
+        assert summarize(fb, sc.controller, b.learner) == summarize(fs, sc.controller, solo.learner)
+    # the members differ (seeds, parameters): equality above is not vacuous
+    assert not np.array_equal(batch[0].signals, batch[1].signals)
+    assert not np.array_equal(batch[0].extra["mlp_loss_critic"], batch[3].extra["mlp_loss_critic"])
+
+
+def test_the_thread_split_does_not_change_results():
+    scs = scenarios(*[("sim.T=0.2", f"seed={s}", "controller.updates=2") for s in range(3)])
+    one = run_external(scs, workers=1)
+    three = run_external(scs, workers=3)
+    for a, b in zip(one, three):
+        assert_same_run(a, b)
+
+
+def test_chunks_of_a_batch_member_are_its_signals():
+    scs = scenarios(("sim.T=0.2",), ("sim.T=0.2", "seed=1"))
+    seen = [[], []]
+    res = run_external(scs, chunk=0.07, on_chunk=[seen[0].append, seen[1].append])
+    for rows, r in zip(seen, res):
+        assert len(rows) > 2 and np.concatenate(rows).tobytes() == r.signals.tobytes()
+
+
+def test_learner_members_are_independent_of_the_batch():
+    """MLPBatch members with different seeds, Q, R, step sizes, decay and boxes, trained
+    together, equal each learner trained alone, bit for bit."""
+    from wmr_exp.mlp import MLPActorCritic, MLPBatch
+
+    B = 5
+    rng = np.random.default_rng(0)
+    Qs = np.array([np.diag(rng.uniform(0.5, 2.0, 2)) for _ in range(B)])
+    Rs = np.array([np.diag(rng.uniform(0.05, 0.5, 2)) for _ in range(B)])
+    g = np.array([[1.0, 0.3], [-0.2, 2.0]])
+    # widths and point counts whose tensors are no multiple of the SIMD block: without mlp.ALIGN
+    # the vectorized and scalar tails of softplus round differently and members drift apart
+    kw = dict(n_x=2, n_u=2, critic_depth=2, critic_width=10, critic_features=3, actor_depth=1, actor_width=7,
+              activation="softplus", updates=2, n_points=13)
+    lr_c, halving = np.linspace(0.01, 0.03, B), np.array([0.0, 5.0, 10.0, 0.0, 3.0])
+    ext = rng.uniform(1.0, 3.0, (B, 2))
+    batch = MLPBatch(Q=Qs, R=Rs, seeds=[7, 1, 2, 9, 4], lr_critic=lr_c, lr_actor=0.02, lr_halving=halving,
+                     extent=ext, **kw)
+    solos = [MLPActorCritic(Q=Qs[b], R=Rs[b], seed=s, lr_critic=lr_c[b], lr_actor=0.02, lr_halving=halving[b],
+                            extent=ext[b], **kw) for b, s in enumerate([7, 1, 2, 9, 4])]
+    P0 = np.array([[3.0, 0.2], [0.2, 5.0]])
+    fit = batch.fit_prior(P0, lambda X: np.broadcast_to(g, (*X.shape[:2], 2, 2)), steps=20)
+    for b, L in enumerate(solos):
+        assert L.fit_prior(P0, lambda X: np.broadcast_to(g, (len(X), 2, 2)), steps=20) == (fit[0][b], fit[1][b])
+    for _ in range(15):
+        X = np.concatenate([rng.uniform(-1, 1, (B, 1, 2)), batch.sample()], 1)
+        F = 0.1 * X
+        G = np.broadcast_to(g, (*X.shape[:2], 2, 2))
+        _, (lc, la) = batch.learn(X, F, G)
+        for b, L in enumerate(solos):
+            assert L.sample().tobytes() == X[b, 1:].tobytes()  # each member's own seeded draws
+            assert L.learn(X[b], F[b], G[b]) == (lc[b], la[b])
+    E = rng.uniform(-2, 2, (B, 30, 2))
+    for b, L in enumerate(solos):
+        assert L.value(E[b]).tobytes() == batch.value(E)[b].tobytes()
+        assert L.policy(E[b]).tobytes() == batch.policy(E)[b].tobytes()
+        assert MLPActorCritic.member(batch, b).value(E[b]).tobytes() == L.value(E[b]).tobytes()
+    assert len({lc[b] for b in range(B)}) == B
+
+
+def test_members_of_different_architectures_are_not_batched_together():
+    scs = scenarios(("sim.T=0.2",), ("sim.T=0.2", "controller.critic.width=16"))
+    assert structure_key(scs[0]) != structure_key(scs[1])
+    with pytest.raises(ValueError, match="structure"):
+        simulate_batch(scs)
+
+
+def test_batch_launcher_batches_mlp_runs_into_the_run_directories_of_solo_runs(tmp_path):
+    from wmr_exp.app import run
+
+    sweep = tmp_path / "sweep"
+    common = ["controller=mlp_actor_critic", "sim.T=0.3", "controller.prior_steps=40"]
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", *common, "hydra/launcher=batch",
+                        f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "batch of 2 simulations" in p.stderr + p.stdout
+    for seed in (0, 1):
+        job = next(sweep.glob(f"*seed={seed}*"))
+        solo = tmp_path / f"solo{seed}"
+        run(make_cfg(*common, f"seed={seed}"), solo)
+        a, b = pd.read_csv(job / "metrics.csv"), pd.read_csv(solo / "metrics.csv")
+        assert list(a.columns) == list(b.columns) and len(a) == len(b) > 0
+        np.testing.assert_array_equal(a.select_dtypes("number").to_numpy(), b.select_dtypes("number").to_numpy())
+        ta, tb = pd.read_parquet(job / "timeseries.parquet"), pd.read_parquet(solo / "timeseries.parquet")
+        assert "mlp_loss_critic" in ta and ta.equals(tb)
+        assert (job / "learner.pt").exists()
