@@ -78,9 +78,7 @@ def test_chunks_of_a_batch_member_are_its_signals():
         assert len(rows) > 2 and np.concatenate(rows).tobytes() == r.signals.tobytes()
 
 
-def test_learner_members_are_independent_of_the_batch():
-    """MLPBatch members with different seeds, Q, R, step sizes, decay and boxes, trained
-    together, equal each learner trained alone, bit for bit."""
+def _check_learner_members(critic_width, critic_features, actor_width, n_points):
     from wmr_exp.mlp import MLPActorCritic, MLPBatch
 
     B = 5
@@ -88,10 +86,8 @@ def test_learner_members_are_independent_of_the_batch():
     Qs = np.array([np.diag(rng.uniform(0.5, 2.0, 2)) for _ in range(B)])
     Rs = np.array([np.diag(rng.uniform(0.05, 0.5, 2)) for _ in range(B)])
     g = np.array([[1.0, 0.3], [-0.2, 2.0]])
-    # widths and point counts whose tensors are no multiple of the SIMD block: without mlp.ALIGN
-    # the vectorized and scalar tails of softplus round differently and members drift apart
-    kw = dict(n_x=2, n_u=2, critic_depth=2, critic_width=10, critic_features=3, actor_depth=1, actor_width=7,
-              activation="softplus", updates=2, n_points=13)
+    kw = dict(n_x=2, n_u=2, critic_depth=2, critic_width=critic_width, critic_features=critic_features,
+              actor_depth=1, actor_width=actor_width, activation="softplus", updates=2, n_points=n_points)
     lr_c, halving = np.linspace(0.01, 0.03, B), np.array([0.0, 5.0, 10.0, 0.0, 3.0])
     ext = rng.uniform(1.0, 3.0, (B, 2))
     batch = MLPBatch(Q=Qs, R=Rs, seeds=[7, 1, 2, 9, 4], lr_critic=lr_c, lr_actor=0.02, lr_halving=halving,
@@ -116,6 +112,16 @@ def test_learner_members_are_independent_of_the_batch():
         assert L.policy(E[b]).tobytes() == batch.policy(E)[b].tobytes()
         assert MLPActorCritic.member(batch, b).value(E[b]).tobytes() == L.value(E[b]).tobytes()
     assert len({lc[b] for b in range(B)}) == B
+
+
+@pytest.mark.parametrize("widths", [(10, 3, 7, 13), (16, 3, 16, 12)])
+def test_learner_members_are_independent_of_the_batch(widths):
+    """MLPBatch members with different seeds, Q, R, step sizes, decay and boxes, trained
+    together, equal each learner trained alone, bit for bit.  Widths and point counts whose
+    tensors are no multiple of the SIMD block: without the padding of mlp.ALIGN the vectorized
+    and scalar tails of softplus round differently and members drift apart (first case); in the
+    second only IEEE-exact operations (+, ×, ...) see a tail."""
+    _check_learner_members(*widths)
 
 
 def test_members_of_different_architectures_are_not_batched_together():

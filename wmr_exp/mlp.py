@@ -50,16 +50,21 @@ _ACT_FN = {"tanh": torch.tanh, "softplus": tF.softplus, "silu": tF.silu, "elu": 
 DTYPE = torch.float64
 EVAL_EVERY = 20  # ticks between evaluations of the mlp_V_err diagnostic
 BETAS, EPS = (0.9, 0.999), 1e-8  # Adam's defaults
-#: Elementwise kernels (tanh, softplus, their derivatives, ...) take a vectorized path over
-#: whole SIMD blocks and a scalar one for the tail, and the two may round differently.  Every
-#: member's block of points and of weights is a multiple of ALIGN elements, so each element of
-#: each member is computed on the same path whether the member is alone or in a batch.
+#: Elementwise kernels of the activations (tanh, softplus, ... and their derivatives) take a
+#: vectorized path over whole SIMD blocks and a scalar one for the tail, and the two may round
+#: differently (IEEE +, −, ×, ÷, √ do not).  Every member's block of hidden activations
+#: (rows × width) and of weights is a multiple of ALIGN elements, so each element of each member
+#: is computed on the same path whether the member is alone or in a batch.
 ALIGN = 16
 
 
-def _rows(N: int) -> int:
-    """Rows of a member's point block: the origin, N points, padding to a multiple of ALIGN."""
-    return -(-(N + 1) // ALIGN) * ALIGN
+def _rows(N: int, widths) -> int:
+    """Rows of a member's point block: the origin, N points, and padding until rows × width is
+    a multiple of ALIGN for every hidden width (none for the default widths, 32)."""
+    r = N + 1
+    while any(r * w % ALIGN for w in widths):
+        r += 1
+    return r
 
 
 def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torch.nn.Sequential:
@@ -251,6 +256,7 @@ class MLPBatch:
                 nets_c.append(_net(self.n_x, critic_features, critic_depth, critic_width, activation))
                 nets_a.append(_net(self.n_x, self.n_u, actor_depth, actor_width, activation))
         self.phi, self.psi = _Stack.of(nets_c, activation), _Stack.of(nets_a, activation)
+        self.widths = (int(critic_width), int(actor_width))
         self.opt_c, self.opt_a = _Adam(self.phi.params), _Adam(self.psi.params)
         # step sizes lr/(1 + k/k_half) after k learning steps (0: constant): Adam with a
         # constant step leaves a noise floor; the decay lets the weights settle
@@ -277,12 +283,12 @@ class MLPBatch:
     # ---- the two approximators (torch, batched) --------------------------------------------
     # Point layout: the N points of a member sit in rows 1..N of a block of _rows(N) rows; row 0
     # is the origin (φ(0), ψ(0) in the same pass as the points) and the rest are padding at the
-    # origin, weighted 0.  The block keeps every elementwise kernel on its vectorized path for
+    # origin, weighted 0.  The block keeps every activation kernel on its vectorized path for
     # every element of every member (see ALIGN), whatever the number of members.
     def _layout(self, X) -> tuple[torch.Tensor, int]:
         X = np.asarray(X, dtype=float)
         B, N = X.shape[:2]
-        Z = np.zeros((B, _rows(N), *X.shape[2:]))
+        Z = np.zeros((B, _rows(N, self.widths), *X.shape[2:]))
         Z[:, 1:N + 1] = X
         return torch.from_numpy(Z), N
 
