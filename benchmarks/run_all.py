@@ -110,9 +110,13 @@ def bench_sweep(quick: bool) -> Row:
 
 
 def bench_mlp_batch(quick: bool) -> Row:
-    # the MLP learner runs its Python tick loop per member; batched networks are not built yet
-    return Row("MLP learner: 32 seeds batched vs one seed", None, "<= 3x",
-               "not implemented: MLP members are not batched (each runs its own loop)")
+    import bench_mlp_batch
+
+    n, T, repeat = (4, 0.2, 1) if quick else (32, 2.0, 2)
+    r = bench_mlp_batch.measure(n=n, T=T, repeat=repeat)
+    return Row(f"MLP learner: {n} seeds batched vs one seed (T={T:g} s, in process)", r["ratio"], "<= 3x",
+               f"{n} seeds {r['batch_s']:.2f} s vs one seed {r['one_s']:.2f} s (learner set-up, prior fit "
+               f"and {int(round(T / 0.005))} ticks); seed 0 bitwise equal to the solo run: {r['agree']}")
 
 
 BENCHES = [bench_engine, bench_cli, bench_batch, bench_mcap, bench_sweep, bench_mlp_batch]
