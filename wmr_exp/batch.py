@@ -60,7 +60,10 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
         # per tick (the MLP learner's networks batched across members)
         from .external import run_external
 
-        return run_external(scenarios, workers=_threads())
+        # one thread: the batched call is bound by fp64 arithmetic and memory traffic, and on this
+        # project's shared 2-core machine a split over threads measured slower (12.9 vs 9.2 ms a
+        # 32-member tick); run_external(workers=n) splits the members over n threads
+        return run_external(scenarios, workers=1)
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples
     X = np.stack([s.x0 for s in scenarios]).copy()

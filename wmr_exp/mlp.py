@@ -6,7 +6,9 @@ Actor   û(x) = ψ(x) − ψ(0)           (ψ an MLP; û(0) = 0 by construction)
 One learning step at a batch of states X (the live state, plus optionally states sampled in a
 box: Bellman-error extrapolation, possible because f and g are known):
 
-  HJB residual  δ(x) = xᵀQx + ûᵀRû + ∇V̂(x)ᵀ (f(x) + g(x) û(x))        (∇V̂ by autograd)
+  HJB residual  δ(x) = xᵀQx + ûᵀRû + ∇V̂(x)ᵀ (f(x) + g(x) û(x))
+                (∇V̂ᵀẋ by forward mode through φ, so the critic step is one first-order
+                backward pass; ∇V̂ itself, for the actor, by reverse mode)
   critic        minimise mean(δ² / ρ²), û held fixed  (policy evaluation)
   actor         minimise mean(H(x, û(x)) / ρ), ∇V̂ held fixed, H = ûᵀRû + ∇V̂ᵀ g û
                 (policy improvement: H is convex in u, its minimiser is the greedy policy
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import ctypes
 
 import numpy as np
 import torch
@@ -47,6 +50,33 @@ ACTIVATIONS = {
 }
 #: the same functions as ACTIVATIONS' modules with their default arguments
 _ACT_FN = {"tanh": torch.tanh, "softplus": tF.softplus, "silu": tF.silu, "elu": tF.elu, "gelu": tF.gelu}
+
+
+def _tanh_d(z):
+    h = torch.tanh(z)
+    return h, 1.0 - h * h
+
+
+def _softplus_d(z):
+    return tF.softplus(z), torch.sigmoid(z)
+
+
+def _silu_d(z):
+    s = torch.sigmoid(z)
+    return tF.silu(z), s * (1.0 + z * (1.0 - s))
+
+
+def _elu_d(z):
+    h = tF.elu(z)
+    return h, torch.where(z > 0, torch.ones_like(z), h + 1.0)
+
+
+def _gelu_d(z):
+    return tF.gelu(z), 0.5 * (1.0 + torch.erf(z * 0.7071067811865476)) + z * torch.exp(-0.5 * z * z) * 0.3989422804014327
+
+
+#: each activation with its derivative, (σ(z), σ'(z)), in differentiable torch operations
+_ACT_D = {"tanh": _tanh_d, "softplus": _softplus_d, "silu": _silu_d, "elu": _elu_d, "gelu": _gelu_d}
 DTYPE = torch.float64
 EVAL_EVERY = 20  # ticks between evaluations of the mlp_V_err diagnostic
 BETAS, EPS = (0.9, 0.999), 1e-8  # Adam's defaults
@@ -79,6 +109,23 @@ def _net(n_in: int, n_out: int, depth: int, width: int, activation: str) -> torc
         n = width
     layers.append(torch.nn.Linear(n, n_out, dtype=DTYPE))
     return torch.nn.Sequential(*layers)
+
+
+def _keep_freed_memory() -> None:
+    """glibc returns freed blocks above 128 KiB to the system at once (mmap), so every tensor
+    of a batched tick (members × points × width doubles: ~0.5 MB at 32 members) comes back as
+    fresh pages, a page fault each 4 KiB: about a fifth of a 32-member tick.  Keep them in the
+    heap instead (the process's memory stays at its peak, a few MB here).  No-op elsewhere."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+        libc.mallopt(M_MMAP_THRESHOLD, 256 << 20)
+        libc.mallopt(M_TRIM_THRESHOLD, 512 << 20)
+    except (OSError, AttributeError):
+        pass
+
+
+_keep_freed_memory()
 
 
 @contextlib.contextmanager
@@ -141,6 +188,21 @@ class _Stack:
             if i // 2 < last:
                 h = self.act(h)
         return h
+
+    def jvp(self, X: torch.Tensor, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The outputs at X and their directional derivatives along T (forward mode: one
+        tangent per point), both differentiable in the weights."""
+        ps = self._views(self.theta)
+        act_d = _ACT_D[self.activation]
+        h, t = X, T
+        last = len(ps) // 2 - 1
+        for i in range(0, len(ps), 2):
+            Wt = ps[i].transpose(1, 2)
+            h, t = torch.baddbmm(ps[i + 1], h, Wt), torch.bmm(t, Wt)
+            if i // 2 < last:
+                h, dh = act_d(h)
+                t = t * dh
+        return h, t
 
     def take(self, idx) -> "_Stack":
         return _Stack(self.theta.detach()[idx].clone().requires_grad_(True), self.shapes, self.activation)
@@ -317,6 +379,16 @@ class MLPBatch:
     def _delta(self, X, F, G, U, dV):
         return _quad(X, self.Q) + _quad(U, self.R) + (dV * (F + _apply(G, U))).sum(-1)
 
+    def _value_delta(self, Z, F, G, U):
+        """V̂ and the HJB residual δ at Z for the inputs U, with ∇V̂ᵀẋ as the directional
+        derivative of V̂ along ẋ = f + g u (forward mode: V̂ = ‖d‖², d = φ(x) − φ(0), so
+        ∇V̂ᵀẋ = 2 dᵀ(Jφ ẋ)).  Differentiable in the critic's weights by one first-order backward
+        pass, where ∇V̂ by autograd would need a double backward."""
+        xdot = F + _apply(G, U)
+        out, t = self.phi.jvp(Z, xdot)
+        d = out - out[:, :1]
+        return (d * d).sum(-1), _quad(Z, self.Q) + _quad(U, self.R) + 2.0 * (d * t).sum(-1)
+
     # ---- numpy interface (batched) ---------------------------------------------------------
     def value(self, X) -> np.ndarray:
         """V̂ at X (B, N, n_x) -> (B, N)."""
@@ -343,10 +415,8 @@ class MLPBatch:
     def residual(self, X, F, G) -> np.ndarray:
         """HJB residual δ of the current critic and actor at X -> (B, N)."""
         (Z, N), (Fz, _), (Gz, _) = self._layout(X), self._layout(F), self._layout(G)
-        with _single_thread():
-            _, dV = self._value_grad(Z, False)
-            with torch.no_grad():
-                return self._delta(Z, Fz, Gz, self._policy(Z), dV)[:, 1:N + 1].numpy().copy()
+        with _single_thread(), torch.no_grad():
+            return self._value_delta(Z, Fz, Gz, self._policy(Z))[1][:, 1:N + 1].numpy().copy()
 
     def sample(self) -> np.ndarray:
         """Extrapolation states for one learning step (uniform in each member's box; seeded)
@@ -372,8 +442,8 @@ class MLPBatch:
                 with torch.set_grad_enabled(train):
                     U_a = self._policy(Z)
                 U = U_a.detach()
-                V, dV = self._value_grad(Z, train)
-                delta = self._delta(Z, F, G, U, dV)
+                with torch.set_grad_enabled(train):
+                    V, delta = self._value_delta(Z, F, G, U)
                 if first is None:
                     first = tuple(a.detach()[:, 1:N + 1].numpy().copy() for a in (V, U, delta))
                 if not train:
