@@ -79,3 +79,13 @@ def test_legality_check_and_launch_share_one_composition(loader):
     assert [int(c.seed) for c in first] == list(range(6))
     assert first[3].hydra.overrides.task == ["seed=3"]
     assert first[3].hydra.job.override_dirname == "seed=3"
+
+
+def test_multiruns_check_their_jobs_through_the_cache():
+    from hydra import compose
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", return_hydra_config=True)
+        optuna = compose(config_name="config", overrides=["+experiment=tune_pd"], return_hydra_config=True)
+    assert cfg.hydra.sweeper._target_.endswith("basic_sweeper.CachedBasicSweeper")
+    assert "optuna" in optuna.hydra.sweeper._target_  # presets choosing another sweeper keep it

@@ -26,14 +26,17 @@ from omegaconf import DictConfig, OmegaConf
 class SweepConfigCache:
     """Drop-in ``load_sweep_config`` for one master config (see the module docstring)."""
 
-    def __init__(self, loader: Any) -> None:
+    def __init__(self, loader: Any, *, keep: bool = True) -> None:
         from hydra.core.override_parser.overrides_parser import OverridesParser
 
         self._loader = loader
         self._compose = loader.load_sweep_config  # the real composition
         self._parser = OverridesParser.create()
         self._bases: dict[tuple, tuple[DictConfig, list]] = {}  # shape -> (config, overrides)
-        self._pending: dict[tuple, DictConfig] = {}  # composed for validation, kept for the launch
+        # keep=True: a config made for the sweeper's legality check is kept for the launcher's
+        # request of the same job (the check and the launch share this loader)
+        self._keep = keep
+        self._pending: dict[tuple, DictConfig] = {}
         self.composed = 0  # full compositions (tests count them)
         self.derived = 0
 
@@ -66,7 +69,8 @@ class SweepConfigCache:
             self._remember(master_config, overrides, cfg)
         else:
             self.derived += 1
-        self._pending[key] = cfg
+        if self._keep:
+            self._pending[key] = cfg
         return cfg
 
     def _remember(self, master_config: DictConfig, overrides: list, cfg: DictConfig) -> None:

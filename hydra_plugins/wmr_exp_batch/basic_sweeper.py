@@ -1,0 +1,39 @@
+"""``hydra/sweeper=basic`` for this project: Hydra's basic sweeper, whose check that every job of
+a batch composes uses :mod:`wmr_exp.compose_cache`.  It is registered under Hydra's own name
+``basic`` (after Hydra's registration, which it replaces), so every multirun and every preset
+that picks another sweeper (Optuna) compose exactly as before.
+
+The basic sweeper composes every job in the launching process before launching it, serially;
+for a parallel launcher (joblib, submitit) that serial pass is the part that does not scale
+(0.1-0.5 s a job).  Here jobs that differ only in values are checked by deriving their configs
+from one composition per shape, with Hydra's own override code, so a bad value is still
+refused before anything runs, with Hydra's message.  Sweeping, batching and launching are the
+basic sweeper's, unchanged.
+"""
+
+from dataclasses import dataclass
+from typing import Sequence
+
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper, BasicSweeperConf
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class CachedBasicSweeperConf(BasicSweeperConf):
+    _target_: str = "hydra_plugins.wmr_exp_batch.basic_sweeper.CachedBasicSweeper"
+
+
+ConfigStore.instance().store(group="hydra/sweeper", name="basic", node=CachedBasicSweeperConf, provider="wmr_exp")
+
+
+class CachedBasicSweeper(BasicSweeper):
+    def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
+        from wmr_exp.compose_cache import SweepConfigCache
+
+        assert self.hydra_context is not None and self.config is not None
+        loader = self.hydra_context.config_loader
+        cache = getattr(loader.load_sweep_config, "__self__", None)
+        if not isinstance(cache, SweepConfigCache):  # launcher without the cache: check on our own
+            cache = SweepConfigCache(loader, keep=False)
+        for overrides in batch:
+            cache.load_sweep_config(self.config, list(overrides))
