@@ -25,6 +25,7 @@ _KERNEL_MODULES = (
     "observer.py",
     "learners.py",
     "closedloop.py",
+    "jacobian.py",
     "integrator.py",
     "engine.py",
     "batch.py",

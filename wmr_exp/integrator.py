@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ._jit import njit
+from . import jacobian
 from .closedloop import closed_loop
 
 # status codes
@@ -104,11 +105,22 @@ H31, H32, H33, H34, H35 = (-0.6762803392801253, 6.087714651680015, 16.4308432089
 
 
 @njit
-def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2):
-    """Central-difference Jacobian over the active states (inactive columns are zero) and ∂f/∂t.
+def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2, jw):
+    """Jacobian over the active states (inactive columns are zero) and ∂f/∂t, at the (t, x)
+    whose signals `sig` and derivative f0 were just evaluated.
 
-    Central rather than forward differences: Rosenbrock methods assume the exact Jacobian, and
-    with forward differences the paper loop needs twice as many steps."""
+    ∂f/∂x is the chain-rule Jacobian of :mod:`jacobian` where it covers the loop, else central
+    differences of the whole loop (50 evaluations).  Central rather than forward differences:
+    Rosenbrock methods assume the exact Jacobian, and with forward differences the paper loop
+    needs twice as many steps.  ∂f/∂t is always a central difference (two evaluations)."""
+    if not jacobian.analytic(t, x, p, table, hold, active, sig, jac, jw):
+        fd_jacobian(t, x, p, table, hold, active, sig, jac, f1, xp, f2)
+    _time_derivative(t, x, p, table, hold, sig, ft, f1, f2)
+
+
+@njit
+def fd_jacobian(t, x, p, table, hold, active, sig, jac, f1, xp, f2):
+    """∂f/∂x by central differences of the whole loop over the active states."""
     n = x.shape[0]
     for j in range(n):
         xp[j] = x[j]
@@ -125,6 +137,11 @@ def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2):
         xp[j] = x[j]
         for i in range(n):
             jac[i, j] = (f1[i] - f2[i]) / (2.0 * d)
+
+
+@njit
+def _time_derivative(t, x, p, table, hold, sig, ft, f1, f2):
+    n = x.shape[0]
     dt = 6.0e-6 * max(1.0, abs(t))
     _f(t + dt, x, p, table, hold, sig, f1)
     _f(t - dt, x, p, table, hold, sig, f2)
@@ -136,7 +153,7 @@ def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2):
 def make_work(n):
     return (np.empty(128), np.empty((n, n)), np.empty((n, n)), np.empty(n, dtype=np.int64),
             np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-            np.empty((6, n)), np.empty(n), np.empty((2, n)))
+            np.empty((6, n)), np.empty(n), np.empty((2, n)), jacobian.make_work(n))
 
 
 @njit
@@ -239,7 +256,7 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
     Every accepted step is checked against `bound` (BOUND), so a solution blowing up inside a
     long interval stops at once instead of grinding through ever smaller steps.
     """
-    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense = wk
+    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense, jw = wk
     t = t0
     steps = 0
     rejected = 0
@@ -257,7 +274,7 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
             hs = t1 - t
         if need_jac:
             _f(t, x, p, table, hold, sig, f0)
-            _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xn)
+            _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xn, jw)
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol)
         if fixed_h > 0.0:
             if not (ok and finite):

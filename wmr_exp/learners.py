@@ -139,6 +139,200 @@ def _accumulate(om0, om1, om2, delta, gam, gain, sigma, dwc, dgam):
             dgam[3 * i + j] -= k * go[i] * go[j]
 
 
+
+# ---- the laws' Jacobian ------------------------------------------------------------------------
+# L = ∂(Ŵ̇c, Ŵ̇a, Γ̇)/∂u with u = (e_v, e_w, Ŵc, Ŵa, Γ) (17 inputs, 15 outputs), by forward-mode
+# differentiation of `rates` line by line: every intermediate carries its gradient over u (a
+# row of `tmp`).  Checked against central differences of `rates` in tests/test_jacobian.py.
+N_U = 17
+U_E, U_WC, U_WA, U_GAM = 0, 2, 5, 8
+# rows of the scratch array
+(T_P0, T_P1, T_T0, T_T1, T_U0, T_U1, T_OM0, T_OM1, T_OM2, T_DELTA, T_GO0, T_GO1, T_GO2,
+ T_RHO, T_A, T_B, T_GS) = range(17)
+N_TMP = T_GS + 9  # T_GS.. : ∇ of the symmetric part of Γ (9 rows)
+
+
+@njit
+def make_tangent_work():
+    return np.zeros((N_TMP, N_U))
+
+
+@njit
+def _residual_tangent(e0, e1, live, wc, wa, g, lp, tmp):
+    """_residual at (e0, e1) with the gradients of τ̂, ω, δ over u in tmp; `live`: the error is
+    u's own (e_v, e_w), else a fixed extrapolation point."""
+    for r in range(T_P0, T_DELTA + 1):
+        for k in range(N_U):
+            tmp[r, k] = 0.0
+    dp0, dp1 = tmp[T_P0], tmp[T_P1]
+    # p = ∇Φᵀ Ŵa
+    dp0[U_WA], dp0[U_WA + 1] = 2.0 * e0, e1
+    dp1[U_WA + 1], dp1[U_WA + 2] = e0, 2.0 * e1
+    if live:
+        dp0[U_E], dp0[U_E + 1] = 2.0 * wa[0], wa[1]
+        dp1[U_E], dp1[U_E + 1] = wa[1], 2.0 * wa[2]
+    t0, t1 = actor(e0, e1, wa[0], wa[1], wa[2], g, lp)
+    ri = lp[LP_RINV:LP_RINV + 4]
+    dt0, dt1, du0, du1 = tmp[T_T0], tmp[T_T1], tmp[T_U0], tmp[T_U1]
+    for k in range(N_U):
+        q0 = g[0] * dp0[k] + g[2] * dp1[k]
+        q1 = g[1] * dp0[k] + g[3] * dp1[k]
+        dt0[k] = -0.5 * (ri[0] * q0 + ri[1] * q1)
+        dt1[k] = -0.5 * (ri[2] * q0 + ri[3] * q1)
+        du0[k] = g[0] * dt0[k] + g[1] * dt1[k]
+        du1[k] = g[2] * dt0[k] + g[3] * dt1[k]
+    u0, u1 = g[0] * t0 + g[1] * t1, g[2] * t0 + g[3] * t1
+    om0, om1, om2 = 2.0 * e0 * u0, e1 * u0 + e0 * u1, 2.0 * e1 * u1
+    dom0, dom1, dom2 = tmp[T_OM0], tmp[T_OM1], tmp[T_OM2]
+    q, r = lp[LP_Q:LP_Q + 4], lp[LP_R:LP_R + 4]
+    dd = tmp[T_DELTA]
+    ct0 = 2.0 * r[0] * t0 + (r[1] + r[2]) * t1  # ∂(τᵀRτ)/∂τ
+    ct1 = (r[1] + r[2]) * t0 + 2.0 * r[3] * t1
+    for k in range(N_U):
+        dom0[k] = 2.0 * e0 * du0[k]
+        dom1[k] = e1 * du0[k] + e0 * du1[k]
+        dom2[k] = 2.0 * e1 * du1[k]
+        dd[k] = ct0 * dt0[k] + ct1 * dt1[k] + wc[0] * dom0[k] + wc[1] * dom1[k] + wc[2] * dom2[k]
+    if live:
+        dom0[U_E] += 2.0 * u0
+        dom1[U_E] += u1
+        dom1[U_E + 1] += u0
+        dom2[U_E + 1] += 2.0 * u1
+        dd[U_E] += 2.0 * q[0] * e0 + (q[1] + q[2]) * e1 + wc[0] * 2.0 * u0 + wc[1] * u1
+        dd[U_E + 1] += (q[1] + q[2]) * e0 + 2.0 * q[3] * e1 + wc[1] * u0 + wc[2] * 2.0 * u1
+    dd[U_WC], dd[U_WC + 1], dd[U_WC + 2] = dd[U_WC] + om0, dd[U_WC + 1] + om1, dd[U_WC + 2] + om2
+    cost = e0 * (q[0] * e0 + q[1] * e1) + e1 * (q[2] * e0 + q[3] * e1)
+    cost += t0 * (r[0] * t0 + r[1] * t1) + t1 * (r[2] * t0 + r[3] * t1)
+    return om0, om1, om2, cost + wc[0] * om0 + wc[1] * om1 + wc[2] * om2
+
+
+@njit
+def _accumulate_tangent(om, delta, gs, gain, sigma, tmp, L):
+    """The gradient of _accumulate's increments (normalized critic step) added into L."""
+    dom = (tmp[T_OM0], tmp[T_OM1], tmp[T_OM2])
+    dd = tmp[T_DELTA]
+    go = np.empty(3)
+    dgo = (tmp[T_GO0], tmp[T_GO1], tmp[T_GO2])
+    for i in range(3):
+        go[i] = gs[3 * i] * om[0] + gs[3 * i + 1] * om[1] + gs[3 * i + 2] * om[2]
+        for k in range(N_U):
+            acc = 0.0
+            for j in range(3):
+                acc += tmp[T_GS + 3 * i + j, k] * om[j] + gs[3 * i + j] * dom[j][k]
+            dgo[i][k] = acc
+    rho = 1.0 + sigma * (om[0] * go[0] + om[1] * go[1] + om[2] * go[2])
+    kk = gain / rho
+    drho = tmp[T_RHO]
+    for k in range(N_U):
+        acc = 0.0
+        for i in range(3):
+            acc += dom[i][k] * go[i] + om[i] * dgo[i][k]
+        drho[k] = sigma * acc
+    for k in range(N_U):
+        dk = -kk / rho * drho[k]
+        for i in range(3):
+            L[i, k] -= dk * go[i] * delta + kk * (dgo[i][k] * delta + go[i] * dd[k])
+            for j in range(3):
+                L[6 + 3 * i + j, k] -= dk * go[i] * go[j] + kk * (dgo[i][k] * go[j] + go[i] * dgo[j][k])
+
+
+@njit
+def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp):
+    """L[r, k] = ∂(Ŵ̇c, Ŵ̇a, Γ̇)_r / ∂u_k of :func:`rates`, u = (e_v, e_w, Ŵc, Ŵa, Γ)."""
+    for r in range(15):
+        for k in range(N_U):
+            L[r, k] = 0.0
+    if lp[LP_FREEZE] != 0.0:
+        return
+    kc, sigma = lp[LP_KC], lp[LP_SIGMA]
+    gs = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            gs[3 * i + j] = 0.5 * (gam[3 * i + j] + gam[3 * j + i])
+    for r in range(9):  # ∇Γs: Γs_ij = (γ_ij + γ_ji)/2
+        for k in range(N_U):
+            tmp[T_GS + r, k] = 0.0
+    for i in range(3):
+        for j in range(3):
+            tmp[T_GS + 3 * i + j, U_GAM + 3 * i + j] += 0.5
+            tmp[T_GS + 3 * i + j, U_GAM + 3 * j + i] += 0.5
+    om = np.empty(3)
+    npts = int(lp[LP_NPTS])
+    if npts > 0:  # extrapolation points first: the main point's tangents must be the last in tmp
+        kce = lp[LP_KCE] / npts
+        for j in range(npts):
+            a0, a1, a2, dj = _residual_tangent(lp[LP_PTS + 2 * j], lp[LP_PTS + 2 * j + 1], False, wc, wa, g, lp, tmp)
+            om[0], om[1], om[2] = a0, a1, a2
+            _accumulate_tangent(om, dj, gs, kce, sigma, tmp, L)
+    om0, om1, om2, delta = _residual_tangent(ev, ew, True, wc, wa, g, lp, tmp)
+    om[0], om[1], om[2] = om0, om1, om2
+    _accumulate_tangent(om, delta, gs, kc, sigma, tmp, L)
+    beta = lp[LP_BETA]
+    if beta > 0.0:  # Γ̇ += β fade Γs,  fade = 1 − ‖Γs‖_F/Γ_max
+        norm = 0.0
+        for i in range(9):
+            norm += gs[i] * gs[i]
+        norm = math.sqrt(norm)
+        fade = 1.0 - norm / lp[LP_GMAX]
+        if fade > 0.0:
+            for k in range(N_U):
+                dnorm = 0.0
+                if norm > 0.0:
+                    for i in range(9):
+                        dnorm += gs[i] * tmp[T_GS + i, k]
+                    dnorm /= norm
+                dfade = -dnorm / lp[LP_GMAX]
+                for i in range(9):
+                    L[6 + i, k] += beta * (dfade * gs[i] + fade * tmp[T_GS + i, k])
+    # actor (33): Ŵ̇a = −k_a1 δ/√(1+ωᵀω) ∇Φ G ∇Φᵀ (Ŵa − Ŵc) − k_a2 (Ŵa − Ŵc)
+    ri = lp[LP_RINV:LP_RINV + 4]
+    h00 = g[0] * ri[0] + g[1] * ri[2]
+    h01 = g[0] * ri[1] + g[1] * ri[3]
+    h10 = g[2] * ri[0] + g[3] * ri[2]
+    h11 = g[2] * ri[1] + g[3] * ri[3]
+    G00 = h00 * g[0] + h01 * g[1]
+    G01 = h00 * g[2] + h01 * g[3]
+    G10 = h10 * g[0] + h11 * g[1]
+    G11 = h10 * g[2] + h11 * g[3]
+    d0, d1, d2 = wa[0] - wc[0], wa[1] - wc[1], wa[2] - wc[2]
+    p0 = 2.0 * ev * d0 + ew * d1
+    p1 = ev * d1 + 2.0 * ew * d2
+    s0 = G00 * p0 + G01 * p1
+    s1 = G10 * p0 + G11 * p1
+    nrm = math.sqrt(1.0 + om0 * om0 + om1 * om1 + om2 * om2)
+    ka1, ka2 = lp[LP_KA1], lp[LP_KA2]
+    kk = ka1 * delta / nrm
+    dom = (tmp[T_OM0], tmp[T_OM1], tmp[T_OM2])
+    dd = tmp[T_DELTA]
+    dp0, dp1 = tmp[T_A], tmp[T_B]
+    for k in range(N_U):
+        dp0[k] = 0.0
+        dp1[k] = 0.0
+    for c in range(3):  # ∇(Ŵa − Ŵc)_c = e_{WA+c} − e_{WC+c}
+        w0 = (2.0 * ev, ew, 0.0)[c]
+        w1 = (0.0, ev, 2.0 * ew)[c]
+        dp0[U_WA + c] += w0
+        dp0[U_WC + c] -= w0
+        dp1[U_WA + c] += w1
+        dp1[U_WC + c] -= w1
+    dp0[U_E] += 2.0 * d0
+    dp0[U_E + 1] += d1
+    dp1[U_E] += d1
+    dp1[U_E + 1] += 2.0 * d2
+    for k in range(N_U):
+        dnrm = (om0 * dom[0][k] + om1 * dom[1][k] + om2 * dom[2][k]) / nrm
+        dk = ka1 * (dd[k] / nrm - delta * dnrm / (nrm * nrm))
+        ds0 = G00 * dp0[k] + G01 * dp1[k]
+        ds1 = G10 * dp0[k] + G11 * dp1[k]
+        dev = 1.0 if k == U_E else 0.0
+        dew = 1.0 if k == U_E + 1 else 0.0
+        L[3, k] = -(dk * 2.0 * ev * s0 + kk * 2.0 * (dev * s0 + ev * ds0))
+        L[4, k] = -(dk * (ew * s0 + ev * s1) + kk * (dew * s0 + ew * ds0 + dev * s1 + ev * ds1))
+        L[5, k] = -(dk * 2.0 * ew * s1 + kk * 2.0 * (dew * s1 + ew * ds1))
+    for c in range(3):
+        L[3 + c, U_WA + c] -= ka2
+        L[3 + c, U_WC + c] += ka2
+
 def extrapolation_grid(n: int, extent: float) -> np.ndarray:
     """n×n points on [−extent, extent]² (n = 0: none)."""
     if n <= 0:
