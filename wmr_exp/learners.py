@@ -78,11 +78,7 @@ def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
     # round-off in the antisymmetric part is never fed back: with forgetting, the
     # antisymmetric part of Γ̇ = βΓ − … would otherwise grow as e^{βt} and, once it is O(1),
     # destroy the positive definiteness of Γ (measured: λ_min(Γ) < 0 after 11 s at β = 2).
-    gs = np.empty(9)
-    for i in range(3):
-        for j in range(3):
-            gs[3 * i + j] = 0.5 * (gam[3 * i + j] + gam[3 * j + i])
-    gam = gs
+    gam = _symmetric(gam)
     _accumulate(om0, om1, om2, delta, gam, kc, sigma, dwc, dgam)
     npts = int(lp[LP_NPTS])
     if npts > 0:
@@ -121,6 +117,13 @@ def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
     dwa[1] = -k * (ew * s0 + ev * s1) - ka2 * d1
     dwa[2] = -k * (2.0 * ew * s1) - ka2 * d2
     return t0, t1, delta, vhat
+
+
+@njit
+def _symmetric(gam):
+    """The symmetric part of Γ (row-major), as a tuple: no allocation in the hot loop."""
+    a01, a02, a12 = 0.5 * (gam[1] + gam[3]), 0.5 * (gam[2] + gam[6]), 0.5 * (gam[5] + gam[7])
+    return (gam[0], a01, a02, a01, gam[4], a12, a02, a12, gam[8])
 
 
 @njit
