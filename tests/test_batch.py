@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -53,3 +54,17 @@ def test_batch_launcher_writes_the_same_run_directories(tmp_path):
         run(make_cfg(f"seed={seed}", "disturbance=random", "sim.T=1"), solo)
         a, b = pd.read_csv(job / "metrics.csv"), pd.read_csv(solo / "metrics.csv")
         np.testing.assert_array_equal(a.select_dtypes("number").to_numpy(), b.select_dtypes("number").to_numpy())
+
+
+def test_batch_launcher_keeps_each_jobs_warnings(tmp_path):
+    """The launcher's validation stands for the run's own: its warnings reach summary.json."""
+    sweep = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "controller.xi=[0.3,0.3],[5.0,5.0]", "sim.T=0.5",
+                        "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    weak = json.loads(next(sweep.glob("*0.3*")).joinpath("summary.json").read_text())
+    strong = json.loads(next(sweep.glob("*5.0*")).joinpath("summary.json").read_text())
+    solo = run(make_cfg("controller.xi=[0.3,0.3]", "sim.T=0.5"), tmp_path / "solo")
+    assert weak["warnings"] == solo["warnings"] and any("Theorem 2" in w or "0.5" in w for w in weak["warnings"])
+    assert strong["warnings"] == []

@@ -43,11 +43,13 @@ def output_dir() -> Path:
 CHUNK = 0.1
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None) -> dict:
+def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
+        checked: list[str] | None = None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary.
 
     ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
-    many runs at once and then writes each through this function).
+    many runs at once and then writes each through this function); ``checked`` = the warnings
+    of a validation already made of this very config (by the batch launcher) skips a second one.
 
     The config is validated first (:func:`validate.validate`); a bad value raises
     :class:`validate.ConfigError` before anything is written (under Hydra, the job directory
@@ -64,7 +66,12 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None)
     try:
         if out_dir is None and interrupts.stopped() is not None and _multirun():
             raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
-        warnings = validate.validate(cfg)
+        if checked is None:
+            warnings = validate.validate(cfg)
+        else:
+            warnings = list(checked)
+            for w in warnings:
+                validate.log.warning(w)
     except (validate.ConfigError, Interrupted) as exc:
         # a refused job of a multirun keeps its directory: the sweep records and counts it
         if out_dir is None and not (isinstance(exc, validate.ConfigError) and _multirun()):

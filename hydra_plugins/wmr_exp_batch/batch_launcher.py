@@ -21,7 +21,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +69,7 @@ class BatchLauncher(Launcher):
             numba.set_num_threads(int(self.threads))
 
         configs, scenarios = [], []
+        checked: dict = {}  # job index -> warnings of its validation (the run does not repeat it)
         for i, overrides in enumerate(job_overrides):
             idx = initial_job_idx + i
             cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
@@ -76,12 +77,13 @@ class BatchLauncher(Launcher):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
             configs.append(cfg)
-            job_cfg = cfg.copy()  # what the job itself sees: the config without Hydra's node
-            with open_dict(job_cfg):
-                del job_cfg["hydra"]
-            if any(p.error for p in validate.problems(job_cfg)):  # refused by the job itself, never simulated
+            # what the job itself sees: the config without Hydra's node
+            job_cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+            found = validate.problems(job_cfg)
+            if any(p.error for p in found):  # refused by the job itself, never simulated
                 scenarios.append(None)
                 continue
+            checked[i] = [p.message for p in found]
             try:
                 sc = Scenario.from_config(job_cfg)
                 scenarios.append(None if getattr(sc.controller, "external", False) else sc)
@@ -102,7 +104,8 @@ class BatchLauncher(Launcher):
         for i, (cfg, overrides) in enumerate(zip(configs, job_overrides)):
             log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(overrides))}")
             pre = results.pop(i, None)
-            task = self.task_function if pre is None else (lambda c, pre=pre: app.run(c, precomputed=pre))
+            task = (self.task_function if pre is None else
+                    (lambda c, pre=pre, w=checked[i]: app.run(c, precomputed=pre, checked=w)))
             runs.append(run_job(hydra_context=self.hydra_context, task_function=task, config=cfg,
                                 job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir"))
             configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
