@@ -97,15 +97,7 @@ def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
             for i in range(9):
                 dgam[i] += beta * fade * gam[i]
     # Actor (33): −k_a1/√(1+ωᵀω) ∇Φ G ∇Φᵀ (Ŵa − Ŵc) δ − k_a2 (Ŵa − Ŵc),  G = g R⁻¹ gᵀ
-    ri = lp[LP_RINV:LP_RINV + 4]
-    h00 = g[0] * ri[0] + g[1] * ri[2]
-    h01 = g[0] * ri[1] + g[1] * ri[3]
-    h10 = g[2] * ri[0] + g[3] * ri[2]
-    h11 = g[2] * ri[1] + g[3] * ri[3]
-    G00 = h00 * g[0] + h01 * g[1]
-    G01 = h00 * g[2] + h01 * g[3]
-    G10 = h10 * g[0] + h11 * g[1]
-    G11 = h10 * g[2] + h11 * g[3]
+    G00, G01, G10, G11 = _actor_metric(g, lp)
     d0, d1, d2 = wa[0] - wc[0], wa[1] - wc[1], wa[2] - wc[2]
     p0 = 2.0 * ev * d0 + ew * d1  # ∇Φᵀ (Ŵa − Ŵc)
     p1 = ev * d1 + 2.0 * ew * d2
@@ -117,6 +109,17 @@ def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
     dwa[1] = -k * (ew * s0 + ev * s1) - ka2 * d1
     dwa[2] = -k * (2.0 * ew * s1) - ka2 * d2
     return t0, t1, delta, vhat
+
+
+@njit
+def _actor_metric(g, lp):
+    """G = g R⁻¹ gᵀ (row-major) of the actor law (33)."""
+    ri = lp[LP_RINV:LP_RINV + 4]
+    h00 = g[0] * ri[0] + g[1] * ri[2]
+    h01 = g[0] * ri[1] + g[1] * ri[3]
+    h10 = g[2] * ri[0] + g[3] * ri[2]
+    h11 = g[2] * ri[1] + g[3] * ri[3]
+    return h00 * g[0] + h01 * g[1], h00 * g[2] + h01 * g[3], h10 * g[0] + h11 * g[1], h10 * g[2] + h11 * g[3]
 
 
 @njit
@@ -288,15 +291,7 @@ def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp):
                 for i in range(9):
                     L[6 + i, k] += beta * (dfade * gs[i] + fade * tmp[T_GS + i, k])
     # actor (33): Ŵ̇a = −k_a1 δ/√(1+ωᵀω) ∇Φ G ∇Φᵀ (Ŵa − Ŵc) − k_a2 (Ŵa − Ŵc)
-    ri = lp[LP_RINV:LP_RINV + 4]
-    h00 = g[0] * ri[0] + g[1] * ri[2]
-    h01 = g[0] * ri[1] + g[1] * ri[3]
-    h10 = g[2] * ri[0] + g[3] * ri[2]
-    h11 = g[2] * ri[1] + g[3] * ri[3]
-    G00 = h00 * g[0] + h01 * g[1]
-    G01 = h00 * g[2] + h01 * g[3]
-    G10 = h10 * g[0] + h11 * g[1]
-    G11 = h10 * g[2] + h11 * g[3]
+    G00, G01, G10, G11 = _actor_metric(g, lp)
     d0, d1, d2 = wa[0] - wc[0], wa[1] - wc[1], wa[2] - wc[2]
     p0 = 2.0 * ev * d0 + ew * d1
     p1 = ev * d1 + 2.0 * ew * d2
