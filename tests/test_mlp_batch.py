@@ -149,4 +149,14 @@ def test_batch_launcher_batches_mlp_runs_into_the_run_directories_of_solo_runs(t
         np.testing.assert_array_equal(a.select_dtypes("number").to_numpy(), b.select_dtypes("number").to_numpy())
         ta, tb = pd.read_parquet(job / "timeseries.parquet"), pd.read_parquet(solo / "timeseries.parquet")
         assert "mlp_loss_critic" in ta and ta.equals(tb)
-        assert (job / "learner.pt").exists()
+        import torch
+
+        from wmr_exp.mlp import _net
+
+        sd, ref = torch.load(job / "learner.pt"), torch.load(solo / "learner.pt")
+        c = make_cfg(*common).controller
+        critic = _net(2, c.critic.features, c.critic.depth, c.critic.width, "tanh")
+        critic.load_state_dict(sd["critic"])  # the contract: torch.nn.Sequential state dicts
+        for part in ("critic", "actor"):
+            for k in ref[part]:
+                assert torch.equal(sd[part][k], ref[part][k])

@@ -60,9 +60,9 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
         # per tick (the MLP learner's networks batched across members)
         from .external import run_external
 
-        # one thread: the batched call is bound by fp64 arithmetic and memory traffic, and on this
-        # project's shared 2-core machine a split over threads measured slower (12.9 vs 9.2 ms a
-        # 32-member tick); run_external(workers=n) splits the members over n threads
+        # one thread: the batched call is bound by fp64 arithmetic and memory traffic, and on 2
+        # cores a split over threads measured slower (12.9 vs 9.2 ms a 32-member tick);
+        # run_external(workers=n) splits the members over n threads
         return run_external(scenarios, workers=1)
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples

@@ -43,17 +43,11 @@ class _Member:
         self.extra = None
 
 
-def batch_key(sc) -> tuple:
-    """What members of one external batch must share besides the engine's structure (the
-    controller's own batching key, e.g. the MLP architecture)."""
-    key = getattr(sc.controller, "batch_key", None)
-    return ("external", type(sc.controller).__name__, key() if key is not None else ())
-
-
 def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk=None,
                  workers: int = 1) -> list[SimResult]:
-    """Run external-controller scenarios of one structure (:func:`batch.structure_key` and
-    :func:`batch_key` equal) in lockstep; one SimResult per scenario, in order.
+    """Run external-controller scenarios of one structure (:func:`batch.structure_key` equal,
+    which includes the controller's ``batch_key``) in lockstep; one SimResult per scenario, in
+    order.
 
     ``on_chunk``: None or one callback (or None) per scenario, called with each member's new
     rows every ``chunk`` seconds of simulated time, as :func:`engine.simulate` does.

@@ -376,9 +376,6 @@ class MLPBatch:
         (dV,) = torch.autograd.grad(V.sum(), Z, create_graph=create_graph)
         return V, dV
 
-    def _delta(self, X, F, G, U, dV):
-        return _quad(X, self.Q) + _quad(U, self.R) + (dV * (F + _apply(G, U))).sum(-1)
-
     def _value_delta(self, Z, F, G, U):
         """V̂ and the HJB residual δ at Z for the inputs U, with ∇V̂ᵀẋ as the directional
         derivative of V̂ along ẋ = f + g u (forward mode: V̂ = ‖d‖², d = φ(x) − φ(0), so
