@@ -264,25 +264,29 @@ def test_cli(sweep, tmp_path):
     assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
 
 
-def test_load_signals_prefers_mcap_when_its_reader_exists(sweep, monkeypatch, tmp_path):
+def test_load_signals_prefers_parquet_and_falls_back_to_mcap(sweep, monkeypatch, tmp_path):
     d = tmp_path / "run"
     shutil.copytree(sweep / "2_pd_s0", d)
-    (d / "signals.mcap").unlink(missing_ok=True)
-    frame, source = load_signals(d)  # no MCAP file: the parquet copy
+    frame, source = load_signals(d)  # both files: the columnar copy
     assert source == "parquet" and list(frame.columns[:3]) == ["t", "x", "y"]
+    full = pd.read_parquet(d / "timeseries.parquet")
+    (d / "timeseries.parquet").unlink()
     (d / "signals.mcap").write_bytes(b"")
     calls = []
 
     def read_signals(path):
         calls.append(Path(path))
-        return pd.read_parquet(d / "timeseries.parquet").iloc[::2]
+        return full.iloc[::2]
 
     monkeypatch.setitem(sys.modules, "wmr_exp.mcap_io", types.SimpleNamespace(read_signals=read_signals))
     import wmr_exp
 
     monkeypatch.setattr(wmr_exp, "mcap_io", sys.modules["wmr_exp.mcap_io"], raising=False)
-    frame2, source2 = load_signals(d)
+    frame2, source2 = load_signals(d)  # no parquet (logging.timeseries=false): the MCAP file
     assert source2 == "mcap" and calls == [d / "signals.mcap"] and len(frame2) == (len(frame) + 1) // 2
+    (d / "signals.mcap").unlink()
+    with pytest.raises(FileNotFoundError):
+        load_signals(d)
 
 
 def _run(ctrl, seed, **flat):
@@ -318,12 +322,13 @@ def test_runs_older_than_a_config_key_join_their_condition():
     assert "today's defaults" in old.note and not new.note
 
 
-def test_signals_come_from_mcap_and_match_the_parquet_copy(sweep):
+def test_mcap_signals_match_the_parquet_copy(sweep):
     d = sweep / "2_pd_s0"
     if not (d / "signals.mcap").exists():
         pytest.skip("this checkout's runs write no signals.mcap")
-    frame, source = load_signals(d)
-    assert source == "mcap"
+    from wmr_exp import mcap_io
+
+    frame = mcap_io.read_signals(d / "signals.mcap")
     ref = pd.read_parquet(d / "timeseries.parquet")
     assert len(frame) == len(ref)
     for c in ("t", "x", "e_theta", "tau_1", "d_hat_1", "Wc_0"):

@@ -106,18 +106,19 @@ def _mcap_reader():
 
 def load_signals(run_dir: str | Path, *, columns=None) -> tuple[pd.DataFrame, str]:
     """Every signal of a run as a wide frame (columns named like ``closedloop.SIGNALS``) and
-    where it came from: ``signals.mcap`` through ``wmr_exp.mcap_io.read_signals`` when both
-    exist, else ``timeseries.parquet``.  ``columns`` selects a subset.
+    where it came from: ``timeseries.parquet`` when it exists (every sample; columnar, read ~50x
+    faster than the MCAP file's JSON messages, which matters for reports of hundreds of runs),
+    else ``signals.mcap`` through ``wmr_exp.mcap_io.read_signals`` (runs with
+    ``logging.timeseries=false``).  ``columns`` selects a subset.
     """
     run_dir = Path(run_dir)
     mcap_file = run_dir / "signals.mcap"
-    reader = _mcap_reader() if mcap_file.exists() else None
-    if reader is not None:
-        frame, source = reader(mcap_file), "mcap"
-    elif (run_dir / "timeseries.parquet").exists():
+    if (run_dir / "timeseries.parquet").exists():
         frame, source = pd.read_parquet(run_dir / "timeseries.parquet", columns=list(columns) if columns else None), "parquet"
+    elif mcap_file.exists() and (reader := _mcap_reader()) is not None:
+        frame, source = reader(mcap_file), "mcap"
     else:
-        raise FileNotFoundError("no signals.mcap (readable) or timeseries.parquet")
+        raise FileNotFoundError("no timeseries.parquet or signals.mcap (readable)")
     frame = pd.DataFrame(frame)
     if columns is not None:
         frame = frame[[c for c in columns if c in frame.columns]]
