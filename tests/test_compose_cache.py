@@ -37,7 +37,12 @@ JOBS = [
     ["seed=5", "controller.xi=[1,2.5]"],
     ["disturbance=random", "seed=1"],
     ["disturbance=random", "seed=2"],
-    ["seed=9", "+extra_key=1"],  # an addition: always composed
+    ["seed=9", "+extra_key=1"],  # an addition (the same in every job of its shape)
+    ["seed=10", "+extra_key=1"],
+    ["controller=pd", "seed=1", "+experiment=paper_comparison"],  # a preset: its group choice is fixed
+    ["controller=pd", "seed=2", "+experiment=paper_comparison"],
+    ["controller=lqr", "seed=2", "+experiment=paper_comparison"],
+    ["seed=11", "+extra_key=2"],  # another added value: composed
 ]
 
 
@@ -54,7 +59,7 @@ def test_derived_configs_equal_hydras_own_composition(loader):
         got = OmegaConf.to_yaml(cache.load_sweep_config(master, job))
         assert got == want, job
     # one composition per shape and group choice; the rest derived
-    assert (cache.composed, cache.derived) == (5, 5)
+    assert (cache.composed, cache.derived) == (8, 7)
 
 
 def test_rejected_value_reads_as_hydras_message(loader):

@@ -9,8 +9,8 @@ re-applied, by Hydra's own override code and then the Hydra node's per-job field
 (``overrides.task``, ``job.override_dirname``) set as Hydra sets them.
 
 `SweepConfigCache` wraps a config loader's ``load_sweep_config`` with that shortcut.  Anything
-else (a different config-group choice, ``+key``/``~key``, a Hydra override, a value Hydra
-rejects) goes through the real composition, so errors read exactly as without the cache.
+else (a group choice or ``+key``/``~key`` not seen in a composed job, a Hydra override, a value
+Hydra rejects) goes through the real composition, so errors read exactly as without the cache.
 Equality with Hydra's own composition is checked in ``tests/test_compose_cache.py``.
 """
 
@@ -46,16 +46,21 @@ class SweepConfigCache:
         self._loader.load_sweep_config = self.load_sweep_config
         return self
 
-    def _shape(self, parsed: list) -> tuple | None:
-        """Key of jobs derivable from each other; None if this job must be composed."""
+    @staticmethod
+    def _shape(parsed: list) -> tuple | None:
+        """Which overrides a job has, in order; None if it must be composed (a Hydra override)."""
+        if any(o.is_hydra_override() for o in parsed):
+            return None
+        return tuple((o.key_or_group, o.type, o.package) for o in parsed)
+
+    @staticmethod
+    def _fixed(parsed: list, choices) -> tuple:
+        """The overrides that must be equal for a config to be derived: all but plain value
+        changes (``key=value`` of a key that is not a config group); those may differ."""
         from hydra.core.override_parser.types import OverrideType
 
-        shape = []
-        for o in parsed:
-            if o.is_hydra_override() or o.type != OverrideType.CHANGE or o.package is not None:
-                return None
-            shape.append(o.key_or_group)
-        return tuple(shape)
+        return tuple(None if (o.type == OverrideType.CHANGE and o.package is None and o.key_or_group not in choices)
+                     else o.input_line for o in parsed)
 
     def load_sweep_config(self, master_config: DictConfig, sweep_overrides: Sequence[str]) -> DictConfig:
         overrides = list(sweep_overrides)
@@ -78,10 +83,10 @@ class SweepConfigCache:
         shape = self._shape(parsed)
         if shape is None:
             return
-        choices = cfg.hydra.runtime.choices
-        # overrides of config groups (controller=pd) change the defaults tree: not derivable
-        groups = tuple(o.value() if o.key_or_group in choices else None for o in parsed)
-        self._bases[(id(master_config), shape, groups)] = (copy.deepcopy(cfg), parsed)
+        # group choices (controller=pd, +experiment=x) change the defaults tree: equal in every
+        # job derived from this one
+        fixed = self._fixed(parsed, cfg.hydra.runtime.choices)
+        self._bases[(id(master_config), shape, fixed)] = (copy.deepcopy(cfg), parsed)
 
     def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -93,16 +98,16 @@ class SweepConfigCache:
         shape = self._shape(parsed)
         if shape is None:
             return None
-        for (mid, bshape, groups), (base, _) in self._bases.items():
+        for (mid, bshape, fixed), (base, _) in self._bases.items():
             if mid != id(master_config) or bshape != shape:
                 continue
             choices = base.hydra.runtime.choices
-            mine = tuple(o.value() if o.key_or_group in choices else None for o in parsed)
-            if mine != groups:
+            if self._fixed(parsed, choices) != fixed:
                 continue
             cfg = copy.deepcopy(base)
             try:
-                ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if o.key_or_group not in choices], cfg)
+                ConfigLoaderImpl._apply_overrides_to_config(
+                    [o for o, f in zip(parsed, fixed) if f is None], cfg)
             except Exception:
                 return None  # a value Hydra rejects: let the real composition say so
             job = cfg.hydra.job
