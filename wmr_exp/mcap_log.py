@@ -222,7 +222,7 @@ class McapFile:
         self.path = Path(path)
         self._f = open(self.path, "wb")
         self._fsync = fsync
-        self._level = zstd_level
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._pos = 0
         self._crc = 0
         self._schemas: list[bytes] = []
@@ -269,44 +269,29 @@ class McapFile:
     def add_chunk(self, records: bytes | memoryview, channel: np.ndarray, log_time: np.ndarray,
                   offset: np.ndarray) -> None:
         """One chunk of message records; channel/log_time/offset describe each message in it."""
-        self.write_chunk(self.encode_chunk(records, channel, log_time, offset))
-
-    def encode_chunk(self, records: bytes | memoryview, channel: np.ndarray, log_time: np.ndarray,
-                     offset: np.ndarray) -> tuple | None:
-        """The compressed chunk and its message index, ready for :meth:`write_chunk`.  Touches
-        no file state, so chunks can be encoded on several threads (then written in order)."""
         n = channel.shape[0]
         if n == 0:
-            return None
+            return
         t0, t1 = int(log_time.min()), int(log_time.max())
-        data = zstandard.ZstdCompressor(level=self._level).compress(records)  # a compressor per call: thread-safe
+        data = self._zstd.compress(records)
         body = (struct.pack("<QQQI", t0, t1, len(records), zlib.crc32(records)) + _str("zstd")
                 + struct.pack("<Q", len(data)) + data)
+        chunk_start = self._pos
+        self._write(_record(OP_CHUNK, body))
+        chunk_length = self._pos - chunk_start
+        index_start, offsets = self._pos, []
         # one message index record per channel: (log time, offset) pairs in file order
         by_ch = np.argsort(channel, kind="stable")
         pairs = np.empty((n, 2), dtype="<u8")
         pairs[:, 0], pairs[:, 1] = log_time[by_ch], offset[by_ch]
         ids, starts, counts = np.unique(channel[by_ch], return_index=True, return_counts=True)
-        index = [(cid, c, _record(OP_MESSAGE_INDEX, struct.pack("<H", cid) + _bytes4(pairs[a:a + c].tobytes())))
-                 for cid, a, c in zip(ids.tolist(), starts.tolist(), counts.tolist())]
-        return t0, t1, n, len(records), len(data), _record(OP_CHUNK, body), index
-
-    def write_chunk(self, encoded: tuple | None) -> None:
-        """Append a chunk made by :meth:`encode_chunk` (chunks in the order they are written)."""
-        if encoded is None:
-            return
-        t0, t1, n, raw_size, size, chunk, index = encoded
-        chunk_start = self._pos
-        self._write(chunk)
-        chunk_length = self._pos - chunk_start
-        index_start, offsets = self._pos, []
-        for cid, c, rec in index:
+        for cid, a, c in zip(ids.tolist(), starts.tolist(), counts.tolist()):
             offsets.append(struct.pack("<HQ", cid, self._pos))
-            self._write(rec)
+            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<H", cid) + _bytes4(pairs[a:a + c].tobytes())))
             self._counts[cid] += c
         self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_start, chunk_length)
                                            + _bytes4(b"".join(offsets)) + struct.pack("<Q", self._pos - index_start)
-                                           + _str("zstd") + struct.pack("<QQ", size, raw_size)))
+                                           + _str("zstd") + struct.pack("<QQ", len(data), len(records))))
         self.message_count += n
         self._t_start = t0 if self._t_start is None else min(self._t_start, t0)
         self._t_end = max(self._t_end, t1)
@@ -472,10 +457,6 @@ _MAX_CHUNK_ROWS = 100_000  # an MCAP chunk holds at most this many samples
 
 
 # ---- the run log ----------------------------------------------------------------------------------
-#: Worker threads encoding blocks in parallel (the file is appended in order by one more).
-ENCODERS = 2
-
-
 class SignalLog:
     """Writes the rows of ``closedloop.SIGNALS`` handed to ``write`` as one MCAP chunk per call.
 
@@ -508,12 +489,10 @@ class SignalLog:
         self._robot_path: list[str] = []
         self._ref_path: list[str] = []
         self._file = McapFile(self.path, zstd_level=zstd_level, fsync=fsync)
-        # Formatting and compression (Arrow and zstd, which release the GIL) of blocks run on two
-        # worker threads while the engine (compiled nogil) computes the next block; a third
-        # thread appends the encoded chunks to the file in order.
-        self._pool = ThreadPoolExecutor(ENCODERS, thread_name_prefix="signals.mcap") if background else None
-        self._appender = ThreadPoolExecutor(1, thread_name_prefix="signals.mcap.write") if background else None
-        self._pending: list[Future] = []  # appends not yet on disk, oldest first
+        # Formatting and compression (Arrow and zstd, which release the GIL) of block k run on a
+        # worker thread while the engine (compiled nogil) computes block k+1.
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="signals.mcap") if background else None
+        self._pending: Future | None = None
         self._error: BaseException | None = None
         self._ids = {}
         for tp in self.topics:
@@ -570,19 +549,15 @@ class SignalLog:
     def write(self, rows: np.ndarray) -> None:
         """Log a block of consecutive signal rows (layout closedloop.SIGNALS) as one chunk.
 
-        With ``background`` the block is encoded on a worker thread and this returns at once,
-        after all but the last block handed over before are on disk: a killed run loses at most
-        the two blocks being written and the one being computed."""
+        With ``background`` the block is written on the worker thread and this returns at once,
+        after the previous block is on disk: a killed run loses at most the block being written
+        and the one being computed."""
         rows = np.array(rows, dtype=float, copy=True)  # the caller's buffer is not ours
-        self._settle(keep=ENCODERS - 1)
-        jobs = self._prepare(rows)
+        self.drain()
         if self._pool is None:
-            for job in jobs:
-                self._guarded(self._append, self._guarded(self._encode, job))
-            return
-        for job in jobs:
-            encoded = self._pool.submit(self._guarded, self._encode, job)
-            self._pending.append(self._appender.submit(self._guarded, self._append_when_encoded, encoded))
+            self._guarded(rows)
+        else:
+            self._pending = self._pool.submit(self._guarded, rows)
 
     def write_all(self, signals: np.ndarray, *, chunk: float) -> None:
         """Log a finished run's signals in the blocks the engine would have handed over live
@@ -596,62 +571,29 @@ class SignalLog:
 
     def drain(self) -> dict:
         """Wait until every block handed to ``write`` is written; re-raises a writing error."""
-        self._settle(keep=0)
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            pending.result()
         return self.stats()
 
-    def _settle(self, keep: int) -> None:
-        """Wait until at most ``keep`` appends are pending (the oldest first)."""
-        while len(self._pending) > keep:
-            self._pending.pop(0).result()
-
-    def _guarded(self, fn, arg):
+    def _guarded(self, rows: np.ndarray) -> None:
         try:
-            return fn(arg)
+            self._write_block(rows)
         except BaseException as exc:
             self._error = exc
             raise
 
-    def _prepare(self, rows: np.ndarray) -> list[tuple]:
-        """The in-order part of writing a block (sample counters, paths, sequence numbers, scene
-        texts): cheap, done by the caller; what it returns is encoded by :meth:`_encode`."""
+    def _write_block(self, rows: np.ndarray) -> None:
         m = rows.shape[0]
         if m == 0:
-            return []
+            return
         k = np.arange(self._k, self._k + m)
         self._k += m
         self._extend_paths(rows, k)
         keep = k % self.decimation == 0
-        jobs = []
         for start in range(0, int(keep.sum()), _MAX_CHUNK_ROWS):  # chunks stay far below 2 GiB
             sel, ks = rows[keep][start:start + _MAX_CHUNK_ROWS], k[keep][start:start + _MAX_CHUNK_ROWS]
-            n = sel.shape[0]
-            self.samples += n
-            finite = np.isfinite(sel)
-            if not finite.all():
-                self.non_finite += int((~finite).sum())
-            ns = np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64)
-            seq0 = {}
-            for cid, _ in self._templates:
-                seq0[cid] = self._seq[cid]
-                self._seq[cid] += n
-            due = ks % self.scene_stride == 0
-            scenes = None
-            if due.any():
-                scenes = [b""] * n
-                for i in np.flatnonzero(due).tolist():
-                    scenes[i] = self._scene(int(ns[i]), int(ks[i]), sel[i]).encode()
-                cid = self._ids[SCENE_TOPIC]
-                seq0[cid] = self._seq[cid]
-                self._seq[cid] += int(due.sum())
-            jobs.append((sel, ns, seq0, due, scenes))
-        return jobs
-
-    def _append_when_encoded(self, encoded: Future) -> None:
-        self._append(encoded.result())
-
-    def _append(self, encoded) -> None:
-        self._file.write_chunk(encoded)
-        self._file.flush()
+            self._write_chunk(sel, ks)
 
     def _extend_paths(self, rows: np.ndarray, k: np.ndarray) -> None:
         on = k % self.path_stride == 0
@@ -685,40 +627,46 @@ class SignalLog:
         cols = {name: arr.view(pa.binary()) for name, arr in cols.items()}
         return cols, lens
 
-    @staticmethod
-    def _headers(cid: int, seq0: int, lengths: np.ndarray, ns: np.ndarray, present: np.ndarray | None = None) -> pa.Array:
-        """The fixed part of the message records (channel ``cid``, sequence numbers from
-        ``seq0``, data ``lengths``) as a binary column; rows not ``present`` get an empty entry."""
+    def _headers(self, cid: int, lengths: np.ndarray, ns: np.ndarray, present: np.ndarray | None = None) -> pa.Array:
+        """The fixed part of the message records (channel ``cid``, data ``lengths``) as a binary
+        column; rows not ``present`` get an empty entry."""
         n = lengths.shape[0]
         rows = np.arange(n) if present is None else np.flatnonzero(present)
         hdr = np.empty(rows.shape[0], dtype=_MSG_HEADER)
         hdr["op"], hdr["len"], hdr["ch"] = OP_MESSAGE, 22 + lengths[rows], cid
-        hdr["seq"] = (seq0 + np.arange(rows.shape[0])) % 2**32
+        hdr["seq"] = (self._seq[cid] + np.arange(rows.shape[0])) % 2**32
         hdr["lt"] = hdr["pt"] = ns[rows]
+        self._seq[cid] += rows.shape[0]
         size = np.zeros(n + 1, dtype=np.int32)
         size[1:][rows] = 31
         return pa.Array.from_buffers(pa.binary(), n, [None, pa.py_buffer(np.cumsum(size, dtype=np.int32)),
                                                       pa.py_buffer(hdr.tobytes())])
 
-    def _encode(self, job: tuple):
-        """One MCAP chunk, encoded: for each sample, its message on every per-sample channel (and
-        the scene update, if one is due), in time order; records assembled in one concatenation.
-        Reads no state that :meth:`_prepare` changes (it may run on any worker thread)."""
-        sel, ns, seq0, due, scenes = job
+    def _write_chunk(self, sel: np.ndarray, ks: np.ndarray) -> None:
+        """One MCAP chunk: for each sample, its message on every per-sample channel (and the scene
+        update, if one is due), in time order; records assembled in one concatenation."""
         n = sel.shape[0]
+        self.samples += n
+        finite = np.isfinite(sel)
+        if not finite.all():
+            self.non_finite += int((~finite).sum())
+        ns = np.rint(sel[:, cl.S_T] * 1e9).astype(np.int64)
         cols, lens = self._columns(sel)
         args, entry, ids = [], [], []
         for cid, template in self._templates:
             length = template.lengths(lens)
-            args += [self._headers(cid, seq0[cid], length, ns), *template.args(cols)]
+            args += [self._headers(cid, length, ns), *template.args(cols)]
             entry.append(31 + length)
             ids.append(cid)
-        if scenes is not None:
-            cid = self._ids[SCENE_TOPIC]
-            length = np.array([len(t) for t in scenes], dtype=np.int64)
-            args += [self._headers(cid, seq0[cid], length, ns, due), pa.array(scenes, type=pa.binary())]
+        due = ks % self.scene_stride == 0
+        if due.any():
+            texts = [b""] * n
+            for i in np.flatnonzero(due).tolist():
+                texts[i] = self._scene(int(ns[i]), int(ks[i]), sel[i]).encode()
+            length = np.array([len(t) for t in texts], dtype=np.int64)
+            args += [self._headers(self._ids[SCENE_TOPIC], length, ns, due), pa.array(texts, type=pa.binary())]
             entry.append(np.where(due, 31 + length, 0))
-            ids.append(cid)
+            ids.append(self._ids[SCENE_TOPIC])
         recs = pc.binary_join_element_wise(*args, _EMPTY)
         roff = np.frombuffer(recs.buffers()[1], dtype=np.int32)[recs.offset:recs.offset + n + 1]
         data = memoryview(recs.buffers()[2])[roff[0]:roff[-1]]
@@ -728,7 +676,8 @@ class SignalLog:
         channel = np.tile(np.array(ids, dtype=np.uint16), n)[present]
         log_time = np.repeat(ns, len(ids))[present].astype(np.uint64)
         assert int(sizes.sum()) == len(data)
-        return self._file.encode_chunk(data, channel, log_time, offset)
+        self._file.add_chunk(data, channel, log_time, offset)
+        self._file.flush()
 
     def _scene(self, ns: int, k: int, r: np.ndarray) -> str:
         """Robot (locked to its frame), a marker at q_d, and both paths up to this sample."""
@@ -767,13 +716,9 @@ class SignalLog:
             if self._error is None:
                 raise
         finally:
-            self._shutdown()
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
         return self.stats()
-
-    def _shutdown(self) -> None:
-        for pool in (self._pool, self._appender):
-            if pool is not None:
-                pool.shutdown(wait=True)
 
     def abandon(self) -> None:
         """Close without finishing (the file stays a truncated, stream-readable MCAP)."""
@@ -781,7 +726,8 @@ class SignalLog:
             self.drain()
         except BaseException:  # noqa: BLE001  (abandoning: the error was raised by write)
             pass
-        self._shutdown()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
         self._file.abandon()
 
     def stats(self) -> dict:

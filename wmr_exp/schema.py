@@ -320,7 +320,7 @@ class LoggingConf:
     # signals.mcap: one zstd chunk per `chunk` seconds of simulated time, flushed to the OS as soon
     # as the engine produces it (a killed run loses at most the chunk in progress)
     chunk: float = 1.0
-    background: bool = True  # encode chunks on worker threads (appended in order) while the next is computed
+    background: bool = True  # format and compress chunk k on a worker thread while k+1 is computed
     fsync: bool = False  # also fsync each chunk (survives power loss, not only a killed process)
     zstd_level: int = 1
     scene_period: float = 0.5  # one /viz/scene update per this many simulated seconds

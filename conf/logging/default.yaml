@@ -6,7 +6,7 @@ mcap: true          # signals.mcap: every signal, JSON + JSON schema, Foxglove-r
 decimation: 1       # log every n-th sample (1: the control rate 1/sim.dt)
 timeseries: true    # timeseries.parquet
 chunk: 1.0          # signals.mcap: simulated seconds per compressed chunk, each flushed when written
-background: true    # signals.mcap: encode chunks on worker threads while the next is computed
+background: true    # signals.mcap: write chunk k on a worker thread while chunk k+1 is computed
 fsync: false        # fsync every chunk too (power-loss safety; SIGKILL safety needs only the flush)
 zstd_level: 1       # 1: fastest, and on these messages also smaller than 3
 scene_period: 0.5   # /viz/scene: one update per this many simulated seconds
