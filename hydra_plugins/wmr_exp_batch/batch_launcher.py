@@ -15,6 +15,7 @@ Job configs are composed once per shape (:mod:`wmr_exp.compose_cache`), not twic
 
 
 import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence
@@ -99,8 +100,11 @@ class BatchLauncher(Launcher):
         results: dict = {}
         for members in groups.values():
             log.info(f"\tbatch of {len(members)} simulations")
+            t0 = time.perf_counter()
             for i, res in zip(members, simulate_batch([scenarios[i] for i in members])):
                 results[i] = (scenarios[i], res)
+            # the sweep's progress line counts written runs: say when the simulations are done
+            log.info(f"\tbatch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s; writing the run directories")
 
         runs: List[JobReturn] = []
         for i, (cfg, overrides) in enumerate(zip(configs, job_overrides)):
