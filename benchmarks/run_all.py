@@ -61,9 +61,9 @@ def bench_engine(quick: bool) -> Row:
     import bench_engine
 
     base = ["sim.T=1"] if quick else []
-    r = bench_engine.measure(overrides=base, repeat=1 if quick else 3)
+    r = bench_engine.measure(overrides=base, repeat=1 if quick else 5)
     # the default rtol 1e-7 is ~10x less accurate than LSODA at 1e-8: also at equal accuracy
-    eq = bench_engine.measure(overrides=[*base, "sim.rtol=1e-8"], repeat=1 if quick else 3)
+    eq = bench_engine.measure(overrides=[*base, "sim.rtol=1e-8"], repeat=1 if quick else 5)
     return Row("engine vs scipy solve_ivp LSODA (paper run)", r["ratio"], ">= 50x",
                f"engine {r['engine_s'] * 1e3:.0f} ms vs reference {r['reference_s'] * 1e3:.0f} ms; "
                f"agree: {r['agree']}; at engine rtol 1e-8 (LSODA's accuracy): {eq['ratio']:.1f}x")
