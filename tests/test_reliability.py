@@ -410,6 +410,25 @@ def test_atomic_write_survives_sigkill(tmp_path):
     assert mid_write >= 1  # at least one kill landed inside a write
 
 
+def test_parquet_round_trip_and_dictionary_only_where_values_repeat(tmp_path):
+    """Signals (floats) are written as plain pages, labels dictionary-encoded; the frame reads
+    back equal, NaN and ±inf included."""
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(0)
+    frame = pd.DataFrame({"t": np.arange(5000) * 0.005, "x": rng.normal(size=5000),
+                          "flag": rng.integers(0, 2, 5000).astype(bool), "status": ["ok"] * 5000})
+    frame.loc[3, "x"], frame.loc[4, "x"], frame.loc[5, "x"] = np.nan, np.inf, -np.inf
+    rundir.write_parquet(tmp_path / "f.parquet", frame)
+    back = pd.read_parquet(tmp_path / "f.parquet")
+    pd.testing.assert_frame_equal(back, frame)
+    group = pq.ParquetFile(tmp_path / "f.parquet").metadata.row_group(0)
+    enc = {group.column(i).path_in_schema: group.column(i).encodings for i in range(group.num_columns)}
+    assert "RLE_DICTIONARY" not in enc["x"] and "RLE_DICTIONARY" not in enc["t"]
+    assert "RLE_DICTIONARY" in enc["status"]
+    assert list(tmp_path.iterdir()) == [tmp_path / "f.parquet"]  # no temporary left
+
+
 def test_guard_raises_at_the_check_only():
     before = signal.getsignal(signal.SIGINT)
     with Guard() as g:

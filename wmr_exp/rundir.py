@@ -79,8 +79,12 @@ def write_csv(path: Path, frame) -> None:
 def write_parquet(path: Path, frame) -> None:
     path = Path(path)
     tmp = _tmp_name(path)
+    # Dictionary encoding only where values repeat: on float columns (every signal) pyarrow
+    # builds a hash table per column and then falls back to plain pages, which took ~80% of
+    # the write of a long run and made the file ~25% larger.
+    dictionary = [str(c) for c, dt in frame.dtypes.items() if dt.kind not in "fc"]
     try:
-        frame.to_parquet(tmp, index=False)
+        frame.to_parquet(tmp, index=False, use_dictionary=dictionary)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
