@@ -94,3 +94,41 @@ def test_multiruns_check_their_jobs_through_the_cache():
         optuna = compose(config_name="config", overrides=["+experiment=tune_pd"], return_hydra_config=True)
     assert cfg.hydra.sweeper._target_.endswith("basic_sweeper.CachedBasicSweeper")
     assert "optuna" in optuna.hydra.sweeper._target_  # presets choosing another sweeper keep it
+
+
+COUNT_COMPOSITIONS = """
+import sys
+from hydra._internal.config_loader_impl import ConfigLoaderImpl
+real, n = ConfigLoaderImpl.load_sweep_config, []
+def counted(self, *a, **k):
+    n.append(1)
+    return real(self, *a, **k)
+ConfigLoaderImpl.load_sweep_config = counted
+from wmr_exp import app
+sys.argv = ["wmr_exp", "-m", "seed=0,1,2,3", "sim.T=0.05", "logging.timeseries=false", "logging.mcap=false",
+            "hydra.sweep.dir=" + sys.argv[1]]
+try:
+    app.main()
+finally:
+    print("compositions", len(n))
+"""
+
+
+def test_basic_launcher_composes_once_per_shape(tmp_path):
+    """Hydra's serial launcher composes every job again before running it; with the sweeper's
+    cache installed, a 4-seed sweep is composed once (the check's first job) and the rest
+    derived, with the same run directories as always."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.run([sys.executable, "-c", COUNT_COMPOSITIONS, str(tmp_path)], capture_output=True, text=True,
+                       cwd=ROOT, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "compositions 1" in p.stdout, p.stdout
+    seeds = sorted(int(OmegaConf.load(f).seed) for f in tmp_path.glob("*/.hydra/config.yaml"))
+    assert seeds == [0, 1, 2, 3]
+    assert len(list(tmp_path.glob("*/summary.json"))) == 4

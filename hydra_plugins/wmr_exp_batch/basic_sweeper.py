@@ -7,8 +7,10 @@ The basic sweeper composes every job in the launching process before launching i
 for a parallel launcher (joblib, submitit) that serial pass is the part that does not scale
 (0.1-0.5 s a job).  Here jobs that differ only in values are checked by deriving their configs
 from one composition per shape, with Hydra's own override code, so a bad value is still
-refused before anything runs, with Hydra's message.  Sweeping, batching and launching are the
-basic sweeper's, unchanged.
+refused before anything runs, with Hydra's message.  With Hydra's basic (serial, in-process)
+launcher, which composes each job once more before running it, the launcher's compositions
+go through the same cache.  Sweeping, batching and launching are the basic sweeper's,
+unchanged.
 """
 
 from dataclasses import dataclass
@@ -27,6 +29,18 @@ ConfigStore.instance().store(group="hydra/sweeper", name="basic", node=CachedBas
 
 
 class CachedBasicSweeper(BasicSweeper):
+    def setup(self, *, hydra_context, task_function, config) -> None:
+        from hydra._internal.core_plugins.basic_launcher import BasicLauncher
+
+        from wmr_exp.compose_cache import SweepConfigCache
+
+        super().setup(hydra_context=hydra_context, task_function=task_function, config=config)
+        if type(self.launcher) is BasicLauncher:
+            # in-process launcher: its per-job composition is derived too.  keep=False: the
+            # check derives every job before the launch, and holding all their configs until
+            # then would grow with the sweep; a second derivation costs ~15 ms
+            SweepConfigCache(hydra_context.config_loader, keep=False).install()
+
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         from wmr_exp.compose_cache import SweepConfigCache
 
