@@ -60,6 +60,18 @@ def capacity(workers: int) -> float:
     return workers * spin(1) / spin(workers)
 
 
+def ceiling(sweep_dir: Path, wall: float, workers: int) -> tuple[float, float]:
+    """Amdahl's bound of a serial sweep: (its serial part [s], the best speed-up ``workers``
+    could give).  A job's span is from Hydra's first file of the run directory
+    (.hydra/config.yaml) to its last (summary.json); the rest of the wall time (start-up,
+    composition, the sweep table) is serial in any launcher.  The bound assumes free cores and
+    workers that start at no cost."""
+    spans = sum((d / "summary.json").stat().st_mtime - (d / ".hydra" / "config.yaml").stat().st_mtime
+                for d in sweep_dir.iterdir() if (d / "summary.json").is_file())
+    serial = max(0.0, wall - spans)
+    return serial, wall / (serial + spans / workers)
+
+
 def cpu_children() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -97,8 +109,11 @@ def main() -> None:
             assert ta.index.equals(tb.index) and len(ta.index.get_level_values(0).unique()) == 20
             assert np.array_equal(ta[cols].to_numpy(), tb[cols].to_numpy()), "launchers disagree"
             ratios.append(t_serial / t_par)
+            s_part, bound = ceiling(a, t_serial, args.workers)
             print(f"pair {i + 1}: 20 runs of T = {args.T:g} s: serial {t_serial:.1f} s ({c1 - c0:.1f} CPU s), "
                   f"joblib×{args.workers} {t_par:.1f} s ({c2 - c1:.1f} CPU s), speed-up {t_serial / t_par:.2f}x; "
+                  f"serial part of the serial sweep {s_part:.1f} s, so at most {bound:.2f}x with {args.workers} "
+                  f"free workers that start at no cost; "
                   f"machine capacity for {args.workers} processes now {cap:.2f}x "
                   f"(load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores)")
     print(f"sweep speed-up, joblib with {args.workers} workers vs serial: {np.median(ratios):.2f}x "

@@ -28,3 +28,23 @@ def test_benchmark_suite_quick_mode_writes_its_table(tmp_path):
             continue
         assert cells[1].endswith("x"), row  # every benchmark produced a ratio
         assert cells[3] in ("yes", "no")
+
+
+def test_sweep_ceiling_is_amdahls_bound(tmp_path):
+    """4 jobs of 2 s each in a 10 s serial sweep: 2 s serial, so 2 workers give at most 10/(2+4)."""
+    import os
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_sweep
+
+    for j in range(4):
+        d = tmp_path / str(j)
+        (d / ".hydra").mkdir(parents=True)
+        (d / ".hydra" / "config.yaml").write_text("")
+        (d / "summary.json").write_text("{}")
+        os.utime(d / ".hydra" / "config.yaml", (100.0 + 2 * j, 100.0 + 2 * j))
+        os.utime(d / "summary.json", (102.0 + 2 * j, 102.0 + 2 * j))
+    (tmp_path / "sweep_metrics.csv").write_text("")  # not a run directory
+    serial, bound = bench_sweep.ceiling(tmp_path, 10.0, 2)
+    assert serial == pytest.approx(2.0) and bound == pytest.approx(10.0 / 6.0)
+    assert bench_sweep.ceiling(tmp_path, 10.0, 1)[1] == pytest.approx(1.0)
