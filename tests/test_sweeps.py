@@ -90,7 +90,37 @@ def test_joblib_two_workers_gives_the_same_table(basic_sweep, tmp_path):
     p = multirun(tmp_path, *SWEEP, *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert p.returncode == 0, p.stderr
     assert "Joblib.Parallel(n_jobs=2" in p.stderr + p.stdout
+    assert "launching 4 jobs in 4 chunks" in p.stderr + p.stdout  # the project's chunked launcher
     _same_results(basic_sweep[0], tmp_path)
+    for a in sorted(basic_sweep[0].glob("*/.hydra/config.yaml")):  # the same job configs, in order
+        assert a.read_text() == (tmp_path / a.parent.parent.name / ".hydra" / "config.yaml").read_text()
+
+
+def test_joblib_chunks_cover_every_job_once_in_order():
+    from hydra_plugins.wmr_exp_batch.joblib_launcher import CHUNKS_PER_WORKER, chunks
+
+    for n, workers in [(20, 2), (5, 2), (1, 8), (7, 1), (64, 3), (3, 16)]:
+        parts = chunks(n, workers)
+        assert [i for p in parts for i in p] == list(range(n))
+        assert all(len(p) for p in parts) and len(parts) <= workers * CHUNKS_PER_WORKER
+        assert max(map(len, parts)) - min(map(len, parts)) <= max(map(len, parts)) // 2 + 1
+    assert chunks(0, 2) == []
+    assert len(chunks(20, 2)) == 4
+
+
+def test_joblib_launcher_is_the_chunked_one_whatever_the_plugin_path_order(tmp_path):
+    """Hydra's plugin scan re-executes plugin modules in path order; with this project's plugins
+    first on the path (PYTHONPATH=ROOT) or last (installed), hydra/launcher=joblib is ours."""
+    code = ("from hydra import compose, initialize_config_dir\n"
+            "from wmr_exp.app import CONF_DIR\n"
+            "with initialize_config_dir(config_dir=CONF_DIR, version_base='1.3'):\n"
+            "    c = compose(config_name='config', overrides=['hydra/launcher=joblib', 'hydra.launcher.n_jobs=3'],"
+            " return_hydra_config=True)\n"
+            "print(c.hydra.launcher._target_, c.hydra.launcher.n_jobs)\n")
+    for env in ({**os.environ, "PYTHONPATH": str(ROOT)}, {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}):
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env)
+        assert p.returncode == 0, p.stderr
+        assert p.stdout.split() == ["hydra_plugins.wmr_exp_batch.joblib_launcher.ChunkedJoblibLauncher", "3"]
 
 
 def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
