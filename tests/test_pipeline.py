@@ -70,3 +70,31 @@ def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
                         "sys.argv=['wmr_exp','--help']\nrunpy.run_module('wmr_exp', run_name='__main__')"],
                        capture_output=True, text=True, timeout=300)
     assert "LOADED False" in h.stdout
+
+
+def test_command_line_process_collector_settings(tmp_path):
+    """`python -m wmr_exp` (and the wmr-exp script) set a command-line process's collector: the
+    larger first generation, and the heap frozen at exit (after the run's files are written)."""
+    import tomllib
+
+    from conftest import ROOT
+
+    code = ("import atexit, gc, runpy, sys\n"
+            "atexit.register(lambda: print('AT_EXIT', gc.get_threshold(), gc.get_freeze_count() > 0))\n"
+            f"sys.argv = ['wmr_exp', 'sim.T=0.05', 'logging.mcap=false', 'hydra.run.dir={tmp_path}/r']\n"
+            "runpy.run_module('wmr_exp', run_name='__main__')\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    # atexit handlers run last-registered first: this one (registered before the run) runs
+    # after the run's gc.freeze
+    from wmr_exp.cli import GC_GEN0
+
+    assert f"AT_EXIT ({GC_GEN0}, 20, 20) True" in p.stdout
+    assert (tmp_path / "r" / "summary.json").is_file()
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["wmr-exp"] == "wmr_exp.app:console"
+    q = subprocess.run([sys.executable, "-c", "import gc, atexit\nfrom wmr_exp import app\n"
+                        "atexit.register(lambda: print('FROZEN', gc.get_freeze_count() > 0))\n"
+                        "import sys; sys.argv = ['wmr-exp', '--help']\napp.console()"],
+                       capture_output=True, text=True, timeout=300)
+    assert q.returncode == 0 and "FROZEN True" in q.stdout, q.stderr

@@ -302,3 +302,11 @@ def main() -> None:
     from .cli import run_cli
 
     run_cli(hydra_main)
+
+
+def console() -> None:
+    """The ``wmr-exp`` script: :func:`main` in a process of its own (cli.own_process)."""
+    from .cli import own_process
+
+    own_process()
+    main()
