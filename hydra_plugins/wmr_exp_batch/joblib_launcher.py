@@ -72,8 +72,13 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
                    task_function: TaskFunction, singleton_state: Dict[Any, Any]) -> List[JobReturn]:
     """Hydra's joblib ``execute_job`` for several jobs: the global state set once, the configs
     composed through one cache."""
+    import gc
+
+    from wmr_exp.cli import GC_GEN0
     from wmr_exp.compose_cache import SweepConfigCache
 
+    # a worker runs jobs as the command line does: with its collector settings (cli.own_process)
+    gc.set_threshold(GC_GEN0, 20, 20)
     setup_globals()
     Singleton.set_state(singleton_state)
     loader = hydra_context.config_loader
