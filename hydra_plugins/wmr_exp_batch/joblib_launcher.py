@@ -12,7 +12,8 @@ worker, about 0.4 s of CPU a job here, as much as a 300 s run.  Here the jobs go
 chunks, about two per worker: a chunk sets Hydra's state once, composes its first job, and
 derives the others from it (:mod:`wmr_exp.compose_cache`, checked equal to Hydra's own
 composition).  Each job then runs through Hydra's ``run_job`` exactly as before (same run
-directories, ``.hydra/`` files and logs); the returns come back in job order.
+directories, ``.hydra/`` files and logs); the returns come back in job order.  joblib's
+``timeout`` applies to a chunk, since a chunk is one joblib task.
 """
 
 import logging
