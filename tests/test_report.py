@@ -264,6 +264,29 @@ def test_cli(sweep, tmp_path):
     assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
 
 
+def test_parallel_figures_make_the_same_report(sweep, tmp_path):
+    """The figure makers in 2 forked processes or in this one: the same files, byte for byte
+    (the build time in the footer and in report.json aside)."""
+    outs = {}
+    for jobs in (1, 2):
+        outs[jobs] = tmp_path / f"j{jobs}"
+        build_report([sweep], outs[jobs], formats=("png", "pdf", "svg"), log=io.StringIO(), jobs=jobs)
+    files = {j: sorted(p.relative_to(o) for p in o.rglob("*") if p.is_file()) for j, o in outs.items()}
+    assert files[1] == files[2] and len([f for f in files[1] if f.suffix == ".pdf"]) >= 3
+    for f in files[1]:
+        if f.name in ("report.json", "index.html") or f.suffix in (".html", ".md"):
+            continue  # they say when they were built
+        assert (outs[1] / f).read_bytes() == (outs[2] / f).read_bytes(), f
+    strip = (lambda t: re.sub(r"Built \d{4}-\d\d-\d\d \d\d:\d\d UTC", "", t))
+    for f in files[1]:
+        if f.suffix in (".html", ".md"):
+            assert strip((outs[1] / f).read_text()) == strip((outs[2] / f).read_text()), f
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(loading.ReportInputError, match="--jobs"):
+            build_report([sweep], tmp_path / "bad", log=io.StringIO(), jobs=bad)
+    assert not (tmp_path / "bad").exists()
+
+
 def test_load_signals_prefers_parquet_and_falls_back_to_mcap(sweep, monkeypatch, tmp_path):
     d = tmp_path / "run"
     shutil.copytree(sweep / "2_pd_s0", d)

@@ -19,6 +19,8 @@ def parse(argv=None) -> argparse.Namespace:
                     help="figure formats, comma-separated, from png,pdf,svg (png always; default: png,pdf)")
     ap.add_argument("--run-pages", default="auto", choices=("auto", "all", "representative"),
                     help="which runs get a page with Figs. 4-11 (auto: all up to 12 readable runs)")
+    ap.add_argument("--jobs", type=int, default=None,
+                    help="processes drawing the figures (default: the cores this process may use; 1: one process)")
     return ap.parse_args(argv)
 
 
@@ -31,7 +33,7 @@ def main(argv=None) -> int:
                                                           datetime.now().strftime("report-%Y%m%d-%H%M%S"))
     try:
         meta = build_report(args.paths, out, formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
-                            run_pages=args.run_pages)
+                            run_pages=args.run_pages, jobs=args.jobs)
     except ReportInputError as exc:
         print(f"wmr-exp-report: error: {exc}", file=sys.stderr)
         return 2

@@ -4,11 +4,18 @@ The report is built in a temporary folder next to ``out`` and swapped in at the 
 rebuild into the same folder never leaves a half-written or stale mix of files.  ``out`` must be
 new, empty, or a folder this function made before (it holds ``MARKER``); anything else is
 refused rather than overwritten.
+
+Drawing and saving the figures is most of a report's time (for 384 runs: the run pages' Figs.
+4-11 and the cross-run figures ~60%, of which embedding TrueType subsets in the PDFs about a
+third).  Each figure file depends only on its own inputs, so the figure makers run in ``jobs``
+forked processes (Linux; elsewhere, and with jobs=1, in this one); the files are the same
+either way.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import shutil
 import sys
@@ -66,12 +73,42 @@ def _check_out(out: Path) -> None:
                                        "choose another --out")
 
 
-def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto", log=None) -> dict:
+def default_jobs() -> int:
+    """The cores this process may use (a SLURM or taskset allocation is respected)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_TASKS: list | None = None  # the forked workers' view of the figure makers (closures do not pickle)
+
+
+def _task(i: int):
+    return _TASKS[i]()
+
+
+def _parallel(tasks: list, jobs: int) -> list:
+    """Each task() (an independent figure maker), in ``jobs`` forked processes; results in order."""
+    global _TASKS
+    if jobs <= 1 or len(tasks) <= 1 or sys.platform != "linux":
+        return [t() for t in tasks]
+    _TASKS = tasks
+    try:
+        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
+            return pool.map(_task, range(len(tasks)), chunksize=1)
+    finally:
+        _TASKS = None
+
+
+def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto", log=None,
+                 jobs: int | None = None) -> dict:
     """Build the report for the runs under ``paths`` into ``out``; returns a small summary dict.
 
     formats: figure formats (png is always written: the pages show it; pdf/svg are the vector
     copies).  run_pages: "auto" (a page with figures for every readable run when there are at
-    most AUTO_ALL_PAGES, else for the representative runs), "all" or "representative".
+    most AUTO_ALL_PAGES, else for the representative runs), "all" or "representative".  jobs:
+    processes drawing the figures (default: the cores this process may use; 1: this process).
     """
     t0 = time.perf_counter()
     log = log or sys.stderr
@@ -82,6 +119,9 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
         raise loading.ReportInputError(f"--formats: unknown {', '.join(bad)}; allowed: {', '.join(FORMATS)}")
     if run_pages not in ("auto", "all", "representative"):
         raise loading.ReportInputError(f"--run-pages: unknown {run_pages!r}; allowed: auto, all, representative")
+    jobs = default_jobs() if jobs is None else jobs
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise loading.ReportInputError(f"--jobs: {jobs!r} is not allowed; allowed: an integer >= 1")
     _check_out(out)
     # few runs: each run's signals are read once and kept for its figures
     runs, conds = loading.load(paths, exclude=out, log=log, keep_frames=AUTO_ALL_PAGES)
@@ -93,7 +133,7 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
     (tmp / "figures" / "runs").mkdir(parents=True)
     (tmp / "runs").mkdir()
     try:
-        ctx = _build(tmp, out, paths, runs, conds, formats, run_pages)
+        ctx = _build(tmp, out, paths, runs, conds, formats, run_pages, jobs)
         (tmp / MARKER).write_text("made by python -m wmr_exp.report; safe to rebuild into\n")
         elapsed = time.perf_counter() - t0
         stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "interrupted", "skipped")}
@@ -119,7 +159,7 @@ def _swap(tmp: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Context:
+def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: int = 1) -> Context:
     colors = figures.condition_colors(conds)
     n_ok = sum(r.included for r in runs)
     stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "interrupted", "skipped")}
@@ -151,27 +191,39 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages) -> Con
         paged = list(ctx.rep.values())
     ctrl_color = {c.label: colors[c.label] for c in conds}
     reps = {id(r) for r in ctx.rep.values()}
-    for r in paged:
-        frame = r.frame if r.frame is not None else loading.load_signals(r.path)[0]
-        r.frame = None  # drawn: free it
-        # vector copies for the representative runs (the ones a paper would show); PNG for the rest
-        fmts = formats if id(r) in reps else ("png",)
-        ctx.run_figs[r.run_id] = figures.run_figures(root / "figures" / "runs" / r.run_id, r, frame,
-                                                     ctrl_color.get(r.condition, "#333333"), fmts)
-        ctx.pages[r.run_id] = f"runs/{r.run_id}.html"
 
-    # cross-run figures
+    def run_task(r):
+        def draw():
+            frame = r.frame if r.frame is not None else loading.load_signals(r.path)[0]
+            # vector copies for the representative runs (the ones a paper would show); PNG for the rest
+            fmts = formats if id(r) in reps else ("png",)
+            return figures.run_figures(root / "figures" / "runs" / r.run_id, r, frame,
+                                       ctrl_color.get(r.condition, "#333333"), fmts)
+        return draw
+
+    tasks = [run_task(r) for r in paged]
+    cross = []  # (key, sweep parameter or None) of each cross-run figure, in task order
     if usable:
-        ctx.cross["fig12_indices"] = figures.fig_indices(root / "figures" / "fig12_indices", conds, colors, formats)
-        ctx.cross["overlay_errors"] = figures.fig_overlay_errors(root / "figures" / "overlay_errors", conds,
-                                                                 colors, formats)
-        ctx.cross["overlay_weights"] = figures.fig_overlay_weights(root / "figures" / "overlay_weights", conds,
-                                                                   colors, formats)
-        ctx.cross["sweeps"] = {
-            p: figures.fig_sweep(root / "figures" / f"sweep_{p.replace('.', '_')}", usable, colors, p, formats)
-            for p in loading.swept_parameters(usable)}
-    else:
-        ctx.cross = {"fig12_indices": [], "overlay_errors": [], "sweeps": {}}
+        fig_dir = root / "figures"
+        cross += [("fig12_indices", None), ("overlay_errors", None), ("overlay_weights", None)]
+        tasks += [lambda: figures.fig_indices(fig_dir / "fig12_indices", conds, colors, formats),
+                  lambda: figures.fig_overlay_errors(fig_dir / "overlay_errors", conds, colors, formats),
+                  lambda: figures.fig_overlay_weights(fig_dir / "overlay_weights", conds, colors, formats)]
+        for p in loading.swept_parameters(usable):
+            cross.append(("sweeps", p))
+            tasks.append(lambda p=p: figures.fig_sweep(fig_dir / f"sweep_{p.replace('.', '_')}", usable, colors, p,
+                                                       formats))
+    done = _parallel(tasks, jobs)
+    for r, figs in zip(paged, done):
+        r.frame = None  # drawn: free it
+        ctx.run_figs[r.run_id] = figs
+        ctx.pages[r.run_id] = f"runs/{r.run_id}.html"
+    ctx.cross = {"fig12_indices": [], "overlay_errors": [], "sweeps": {}}
+    for (key, p), files in zip(cross, done[len(paged):]):
+        if p is None:
+            ctx.cross[key] = files
+        else:
+            ctx.cross["sweeps"][p] = files
 
     # tables
     ctx.tables["indices"] = tables.index_table(conds)

@@ -38,6 +38,7 @@ RC = {
     "savefig.bbox": None,  # constrained layout already fits everything; "tight" would cost a second draw
     "pdf.fonttype": 42,  # TrueType in PDFs: editable text, accepted by publishers
     "svg.fonttype": "none",
+    "svg.hashsalt": "wmr_exp",  # element ids from the content only: the same figure gives the same SVG
     "mathtext.fontset": "dejavusans",
 }
 
