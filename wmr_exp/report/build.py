@@ -5,17 +5,16 @@ rebuild into the same folder never leaves a half-written or stale mix of files. 
 new, empty, or a folder this function made before (it holds ``MARKER``); anything else is
 refused rather than overwritten.
 
-Drawing and saving the figures is most of a report's time (for 384 runs: the run pages' Figs.
-4-11 and the cross-run figures ~60%, of which embedding TrueType subsets in the PDFs about a
-third).  Each figure file depends only on its own inputs, so the figure makers run in ``jobs``
-forked processes (Linux; elsewhere, and with jobs=1, in this one); the files are the same
-either way.
+Reading the runs and drawing the figures are most of a report's time (for 384 runs: reading
+~30%, the run pages' Figs. 4-11 and the cross-run figures ~60%, of which embedding TrueType
+subsets in the PDFs about a third).  Each run is read, and each figure drawn, from its own
+inputs only, so both run in ``jobs`` forked processes (:mod:`.parallel`); the report is the
+same either way.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import shutil
 import sys
@@ -30,6 +29,7 @@ import pandas as pd
 from ..rundir import atomic_write_text
 from . import claims as claims_mod
 from . import figures, html, loading, tables
+from .parallel import default_jobs, run_all
 
 MARKER = ".wmr_exp_report"
 FORMATS = ("png", "pdf", "svg")
@@ -73,34 +73,6 @@ def _check_out(out: Path) -> None:
                                        "choose another --out")
 
 
-def default_jobs() -> int:
-    """The cores this process may use (a SLURM or taskset allocation is respected)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-_TASKS: list | None = None  # the forked workers' view of the figure makers (closures do not pickle)
-
-
-def _task(i: int):
-    return _TASKS[i]()
-
-
-def _parallel(tasks: list, jobs: int) -> list:
-    """Each task() (an independent figure maker), in ``jobs`` forked processes; results in order."""
-    global _TASKS
-    if jobs <= 1 or len(tasks) <= 1 or sys.platform != "linux":
-        return [t() for t in tasks]
-    _TASKS = tasks
-    try:
-        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
-            return pool.map(_task, range(len(tasks)), chunksize=1)
-    finally:
-        _TASKS = None
-
-
 def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto", log=None,
                  jobs: int | None = None) -> dict:
     """Build the report for the runs under ``paths`` into ``out``; returns a small summary dict.
@@ -124,7 +96,7 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
         raise loading.ReportInputError(f"--jobs: {jobs!r} is not allowed; allowed: an integer >= 1")
     _check_out(out)
     # few runs: each run's signals are read once and kept for its figures
-    runs, conds = loading.load(paths, exclude=out, log=log, keep_frames=AUTO_ALL_PAGES)
+    runs, conds = loading.load(paths, exclude=out, log=log, keep_frames=AUTO_ALL_PAGES, jobs=jobs)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
@@ -213,7 +185,7 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
             cross.append(("sweeps", p))
             tasks.append(lambda p=p: figures.fig_sweep(fig_dir / f"sweep_{p.replace('.', '_')}", usable, colors, p,
                                                        formats))
-    done = _parallel(tasks, jobs)
+    done = run_all(tasks, jobs)
     for r, figs in zip(paged, done):
         r.frame = None  # drawn: free it
         ctx.run_figs[r.run_id] = figs

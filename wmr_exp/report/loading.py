@@ -426,12 +426,17 @@ def group(runs: list[Run]) -> list[Condition]:
     return conds
 
 
-def load(paths, *, exclude: Path | None = None, log=None, keep_frames: int = 0) -> tuple[list[Run], list[Condition]]:
+def load(paths, *, exclude: Path | None = None, log=None, keep_frames: int = 0,
+         jobs: int = 1) -> tuple[list[Run], list[Condition]]:
     """Discover, read and group the runs under ``paths``; skipped runs announced on ``log``.
-    keep_frames: keep every signal of each run in memory when there are at most this many runs."""
+    keep_frames: keep every signal of each run in memory when there are at most this many runs.
+    jobs: processes reading the runs (:mod:`.parallel`)."""
+    from .parallel import run_all
+
     log = log or sys.stderr
     dirs = discover(paths, exclude=exclude)
-    runs = [read_run(d, keep_frame=len(dirs) <= keep_frames) for d in dirs]
+    keep = len(dirs) <= keep_frames
+    runs = run_all([lambda d=d: read_run(d, keep_frame=keep) for d in dirs], jobs)
     _run_ids(runs)
     for r in runs:
         if r.status == "skipped":
