@@ -40,6 +40,24 @@ def assert_same_run(a, b):
             assert sa[part][k].numpy().tobytes() == sb[part][k].numpy().tobytes(), (part, k)
 
 
+def test_batch_split_over_processes_gives_the_same_results():
+    """simulate_batch splits the members over forked processes (each part a batch of its own):
+    any split gives the results of one batch, bit for bit, in the members' order, also after a
+    multi-threaded torch operation in this process (an OpenMP team the children must not use)."""
+    import torch
+
+    x = torch.ones(600, 600, dtype=torch.float64)
+    assert float((x @ x).sum()) == 600.0 ** 3
+    scs = scenarios(*[("sim.T=0.2", f"seed={s}") for s in range(5)])
+    one = simulate_batch(scs, processes=1)
+    for k in (2, 3):
+        split = simulate_batch(scs, processes=k)
+        assert len(split) == len(one)
+        for a, b in zip(one, split):
+            assert_same_run(a, b)
+    assert one[0].signals.tobytes() != one[1].signals.tobytes()  # the members differ
+
+
 def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
     members = [("sim.T=0.3", f"seed={s}") for s in range(3)]
     members += [("sim.T=0.3", "controller.lr_critic=0.05", "controller.lr_halving=20", "disturbance=random"),

@@ -7,7 +7,7 @@ steps), so its results are bitwise identical to the solo run; members run in par
 machine's cores (threads over the compiled, GIL-free solo kernel), and one member diverging leaves the others untouched.
 Runs of an external controller (the MLP learner) go through :func:`wmr_exp.external.run_external`:
 one lockstep tick loop whose controller call is batched across members (the same code a solo
-run takes, as its batch of one).
+run takes, as its batch of one), one such loop per part of the members in forked processes.
 """
 
 from __future__ import annotations
@@ -47,8 +47,26 @@ def _pad(rows: list[np.ndarray], fill_row: np.ndarray) -> np.ndarray:
     return out
 
 
-def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
-    """Run scenarios of one structure as one batch; results in the same order."""
+def _external_part(scenarios: list[Scenario]) -> list[SimResult]:
+    """One part of an external controller's batch, in a forked process."""
+    import sys
+
+    from .external import run_external
+
+    if "torch" in sys.modules:
+        # before any torch operation: an OpenMP thread team inherited from the parent is unusable
+        # in a forked child (libgomp hangs at its first parallel region); one thread never starts
+        # one (the learner's own calls are single-threaded anyway)
+        sys.modules["torch"].set_num_threads(1)
+    return run_external(scenarios, workers=1)
+
+
+def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -> list[SimResult]:
+    """Run scenarios of one structure as one batch; results in the same order.
+
+    ``processes``: for an external controller (the MLP learner), the members are split into this
+    many parts simulated in forked processes (default: the cores this process may use; 1: this
+    process); results do not depend on it."""
     if not scenarios:
         return []
     keys = {structure_key(s) for s in scenarios}
@@ -59,11 +77,19 @@ def simulate_batch(scenarios: list[Scenario]) -> list[SimResult]:
         # external (Python) controllers: one lockstep tick loop with one batched controller call
         # per tick (the MLP learner's networks batched across members)
         from .external import run_external
+        from .parallel import default_jobs, run_all
 
-        # one thread: the batched call is bound by fp64 arithmetic and memory traffic, and on 2
-        # cores a split over threads measured slower (12.9 vs 9.2 ms a 32-member tick);
-        # run_external(workers=n) splits the members over n threads
-        return run_external(scenarios, workers=1)
+        # The batched call is bound by fp64 arithmetic and holds the GIL between torch's kernels:
+        # split over threads it measured slower (12.9 vs 9.2 ms a 32-member tick on 2 cores).
+        # Split over forked processes instead, each part a batch of its own (a member's
+        # arithmetic does not depend on its batch): on 2 cores, 64 members of 5 s took 13.6 s as
+        # two parts against 31.1 s as one batch, 32 members of 2 s 3.8-4.4 s against 4.7 s.
+        k = min(len(scenarios), default_jobs() if processes is None else max(1, int(processes)))
+        parts = [p.tolist() for p in np.array_split(np.arange(len(scenarios)), k)]
+        if k == 1:
+            return run_external(scenarios, workers=1)
+        done = run_all([lambda p=p: _external_part([scenarios[i] for i in p]) for p in parts], k)
+        return [r for part in done for r in part]
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples
     X = np.stack([s.x0 for s in scenarios]).copy()

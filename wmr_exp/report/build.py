@@ -8,7 +8,7 @@ refused rather than overwritten.
 Reading the runs and drawing the figures are most of a report's time (for 384 runs: reading
 ~30%, the run pages' Figs. 4-11 and the cross-run figures ~60%, of which embedding TrueType
 subsets in the PDFs about a third).  Each run is read, and each figure drawn, from its own
-inputs only, so both run in ``jobs`` forked processes (:mod:`.parallel`); the report is the
+inputs only, so both run in ``jobs`` forked processes (:mod:`wmr_exp.parallel`); the report is the
 same either way.
 """
 
@@ -29,7 +29,7 @@ import pandas as pd
 from ..rundir import atomic_write_text
 from . import claims as claims_mod
 from . import figures, html, loading, tables
-from .parallel import default_jobs, run_all
+from ..parallel import default_jobs, run_all
 
 MARKER = ".wmr_exp_report"
 FORMATS = ("png", "pdf", "svg")

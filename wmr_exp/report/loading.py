@@ -430,8 +430,8 @@ def load(paths, *, exclude: Path | None = None, log=None, keep_frames: int = 0,
          jobs: int = 1) -> tuple[list[Run], list[Condition]]:
     """Discover, read and group the runs under ``paths``; skipped runs announced on ``log``.
     keep_frames: keep every signal of each run in memory when there are at most this many runs.
-    jobs: processes reading the runs (:mod:`.parallel`)."""
-    from .parallel import run_all
+    jobs: processes reading the runs (:mod:`wmr_exp.parallel`)."""
+    from ..parallel import run_all
 
     log = log or sys.stderr
     dirs = discover(paths, exclude=exclude)

@@ -1,4 +1,5 @@
-"""Independent report tasks (reading a run, drawing a figure) in forked processes.
+"""Independent tasks in forked processes: the report's runs and figures, the MLP learner's
+batch split over the cores (:func:`wmr_exp.batch.simulate_batch`).
 
 Fork (Linux): the workers see the tasks as closures over the parent's data, which would not
 pickle; only each task's result travels back.  Elsewhere, and with jobs=1, the tasks run in this
