@@ -36,6 +36,26 @@ def test_reference_generator_matches_the_analytic_circle():
     np.testing.assert_allclose(r.column("theta_d"), w * t, atol=1e-8)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 11, 25, 28])
+def test_lu_solve_matches_numpy(n):
+    """The integrator's LU with partial pivoting and its four-rows-at-a-time substitution
+    against numpy's LAPACK solve, on matrices that need row exchanges (every size covers the
+    blocks of four and the rows left over)."""
+    from wmr_exp.integrator import _lu, _solve
+
+    rng = np.random.default_rng(n)
+    for trial in range(5):
+        a = rng.standard_normal((n, n))
+        a[0, 0] = 1e-3 * (trial + 1)  # a small leading pivot: forces an exchange (n > 1)
+        b = rng.standard_normal(n)
+        lu, piv = a.copy(), np.zeros(n, dtype=np.int64)
+        assert _lu(lu, piv)
+        x = b.copy()
+        _solve(lu, piv, x)
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-11)
+    assert not _lu(np.zeros((n, n)), np.zeros(n, dtype=np.int64))
+
+
 def test_rodas4_converges_with_order_four():
     """Fixed steps on the smooth LQR loop; error against a tight Radau solution of the
     independent reference right-hand side."""
