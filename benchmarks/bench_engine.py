@@ -40,7 +40,7 @@ def measure(overrides=(), repeat: int = 3, truth: bool = False) -> dict:
         t_eng.append(time.perf_counter() - t0)
     ref = ReferenceLoop(sc)
     t_ref = []
-    for _ in range(max(1, repeat // 2)):
+    for _ in range(repeat):  # as many as the engine: a best of more tries is biased low
         t0 = time.perf_counter()
         _, _, y = ref.solve(sc.T, method="LSODA", rtol=1e-8, atol=1e-10)
         t_ref.append(time.perf_counter() - t0)
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
           f" -> {'ok' if r['agree'] else 'MISMATCH'}")
     if args.truth:
         print(f"error vs Radau(1e-11): engine {r['engine_err_vs_radau']:.2e}, reference {r['reference_err_vs_radau']:.2e}")
-    print(f"speed ratio reference/engine: {r['ratio']:.1f}x (target >= 10x)")
+    print(f"speed ratio reference/engine: {r['ratio']:.1f}x (target >= 50x)")
     return 0 if r["agree"] else 1
 
 

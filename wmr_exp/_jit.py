@@ -54,4 +54,7 @@ if "NUMBA_CACHE_DIR" not in os.environ:
 import numba  # noqa: E402  (must follow the cache-dir set-up)
 
 #: Compiled, cached, no Python objects; fastmath stays off so results are bitwise reproducible.
-njit = numba.njit(cache=True, nogil=True)
+#: error_model="numpy": a float division by zero gives IEEE inf/nan (the engine reports a
+#: non-finite state as divergence) instead of a Python exception, and the divisions need no
+#: zero test (the paper run ~5% faster; identical results).
+njit = numba.njit(cache=True, nogil=True, error_model="numpy")
