@@ -179,3 +179,17 @@ def test_chunking_never_changes_results():
         b = simulate(sc, chunk=100.0)
         assert a.signals.tobytes() == b.signals.tobytes()
         assert np.concatenate(seen).tobytes() == a.signals.tobytes()
+
+
+def test_kernels_divide_by_zero_as_ieee_floats():
+    """Kernels compile with numba's numpy error model: no Python exception from inside the
+    engine, a non-finite value instead (which the engine reports as divergence)."""
+    from wmr_exp._jit import njit
+
+    @njit
+    def ratio(a, b):
+        return a / b
+
+    assert ratio(1.0, 0.0) == math.inf
+    assert math.isnan(ratio(0.0, 0.0))
+    assert ratio(3.0, 2.0) == 1.5
