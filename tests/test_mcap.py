@@ -290,6 +290,46 @@ def test_failed_run_still_finishes_the_file(tmp_path, monkeypatch):
     assert meta["summary"]["status"] == "failed" and "boom" in meta["summary"]["reason"]
 
 
+@pytest.mark.parametrize("mcap", ["true", "false"])
+def test_non_finite_signals_mark_the_run_diverged_with_or_without_the_log(tmp_path, monkeypatch, mcap):
+    """A signal that is not finite while the state is (the engine says ok) makes the run
+    diverged, whether signals.mcap is written or not."""
+    import wmr_exp.engine as engine
+
+    real = engine.simulate
+
+    def poisoned(sc, **kw):
+        res = real(sc, **kw)
+        res.signals[3, cl.S_V1] = np.nan
+        return res
+
+    monkeypatch.setattr(engine, "simulate", poisoned)
+    summary = run(make_cfg("sim.T=0.5", f"logging.mcap={mcap}"), tmp_path)
+    assert summary["status"] == "diverged"
+    assert summary["reason"] == "non-finite signal values (1 of them)"
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "diverged"
+    if mcap == "true":
+        assert mcap_io.read_metadata(tmp_path / mcap_log.FILE_NAME)["summary"]["status"] == "diverged"
+
+
+def test_a_writing_error_fails_the_run_and_its_directory_says_so(tmp_path, monkeypatch):
+    """signals.mcap is written while the run goes on; an error of its writer (here at the last
+    block, which is still being written while the tables are made) fails the run."""
+    real = mcap_log.SignalLog._write_block
+
+    def failing(self, rows):
+        if rows[-1, 0] >= 1.0:
+            raise OSError("disk full")
+        real(self, rows)
+
+    monkeypatch.setattr(mcap_log.SignalLog, "_write_block", failing)
+    with pytest.raises(OSError, match="disk full"):
+        run(make_cfg("sim.T=1", "logging.chunk=0.5"), tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "failed" and "disk full" in summary["reason"]
+    assert len(mcap_io.read_signals(tmp_path / mcap_log.FILE_NAME, recover=True)) == 101  # the first block
+
+
 def test_killed_run_leaves_a_stream_readable_file(tmp_path):
     """SIGKILL mid-run: a streaming read recovers every chunk but the last unflushed one."""
     out = tmp_path / "run"

@@ -58,6 +58,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     files are written from the rows computed so far (status ``interrupted``) and
     :class:`interrupts.Interrupted` is raised.
     """
+    import numpy as np
+
     from . import convergence, interrupts, metrics, rundir, validate
     from .engine import Scenario, simulate
     from .interrupts import Guard, Interrupted
@@ -126,8 +128,11 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     res = simulate(sc, chunk=min(CHUNK, float(cfg.logging.chunk)), on_chunk=on_chunk)
                 if feed is not None:
                     feed.flush()
-                if mlog is not None and mlog.drain()["non_finite"] and res.status == "ok":
-                    res.status, res.reason = "diverged", "non-finite signal values (see signals.mcap)"
+                # from the signals, whatever is logged (signals.mcap, if on, is still being
+                # written: its last blocks go on while the tables below are made)
+                bad = int(np.count_nonzero(~np.isfinite(res.signals)))
+                if bad and res.status == "ok":
+                    res.status, res.reason = "diverged", f"non-finite signal values ({bad} of them)"
                 frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
                 learner = res.learner
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
@@ -183,6 +188,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 rundir.write_csv(out / "metrics.csv", table)
                 if cfg.logging.timeseries:
                     rundir.write_parquet(out / "timeseries.parquet", frame)
+                if mlog is not None:
+                    mlog.drain()  # every block on disk; a writing error fails the run here
             except Exception as exc:
                 summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
                 _finish(out, summary, cfg, t_start, mlog)

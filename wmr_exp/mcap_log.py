@@ -205,35 +205,44 @@ class CdrLayout:
 class RowPlan:
     """The message records of one sample on every per-sample channel, back to back: one row of
     ``width`` bytes, the constant parts (record opcode, length and channel, CDR headers, constant
-    fields) from a template and the rest filled from columns, one scatter per field type.  Every
-    per-sample channel has one message per sample, so they share the sequence numbers."""
+    fields) from a template and the rest filled from columns.  Every per-sample channel has one
+    message per sample, so they share the sequence numbers.
+
+    The filled bytes are the fields of a structured view of the rows: each run of same-typed
+    slots at consecutive offsets (a message's float64 fields, its two time stamps) is one
+    sub-array field, assigned from its columns in one strided copy (numpy handles the unaligned
+    offsets).  Assignment casts as ``astype`` does (bool flags to one byte, time stamps to
+    unsigned)."""
 
     def __init__(self, records: list[tuple[int, CdrLayout]]):
-        template, slots = bytearray(), {}
+        template, slots = bytearray(), []
         for cid, layout in records:
             at = len(template)
             template += struct.pack("<BQH", OP_MESSAGE, 22 + layout.size, cid) + bytes(20) + layout.template.tobytes()
             head = [(_MSG_HEADER.fields[f][1], _MSG_HEADER.fields[f][0], name)
                     for f, name in (("seq", "seq"), ("lt", "ns"), ("pt", "ns"))]
-            for off, dtype, name in [*head, *((31 + o, d, n) for o, d, n in layout.slots)]:
-                slots.setdefault(dtype.str, []).append((at + off, name))
+            slots += [(at + off, dtype, name) for off, dtype, name in [*head, *((31 + o, d, n) for o, d, n in layout.slots)]]
         self.template = np.frombuffer(bytes(template), dtype=np.uint8)
         self.width = len(template)
         self.sizes = [31 + layout.size for _, layout in records]
-        self.groups = []
-        for dt, items in slots.items():
-            dtype = np.dtype(dt)
-            names = list(dict.fromkeys(name for _, name in items))
-            pick = np.array([names.index(name) for _, name in items])
-            at = (np.array([o for o, _ in items])[:, None] + np.arange(dtype.itemsize)).ravel()
-            self.groups.append((dtype, names, pick, at))
+        runs: list[list] = []  # [offset, dtype, [column names]]
+        for off, dtype, name in sorted(slots, key=lambda s: s[0]):
+            last = runs[-1] if runs else None
+            if last is not None and last[1] == dtype and last[0] + dtype.itemsize * len(last[2]) == off:
+                last[2].append(name)
+            else:
+                runs.append([off, dtype, [name]])
+        self.runs = [(f"r{i}", names) for i, (_, _, names) in enumerate(runs)]
+        self.dtype = np.dtype({"names": [f for f, _ in self.runs],
+                               "formats": [d if len(nm) == 1 else (d, (len(nm),)) for _, d, nm in runs],
+                               "offsets": [o for o, _, _ in runs], "itemsize": self.width})
 
     def fill(self, cols: dict[str, np.ndarray], n: int) -> np.ndarray:
         rows = np.empty((n, self.width), dtype=np.uint8)
         rows[:] = self.template
-        for dtype, names, pick, at in self.groups:
-            vals = np.column_stack([cols[name] for name in names]).astype(dtype, copy=False)[:, pick]
-            rows[:, at] = np.ascontiguousarray(vals).view(np.uint8)
+        rec = rows.view(self.dtype)[:, 0]
+        for field, names in self.runs:
+            rec[field] = cols[names[0]] if len(names) == 1 else np.column_stack([cols[c] for c in names])
         return rows
 
 
