@@ -1,4 +1,5 @@
-"""The chain-rule Jacobian of the closed loop equals central differences of the whole loop."""
+"""The chain-rule Jacobian of the closed loop (∂f/∂x and ∂f/∂t) equals central differences of
+the whole loop."""
 
 from __future__ import annotations
 
@@ -23,18 +24,25 @@ CASES = [
     ("controller=actor_critic", "controller.feedforward=false", "plant=textbook", "trajectory=sinusoid"),
     ("controller=lqr", "plant=saturated"),
     ("controller=actor_critic", "plant=payload", "trajectory=line", "disturbance=sum"),
+    ("controller=actor_critic_plus", "trajectory=figure8", "disturbance=fast"),
+    ("controller=pd", "trajectory=sinusoid", "disturbance=random"),
+    ("controller=lqr", "disturbance=impulse", "disturbance.impulse.t_on=0.3", "disturbance.impulse.width=0.2"),
+    ("controller=actor_critic", "sim=sampled", "trajectory=varying", "plant=saturated"),
 ]
 
 
-def jacobians(sc, x, t, hold):
+def jacobians(sc, x, t, hold, with_t=False):
     n = x.shape[0]
     sig, f0 = np.zeros(cl.N_SIG), np.zeros(n)
     integrator._f(t, x, sc.p, sc.table, hold, sig, f0)
-    ja = np.zeros((n, n))
-    covered = jacobian.analytic(t, x, sc.p, sc.table, hold, sc.active, sig, ja, jacobian.make_work(n))
-    jf = np.zeros((n, n))
+    ja, fta = np.zeros((n, n)), np.zeros(n)
+    covered = jacobian.analytic(t, x, sc.p, sc.table, hold, sc.active, sig, ja, fta, jacobian.make_work(n))
+    jf, ftf = np.zeros((n, n)), np.zeros(n)
     integrator.fd_jacobian(t, x, sc.p, sc.table, hold, sc.active, np.zeros(cl.N_SIG), jf,
                            np.zeros(n), np.zeros(n), np.zeros(n))
+    integrator._time_derivative(t, x, sc.p, sc.table, hold, np.zeros(cl.N_SIG), ftf, np.zeros(n), np.zeros(n))
+    if with_t:
+        return covered, ja, jf, sig, fta, ftf
     return covered, ja, jf, sig
 
 
@@ -56,14 +64,18 @@ def test_chain_rule_jacobian_equals_central_differences(overrides):
         hold[cl.H_USE] = 1.0
         hold[[cl.H_TAU1, cl.H_TAU2, cl.H_EV, cl.H_EW, cl.H_V, cl.H_W]] = rng.normal(size=6)
     saturated_seen = False
-    for i, x in enumerate(random_states(sc, rng, 6)):
-        t = 0.37 * i + 0.05
-        covered, ja, jf, sig = jacobians(sc, x, t, hold)
+    # inside and after the probing window (t < 2 s), and while the impulse is on (0.3..0.5 s)
+    for i, x in enumerate(random_states(sc, rng, 8)):
+        t = (0.05, 0.42, 0.79, 1.16, 1.53, 2.61, 7.3, 13.9)[i]
+        covered, ja, jf, sig, fta, ftf = jacobians(sc, x, t, hold, with_t=True)
         assert covered
         scale = np.abs(jf).max(axis=1, keepdims=True) + 1.0
         err = np.abs(ja - jf) / scale
         assert err.max() < 1e-6, (overrides, np.unravel_index(err.argmax(), err.shape), err.max())
         assert np.abs(ja).max() > 0
+        # ∂f/∂t: the same chain rule with t as an input, against the loop differenced in t
+        err_t = np.abs(fta - ftf) / (np.abs(ftf).max() + 1.0)
+        assert err_t.max() < 1e-6, (overrides, t, int(err_t.argmax()), err_t.max(), fta, ftf)
         saturated_seen |= bool(np.any(np.abs(sig[cl.S_TAU:cl.S_TAU + 2]) > sc.true_plant.tau_max))
     if "plant=saturated" in overrides:
         assert saturated_seen  # the clipped channel's zero gradient was exercised

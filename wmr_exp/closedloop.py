@@ -93,6 +93,20 @@ def exploration(t):
 
 
 @njit
+def exploration_rate(t):
+    """d/dt of the probing signal (37)."""
+    k = 0.1 * math.exp(-0.5 * t)
+    s1, c1 = math.sin(t), math.cos(t)
+    s12, c12 = math.sin(-1.2 * t), math.cos(-1.2 * t)
+    s2, c2 = math.sin(2.0 * t), math.cos(2.0 * t)
+    a1 = c1 * s1 * s1 + math.cos(0.1 * t) * s2 * s2
+    a2 = math.cos(0.5 * t) * s12 * s12 + s1 ** 5
+    da1 = -s1 * s1 * s1 + 2.0 * c1 * c1 * s1 - 0.1 * math.sin(0.1 * t) * s2 * s2 + 4.0 * math.cos(0.1 * t) * s2 * c2
+    da2 = -0.5 * math.sin(0.5 * t) * s12 * s12 - 2.4 * math.cos(0.5 * t) * s12 * c12 + 5.0 * s1 ** 4 * c1
+    return k * (da1 - 0.5 * a1), k * (da2 - 0.5 * a2)
+
+
+@njit
 def closed_loop(t, x, p, table, hold, sig, dx):
     pt = p[P_TRUE:P_TRUE + plant.N_PLANT]
     pn = p[P_NOM:P_NOM + plant.N_PLANT]

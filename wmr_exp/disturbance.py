@@ -57,6 +57,30 @@ def evaluate(table, t):
     return d1, d2
 
 
+@njit
+def rate(table, t):
+    """dτ_d/dt at t (the active rows' derivatives; a row switching on or off is a breakpoint of
+    the integrator, which never steps across one)."""
+    d1 = 0.0
+    d2 = 0.0
+    for i in range(table.shape[0]):
+        row = table[i]
+        if t < row[6] or t >= row[7]:
+            continue
+        kind = row[0]
+        om = row[3]
+        if kind == PAPER:
+            s, c = math.sin(om * t), math.cos(om * t)
+            wc = row[8]
+            a1, a2 = wc * t + row[4], wc * t + row[5]
+            d1 += row[1] * (wc * math.cos(a1) * s + om * math.sin(a1) * c)
+            d2 += row[2] * (-wc * math.sin(a2) * s + om * math.cos(a2) * c)
+        elif kind != CONSTANT:
+            d1 += row[1] * om * math.cos(om * t + row[4])
+            d2 += row[2] * om * math.cos(om * t + row[5])
+    return d1, d2
+
+
 def _row(kind, a1=0.0, a2=0.0, omega=0.0, ph1=0.0, ph2=0.0, t_on=0.0, t_off=math.inf, carrier=0.0):
     return [float(kind), a1, a2, omega, ph1, ph2, t_on, t_off, carrier]
 

@@ -151,13 +151,13 @@ def _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, f1, xp, f2, jw):
     """Jacobian over the active states (inactive columns are zero) and ∂f/∂t, at the (t, x)
     whose signals `sig` and derivative f0 were just evaluated.
 
-    ∂f/∂x is the chain-rule Jacobian of :mod:`jacobian` where it covers the loop, else central
-    differences of the whole loop (50 evaluations).  Central rather than forward differences:
-    Rosenbrock methods assume the exact Jacobian, and with forward differences the paper loop
-    needs twice as many steps.  ∂f/∂t is always a central difference (two evaluations)."""
-    if not jacobian.analytic(t, x, p, table, hold, active, sig, jac, jw):
+    Both come from the chain rule of :mod:`jacobian` where it covers the loop, else from central
+    differences of the whole loop (50 evaluations for ∂f/∂x, two for ∂f/∂t).  Central rather
+    than forward differences: Rosenbrock methods assume the exact Jacobian, and with forward
+    differences the paper loop needs twice as many steps."""
+    if not jacobian.analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
         fd_jacobian(t, x, p, table, hold, active, sig, jac, f1, xp, f2)
-    _time_derivative(t, x, p, table, hold, sig, ft, f1, f2)
+        _time_derivative(t, x, p, table, hold, sig, ft, f1, f2)
 
 
 @njit

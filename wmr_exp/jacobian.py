@@ -1,4 +1,5 @@
-"""The closed loop's Jacobian ∂f/∂x, by the chain rule through the loop of :mod:`closedloop`.
+"""The closed loop's Jacobian ∂f/∂x and its ∂f/∂t, by the chain rule through the loop of
+:mod:`closedloop`.
 
 Why: the stiff integrator needs ∂f/∂x at every step, and central differences over the 25 active
 states cost 50 evaluations of the whole loop, 85% of a step.  Here every intermediate signal of
@@ -6,7 +7,8 @@ the loop carries its gradient (a dense row over the state), written next to the 
 differentiates; the learner's laws (Ŵ̇c, Ŵ̇a, Γ̇ as functions of e_η, Ŵc, Ŵa, Γ) come
 differentiated from :func:`learners.rates_jacobian`.  The result equals the central-difference
 Jacobian of the whole loop to round-off (tests/test_jacobian.py, over every controller, plant
-and mode it covers).
+and mode it covers).  ∂f/∂t (the Rosenbrock method's non-autonomous term) is the same pass with
+t as one more column; it replaced two loop evaluations a step.
 
 Covered: the reduced plant, with or without a torque limit, in both modes, every optimal-term
 kind, with or without observer and feedforward.  Not covered (:func:`analytic` returns False
@@ -20,7 +22,7 @@ import math
 import numpy as np
 
 from . import closedloop as cl
-from . import kinematics, learners, plant, trajectory
+from . import disturbance, kinematics, learners, plant, trajectory
 from ._jit import njit
 
 # rows of the gradient work array (one intermediate signal each)
@@ -33,8 +35,9 @@ N_LOUT = 15  # learner outputs (Ŵ̇c, Ŵ̇a, Γ̇)
 
 @njit
 def make_work(n):
-    """Scratch of :func:`analytic` for a state of size n."""
-    return np.zeros((N_ROWS, n)), np.empty((N_LOUT, N_LIN)), learners.make_tangent_work()
+    """Scratch of :func:`analytic` for a state of size n: each gradient row has the n state
+    entries and, last, the partial derivative in t."""
+    return np.zeros((N_ROWS, n + 1)), np.empty((N_LOUT, N_LIN)), learners.make_tangent_work()
 
 
 @njit
@@ -44,9 +47,14 @@ def _lin(out, a, x, b, y):
 
 
 @njit
-def analytic(t, x, p, table, hold, active, sig, jac, jw):
-    """Write ∂f/∂x of closedloop.closed_loop at (t, x) into jac (inactive columns zero); False if
-    not covered.  `sig` holds the loop's signals at (t, x) (the evaluation the step just made)."""
+def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
+    """Write ∂f/∂x of closedloop.closed_loop at (t, x) into jac (inactive columns zero) and ∂f/∂t
+    into ft; False if not covered.  `sig` holds the loop's signals at (t, x) (the evaluation the
+    step just made).
+
+    ∂f/∂t is the same chain rule with t as one more input (column T of the gradient rows): t
+    enters through the reference's rates (and their derivatives, for η̇_d), the disturbance and
+    the probing signal."""
     pt = p[cl.P_TRUE:cl.P_TRUE + plant.N_PLANT]
     pn = p[cl.P_NOM:cl.P_NOM + plant.N_PLANT]
     tp = p[cl.P_TRAJ:cl.P_TRAJ + trajectory.N_TRAJ]
@@ -58,11 +66,13 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         return False
     gr, L, tmp = jw
     n = x.shape[0]
+    T = n  # the t column of the gradient rows
     for i in range(n):
+        ft[i] = 0.0
         for j in range(n):
             jac[i, j] = 0.0
     for r in range(N_ROWS):
-        for j in range(n):
+        for j in range(n + 1):
             gr[r, j] = 0.0
     sampled = hold[cl.H_USE] != 0.0
     X, Y, TH, V, W = cl.X_X, cl.X_Y, cl.X_TH, cl.X_V, cl.X_W
@@ -71,6 +81,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
     th, v, w = x[TH], x[V], x[W]
     c, s = math.cos(th), math.sin(th)
     vr, wr, vr_dot, wr_dot = trajectory.velocity(tp, t)
+    vr_dd, wr_dd = trajectory.acceleration(tp, t)
     thd = x[THD]
     ex, ey, eth = kinematics.pose_error(x[X], x[Y], th, x[XD], x[YD], thd)
     ce, se = math.cos(eth), math.sin(eth)
@@ -85,6 +96,8 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
     gvd, gwd = gr[R_VD], gr[R_WD]
     _lin(gvd, c1, gex, -vr * se, geth)
     _lin(gwd, c2 * vr, gey, c3 * vr * ce, geth)
+    gvd[T] = vr_dot * ce
+    gwd[T] = wr_dot + c2 * vr_dot * ey + c3 * vr_dot * se
     # (14): ė_x = e_y w + v_r cos e_θ − v,  ė_y = −e_x w + v_r sin e_θ,  ė_θ = w_r − w
     exd, eyd, ethd = kinematics.error_rate(ex, ey, eth, v, w, vr, wr)
     gexd, geyd, gethd = gr[R_EXD], gr[R_EYD], gr[R_ETHD]
@@ -94,13 +107,17 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
     _lin(geyd, -w, gex, vr * ce, geth)
     geyd[W] -= ex
     gethd[W] = -1.0
+    gexd[T], geyd[T], gethd[T] = vr_dot * ce, vr_dot * se, wr_dot
     # η̇_d: v̇_d = c1 ė_x + v̇_r cos e_θ − v_r sin e_θ ė_θ
     #       ẇ_d = ẇ_r + c2 (v̇_r e_y + v_r ė_y) + c3 (v̇_r sin e_θ + v_r cos e_θ ė_θ)
     gvdd, gwdd = gr[R_VDD], gr[R_WDD]
-    for j in range(n):
+    for j in range(n + 1):
         gvdd[j] = (c1 * gexd[j] - (vr_dot * se + vr * ce * ethd) * geth[j] - vr * se * gethd[j])
         gwdd[j] = (c2 * (vr_dot * gey[j] + vr * geyd[j])
                    + c3 * ((vr_dot * ce - vr * se * ethd) * geth[j] + vr * ce * gethd[j]))
+    # ... and through t itself: v̈_r, ẅ_r and the rates' own factors
+    gvdd[T] += vr_dd * ce - vr_dot * se * ethd
+    gwdd[T] += wr_dd + c2 * (vr_dd * ey + vr_dot * eyd) + c3 * (vr_dd * se + vr_dot * ce * ethd)
     # e_η = η − η_d
     gev, gew = gr[R_EV], gr[R_EW]
     _lin(gev, -1.0, gvd, 0.0, gvd)
@@ -114,7 +131,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         evm, ewm = hold[cl.H_EV], hold[cl.H_EW]
     else:
         evm, ewm = ev, ew
-        for j in range(n):
+        for j in range(n + 1):
             gevm[j], gewm[j] = gev[j], gew[j]
         gvm[V], gwm[W] = 1.0, 1.0
 
@@ -131,9 +148,13 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         gt2[V] -= i10 * xi1
         gt2[W] -= i11 * xi2
     if cp[cl.C_FF] != 0.0:  # τ_f = g⁻¹ η̇_d
-        for j in range(n):
+        for j in range(n + 1):
             gt1[j] += i00 * gvdd[j] + i01 * gwdd[j]
             gt2[j] += i10 * gvdd[j] + i11 * gwdd[j]
+    if cp[cl.C_EXPL] != 0.0 and t < cp[cl.C_TEXPL]:  # the probing signal (37): t only
+        dpe1, dpe2 = cl.exploration_rate(t)
+        gt1[T] += dpe1
+        gt2[T] += dpe2
 
     kind = cp[cl.C_KIND]
     ga1, ga2 = gr[R_A1], gr[R_A2]  # ∇τ_o
@@ -147,7 +168,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         gp1[cl.X_WA + 1] += ev
         gp1[cl.X_WA + 2] += 2.0 * ew
         ri = lp[learners.LP_RINV:learners.LP_RINV + 4]
-        for j in range(n):
+        for j in range(n + 1):
             q0 = g[0] * gp0[j] + g[2] * gp1[j]
             q1 = g[1] * gp0[j] + g[3] * gp1[j]
             ga1[j] = -0.5 * (ri[0] * q0 + ri[1] * q1)
@@ -159,7 +180,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
     elif kind == cl.K_PD:  # τ_o = −g⁻¹ (K_p e_η + K_d (e_η − z)/T_f),  ż = (e_η,m − z)/T_f
         tau_f = cp[cl.C_TF]
         kp0, kp1, kd0, kd1 = cp[cl.C_KP], cp[cl.C_KP + 1], cp[cl.C_KD], cp[cl.C_KD + 1]
-        for j in range(n):
+        for j in range(n + 1):
             a1 = (kp0 + kd0 / tau_f) * gev[j]
             a2 = (kp1 + kd1 / tau_f) * gew[j]
             ga1[j] = -(i00 * a1 + i01 * a2)
@@ -171,10 +192,11 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         for j in range(n):
             jac[cl.X_F, j] = gevm[j] / tau_f
             jac[cl.X_F + 1, j] = gewm[j] / tau_f
+        ft[cl.X_F], ft[cl.X_F + 1] = gevm[T] / tau_f, gewm[T] / tau_f
         jac[cl.X_F, cl.X_F] -= 1.0 / tau_f
         jac[cl.X_F + 1, cl.X_F + 1] -= 1.0 / tau_f
     # K_EXT: τ_o held (no gradient);  K_NONE: none
-    for j in range(n):
+    for j in range(n + 1):
         gt1[j] += ga1[j]
         gt2[j] += ga2[j]
 
@@ -184,10 +206,10 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
         tau1, tau2 = sig[cl.S_TAU], sig[cl.S_TAU + 1]  # commanded: which channels saturate
         lim = pt[plant.PL_TAU_MAX]
         if abs(tau1) < lim:
-            for j in range(n):
+            for j in range(n + 1):
                 gta1[j] = gt1[j]
         if abs(tau2) < lim:
-            for j in range(n):
+            for j in range(n + 1):
                 gta2[j] = gt2[j]
 
     # reduced plant (8) and reference generator (11)
@@ -198,13 +220,19 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
     for j in range(n):
         jac[V, j] = gtr[0] * gta1[j] + gtr[1] * gta2[j]
         jac[W, j] = gtr[2] * gta1[j] + gtr[3] * gta2[j]
+    dtd1, dtd2 = disturbance.rate(table, t)  # the plant sees τ_applied − τ_d
+    ft[V] = gtr[0] * (gta1[T] - dtd1) + gtr[1] * (gta2[T] - dtd2)
+    ft[W] = gtr[2] * (gta1[T] - dtd1) + gtr[3] * (gta2[T] - dtd2)
     jac[XD, THD] = -vr * math.sin(thd)
     jac[YD, THD] = vr * math.cos(thd)
+    ft[XD], ft[YD], ft[THD] = vr_dot * math.cos(thd), vr_dot * math.sin(thd), wr_dot
     # observer (18): ζ̇ = −Ξ (ζ + Ξ η_m + g τ_applied)
     if cp[cl.C_OBS] != 0.0:
         for j in range(n):
             jac[cl.X_Z, j] = -xi1 * (xi1 * gvm[j] + g[0] * gta1[j] + g[1] * gta2[j])
             jac[cl.X_Z + 1, j] = -xi2 * (xi2 * gwm[j] + g[2] * gta1[j] + g[3] * gta2[j])
+        ft[cl.X_Z] = -xi1 * (xi1 * gvm[T] + g[0] * gta1[T] + g[1] * gta2[T])
+        ft[cl.X_Z + 1] = -xi2 * (xi2 * gwm[T] + g[2] * gta1[T] + g[3] * gta2[T])
         jac[cl.X_Z, cl.X_Z] -= xi1
         jac[cl.X_Z + 1, cl.X_Z + 1] -= xi2
     # learner (32)-(35): through e_η,m and directly through its own states
@@ -215,6 +243,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, jw):
             row = cl.X_WC + r
             for j in range(n):
                 jac[row, j] = L[r, 0] * gevm[j] + L[r, 1] * gewm[j]
+            ft[row] = L[r, 0] * gevm[T] + L[r, 1] * gewm[T]
             for k in range(15):
                 jac[row, cl.X_WC + k] += L[r, 2 + k]
     for j in range(n):

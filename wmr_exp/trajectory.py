@@ -56,6 +56,22 @@ def velocity(tp, t):
     return vr, wr, vr_dot, (num_dot * v2 - num * v2_dot) / (v2 * v2)
 
 
+@njit
+def acceleration(tp, t):
+    """(v̈_r, ẅ_r) at time t: what ∂f/∂t of the loop needs beyond :func:`velocity`, through the
+    feedforward's η̇_d.  Exact for HARMONIC; for the lemniscate a central difference of
+    :func:`velocity`'s rates (smooth in t; error ~1e-10 relative, below the integrator's
+    tolerances by orders of magnitude)."""
+    if tp[TR_KIND] == HARMONIC:
+        av, omv, phv = tp[TR_AV], tp[TR_OMV], tp[TR_PHV]
+        aw, omw, phw = tp[TR_AW], tp[TR_OMW], tp[TR_PHW]
+        return -av * omv * omv * math.sin(omv * t + phv), -aw * omw * omw * math.sin(omw * t + phw)
+    h = 1e-4 * max(1.0, abs(t))
+    _, _, vp, wp = velocity(tp, t + h)
+    _, _, vm, wm = velocity(tp, t - h)
+    return (vp - vm) / (2.0 * h), (wp - wm) / (2.0 * h)
+
+
 def validate(cfg) -> None:
     """Refuse a reference the kinematic law (15) cannot track: it needs v_r(t) > 0 for all t
     (w_d's corrections are scaled by v_r; with v_r ≤ 0 the Lyapunov argument (17) fails).
