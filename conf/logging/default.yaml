@@ -2,7 +2,7 @@
 defaults:
   - base_logging
   - _self_
-mcap: true          # signals.mcap: every signal, JSON + JSON schema, Foxglove-ready
+mcap: true          # signals.mcap: every signal as ROS 2 (CDR) messages with their schemas, Foxglove-ready
 decimation: 1       # log every n-th sample (1: the control rate 1/sim.dt)
 timeseries: true    # timeseries.parquet
 chunk: 1.0          # signals.mcap: simulated seconds per compressed chunk, each flushed when written
