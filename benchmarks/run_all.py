@@ -94,7 +94,7 @@ def bench_batch(quick: bool) -> Row:
 def bench_mcap(quick: bool) -> Row:
     import bench_mcap
 
-    r = bench_mcap.measure(overrides=["sim.T=1"] if quick else [], repeat=1 if quick else 5)
+    r = bench_mcap.measure(overrides=["sim.T=1"] if quick else [], repeat=1 if quick else 9)  # ~0.3 s each: a steadier best
     b = r["best"]
     return Row("paper run with signals.mcap vs without (app.run)", r["ratio"], "<= 2x",
                f"{b['app_with'] * 1e3:.0f} ms vs {b['app_without'] * 1e3:.0f} ms; {r['messages']} messages, "
