@@ -49,11 +49,15 @@ def test_lu_solve_matches_numpy(n):
         a[0, 0] = 1e-3 * (trial + 1)  # a small leading pivot: forces an exchange (n > 1)
         b = rng.standard_normal(n)
         lu, piv = a.copy(), np.zeros(n, dtype=np.int64)
-        assert _lu(lu, piv)
+        if trial % 2:  # zeros, as in the loop's iteration matrix: the pivot rows' skipped terms
+            a[rng.random((n, n)) < 0.4] = 0.0
+            a[np.arange(n), np.arange(n)] += 2.0
+            lu = a.copy()
+        assert _lu(lu, piv, np.zeros(n, dtype=np.int64))
         x = b.copy()
         _solve(lu, piv, x)
         np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-11)
-    assert not _lu(np.zeros((n, n)), np.zeros(n, dtype=np.int64))
+    assert not _lu(np.zeros((n, n)), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
 
 
 def test_rodas4_converges_with_order_four():

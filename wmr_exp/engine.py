@@ -212,7 +212,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
         return OK, 0.0
 
     # continuous: natural steps, signals by Rodas4's dense output at the grid points
-    sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense, jw = wk
+    sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense, jw, nz = wk
     t_end = (n - 1) * dt
     t = rs[R_T]
     last_rejected = rs[R_LASTREJ] != 0.0
@@ -231,7 +231,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
             _f(t, x, p, table, hold, sig, f0)
             _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xi, jw)
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, kk,
-                                xn, dense, rtol, atol)
+                                xn, dense, rtol, atol, nz)
         if ok and finite and err <= 1.0:
             t_new = t + hs if hs < t_stop - t else t_stop
             # grid points inside (t, t_new]: interpolate (all of them, even past k_end, so
