@@ -631,12 +631,16 @@ class SignalLog:
 
     def write_all(self, signals: np.ndarray, *, chunk: float) -> None:
         """Log a finished run's signals in the blocks the engine would have handed over live
-        (``chunk`` seconds each, the first one with the t = 0 sample extra): the same file."""
+        (``chunk`` seconds each, the first one with the t = 0 sample extra): the same file.
+
+        Written in this thread even with ``background``: there is no computation to overlap
+        with, and handing each block to the worker made the whole write ~20% slower."""
         per = max(1, int(round(chunk / self.dt)))
+        self.drain()
         start = 0
         while start < signals.shape[0]:
             end = start + per + (1 if start == 0 else 0)
-            self.write(signals[start:end])
+            self._guarded(np.asarray(signals[start:end], dtype=float))
             start = end
 
     def drain(self) -> dict:
