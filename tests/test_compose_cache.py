@@ -132,3 +132,93 @@ def test_basic_launcher_composes_once_per_shape(tmp_path):
     seeds = sorted(int(OmegaConf.load(f).seed) for f in tmp_path.glob("*/.hydra/config.yaml"))
     assert seeds == [0, 1, 2, 3]
     assert len(list(tmp_path.glob("*/summary.json"))) == 4
+
+
+# ---- Hydra's mode check and the run share one composition (ModeComposition) ----------------
+MODE_CASES = [
+    ([], RunMode.RUN, True),
+    (["controller=pd", "sim.T=1", "+extra_key=2"], RunMode.RUN, True),
+    (["seed=range(3)", "sim.T=1", "hydra/launcher=batch"], RunMode.MULTIRUN, True),
+    (["hydra.mode=MULTIRUN", "seed=0,1"], RunMode.MULTIRUN, False),  # the config sets the mode: nothing appended
+]
+
+
+@pytest.mark.parametrize("overrides, mode, appended", MODE_CASES)
+def test_mode_check_and_run_share_one_composition(overrides, mode, appended):
+    from wmr_exp.compose_cache import ModeComposition
+
+    second = overrides + ([f"hydra.mode={mode.name}"] if appended else [])
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        want = OmegaConf.to_yaml(loader.load_configuration("config", second, run_mode=mode))
+        with ModeComposition() as shared:
+            # Hydra.get_mode, then Hydra.run / Hydra.multirun
+            loader.load_configuration("config", list(overrides), run_mode=RunMode.MULTIRUN,
+                                      validate_sweep_overrides=False)
+            got = loader.load_configuration("config", second, run_mode=mode)
+        assert shared.reused == 1
+        assert OmegaConf.to_yaml(got) == want
+        assert type(loader).load_configuration.__name__ == "load_configuration"  # restored on exit
+        assert "hydra.mode" not in str(got.hydra.overrides.task)
+
+
+def _both(loader, overrides_first, overrides_second, mode):
+    """(Hydra's own error, the error through ModeComposition) of the second composition."""
+    from wmr_exp.compose_cache import ModeComposition
+
+    with pytest.raises(Exception) as own:
+        loader.load_configuration("config", overrides_second, run_mode=mode)
+    with ModeComposition():
+        loader.load_configuration("config", overrides_first, run_mode=RunMode.MULTIRUN, validate_sweep_overrides=False)
+        with pytest.raises(Exception) as mine:
+            loader.load_configuration("config", overrides_second, run_mode=mode)
+    return (type(own.value), str(own.value)), (type(mine.value), str(mine.value))
+
+
+def test_a_sweep_override_without_multirun_is_refused_as_hydra_refuses_it():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        own, mine = _both(loader, ["seed=0,1"], ["seed=0,1", "hydra.mode=RUN"], RunMode.RUN)
+    assert own == mine and "Ambiguous value for argument 'seed=0,1'" in own[1]
+
+
+def test_a_missing_group_default_is_reported_as_hydra_reports_it(tmp_path):
+    (tmp_path / "db").mkdir()
+    (tmp_path / "config.yaml").write_text("defaults:\n  - db: ???\n  - _self_\nx: 1\n")
+    (tmp_path / "db" / "a.yaml").write_text("port: 1\n")
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        own, mine = _both(loader, [], ["hydra.mode=RUN"], RunMode.RUN)
+    assert own == mine and "db" in own[1]
+
+
+WRITE_RUN = """
+import sys
+from wmr_exp import app, compose_cache
+if sys.argv[2] == "off":
+    compose_cache.ModeComposition._reuse = staticmethod(lambda *a: None)
+sys.argv = ["wmr_exp", "sim.T=0.05", "logging.timeseries=false", "logging.mcap=false", "seed=4",
+            "hydra.run.dir=" + sys.argv[1]]
+app.main()
+"""
+
+
+def test_a_run_writes_the_same_hydra_files_with_one_composition(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    files = {}
+    for how in ("on", "off"):
+        run_dir = tmp_path / "run"
+        p = subprocess.run([sys.executable, "-c", WRITE_RUN, str(run_dir), how], capture_output=True, text=True,
+                           cwd=ROOT, env=env, timeout=300)
+        assert p.returncode == 0, p.stderr
+        files[how] = {f.name: f.read_text() for f in sorted((run_dir / ".hydra").iterdir())}
+        run_dir.rename(tmp_path / how)
+    assert set(files["on"]) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
+    assert files["on"] == files["off"]

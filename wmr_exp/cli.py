@@ -208,7 +208,10 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             previous_handlers[s] = signal.signal(s, _raise_interrupted)
     code = EXIT_OK
     try:
-        hydra_main()
+        from .compose_cache import ModeComposition
+
+        with ModeComposition():  # Hydra's mode check and its run share one composition
+            hydra_main()
         if _forwarded is not None:
             _say("interrupted", f"by {signal.Signals(_forwarded).name}: the runs in progress were finalized "
                                 "(status interrupted), the jobs not started were skipped")

@@ -122,3 +122,87 @@ class SweepConfigCache:
             OmegaConf.copy_cache(from_config=master_config, to_config=cfg)
             return cfg
         return None
+
+
+class ModeComposition:
+    """One composition instead of two at every start of ``python -m wmr_exp``.
+
+    Before anything runs, Hydra composes the whole config once just to read ``hydra.mode``
+    (``Hydra.get_mode``: multirun rules, sweep overrides not checked, missing group defaults
+    skipped) and throws it away; ``Hydra.run`` or ``Hydra.multirun`` then composes the same
+    overrides again (0.1-0.2 s each here).  The second composition is the first one unless the
+    rules differ for these overrides, so this keeps the first and hands it over:
+
+    * the overrides must be the same, apart from the ``hydra.mode=RUN``/``MULTIRUN`` that Hydra
+      appends when the config does not set a mode (applied to the kept config as Hydra applies
+      an override, and listed in ``hydra.overrides.hydra`` as Hydra lists it);
+    * sweep overrides are checked by Hydra's own check for the second call's mode, so a
+      refused one raises Hydra's own error;
+    * a run with a missing group default (``???``, skipped under multirun rules) is composed
+      again, so that Hydra reports it.
+
+    Equality with Hydra's own compositions is checked in ``tests/test_compose_cache.py``.
+    Install it with ``with ModeComposition():`` around the ``@hydra.main`` call.
+    """
+
+    def __init__(self) -> None:
+        self._kept: tuple | None = None
+        self.reused = 0  # second compositions saved (tests count them)
+
+    def __enter__(self) -> "ModeComposition":
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+        self._cls = ConfigLoaderImpl
+        self._real = ConfigLoaderImpl.load_configuration
+        mine = self
+
+        def load_configuration(loader, config_name, overrides, run_mode, from_shell=True,
+                               validate_sweep_overrides=True):
+            return mine._load(loader, config_name, list(overrides), run_mode, from_shell, validate_sweep_overrides)
+
+        ConfigLoaderImpl.load_configuration = load_configuration
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._cls.load_configuration = self._real
+        self._kept = None
+
+    def _load(self, loader, config_name, overrides, run_mode, from_shell, validate):
+        from hydra.types import RunMode
+
+        kept, self._kept = self._kept, None
+        if kept is not None:
+            cfg = self._reuse(kept, loader, config_name, overrides, run_mode, from_shell, validate)
+            if cfg is not None:
+                self.reused += 1
+                return cfg
+        cfg = self._real(loader, config_name=config_name, overrides=overrides, run_mode=run_mode,
+                         from_shell=from_shell, validate_sweep_overrides=validate)
+        if run_mode == RunMode.MULTIRUN and not validate:  # Hydra.get_mode's composition
+            self._kept = (loader, config_name, list(overrides), from_shell, cfg)
+        return cfg
+
+    @staticmethod
+    def _reuse(kept, loader, config_name, overrides, run_mode, from_shell, validate):
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+        from hydra.types import RunMode
+
+        k_loader, k_name, k_overrides, k_shell, cfg = kept
+        if k_loader is not loader or k_name != config_name or k_shell != from_shell:
+            return None
+        extra = overrides[len(k_overrides):]
+        if overrides[:len(k_overrides)] != k_overrides or extra not in ([], [f"hydra.mode={run_mode.name}"]):
+            return None
+        choices = cfg.hydra.runtime.choices
+        if run_mode == RunMode.RUN and any(OmegaConf.is_missing(choices, k) for k in choices):
+            return None  # skipped under multirun rules; composing again reports it
+        parser = OverridesParser.create()
+        if validate:
+            ConfigLoaderImpl.validate_sweep_overrides_legal(
+                overrides=parser.parse_overrides(overrides=overrides), run_mode=run_mode, from_shell=from_shell)
+        if extra:
+            parsed = parser.parse_overrides(overrides=extra)
+            ConfigLoaderImpl._apply_overrides_to_config(parsed, cfg)
+            cfg.hydra.overrides.hydra.append(parsed[0].input_line)
+        return cfg
