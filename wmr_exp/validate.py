@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import logging
+import contextvars
 import math
 import re
 import warnings
@@ -250,7 +251,24 @@ MEANING = {
 }
 
 
+#: (config, {dotted key: resolved value} of its leaves) of the config `problems` is checking:
+#: ~100 key lookups by OmegaConf.select cost ~2.5 ms a job, a dict ~0.1 ms
+_LEAVES: contextvars.ContextVar = contextvars.ContextVar("leaves", default=None)
+
+
+def _flat(node, prefix: str, out: dict) -> dict:
+    for k, v in node.items():
+        if isinstance(v, dict):
+            _flat(v, f"{prefix}{k}.", out)
+        else:
+            out[f"{prefix}{k}"] = _MISSING if v == "???" else v
+    return out
+
+
 def _get(cfg, key):
+    leaves = _LEAVES.get()
+    if leaves is not None and leaves[0] is cfg and key in leaves[1]:
+        return leaves[1][key]
     return OmegaConf.select(cfg, key, default=_MISSING, throw_on_missing=False)
 
 
@@ -494,11 +512,19 @@ def problems(cfg) -> list[Problem]:
     """Every problem of a composed config: errors first (in key order), then warnings."""
     out: list[Problem] = []
     try:
-        OmegaConf.to_container(cfg, resolve=True)
+        plain = OmegaConf.to_container(cfg, resolve=True)
     except Exception as exc:  # an interpolation that cannot resolve
         key = str(getattr(exc, "full_key", None) or "config")
         out.append(Problem(key, _raw(cfg, key), f"a value whose interpolation resolves ({str(exc).splitlines()[0]})"))
         return out
+    token = _LEAVES.set((cfg, _flat(plain, "", {})))
+    try:
+        return _problems(cfg, out)
+    finally:
+        _LEAVES.reset(token)
+
+
+def _problems(cfg, out: list[Problem]) -> list[Problem]:
     out.extend(_unknown_keys(cfg))
     if out:
         return out
