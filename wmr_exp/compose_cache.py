@@ -16,8 +16,8 @@ Equality with Hydra's own composition is checked in ``tests/test_compose_cache.p
 
 from __future__ import annotations
 
+import copy
 import os
-import pickle
 from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
@@ -32,9 +32,7 @@ class SweepConfigCache:
         self._loader = loader
         self._compose = loader.load_sweep_config  # the real composition
         self._parser = OverridesParser.create()
-        # shape -> (the config pickled, its config groups): a job's copy is unpickled from it,
-        # ~4x faster than a deepcopy of the config (the same nodes, flags and schema types)
-        self._bases: dict[tuple, tuple[bytes, set]] = {}
+        self._bases: dict[tuple, tuple[DictConfig, list]] = {}  # shape -> (config, overrides)
         # keep=True: a config made for the sweeper's legality check is kept for the launcher's
         # request of the same job (the check and the launch share this loader)
         self._keep = keep
@@ -88,7 +86,7 @@ class SweepConfigCache:
         # group choices (controller=pd, +experiment=x) change the defaults tree: equal in every
         # job derived from this one
         fixed = self._fixed(parsed, cfg.hydra.runtime.choices)
-        self._bases[(id(master_config), shape, fixed)] = (pickle.dumps(cfg), set(cfg.hydra.runtime.choices.keys()))
+        self._bases[(id(master_config), shape, fixed)] = (copy.deepcopy(cfg), parsed)
 
     def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -100,10 +98,13 @@ class SweepConfigCache:
         shape = self._shape(parsed)
         if shape is None:
             return None
-        for (mid, bshape, fixed), (base, choices) in self._bases.items():
-            if mid != id(master_config) or bshape != shape or self._fixed(parsed, choices) != fixed:
+        for (mid, bshape, fixed), (base, _) in self._bases.items():
+            if mid != id(master_config) or bshape != shape:
                 continue
-            cfg = pickle.loads(base)
+            choices = base.hydra.runtime.choices
+            if self._fixed(parsed, choices) != fixed:
+                continue
+            cfg = copy.deepcopy(base)
             try:
                 ConfigLoaderImpl._apply_overrides_to_config(
                     [o for o, f in zip(parsed, fixed) if f is None], cfg)
