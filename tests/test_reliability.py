@@ -590,3 +590,24 @@ def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
     for d in jobs:
         s = json.loads((d / "summary.json").read_text())
         assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
+
+
+def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tmp_path):
+    """All-float frames (a run's time series) skip pandas' conversion: same frame read back
+    (NaN and ±inf kept, any index dropped as with index=False), plain pages, no temporary."""
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(1)
+    frame = pd.DataFrame({"t": np.arange(3000) * 0.005, "x": rng.normal(size=3000),
+                          "y": rng.normal(size=3000).astype(np.float32)}, index=np.arange(3000) + 7)
+    frame.loc[10, "x"], frame.loc[11, "x"], frame.loc[12, "x"] = np.nan, np.inf, -np.inf
+    rundir.write_parquet(tmp_path / "direct.parquet", frame)
+    frame.to_parquet(tmp_path / "pandas.parquet", index=False)
+    back = pd.read_parquet(tmp_path / "direct.parquet")
+    pd.testing.assert_frame_equal(back, pd.read_parquet(tmp_path / "pandas.parquet"))
+    pd.testing.assert_frame_equal(back, frame.reset_index(drop=True))
+    meta = pq.ParquetFile(tmp_path / "direct.parquet")
+    assert b"pandas" not in (meta.schema_arrow.metadata or {})  # it did not go through pandas
+    group = meta.metadata.row_group(0)
+    assert all("RLE_DICTIONARY" not in group.column(i).encodings for i in range(group.num_columns))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["direct.parquet", "pandas.parquet"]

@@ -174,8 +174,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     R=getattr(ctrl, "R", None),
                     integrator=integ,
                 )
-                table = metrics.table(frame, {**labels(cfg), "status": status})
                 summary["indices"] = metrics.run_indices(frame)
+                table = metrics.table(frame, {**labels(cfg), "status": status}, run=summary["indices"])
                 conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None
                         else dict.fromkeys(convergence.KEYS))
                 summary["convergence"] = conv

@@ -93,10 +93,11 @@ def run_indices(frame: pd.DataFrame) -> dict[str, float]:
     }
 
 
-def table(frame: pd.DataFrame, labels: dict[str, object]) -> pd.DataFrame:
-    """One row per error signal: its indices, the run-level indices, the run's labels."""
+def table(frame: pd.DataFrame, labels: dict[str, object], *, run: dict[str, float] | None = None) -> pd.DataFrame:
+    """One row per error signal: its indices, the run-level indices (``run``: those of
+    :func:`run_indices`, if the caller has them already), the run's labels."""
     t = frame["t"].to_numpy()
-    run = run_indices(frame)
+    run = run_indices(frame) if run is None else run
     rows = []
     for name in ERRORS:
         row = {"error": name, **indices(t, frame[name].to_numpy()), **run}
