@@ -37,6 +37,12 @@ def run_all(tasks: list, jobs: int) -> list:
         with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
             # a few tasks per message: reading a run takes ~30 ms, so one at a time would be
             # dominated by the round trips
-            return pool.map(_task, range(len(tasks)), chunksize=max(1, len(tasks) // (8 * jobs)))
+            out = pool.map(_task, range(len(tasks)), chunksize=max(1, len(tasks) // (8 * jobs)))
+            # the workers end on their own: leaving the block would SIGTERM them, and a worker
+            # of the command line has its SIGTERM handler (cli), which then printed tracebacks
+            # from inside the worker's exit (on an error the block still terminates them)
+            pool.close()
+            pool.join()
+            return out
     finally:
         _TASKS = None
