@@ -112,13 +112,14 @@ class BatchLauncher(Launcher):
             if sc is not None:
                 groups.setdefault(structure_key(sc), []).append(i)
         results: dict = {}
-        for members in groups.values():
+        for g, members in enumerate(groups.values(), 1):
             log.info(f"\tbatch of {len(members)} simulations")
             t0 = time.perf_counter()
             for i, res in zip(members, simulate_batch([scenarios[i] for i in members])):
                 results[i] = (scenarios[i], res)
             # the sweep's progress line counts written runs: say when the simulations are done
-            log.info(f"\tbatch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s; writing the run directories")
+            then = "writing the run directories" if g == len(groups) else "next batch"
+            log.info(f"\tbatch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s; {then}")
 
         def write(i: int) -> JobReturn:
             log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(job_overrides[i]))}")
