@@ -356,3 +356,42 @@ def test_mcap_signals_match_the_parquet_copy(sweep):
     assert len(frame) == len(ref)
     for c in ("t", "x", "e_theta", "tau_1", "d_hat_1", "Wc_0"):
         np.testing.assert_array_equal(frame[c].to_numpy(), ref[c].to_numpy())
+
+
+def test_labels_name_a_group_option_once():
+    """A robustness sweep varies disturbance.name and, with it, disturbance.profiles: the label
+    says the option as on the command line, and not the factor that follows from it."""
+    runs = [_run("pd", s, **{"disturbance.name": n, "disturbance.profiles": p})
+            for n, p in [("bias", ("bias",)), ("sum", ("paper", "step")), ("none", ("none",))] for s in (0, 1)]
+    runs += [_run("lqr", 0, **{"disturbance.name": "bias", "disturbance.profiles": ("bias",), "sim.rtol": r})
+             for r in (1e-7, 1e-8)]
+    conds = loading.group(runs)
+    assert [c.label for c in conds] == ["lqr · sim.rtol=1e-08", "lqr · sim.rtol=1e-07",
+                                        "pd · disturbance=bias", "pd · disturbance=none", "pd · disturbance=sum"]
+    assert set(conds[2].factors) == {"disturbance.name", "disturbance.profiles"}  # the tables keep both
+
+
+@pytest.mark.parametrize("n, label, columns, taller", [(6, "actor_critic_plus (n=64)", 2, False),
+                                                        (48, "mlp_actor_critic · disturbance=impulse (n=3)", 1, True)])
+def test_a_legend_of_many_conditions_makes_room_instead_of_squeezing_the_axes(n, label, columns, taller):
+    """A robustness sweep has ~48 conditions: its legend used to take the whole figure
+    (matplotlib: 'axes sizes collapsed to zero').  The paper comparison's 6 keep the layout."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.patches import Patch
+
+    import matplotlib.pyplot as plt
+
+    from wmr_exp.report import figures, style
+
+    with plt.rc_context(style.RC):  # as the report draws (style.styled)
+        fig, axes = style.figure(0.95 * 4 + 0.5, nrows=4)  # Fig. 12's size
+        h0 = fig.get_figheight()
+        figures._legend_top(fig, [Patch(label=label) for _ in range(n)], ncol=2)
+        fig.canvas.draw()
+        assert fig.legends[0]._ncols == columns
+        assert (fig.get_figheight() > h0) == taller
+        for ax in axes[:, 0]:  # every panel keeps at least ~0.6 in of height
+            assert ax.get_position().height * fig.get_figheight() > 0.6
+        plt.close(fig)

@@ -32,10 +32,25 @@ def _t_axis(axes, t):
     axes[0, 0].set_xlim(t[0], t[-1])
 
 
+#: legend rows the figures' heights allow for; each row beyond them makes the figure taller
+LEGEND_ROWS, LEGEND_ROW_IN = 3, 0.17
+#: characters of a label that fit a legend column of a one-column figure, per column
+LABEL_CHARS = 56
+
+
 def _legend_top(fig, handles, labels=None, ncol=None):
+    """The legend above the axes.  Long labels get fewer columns, and a legend of many rows (a
+    sweep of many conditions) makes the figure taller instead of squeezing the axes away."""
     labels = labels if labels is not None else [h.get_label() for h in handles]
-    fig.legend(handles, labels, loc="outside upper center", ncol=ncol or len(handles),
+    ncol = ncol or len(handles)
+    longest = max((len(str(x)) for x in labels), default=0)
+    while ncol > 1 and longest * ncol > LABEL_CHARS * fig.get_figwidth() / style.COLUMN:
+        ncol -= 1
+    fig.legend(handles, labels, loc="outside upper center", ncol=ncol,
                columnspacing=1.2, handletextpad=0.5, borderaxespad=0.1)
+    rows = -(-len(handles) // ncol)
+    if rows > LEGEND_ROWS:
+        fig.set_figheight(fig.get_figheight() + (rows - LEGEND_ROWS) * LEGEND_ROW_IN)
 
 
 def _robust_ylim(ax, *series, q=0.5, pad=0.08):

@@ -386,6 +386,31 @@ def fill_missing_keys(runs: list[Run]) -> None:
             r.note = f"{r.note}; {extra}" if r.note else extra
 
 
+def _label_key(k: str) -> str:
+    """A factor's name in a label: controller keys without the prefix, a group's option
+    (``disturbance.name``) as the group, as on the command line (``disturbance=random``)."""
+    if k.startswith("controller."):
+        return k.split(".", 1)[1]
+    return k[:-len(".name")] if k.endswith(".name") and k.count(".") == 1 else k
+
+
+def _label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
+    """The varying factors a label needs: a factor that is one-to-one with an earlier one
+    (``disturbance.profiles`` with ``disturbance.name``) says nothing more.  Group options
+    (``X.name``) come first, so they are the ones kept."""
+    order = sorted(varying, key=lambda k: (not (k.endswith(".name") and k.count(".") == 1), k))
+    kept: list[str] = []
+    for k in order:
+        col = [_fmt_value(d.get(k)) for d in dicts]
+        if not any(_one_to_one(col, [_fmt_value(d.get(j)) for d in dicts]) for j in kept):
+            kept.append(k)
+    return [k for k in varying if k in kept]
+
+
+def _one_to_one(a: list, b: list) -> bool:
+    return len(set(a)) == len(set(b)) == len(set(zip(a, b)))
+
+
 def group(runs: list[Run]) -> list[Condition]:
     """Conditions of the readable (ok or diverged) runs, labelled and ordered; marks which
     runs are included in means (status ok, first of its seed in its condition)."""
@@ -404,10 +429,10 @@ def group(runs: list[Run]) -> list[Condition]:
         dicts = [dict(k) for k in keys]
         all_keys = set().union(*dicts)
         varying = sorted(k for k in all_keys if len({_fmt_value(d.get(k)) for d in dicts}) > 1)
+        named = _label_keys(varying, dicts)
         for key, d in zip(keys, dicts):
             factors = {k: d.get(k) for k in varying}
-            label = ctrl + "".join(f" · {k.split('.', 1)[-1] if k.startswith('controller.') else k}={_fmt_value(v)}"
-                                   for k, v in factors.items())
+            label = ctrl + "".join(f" · {_label_key(k)}={_fmt_value(factors[k])}" for k in named)
             rs = sorted(by_key[key], key=lambda r: (r.seed if r.seed is not None else -1, str(r.path)))
             conds.append(Condition(label=label, controller=ctrl, factors=factors, runs=rs, flat=d))
     conds.sort(key=lambda c: (_controller_rank(c.controller), [_sortable(c.factors[k]) for k in sorted(c.factors)]))
