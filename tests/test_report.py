@@ -395,3 +395,16 @@ def test_a_legend_of_many_conditions_makes_room_instead_of_squeezing_the_axes(n,
         for ax in axes[:, 0]:  # every panel keeps at least ~0.6 in of height
             assert ax.get_position().height * fig.get_figheight() > 0.6
         plt.close(fig)
+
+
+def test_a_preset_variable_and_the_key_it_sets_are_one_swept_parameter():
+    """gains_observer sweeps vars.xi, which sets controller.xi: one sweep figure (not two), and
+    its lines are per controller and disturbance, not one per value of ξ."""
+    runs = [_run(ctrl, 0, **{"vars.xi": x, "controller.xi": (x, x), "disturbance.name": d,
+                             "disturbance.profiles": (d,)})
+            for ctrl in ("actor_critic", "lqr") for d in ("paper", "fast") for x in (1.0, 10.0, 100.0)]
+    conds = loading.group(runs)
+    assert loading.swept_parameters(conds) == ["controller.xi"]
+    lines = {loading.series_label(c, "controller.xi", conds) for c in conds}
+    assert lines == {"actor_critic · disturbance=paper", "actor_critic · disturbance=fast",
+                     "lqr · disturbance=paper", "lqr · disturbance=fast"}

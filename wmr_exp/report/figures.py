@@ -357,13 +357,12 @@ def fig_overlay_weights(stem, conds, colors, formats):
 def fig_sweep(stem, conds, colors, param, formats):
     """Each index of each error against a swept numeric parameter, one line per controller
     (and per value of any other factor): mean over seeds, whiskers ±1 std."""
-    from .loading import numeric
+    from .loading import numeric, series_label
 
     conds = [c for c in conds if c.n > 0 and numeric(c.factors.get(param)) is not None]
     series: dict[str, list] = {}
     for c in conds:
-        others = " · ".join(f"{k.split('.')[-1]}={c.factors[k]}" for k in sorted(c.factors) if k != param)
-        series.setdefault(c.controller + (f" · {others}" if others else ""), []).append(c)
+        series.setdefault(series_label(c, param, conds), []).append(c)
     fig, axes = style.figure(0.95 * len(INDICES) + 0.5, width=style.PAGE, nrows=len(INDICES), ncols=len(ERRORS),
                              sharex=True, sharey=False)
     for name, cs in series.items():

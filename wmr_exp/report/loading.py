@@ -386,7 +386,7 @@ def fill_missing_keys(runs: list[Run]) -> None:
             r.note = f"{r.note}; {extra}" if r.note else extra
 
 
-def _label_key(k: str) -> str:
+def label_key(k: str) -> str:
     """A factor's name in a label: controller keys without the prefix, a group's option
     (``disturbance.name``) as the group, as on the command line (``disturbance=random``)."""
     if k.startswith("controller."):
@@ -394,7 +394,7 @@ def _label_key(k: str) -> str:
     return k[:-len(".name")] if k.endswith(".name") and k.count(".") == 1 else k
 
 
-def _label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
+def label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
     """The varying factors a label needs: a factor that is one-to-one with an earlier one
     (``disturbance.profiles`` with ``disturbance.name``) says nothing more.  Group options
     (``X.name``) come first, so they are the ones kept."""
@@ -402,12 +402,13 @@ def _label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
     kept: list[str] = []
     for k in order:
         col = [_fmt_value(d.get(k)) for d in dicts]
-        if not any(_one_to_one(col, [_fmt_value(d.get(j)) for d in dicts]) for j in kept):
+        if not any(one_to_one(col, [_fmt_value(d.get(j)) for d in dicts]) for j in kept):
             kept.append(k)
     return [k for k in varying if k in kept]
 
 
-def _one_to_one(a: list, b: list) -> bool:
+def one_to_one(a: list, b: list) -> bool:
+    """Do two columns of values determine each other (the same partition of the rows)?"""
     return len(set(a)) == len(set(b)) == len(set(zip(a, b)))
 
 
@@ -429,10 +430,10 @@ def group(runs: list[Run]) -> list[Condition]:
         dicts = [dict(k) for k in keys]
         all_keys = set().union(*dicts)
         varying = sorted(k for k in all_keys if len({_fmt_value(d.get(k)) for d in dicts}) > 1)
-        named = _label_keys(varying, dicts)
+        named = label_keys(varying, dicts)
         for key, d in zip(keys, dicts):
             factors = {k: d.get(k) for k in varying}
-            label = ctrl + "".join(f" · {_label_key(k)}={_fmt_value(factors[k])}" for k in named)
+            label = ctrl + "".join(f" · {label_key(k)}={_fmt_value(factors[k])}" for k in named)
             rs = sorted(by_key[key], key=lambda r: (r.seed if r.seed is not None else -1, str(r.path)))
             conds.append(Condition(label=label, controller=ctrl, factors=factors, runs=rs, flat=d))
     conds.sort(key=lambda c: (_controller_rank(c.controller), [_sortable(c.factors[k]) for k in sorted(c.factors)]))
@@ -482,15 +483,31 @@ def numeric(v) -> float | None:
 
 
 def swept_parameters(conds: list[Condition]) -> list[str]:
-    """Factors taking at least two distinct numeric values across the conditions."""
+    """Factors taking at least two distinct numeric values across the conditions; of factors
+    that follow one-to-one from each other (a preset's ``vars.xi`` and the ``controller.xi`` it
+    sets) only the first."""
     keys = sorted({k for c in conds for k in c.factors})
     out = []
     for k in keys:
         vals = {numeric(c.factors.get(k)) for c in conds if k in c.factors}
         if None not in vals and len(vals) >= 2:
-            out.append(k)
+            col = [_fmt_value(c.factors.get(k)) for c in conds]
+            if not any(one_to_one(col, [_fmt_value(c.factors.get(j)) for c in conds]) for j in out):
+                out.append(k)
     return out
 
 
+def series_label(cond: Condition, param: str, conds: list[Condition]) -> str:
+    """A condition's name without the swept ``param`` and the factors that follow from it: the
+    name of its line in a sweep figure."""
+    p = [_fmt_value(c.factors.get(param)) for c in conds]
+    keys = sorted({k for c in conds for k in c.factors} - {param})
+    keys = [k for k in keys if not one_to_one([_fmt_value(c.factors.get(k)) for c in conds], p)]
+    keys = label_keys(keys, [c.factors for c in conds])
+    return cond.controller + "".join(f" · {label_key(k)}={_fmt_value(cond.factors.get(k))}"
+                                     for k in keys if k in cond.factors)
+
+
 __all__ = ["Run", "Condition", "ReportInputError", "load", "load_signals", "discover", "read_run",
-           "group", "swept_parameters", "numeric", "flatten"]
+           "group", "swept_parameters", "series_label", "numeric", "flatten", "label_key", "label_keys",
+           "one_to_one"]
