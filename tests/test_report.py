@@ -408,3 +408,16 @@ def test_a_preset_variable_and_the_key_it_sets_are_one_swept_parameter():
     lines = {loading.series_label(c, "controller.xi", conds) for c in conds}
     assert lines == {"actor_critic · disturbance=paper", "actor_critic · disturbance=fast",
                      "lqr · disturbance=paper", "lqr · disturbance=fast"}
+
+
+def test_a_matrix_set_by_a_preset_variable_is_named_by_the_variable():
+    """gains_cost sweeps vars.q and vars.r, which set the matrices controller.Q and R."""
+    runs = [_run("lqr", 0, **{"vars.q": q, "vars.r": r, "controller.Q": ((q, 0.0), (0.0, q)),
+                               "controller.R": ((r, 0.0), (0.0, r))}) for q in (1.0, 25.0, 5.0) for r in (0.2, 1.0)]
+    conds = loading.group(runs)
+    # in numeric order (the matrices' texts would sort 25 before 5)
+    assert [c.label for c in conds] == ["lqr · vars.q=1 · vars.r=0.2", "lqr · vars.q=1 · vars.r=1",
+                                        "lqr · vars.q=5 · vars.r=0.2", "lqr · vars.q=5 · vars.r=1",
+                                        "lqr · vars.q=25 · vars.r=0.2", "lqr · vars.q=25 · vars.r=1"]
+    assert loading.swept_parameters(conds) == ["vars.q", "vars.r"]
+    assert {loading.series_label(c, "vars.q", conds) for c in conds} == {"lqr · vars.r=0.2", "lqr · vars.r=1"}

@@ -396,9 +396,13 @@ def label_key(k: str) -> str:
 
 def label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
     """The varying factors a label needs: a factor that is one-to-one with an earlier one
-    (``disturbance.profiles`` with ``disturbance.name``) says nothing more.  Group options
-    (``X.name``) come first, so they are the ones kept."""
-    order = sorted(varying, key=lambda k: (not (k.endswith(".name") and k.count(".") == 1), k))
+    (``disturbance.profiles`` with ``disturbance.name``, ``controller.Q`` with a preset's
+    ``vars.q``) says nothing more.  Group options (``X.name``) come first, then the factors
+    with the shortest values, so those are the ones kept."""
+    def rank(k):
+        return (not (k.endswith(".name") and k.count(".") == 1), max(len(_fmt_value(d.get(k))) for d in dicts), k)
+
+    order = sorted(varying, key=rank)
     kept: list[str] = []
     for k in order:
         col = [_fmt_value(d.get(k)) for d in dicts]
@@ -426,6 +430,7 @@ def group(runs: list[Run]) -> list[Condition]:
     for key, rs in by_key.items():
         per_ctrl.setdefault(rs[0].controller, []).append(key)
     conds: list[Condition] = []
+    order: dict[str, list] = {}
     for ctrl, keys in per_ctrl.items():
         dicts = [dict(k) for k in keys]
         all_keys = set().union(*dicts)
@@ -436,7 +441,10 @@ def group(runs: list[Run]) -> list[Condition]:
             label = ctrl + "".join(f" · {label_key(k)}={_fmt_value(factors[k])}" for k in named)
             rs = sorted(by_key[key], key=lambda r: (r.seed if r.seed is not None else -1, str(r.path)))
             conds.append(Condition(label=label, controller=ctrl, factors=factors, runs=rs, flat=d))
-    conds.sort(key=lambda c: (_controller_rank(c.controller), [_sortable(c.factors[k]) for k in sorted(c.factors)]))
+            # in the order of the names: by the named factors (numbers as numbers), then the rest
+            order[label] = [_sortable(factors[k]) for k in named] + [_sortable(factors[k]) for k in varying
+                                                                      if k not in named]
+    conds.sort(key=lambda c: (_controller_rank(c.controller), order[c.label]))
     for c in conds:
         seeds_seen: dict[int | None, Run] = {}
         for r in c.runs:
