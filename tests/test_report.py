@@ -421,3 +421,20 @@ def test_a_matrix_set_by_a_preset_variable_is_named_by_the_variable():
                                         "lqr · vars.q=25 · vars.r=0.2", "lqr · vars.q=25 · vars.r=1"]
     assert loading.swept_parameters(conds) == ["vars.q", "vars.r"]
     assert {loading.series_label(c, "vars.q", conds) for c in conds} == {"lqr · vars.r=0.2", "lqr · vars.r=1"}
+
+
+def test_keys_a_group_option_sets_neither_name_a_condition_nor_make_a_sweep():
+    """plant × trajectory sweeps: each plant option sets several plant keys (model, mismatch
+    factors), each trajectory option its w_r; none is a swept parameter or part of a name."""
+    plants = {"paper": ("reduced", 1.0), "mismatch": ("reduced", 0.8), "lagrangian": ("lagrangian", 1.0)}
+    trajs = {"circle": 0.4, "line": 0.0, "figure8": 0.4}
+    runs = [_run("actor_critic", 0, **{"plant.name": p, "plant.model": m, "plant.mismatch.I": i,
+                                       "trajectory.name": t, "trajectory.w_r": w})
+            for p, (m, i) in plants.items() for t, w in trajs.items()]
+    conds = loading.group(runs)
+    assert len({c.label for c in conds}) == 9
+    assert "actor_critic · plant=mismatch · trajectory=line" in {c.label for c in conds}
+    assert all(c.label.count(" · ") == 2 for c in conds)
+    assert loading.swept_parameters(conds) == []
+    assert set(conds[0].factors) == {"plant.name", "plant.model", "plant.mismatch.I", "trajectory.name",
+                                     "trajectory.w_r"}  # the tables keep them

@@ -395,25 +395,33 @@ def label_key(k: str) -> str:
 
 
 def label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
-    """The varying factors a label needs: a factor that is one-to-one with an earlier one
-    (``disturbance.profiles`` with ``disturbance.name``, ``controller.Q`` with a preset's
-    ``vars.q``) says nothing more.  Group options (``X.name``) come first, then the factors
-    with the shortest values, so those are the ones kept."""
+    """The varying factors a name needs: a factor that the ones already taken determine says
+    nothing more (``disturbance.profiles`` follows from ``disturbance.name``, the plant keys a
+    plant option sets from ``plant.name``, ``controller.Q`` from a preset's ``vars.q``).  Group
+    options (``X.name``) come first, then the factors with the shortest values, so those are
+    the ones taken.  The taken factors still tell the conditions apart."""
     def rank(k):
-        return (not (k.endswith(".name") and k.count(".") == 1), max(len(_fmt_value(d.get(k))) for d in dicts), k)
+        return (not _is_option(k), max(len(_fmt_value(d.get(k))) for d in dicts), k)
 
-    order = sorted(varying, key=rank)
+    cols = {k: [_fmt_value(d.get(k)) for d in dicts] for k in varying}
     kept: list[str] = []
-    for k in order:
-        col = [_fmt_value(d.get(k)) for d in dicts]
-        if not any(one_to_one(col, [_fmt_value(d.get(j)) for d in dicts]) for j in kept):
+    for k in sorted(varying, key=rank):
+        if not determined(cols[k], [cols[j] for j in kept]):
             kept.append(k)
     return [k for k in varying if k in kept]
 
 
-def one_to_one(a: list, b: list) -> bool:
-    """Do two columns of values determine each other (the same partition of the rows)?"""
-    return len(set(a)) == len(set(b)) == len(set(zip(a, b)))
+def _is_option(k: str) -> bool:
+    return k.endswith(".name") and k.count(".") == 1
+
+
+def determined(col: list, by: list[list]) -> bool:
+    """Is each value of ``col`` fixed by the values of the columns ``by`` in its row?"""
+    seen: dict = {}
+    for i, v in enumerate(col):
+        if seen.setdefault(tuple(c[i] for c in by), v) != v:
+            return False
+    return True
 
 
 def group(runs: list[Run]) -> list[Condition]:
@@ -491,26 +499,29 @@ def numeric(v) -> float | None:
 
 
 def swept_parameters(conds: list[Condition]) -> list[str]:
-    """Factors taking at least two distinct numeric values across the conditions; of factors
-    that follow one-to-one from each other (a preset's ``vars.xi`` and the ``controller.xi`` it
-    sets) only the first."""
+    """Factors taking at least two distinct numeric values across the conditions, but not those
+    that the conditions' group options fix (a plant option's ``plant.mismatch.I``) or that an
+    earlier one fixes (a preset's ``vars.xi`` and the ``controller.xi`` it sets: only the
+    first)."""
     keys = sorted({k for c in conds for k in c.factors})
-    out = []
+    col = {k: [_fmt_value(c.factors.get(k)) for c in conds] for k in keys}
+    options = [col[k] for k in keys if _is_option(k)]
+    out: list[str] = []
     for k in keys:
         vals = {numeric(c.factors.get(k)) for c in conds if k in c.factors}
-        if None not in vals and len(vals) >= 2:
-            col = [_fmt_value(c.factors.get(k)) for c in conds]
-            if not any(one_to_one(col, [_fmt_value(c.factors.get(j)) for c in conds]) for j in out):
-                out.append(k)
+        if None in vals or len(vals) < 2 or _is_option(k):
+            continue
+        if not (options and determined(col[k], options)) and not any(determined(col[k], [col[j]]) for j in out):
+            out.append(k)
     return out
 
 
 def series_label(cond: Condition, param: str, conds: list[Condition]) -> str:
-    """A condition's name without the swept ``param`` and the factors that follow from it: the
-    name of its line in a sweep figure."""
-    p = [_fmt_value(c.factors.get(param)) for c in conds]
+    """A condition's name without the swept ``param`` and the factors it fixes: the name of its
+    line in a sweep figure."""
     keys = sorted({k for c in conds for k in c.factors} - {param})
-    keys = [k for k in keys if not one_to_one([_fmt_value(c.factors.get(k)) for c in conds], p)]
+    p = [_fmt_value(c.factors.get(param)) for c in conds]
+    keys = [k for k in keys if not determined([_fmt_value(c.factors.get(k)) for c in conds], [p])]
     keys = label_keys(keys, [c.factors for c in conds])
     return cond.controller + "".join(f" · {label_key(k)}={_fmt_value(cond.factors.get(k))}"
                                      for k in keys if k in cond.factors)
@@ -518,4 +529,4 @@ def series_label(cond: Condition, param: str, conds: list[Condition]) -> str:
 
 __all__ = ["Run", "Condition", "ReportInputError", "load", "load_signals", "discover", "read_run",
            "group", "swept_parameters", "series_label", "numeric", "flatten", "label_key", "label_keys",
-           "one_to_one"]
+           "determined"]
