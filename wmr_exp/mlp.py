@@ -418,8 +418,13 @@ class MLPBatch:
     def sample(self) -> np.ndarray:
         """Extrapolation states for one learning step (uniform in each member's box; seeded)
         -> (B, n_points, n_x)."""
-        return np.stack([r.uniform(lo, hi, size=(self.n_points, self.n_x))
-                         for r, lo, hi in zip(self.rngs, self.lo, self.hi)])
+        return self._uniform(self.n_points)
+
+    def _uniform(self, n: int) -> np.ndarray:
+        """n states per member, uniform in its box: lo + (hi − lo)·u as Generator.uniform
+        computes it (the same numbers), one draw call per member and one vectorized scaling."""
+        u = np.stack([r.random((n, self.n_x)) for r in self.rngs])
+        return self.lo[:, None] + (self.hi - self.lo)[:, None] * u
 
     def learn(self, X, F, G, *, train: bool = True):
         """`updates` critic and actor steps at (X, f(X), g(X)) (train=False: none).
@@ -477,8 +482,7 @@ class MLPBatch:
         n = max(self.n_points, 64)
         with _single_thread():
             for _ in range(int(steps)):
-                Xn = np.stack([r.uniform(lo, hi, size=(n, self.n_x))
-                               for r, lo, hi in zip(self.rngs, self.lo, self.hi)])
+                Xn = self._uniform(n)
                 (X, _), (G, _) = self._layout(Xn), self._layout(G_fn(Xn))
                 w = self._weights(X, n) / n
                 XP = torch.bmm(X, P0)
