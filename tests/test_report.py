@@ -438,3 +438,34 @@ def test_keys_a_group_option_sets_neither_name_a_condition_nor_make_a_sweep():
     assert loading.swept_parameters(conds) == []
     assert set(conds[0].factors) == {"plant.name", "plant.model", "plant.mismatch.I", "trajectory.name",
                                      "trajectory.w_r"}  # the tables keep them
+
+
+def test_a_report_of_many_conditions_draws_a_grid_and_no_overlays(sweep, tmp_path, monkeypatch):
+    """Above figures.MANY_CONDITIONS conditions (a cross-product sweep), Fig. 12 is one grid row
+    per condition, each cell the condition's mean over seeds relative to its column's best, and
+    the overlays (one curve per condition) are replaced by a note.  Here with the limit lowered
+    to 1 so that the fixture's two controllers count as many."""
+    from wmr_exp.report import figures
+
+    for limit, left, note in ((1, ["overlay_weights.png"], "No overlaid error curves: 2 conditions"),
+                              (0, [], "No overlaid error and weight curves: 2 conditions")):
+        # (one learner condition: its weights overlay stays up to a limit of 1)
+        monkeypatch.setattr(figures, "MANY_CONDITIONS", limit)
+        out = tmp_path / f"many{limit}"
+        build_report([sweep], out, formats=("png",), log=io.StringIO(), jobs=1)
+        files = sorted(p.name for p in (out / "figures").glob("*.png"))
+        assert files == ["fig12_indices.png", *left], files
+        page = (out / "index.html").read_text()
+        assert "one row per condition" in page and note in page
+        assert note in (out / "report.md").read_text()
+    # the grid's numbers, independently: seed means per condition from the runs' metrics tables
+    _, conds = loading.load([sweep], log=io.StringIO())
+    conds = [c for c in conds if c.n > 0]
+    rows = []
+    for c in conds:
+        m = pd.concat([r.metrics for r in c.included]).groupby(level=0).mean()
+        rows.append([m.loc[e, idx] for idx, e in figures.GRID_COLUMNS])
+    M = np.array(rows)
+    expected = np.log10(M / M.min(axis=0))
+    assert np.allclose(figures.grid_values(conds), expected, rtol=0, atol=1e-12)
+    assert (np.nanmin(figures.grid_values(conds), axis=0) == 0).all()

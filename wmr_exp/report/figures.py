@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.lines import Line2D
+from matplotlib import colors as mcolors
 from matplotlib.patches import Patch
 from matplotlib.ticker import NullFormatter
 
@@ -236,6 +237,16 @@ CAPTIONS = {
 
 
 # ---- cross-run figures -----------------------------------------------------------------------------
+#: above this many conditions Fig. 12 is a grid (one row per condition) instead of grouped bars,
+#: and the overlays are left out: 25 bars in a group or 25 curves in a panel cannot be told apart
+MANY_CONDITIONS = 24
+
+
+def many(conds) -> bool:
+    """Does a report of these conditions get the many-condition figures?"""
+    return sum(c.n > 0 for c in conds) > MANY_CONDITIONS
+
+
 def _cond_handles(conds, colors, n=True):
     return [Patch(facecolor=colors[c.label], label=f"{c.label} (n={c.n})" if n else c.label) for c in conds]
 
@@ -245,6 +256,8 @@ def fig_indices(stem, conds, colors, formats):
     """Fig. 12: the four indices per error, one bar per condition: mean over seeds, whiskers ±1 std
     (shown for n ≥ 2), seeds as dots."""
     conds = [c for c in conds if c.n > 0]
+    if len(conds) > MANY_CONDITIONS:
+        return _indices_grid(stem, conds, colors, formats)
     fig, axes = style.figure(0.95 * len(INDICES) + 0.5, nrows=len(INDICES), sharex=True)
     k = len(conds)
     width = 0.8 / max(k, 1)
@@ -273,6 +286,66 @@ def fig_indices(stem, conds, colors, formats):
     return style.save(fig, stem, formats)
 
 
+#: the grid's colour scale ends at this many times the best mean (darker cells are clipped)
+GRID_DECADES = 3
+#: height of a grid row [in]: the condition labels' font size plus a little air
+GRID_ROW_IN = 0.115
+
+
+#: the grid's columns, (index, error), grouped by index as the paper's Fig. 12
+GRID_COLUMNS = [(idx, e) for idx in INDICES for e in ERRORS]
+
+
+def grid_values(conds) -> np.ndarray:
+    """log10(mean over seeds / smallest mean of the column), (conditions, GRID_COLUMNS): 0 for
+    the best condition of each column; NaN where a ratio is undefined (a column of zeros)."""
+    M = np.array([[np.mean([r.metrics.loc[e, idx] for r in c.included]) for idx, e in GRID_COLUMNS]
+                  for c in conds])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        best = np.nanmin(np.where(M > 0, M, np.nan), axis=0)
+        rel = np.log10(M / best)
+    rel[~np.isfinite(rel)] = np.nan
+    return rel
+
+
+def _indices_grid(stem, conds, colors, formats):
+    """Fig. 12 for many conditions: one row per condition, one column per (index, error); a
+    cell's colour is the condition's mean over seeds divided by the best (smallest) mean of its
+    column, on a log scale, so a column shows which conditions win on that index and a row
+    where a condition loses.  The strip left of the grid is the conditions' colours."""
+    cols = GRID_COLUMNS
+    rel = grid_values(conds)
+    k = len(conds)
+    fig, axes = style.figure(1.35 + GRID_ROW_IN * k, width=style.PAGE, ncols=2, sharex=False, sharey=True,
+                             gridspec_kw={"width_ratios": [1, 4 * len(cols)]})
+    key, ax = axes[0]
+    key.imshow(np.array([[mcolors.to_rgb(colors[c.label])] for c in conds]), aspect="auto",
+               interpolation="nearest")
+    key.set_xticks([])
+    key.set_yticks(range(k), [c.label + (f" (n={c.n})" if c.n > 1 else "") for c in conds], fontsize=5.5)
+    im = ax.imshow(np.clip(rel, 0, GRID_DECADES), cmap="viridis_r", vmin=0, vmax=GRID_DECADES,
+                   aspect="auto", interpolation="nearest")
+    ax.set_xticks(range(len(cols)), [f"${TEX[e]}$" for _, e in cols], fontsize=6)
+    ax.xaxis.tick_top()
+    for a in (key, ax):
+        a.tick_params(length=0)
+        a.grid(False)
+        for side in a.spines.values():
+            side.set_visible(False)
+    ax.tick_params(axis="y", labelleft=False)
+    for g in range(1, len(INDICES)):
+        ax.axvline(g * len(ERRORS) - 0.5, color="white", linewidth=1.5)
+    for g, idx in enumerate(INDICES):
+        ax.annotate(idx, ((g + 0.5) * len(ERRORS) - 0.5, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(0, 14), textcoords="offset points", ha="center", va="bottom", fontsize=7)
+    cb = fig.colorbar(im, ax=ax, location="bottom", shrink=0.5, aspect=40, pad=0.01)
+    cb.set_ticks(range(GRID_DECADES + 1), labels=["1× (best)"] + [f"{10 ** d:g}×" for d in range(1, GRID_DECADES)]
+                 + [f"≥{10 ** GRID_DECADES:g}×"])
+    cb.set_label("mean over seeds / best condition's mean, per column", fontsize=6)
+    cb.ax.tick_params(labelsize=6)
+    return style.save(fig, stem, formats)
+
+
 def _stack(cond, name):
     """Signals `name` of a condition's included runs on the first run's grid, (n_runs, n_t)."""
     runs = cond.included
@@ -283,8 +356,11 @@ def _stack(cond, name):
 
 @style.styled
 def fig_overlay_errors(stem, conds, colors, formats):
-    """Tracking errors of every condition overlaid: median over seeds, band min..max."""
+    """Tracking errors of every condition overlaid: median over seeds, band min..max (none for
+    more than MANY_CONDITIONS conditions)."""
     conds = [c for c in conds if c.n > 0]
+    if len(conds) > MANY_CONDITIONS:
+        return []
     fig, axes = style.figure(4.6, nrows=len(ERRORS))
     for ax, e in zip(axes[:, 0], ERRORS):
         ax.axhline(0.0, color="0.5", linewidth=0.6)
@@ -328,7 +404,7 @@ def relative_weight_error(frame, prefix, w_ref):
 def fig_overlay_weights(stem, conds, colors, formats):
     """Relative weight error ‖Ŵ − W*‖/‖W*‖ of every learner condition over time (median, band)."""
     conds = [c for c in conds if c.n > 0 and c.included[0].is_learner]
-    if not conds:
+    if not conds or len(conds) > MANY_CONDITIONS:
         return []
     fig, axes = style.figure(2.6, nrows=2)
     for ax, prefix, name in zip(axes[:, 0], ("Wc", "Wa"), ("critic", "actor")):

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 from ..metrics import ERRORS
+from . import figures
 from .figures import CAPTIONS
 
 CSS = """
@@ -70,6 +71,26 @@ def _plain(s: str) -> str:
     return s.replace("$", "").replace("\\", "")
 
 
+def fig12_caption(ctx) -> str:
+    if figures.many(ctx.conds):
+        return ("ISE, ITSE, IAE, ITAE per error, one row per condition: the condition's mean over seeds "
+                "divided by the best condition's mean in the same column (log colour scale; "
+                f"{sum(c.n > 0 for c in ctx.conds)} conditions are too many for the paper's grouped bars).")
+    return ("ISE, ITSE, IAE, ITAE per error; bars: mean over seeds, whiskers ±1 std, "
+            "dots: seeds (cf. paper Fig. 12).")
+
+
+def overlay_note(ctx) -> str:
+    """Why overlays are missing ("" if none is): too many conditions for one figure."""
+    if ctx.cross["overlay_errors"]:
+        return ""
+    n = sum(c.n > 0 for c in ctx.conds)
+    what = "error curves" if ctx.cross.get("overlay_weights") else "error and weight curves"
+    return (f"No overlaid {what}: {n} conditions, more than the {figures.MANY_CONDITIONS} one figure can "
+            "tell apart. The index tables and Fig. 12 compare them all; the run pages show each "
+            "condition's curves.")
+
+
 def index_page(ctx) -> str:
     """ctx: the builder's context (see build.py)."""
     b = [f"<h1>{esc(ctx.title)}</h1>",
@@ -80,13 +101,14 @@ def index_page(ctx) -> str:
          "runs in this report show. Thresholds are fixed in <code>wmr_exp/report/claims.py</code>.</p>",
          table_html(ctx.tables["claims"], ""),
          "<h2>Performance indices (Fig. 12)</h2>",
-         '<div class="cross">' + fig_html(ctx.cross["fig12_indices"], "figures", "",
-                                          "ISE, ITSE, IAE, ITAE per error; bars: mean over seeds, whiskers ±1 std, "
-                                          "dots: seeds (cf. paper Fig. 12).") + "</div>",
+         '<div class="cross">' + fig_html(ctx.cross["fig12_indices"], "figures", "", fig12_caption(ctx)) + "</div>",
          table_html(ctx.tables["indices"], "")]
     if "run_indices" in ctx.tables:
         b.append(table_html(ctx.tables["run_indices"], ""))
-    b.append("<h2>Across runs</h2><div class=\"cross\">")
+    b.append("<h2>Across runs</h2>")
+    if overlay_note(ctx):
+        b.append(f'<p class="note">{esc(overlay_note(ctx))}</p>')
+    b.append('<div class="cross">')
     b.append(fig_html(ctx.cross["overlay_errors"], "figures", "",
                       "Tracking errors of every condition: median over seeds, band min–max."))
     if ctx.cross.get("overlay_weights"):
@@ -175,9 +197,10 @@ def markdown(ctx) -> str:
 
     out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(ctx.tables["claims"]),
            "## Performance indices (Fig. 12)\n",
-           fig(ctx.cross["fig12_indices"], "figures", "Indices per error; mean over seeds, whiskers ±1 std"),
+           fig(ctx.cross["fig12_indices"], "figures", fig12_caption(ctx)),
            tab(ctx.tables["indices"]), tab(ctx.tables["run_indices"]) if "run_indices" in ctx.tables else "",
            "## Across runs\n",
+           overlay_note(ctx) + "\n" if overlay_note(ctx) else "",
            fig(ctx.cross["overlay_errors"], "figures", "Tracking errors, median over seeds, band min–max")]
     if ctx.cross.get("overlay_weights"):
         out.append(fig(ctx.cross["overlay_weights"], "figures", "Relative weight error to W*"))
