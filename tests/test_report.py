@@ -469,3 +469,30 @@ def test_a_report_of_many_conditions_draws_a_grid_and_no_overlays(sweep, tmp_pat
     expected = np.log10(M / M.min(axis=0))
     assert np.allclose(figures.grid_values(conds), expected, rtol=0, atol=1e-12)
     assert (np.nanmin(figures.grid_values(conds), axis=0) == 0).all()
+
+
+def test_pdf_font_subsets_are_reused_and_the_pdfs_stay_the_same(tmp_path):
+    """pdf_fonts makes each font subset once per glyph set; a PDF is byte for byte the one
+    matplotlib writes without it (a figure with math text: two fonts)."""
+    from wmr_exp.report import pdf_fonts, style
+
+    @style.styled  # the report's rcParams: TrueType (Type 42) fonts in PDFs
+    def draw(name, label):
+        fig, axes = style.figure(1.5)
+        axes[0, 0].plot([0, 1], [0, 2])
+        axes[0, 0].set_ylabel(label)
+        return (tmp_path / style.save(fig, tmp_path / name, ("pdf",))[0]).read_bytes()
+
+    pdf_fonts.uninstall()
+    try:
+        plain = [draw(f"plain{i}", lab) for i, lab in enumerate((r"$e_\theta$ [rad]", "ISE", r"$e_\theta$ [rad]"))]
+    finally:
+        assert pdf_fonts.install()
+    pdf_fonts._CACHE.clear()
+    first = draw("a", r"$e_\theta$ [rad]")
+    made = len(pdf_fonts._CACHE)
+    again = draw("b", r"$e_\theta$ [rad]")
+    assert made >= 2 and len(pdf_fonts._CACHE) == made  # the second PDF made no subset
+    other = draw("c", "ISE")  # other glyphs: new subsets
+    assert len(pdf_fonts._CACHE) > made
+    assert [first, other, again] == plain

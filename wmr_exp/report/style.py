@@ -12,6 +12,10 @@ matplotlib.use("Agg")  # no display; set before pyplot is imported anywhere in t
 import matplotlib.colors as mcolors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 
+from . import pdf_fonts  # noqa: E402
+
+pdf_fonts.install()  # each font subset once per glyph set, not once per PDF
+
 COLUMN = 3.5  # in, one column of a two-column paper
 PAGE = 7.16  # in, both columns
 
