@@ -5,9 +5,8 @@ rebuild into the same folder never leaves a half-written or stale mix of files. 
 new, empty, or a folder this function made before (it holds ``MARKER``); anything else is
 refused rather than overwritten.
 
-Reading the runs and drawing the figures are most of a report's time (for 384 runs: reading
-~30%, the run pages' Figs. 4-11 and the cross-run figures ~60%, of which embedding TrueType
-subsets in the PDFs about a third).  Each run is read, and each figure drawn, from its own
+Reading the runs and drawing the figures are most of a report's time (PDF font subsets are made
+once per glyph set: :mod:`.pdf_fonts`).  Each run is read, and each figure drawn, from its own
 inputs only, so both run in ``jobs`` forked processes (:mod:`wmr_exp.parallel`); the report is the
 same either way.
 """
