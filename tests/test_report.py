@@ -496,3 +496,30 @@ def test_pdf_font_subsets_are_reused_and_the_pdfs_stay_the_same(tmp_path):
     other = draw("c", "ISE")  # other glyphs: new subsets
     assert len(pdf_fonts._CACHE) > made
     assert [first, other, again] == plain
+
+
+def test_many_uncovered_claims_leave_the_page_for_the_table_files(sweep, tmp_path, monkeypatch):
+    """A sweep away from the paper's scenario has hundreds of "not covered" checks; above
+    html.PAGE_NOT_COVERED they leave the page (a note counts them) and stay in tables/claims.*."""
+    from wmr_exp.report import html
+
+    cols = ["claim", "verdict"]
+    rows = [["a", "reproduced"], ["b", "not covered"], ["c", "not reproduced"], ["d", "not covered"]]
+    t = tables.Table("claims", "Claims", cols, rows, pd.DataFrame(rows, columns=cols), note="(criteria)")
+    monkeypatch.setattr(html, "PAGE_NOT_COVERED", 2)
+    assert html.claims_on_page(t) is t
+    monkeypatch.setattr(html, "PAGE_NOT_COVERED", 1)
+    shown = html.claims_on_page(t)
+    assert shown.rows == [["a", "reproduced"], ["c", "not reproduced"]] and t.rows == rows
+    assert shown.note.startswith("2 checks that these runs do not cover") and shown.note.endswith("(criteria)")
+
+    out = tmp_path / "r"  # the 1 s runs cover none of the claims
+    monkeypatch.setattr(html, "PAGE_NOT_COVERED", 3)
+    build_report([sweep], out, formats=("png",), log=io.StringIO(), jobs=1)
+    full = pd.read_csv(out / "tables" / "claims.csv")
+    n_left = int((full["verdict"] == "not covered").sum())
+    assert n_left > 3  # the files keep them
+    page, md = (out / "index.html").read_text(), (out / "report.md").read_text()
+    assert ">not covered<" not in page and "| not covered |" not in md
+    note = f"{n_left} checks that these runs do not cover"
+    assert note in page and note in md

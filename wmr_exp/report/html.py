@@ -3,6 +3,7 @@ per run with figures, and report.md with the same content."""
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import os
 from pathlib import Path
@@ -67,6 +68,24 @@ def verdict_counts(t) -> str:
     return ", ".join(f"{v.count(k)} {k}" for k in ("reproduced", "not reproduced", "not covered")) + f" (of {len(v)} checks)"
 
 
+#: more "not covered" checks than this are left out of the page's claims table (they stay in
+#: tables/claims.*): a sweep away from the paper's scenario has hundreds, which buried the page
+PAGE_NOT_COVERED = 12
+
+
+def claims_on_page(t):
+    """The claims table as the pages show it: without its "not covered" rows when there are more
+    than PAGE_NOT_COVERED of them, and a note saying so."""
+    verdict = t.columns.index("verdict")
+    left = [row for row in t.rows if row[verdict] == "not covered"]
+    if len(left) <= PAGE_NOT_COVERED:
+        return t
+    note = (f"{len(left)} checks that these runs do not cover (another scenario, no such run, or too "
+            f"short a horizon) are left out here; the table files list all {len(t.rows)}. ")
+    return dataclasses.replace(t, rows=[row for row in t.rows if row[verdict] != "not covered"], links={},
+                               note=note + t.note)
+
+
 def _plain(s: str) -> str:
     return s.replace("$", "").replace("\\", "")
 
@@ -99,7 +118,7 @@ def index_page(ctx) -> str:
          f"<p><b>{esc(verdict_counts(ctx.tables['claims']))}</b></p>",
          '<p class="note">Each quantitative claim of the paper, the criterion it is checked by, and what the '
          "runs in this report show. Thresholds are fixed in <code>wmr_exp/report/claims.py</code>.</p>",
-         table_html(ctx.tables["claims"], ""),
+         table_html(claims_on_page(ctx.tables["claims"]), ""),
          "<h2>Performance indices (Fig. 12)</h2>",
          '<div class="cross">' + fig_html(ctx.cross["fig12_indices"], "figures", "", fig12_caption(ctx)) + "</div>",
          table_html(ctx.tables["indices"], "")]
@@ -195,7 +214,7 @@ def markdown(ctx) -> str:
         return (f"{t.markdown()}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
                 f"[TeX](tables/{t.name}.tex)\n\n" + (f"{t.note}\n" if t.note else ""))
 
-    out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(ctx.tables["claims"]),
+    out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(claims_on_page(ctx.tables["claims"])),
            "## Performance indices (Fig. 12)\n",
            fig(ctx.cross["fig12_indices"], "figures", fig12_caption(ctx)),
            tab(ctx.tables["indices"]), tab(ctx.tables["run_indices"]) if "run_indices" in ctx.tables else "",
