@@ -77,7 +77,7 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -
         # external (Python) controllers: one lockstep tick loop with one batched controller call
         # per tick (the MLP learner's networks batched across members)
         from .external import run_external
-        from .parallel import default_jobs, run_here_and_forked
+        from .parallel import default_jobs, run_all
 
         # The batched call is bound by fp64 arithmetic and holds the GIL between torch's kernels:
         # split over threads it measured slower (12.9 vs 9.2 ms a 32-member tick on 2 cores).
@@ -88,10 +88,7 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -
         parts = [p.tolist() for p in np.array_split(np.arange(len(scenarios)), k)]
         if k == 1:
             return run_external(scenarios, workers=1)
-        # the first part in this process (torch's thread setting here is left as it is: the
-        # learner's calls are single-threaded on their own), the others in forked ones
-        done = run_here_and_forked([lambda: run_external([scenarios[i] for i in parts[0]], workers=1)]
-                                   + [lambda p=p: _external_part([scenarios[i] for i in p]) for p in parts[1:]])
+        done = run_all([lambda p=p: _external_part([scenarios[i] for i in p]) for p in parts], k)
         return [r for part in done for r in part]
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples

@@ -46,24 +46,3 @@ def run_all(tasks: list, jobs: int) -> list:
             return out
     finally:
         _TASKS = None
-
-
-def run_here_and_forked(tasks: list) -> list:
-    """[task() for task in tasks], all at once: tasks[0] in this process and each other task in
-    a forked process of its own (one task per core: this process works instead of waiting for
-    its workers).  The workers are forked before tasks[0] starts, so none inherits its state
-    midway.  Elsewhere than Linux the tasks run one after another in this process."""
-    global _TASKS
-    if len(tasks) <= 1 or sys.platform != "linux":
-        return [t() for t in tasks]
-    _TASKS = tasks
-    try:
-        with multiprocessing.get_context("fork").Pool(len(tasks) - 1) as pool:
-            pending = pool.map_async(_task, range(1, len(tasks)), chunksize=1)
-            first = tasks[0]()
-            rest = pending.get()
-            pool.close()  # as in run_all: the workers end on their own
-            pool.join()
-            return [first, *rest]
-    finally:
-        _TASKS = None
