@@ -523,3 +523,18 @@ def test_many_uncovered_claims_leave_the_page_for_the_table_files(sweep, tmp_pat
     assert ">not covered<" not in page and "| not covered |" not in md
     note = f"{n_left} checks that these runs do not cover"
     assert note in page and note in md
+
+
+def test_the_torque_figure_shows_the_applied_torque_where_a_limit_clips_it(tmp_path, monkeypatch):
+    from wmr_exp.report import figures, style
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        [[ln.get_linestyle() for ln in ax.get_lines()] for ax in fig.axes]) or [])
+    t = np.linspace(0.0, 1.0, 50)
+    tau = 5.0 * np.sin(6.0 * t)
+    free = pd.DataFrame({"t": t, "tau_1": tau, "tau_2": -tau, "tau_applied_1": tau, "tau_applied_2": -tau})
+    figures.fig_torques(tmp_path / "free", free, "#000000", ("png",), t_explore=None)
+    clipped = free.assign(tau_applied_1=np.clip(tau, -1.5, 1.5), tau_applied_2=np.clip(-tau, -1.5, 1.5))
+    figures.fig_torques(tmp_path / "clipped", clipped, "#000000", ("png",), t_explore=None)
+    assert drawn == [[["-"], ["-"]], [["-", "--"], ["-", "--"]]]

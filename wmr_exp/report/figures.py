@@ -161,25 +161,36 @@ def fig_weights(stem, frame, color, formats, *, w_star):
     return style.save(fig, stem, formats)
 
 
+APPLIED = dict(color="0.15", linewidth=0.8, linestyle=(0, (3, 1.5)))
+
+
 @style.styled
 def fig_torques(stem, frame, color, formats, *, t_explore: float | None):
-    """Fig. 10: wheel torques, with the exploration window (37) shaded."""
+    """Fig. 10: wheel torques, with the exploration window (37) shaded; with actuator limits
+    (a saturated plant) also the applied torque, where it ever differs from the command."""
     t = frame["t"].to_numpy()
     fig, axes = style.figure(2.4, nrows=2)
     clipped = False
+    applied = all(f"tau_applied_{i}" in frame for i in (1, 2)) and any(
+        np.nanmax(np.abs(frame[f"tau_{i}"] - frame[f"tau_applied_{i}"]), initial=0.0) > 0.0 for i in (1, 2))
     for ax, i, name in zip(axes[:, 0], (1, 2), ("r", "l")):
         if t_explore:
             ax.axvspan(t[0], min(t_explore, t[-1]), **style.EXPLORE)
         ax.plot(t, frame[f"tau_{i}"], color=color, linewidth=0.8)
+        if applied:
+            ax.plot(t, frame[f"tau_applied_{i}"], **APPLIED)
         ax.set_ylabel(rf"$\tau_{name}$ [N m]")
         clipped |= _robust_ylim(ax, frame[f"tau_{i}"])
     _t_axis(axes, t)
     h = [Line2D([], [], color=color, label=r"commanded wheel torque $\tau$")]
+    if applied:
+        h.append(Line2D([], [], **APPLIED, label="applied (actuator limit)"))
     if t_explore:
         h.append(Patch(facecolor=style.EXPLORE["color"], alpha=style.EXPLORE["alpha"], label="exploration (37)"))
     _legend_top(fig, h)
     if clipped:
-        fig.text(0.99, 0.0, "y range clipped to the 0.5–99.5 % band", ha="right", va="bottom", fontsize=6, color="0.4")
+        # above the axes, where the layout leaves room (at the figure's foot it overlapped "t [s]")
+        axes[0, 0].set_title("y range clipped to the 0.5–99.5 % band", loc="right", fontsize=6, color="0.4", pad=2)
     return style.save(fig, stem, formats)
 
 
