@@ -538,3 +538,22 @@ def test_the_torque_figure_shows_the_applied_torque_where_a_limit_clips_it(tmp_p
     clipped = free.assign(tau_applied_1=np.clip(tau, -1.5, 1.5), tau_applied_2=np.clip(-tau, -1.5, 1.5))
     figures.fig_torques(tmp_path / "clipped", clipped, "#000000", ("png",), t_explore=None)
     assert drawn == [[["-"], ["-"]], [["-", "--"], ["-", "--"]]]
+
+
+def test_the_grid_colour_scale_spans_the_conditions_spread(sweep, monkeypatch):
+    """Conditions within a few per cent of each other get a scale up to their largest ratio, not
+    a fixed 1-1000x one on which every cell would look best; the scale ends at 10^GRID_DECADES."""
+    from wmr_exp.report import figures, style
+
+    _, conds = loading.load([sweep], log=io.StringIO())
+    conds = [c for c in conds if c.n > 0]
+    tops = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: tops.append(
+        fig.axes[1].images[0].norm.vmax) or [])
+    monkeypatch.setattr(figures, "MANY_CONDITIONS", 0)
+    worst = float(np.nanmax(figures.grid_values(conds)))
+    figures.fig_indices(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    monkeypatch.setattr(figures, "GRID_DECADES", 0.5 * worst)
+    figures.fig_indices(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    assert worst > np.log10(1.05)
+    assert tops == [pytest.approx(min(worst, 3.0)), pytest.approx(0.5 * worst)]

@@ -249,8 +249,9 @@ CAPTIONS = {
 
 # ---- cross-run figures -----------------------------------------------------------------------------
 #: above this many conditions Fig. 12 is a grid (one row per condition) instead of grouped bars,
-#: and the overlays are left out: 25 bars in a group or 25 curves in a panel cannot be told apart
-MANY_CONDITIONS = 24
+#: and the overlays are left out: at 24 conditions Fig. 12 had 24 shaded bars per group and a
+#: legend half its height, and the overlays 24 curves per panel
+MANY_CONDITIONS = 12
 
 
 def many(conds) -> bool:
@@ -334,8 +335,12 @@ def _indices_grid(stem, conds, colors, formats):
                interpolation="nearest")
     key.set_xticks([])
     key.set_yticks(range(k), [c.label + (f" (n={c.n})" if c.n > 1 else "") for c in conds], fontsize=5.5)
-    im = ax.imshow(np.clip(rel, 0, GRID_DECADES), cmap="viridis_r", vmin=0, vmax=GRID_DECADES,
-                   aspect="auto", interpolation="nearest")
+    # the colour scale spans what the data span (up to GRID_DECADES): conditions within a few
+    # per cent of each other would all look "best" on a fixed 1-1000x scale
+    worst = float(np.nanmax(rel)) if np.isfinite(rel).any() else 0.0
+    top = min(max(worst, np.log10(1.05)), GRID_DECADES)
+    im = ax.imshow(np.clip(rel, 0, top), cmap="viridis_r", vmin=0, vmax=top, aspect="auto",
+                   interpolation="nearest")
     ax.set_xticks(range(len(cols)), [f"${TEX[e]}$" for _, e in cols], fontsize=6)
     ax.xaxis.tick_top()
     for a in (key, ax):
@@ -350,8 +355,18 @@ def _indices_grid(stem, conds, colors, formats):
         ax.annotate(idx, ((g + 0.5) * len(ERRORS) - 0.5, 1.0), xycoords=("data", "axes fraction"),
                     xytext=(0, 14), textcoords="offset points", ha="center", va="bottom", fontsize=7)
     cb = fig.colorbar(im, ax=ax, location="bottom", shrink=0.5, aspect=40, pad=0.01)
-    cb.set_ticks(range(GRID_DECADES + 1), labels=["1× (best)"] + [f"{10 ** d:g}×" for d in range(1, GRID_DECADES)]
-                 + [f"≥{10 ** GRID_DECADES:g}×"])
+    ratios = [1.0]  # ticks at least a sixth of the bar apart
+    for r in ([10.0 ** d for d in range(1, GRID_DECADES + 1)] if top >= 1.0 else
+              (1.02, 1.05, 1.1, 1.2, 1.5, 2.0, 3.0, 5.0)):
+        if np.log10(r) <= top + 1e-12 and np.log10(r / ratios[-1]) >= top / 6:
+            ratios.append(r)
+    labels = ["1× (best)"] + [f"{r:g}×" for r in ratios[1:]]
+    if worst > top:  # clipped: the end of the bar stands for everything beyond
+        if np.log10(ratios[-1]) < top - 1e-12:
+            ratios.append(10.0 ** top)
+            labels.append("")
+        labels[-1] = f"≥{ratios[-1]:g}×"
+    cb.set_ticks(np.log10(ratios), labels=labels)
     cb.set_label("mean over seeds / best condition's mean, per column", fontsize=6)
     cb.ax.tick_params(labelsize=6)
     return style.save(fig, stem, formats)
