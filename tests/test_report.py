@@ -557,3 +557,22 @@ def test_the_grid_colour_scale_spans_the_conditions_spread(sweep, monkeypatch):
     figures.fig_indices(Path("unused"), conds, figures.condition_colors(conds), ("png",))
     assert worst > np.log10(1.05)
     assert tops == [pytest.approx(min(worst, 3.0)), pytest.approx(0.5 * worst)]
+
+
+def test_sweep_lines_of_one_controller_get_distinct_colours():
+    """Lines of several controllers keep their controller's colour; the lines of one controller
+    (a gain grid: c2 × c3 at each c1) get distinct colours instead of shades of one."""
+    from wmr_exp.report import figures
+
+    def cond(ctrl, label):
+        return types.SimpleNamespace(controller=ctrl, label=label)
+
+    one = {f"c2={v}": [cond("actor_critic", f"ac c2={v} c1={c1}") for c1 in (1, 2)] for v in (2, 4, 8)}
+    colors = {c.label: "#08519c" for cs in one.values() for c in cs}
+    got = figures._series_colors(one, colors)
+    assert len(set(got.values())) == 3
+    two = {"actor_critic": [cond("actor_critic", "ac")], "pd": [cond("pd", "pd")]}
+    assert figures._series_colors(two, {"ac": "#111111", "pd": "#222222"}) == {"actor_critic": "#111111",
+                                                                            "pd": "#222222"}
+    many = {f"s{i}": [cond("pd", f"pd {i}")] for i in range(14)}
+    assert len(set(figures._series_colors(many, {f"pd {i}": "#222222" for i in range(14)}).values())) == 14

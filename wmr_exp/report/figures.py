@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
-from matplotlib.lines import Line2D
 from matplotlib import colors as mcolors
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import NullFormatter
 
@@ -467,10 +468,11 @@ def fig_sweep(stem, conds, colors, param, formats):
         series.setdefault(series_label(c, param, conds), []).append(c)
     fig, axes = style.figure(0.95 * len(INDICES) + 0.5, width=style.PAGE, nrows=len(INDICES), ncols=len(ERRORS),
                              sharex=True, sharey=False)
+    line_color = _series_colors(series, colors)
     for name, cs in series.items():
         cs = sorted(cs, key=lambda c: numeric(c.factors[param]))
         xs = np.array([numeric(c.factors[param]) for c in cs])
-        color = colors[cs[len(cs) // 2].label]
+        color = line_color[name]
         for i, idx in enumerate(INDICES):
             for j, e in enumerate(ERRORS):
                 vals = [np.array([r.metrics.loc[e, idx] for r in c.included]) for c in cs]
@@ -496,10 +498,22 @@ def fig_sweep(stem, conds, colors, param, formats):
             ax.set_xticks(xs_all, [f"{x:g}" for x in xs_all])
     for j in range(len(ERRORS)):
         axes[-1, j].set_xlabel(param)
-    h = [Line2D([], [], color=colors[cs[len(cs) // 2].label], marker="o", markersize=2.5, label=n)
+    h = [Line2D([], [], color=line_color[n], marker="o", markersize=2.5, label=n)
          for n, cs in series.items()]
     _legend_top(fig, h, ncol=min(len(h), 4))
     return style.save(fig, stem, formats)
+
+
+def _series_colors(series: dict, colors: dict) -> dict[str, str]:
+    """A colour per line of a sweep figure: its controller's colour (the middle condition's
+    shade) when the lines are of several controllers; lines of one controller differ only in the
+    other factors, and shades of one colour are hard to tell apart, so they get distinct colours
+    (tab10 up to ten lines, else viridis)."""
+    if len({cs[0].controller for cs in series.values()}) > 1 or len(series) == 1:
+        return {name: colors[cs[len(cs) // 2].label] for name, cs in series.items()}
+    n = len(series)
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
+    return {name: mcolors.to_hex(cmap(i if n <= 10 else i / (n - 1))) for i, name in enumerate(series)}
 
 
 def condition_colors(conds) -> dict[str, str]:
