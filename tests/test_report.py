@@ -576,3 +576,19 @@ def test_sweep_lines_of_one_controller_get_distinct_colours():
                                                                             "pd": "#222222"}
     many = {f"s{i}": [cond("pd", f"pd {i}")] for i in range(14)}
     assert len(set(figures._series_colors(many, {f"pd {i}": "#222222" for i in range(14)}).values())) == 14
+
+
+def test_an_ablation_names_each_condition_by_what_it_changes():
+    """Values more than half of a controller's conditions share stay out of the names: the
+    ablation preset's conditions read as the one switch each turns off, the full controller
+    first and plain; a grid (no value shared by most) names every factor."""
+    switches = ("controller.observer", "controller.feedforward", "controller.exploration")
+    runs = [_run("actor_critic", 0, **{k: True for k in switches})]
+    runs += [_run("actor_critic", 0, **{k: k != off for k in switches}) for off in switches]
+    runs += [_run("pd", 0, **{"controller.kp": kp, "controller.kd": kd}) for kp in (1, 2) for kd in (0.1, 0.2)]
+    conds = loading.group(runs)
+    assert [c.label for c in conds] == [
+        "actor_critic", "actor_critic · exploration=False", "actor_critic · feedforward=False",
+        "actor_critic · observer=False",
+        "pd · kd=0.1 · kp=1", "pd · kd=0.1 · kp=2", "pd · kd=0.2 · kp=1", "pd · kd=0.2 · kp=2"]
+    assert all(set(c.factors) == set(switches) for c in conds[:4])  # the tables keep every factor

@@ -411,6 +411,20 @@ def label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
     return [k for k in varying if k in kept]
 
 
+def _usual_values(keys: list[str], dicts: list[dict]) -> dict[str, str]:
+    """Per factor, the value more than half of the conditions share, if one does: names leave
+    it out, so an ablation's conditions read as what each changes (``actor_critic ·
+    observer=False``, the full controller plain ``actor_critic``).  Names stay distinct: two
+    conditions differ in some factor, and at most one of them has its usual value there."""
+    out = {}
+    for k in keys:
+        vals = [_fmt_value(d.get(k)) for d in dicts]
+        top = max(set(vals), key=vals.count)
+        if 2 * vals.count(top) > len(vals):
+            out[k] = top
+    return out
+
+
 def _is_option(k: str) -> bool:
     return k.endswith(".name") and k.count(".") == 1
 
@@ -444,14 +458,18 @@ def group(runs: list[Run]) -> list[Condition]:
         all_keys = set().union(*dicts)
         varying = sorted(k for k in all_keys if len({_fmt_value(d.get(k)) for d in dicts}) > 1)
         named = label_keys(varying, dicts)
+        usual = _usual_values(named, dicts)
         for key, d in zip(keys, dicts):
             factors = {k: d.get(k) for k in varying}
-            label = ctrl + "".join(f" · {label_key(k)}={_fmt_value(factors[k])}" for k in named)
+            label = ctrl + "".join(f" · {label_key(k)}={_fmt_value(factors[k])}" for k in named
+                                   if _fmt_value(factors[k]) != usual.get(k))
             rs = sorted(by_key[key], key=lambda r: (r.seed if r.seed is not None else -1, str(r.path)))
             conds.append(Condition(label=label, controller=ctrl, factors=factors, runs=rs, flat=d))
-            # in the order of the names: by the named factors (numbers as numbers), then the rest
-            order[label] = [_sortable(factors[k]) for k in named] + [_sortable(factors[k]) for k in varying
-                                                                      if k not in named]
+            # in the order of the names: fewest changes from the usual values first (an
+            # ablation's full controller), then by the named factors (numbers as numbers), then the rest
+            changed = sum(_fmt_value(factors[k]) != v for k, v in usual.items())
+            order[label] = [changed] + [_sortable(factors[k]) for k in named] + [
+                _sortable(factors[k]) for k in varying if k not in named]
     conds.sort(key=lambda c: (_controller_rank(c.controller), order[c.label]))
     for c in conds:
         seeds_seen: dict[int | None, Run] = {}
