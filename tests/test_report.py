@@ -592,3 +592,16 @@ def test_an_ablation_names_each_condition_by_what_it_changes():
         "actor_critic · observer=False",
         "pd · kd=0.1 · kp=1", "pd · kd=0.1 · kp=2", "pd · kd=0.2 · kp=1", "pd · kd=0.2 · kp=2"]
     assert all(set(c.factors) == set(switches) for c in conds[:4])  # the tables keep every factor
+
+
+def test_conditions_of_one_controller_get_distinct_colours():
+    """An ablation or a gain grid (one controller) gets distinct colours; with several
+    controllers each keeps its colour, shaded over its conditions."""
+    from wmr_exp.report import figures, style
+
+    one = [types.SimpleNamespace(controller="actor_critic", label=f"ac {i}") for i in range(5)]
+    assert len(set(figures.condition_colors(one).values())) == 5
+    two = one[:2] + [types.SimpleNamespace(controller="pd", label="pd")]
+    got = figures.condition_colors(two)
+    base = style.controller_colors(["actor_critic", "pd"])
+    assert [got["ac 0"], got["ac 1"]] == style.shades(base["actor_critic"], 2) and got["pd"] == base["pd"]

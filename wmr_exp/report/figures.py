@@ -504,20 +504,28 @@ def fig_sweep(stem, conds, colors, param, formats):
     return style.save(fig, stem, formats)
 
 
+def _distinct(n: int) -> list[str]:
+    """n colours that are easy to tell apart: tab10 up to ten, else viridis."""
+    if n <= 10:
+        return [mcolors.to_hex(matplotlib.colormaps["tab10"](i)) for i in range(n)]
+    return [mcolors.to_hex(matplotlib.colormaps["viridis"](i / (n - 1))) for i in range(n)]
+
+
 def _series_colors(series: dict, colors: dict) -> dict[str, str]:
     """A colour per line of a sweep figure: its controller's colour (the middle condition's
     shade) when the lines are of several controllers; lines of one controller differ only in the
-    other factors, and shades of one colour are hard to tell apart, so they get distinct colours
-    (tab10 up to ten lines, else viridis)."""
+    other factors, and shades of one colour are hard to tell apart, so they get distinct colours."""
     if len({cs[0].controller for cs in series.values()}) > 1 or len(series) == 1:
         return {name: colors[cs[len(cs) // 2].label] for name, cs in series.items()}
-    n = len(series)
-    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
-    return {name: mcolors.to_hex(cmap(i if n <= 10 else i / (n - 1))) for i, name in enumerate(series)}
+    return dict(zip(series, _distinct(len(series))))
 
 
 def condition_colors(conds) -> dict[str, str]:
-    """A colour per condition: the controller's colour, shaded when a controller has several."""
+    """A colour per condition: the controller's colour, shaded when a controller has several;
+    when every condition is of one controller (an ablation, a gain grid), distinct colours, as
+    shades of one colour are hard to tell apart."""
+    if len({c.controller for c in conds}) == 1 and len(conds) > 1:
+        return dict(zip([c.label for c in conds], _distinct(len(conds))))
     base = style.controller_colors([c.controller for c in conds])
     out = {}
     for ctrl in base:
