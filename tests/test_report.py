@@ -605,3 +605,20 @@ def test_conditions_of_one_controller_get_distinct_colours():
     got = figures.condition_colors(two)
     base = style.controller_colors(["actor_critic", "pd"])
     assert [got["ac 0"], got["ac 1"]] == style.shades(base["actor_critic"], 2) and got["pd"] == base["pd"]
+
+
+def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
+    """The weight overlay's dash-dot line (the paper's final weights as an error to W*) is drawn
+    only when every run has the same W*: a Q/R sweep has one optimum per cost."""
+    from wmr_exp.report import figures, style
+
+    _, conds = loading.load([sweep], log=io.StringIO(), keep_frames=10)
+    learners = [c for c in conds if c.n > 0 and c.included[0].is_learner]
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        sum(ln.get_color() == style.PAPER["color"] for ax in fig.axes for ln in ax.get_lines())) or [])
+    figures.fig_overlay_weights(Path("unused"), learners, figures.condition_colors(learners), ("png",))
+    run = learners[0].included[-1]
+    monkeypatch.setitem(run.summary, "W_star", [2.0 * w for w in run.summary["W_star"]])
+    figures.fig_overlay_weights(Path("unused"), learners, figures.condition_colors(learners), ("png",))
+    assert drawn == [2, 0]

@@ -433,6 +433,11 @@ def fig_overlay_weights(stem, conds, colors, formats):
     conds = [c for c in conds if c.n > 0 and c.included[0].is_learner]
     if not conds or len(conds) > MANY_CONDITIONS:
         return []
+    # the paper's weights as an error to W* only when every condition has the same W* (Q, R and
+    # plant): against another cost's optimum that line would mean nothing
+    stars = np.array([r.summary["W_star"] for c in conds for r in c.included], float)
+    w_star = stars[0]
+    one_optimum = bool(np.allclose(stars, w_star, rtol=1e-9, atol=0.0))
     fig, axes = style.figure(2.6, nrows=2)
     for ax, prefix, name in zip(axes[:, 0], ("Wc", "Wa"), ("critic", "actor")):
         for c in conds:
@@ -444,14 +449,15 @@ def fig_overlay_weights(stem, conds, colors, formats):
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
             ax.plot(t, np.median(ys, 0), color=colors[c.label])
-        w_star = np.asarray(conds[0].included[0].summary["W_star"], float)
-        ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
+        if one_optimum:
+            ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
         _log_if_wide(ax)
         ax.set_ylabel(rf"{name}" "\n" rf"$\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$")
     axes[0, 0].set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     axes[-1, 0].set_xlabel("t [s]")
     h = [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds]
-    h.append(Line2D([], [], **style.PAPER, label="paper's final weights"))
+    if one_optimum:
+        h.append(Line2D([], [], **style.PAPER, label="paper's final weights"))
     _legend_top(fig, h, ncol=2)
     return style.save(fig, stem, formats)
 

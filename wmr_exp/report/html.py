@@ -133,7 +133,7 @@ def index_page(ctx) -> str:
     if ctx.cross.get("overlay_weights"):
         b.append(fig_html(ctx.cross["overlay_weights"], "figures", "",
                           "Relative weight error to the Riccati optimum W* (log scale); dash-dot: where the paper's "
-                          "reported final weights sit."))
+                          "reported final weights sit (when all conditions share one W*)."))
     b.append("</div>")
     if "convergence" in ctx.tables:
         b.append("<h3>Learner convergence</h3>" + table_html(ctx.tables["convergence"], ""))
