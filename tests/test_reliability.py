@@ -317,6 +317,17 @@ def test_forced_divergence_is_finalized(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["reason"] == s["reason"]
 
 
+def test_a_run_that_blows_up_says_so_without_numpy_warnings(tmp_path):
+    """A reference of size 1e200 overflows at t = 0: the run is diverged, and computing its
+    indices and learner summary (inf, NaN) prints no RuntimeWarning on stderr."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        s = app.run(make_cfg("trajectory=figure8", "trajectory.size=1e200", "sim.T=0.02"), tmp_path)
+    assert s["status"] == "diverged" and "non-finite" in s["reason"]
+
+
 def test_tolerance_failure_is_a_divergence(tmp_path):
     """An integrator that cannot meet its tolerance (h_min too large for the stiff loop)."""
     s = app.run(make_cfg("sim.T=0.5", "sim.h_min=1e-3"), tmp_path)

@@ -22,6 +22,8 @@ Controllers without a learner give None for every entry.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 KEYS = ("W_err", "Wa_Wc_err", "t_W_5pct", "V_err", "K_err", "K_greedy_err", "hjb_residual")
@@ -42,10 +44,15 @@ def time_within(t: np.ndarray, err: np.ndarray, tol: float = 0.05):
     return float(t[0]) if len(bad) == 0 else float(t[bad[-1] + 1])
 
 
+def _range(x: np.ndarray) -> tuple[float, float]:
+    """(min, max) of the finite values; NaNs when there are none (a run that blew up at once)."""
+    f = x[np.isfinite(x)]
+    return (float(f.min()), float(f.max())) if f.size else (math.nan, math.nan)
+
+
 def visited_grid(frame, n: int = N_GRID) -> np.ndarray:
-    ev, ew = frame["e_v"].to_numpy(), frame["e_w"].to_numpy()
-    a = np.linspace(np.nanmin(ev), np.nanmax(ev), n)
-    b = np.linspace(np.nanmin(ew), np.nanmax(ew), n)
+    a = np.linspace(*_range(frame["e_v"].to_numpy()), n)
+    b = np.linspace(*_range(frame["e_w"].to_numpy()), n)
     return np.array(np.meshgrid(a, b, indexing="ij")).reshape(2, -1).T
 
 
@@ -63,6 +70,13 @@ def _hjb(E, dV, tau, g, Q, R) -> np.ndarray:
 
 
 def summarize(frame, controller, learner=None) -> dict:
+    # the weights of a run that blew up give inf or NaN here, which its status already
+    # explains: numpy's overflow warnings would only be noise on stderr
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _summarize(frame, controller, learner)
+
+
+def _summarize(frame, controller, learner) -> dict:
     out = dict.fromkeys(KEYS)
     P, K, Ws = controller.P, controller.K, controller.W_star
     g, Q, R = controller.g, controller.Q, controller.R

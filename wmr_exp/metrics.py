@@ -66,15 +66,18 @@ def rms_steady(t: np.ndarray, e: np.ndarray) -> float:
 
 def indices(t: np.ndarray, e: np.ndarray) -> dict[str, float]:
     """The indices of one error signal e(t)."""
-    e2, ea = e * e, np.abs(e)
-    return {
-        "ISE": _trapz(e2, t),
-        "ITSE": _trapz(t * e2, t),
-        "IAE": _trapz(ea, t),
-        "ITAE": _trapz(t * ea, t),
-        "settling_time": settling_time(t, e),
-        "rms_ss": rms_steady(t, e),
-    }
+    # a run that blew up has errors whose squares overflow: its indices are inf or NaN, which
+    # its status already explains, so numpy's overflow warnings would only be noise on stderr
+    with np.errstate(over="ignore", invalid="ignore"):
+        e2, ea = e * e, np.abs(e)
+        return {
+            "ISE": _trapz(e2, t),
+            "ITSE": _trapz(t * e2, t),
+            "IAE": _trapz(ea, t),
+            "ITAE": _trapz(t * ea, t),
+            "settling_time": settling_time(t, e),
+            "rms_ss": rms_steady(t, e),
+        }
 
 
 def run_indices(frame: pd.DataFrame) -> dict[str, float]:
