@@ -40,8 +40,15 @@ def test_cli_main_job(tmp_path):
                         "sim.T=0.5", f"hydra.run.dir={out}"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert (out / ".hydra" / "config.yaml").exists()
-    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
-    assert len(pd.read_csv(out / "metrics.csv")) == 5
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok"
+    m = pd.read_csv(out / "metrics.csv")
+    assert len(m) == 5
+    # the run ends with one line: its ISEs (as in metrics.csv) and the critic's distance to W*
+    last = [ln for ln in (p.stdout + p.stderr).splitlines() if "run ok in" in ln]
+    assert len(last) == 1 and str(out) in last[0], p.stdout + p.stderr
+    assert f"e_x {m.loc[m.error == 'e_x', 'ISE'].item():.3g}," in last[0]
+    assert f"critic weights {100 * summary['convergence']['W_err']:.1f} % from W*" in last[0]
 
 
 def test_same_seed_same_metrics(tmp_path):

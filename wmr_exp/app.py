@@ -197,12 +197,23 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             _finish(out, summary, cfg, t_start, mlog)
         if status == "diverged":
             log.warning("run diverged: %s (%s)", reason, out)
+        elif status == "ok" and out_dir is None and not _multirun():
+            log.info("%s", _headline(summary, table, out))  # a multirun has its own progress lines
         if interrupted is None and guard.pending:
             # the signal came after the last chunk: the run is complete (status ok), then stop
             interrupted = Interrupted(guard.signum, t_end, status=status)
     if interrupted is not None:
         raise interrupted
     return summary
+
+
+def _headline(summary: dict, table, out: Path) -> str:
+    """The line a finished command-line run ends with: its time, each error's ISE and, for the
+    polynomial learner, how far its critic weights ended from the optimum W*."""
+    ise = ", ".join(f"{e} {v:.3g}" for e, v in zip(table["error"], table["ISE"]))
+    w = (summary.get("convergence") or {}).get("W_err")
+    learned = f"; critic weights {100 * w:.1f} % from W*" if isinstance(w, float) and w == w else ""
+    return f"run ok in {summary['wall_time']:.2f} s: ISE {ise}{learned} ({out})"
 
 
 def _multirun() -> bool:
