@@ -17,6 +17,27 @@ hydra:
     config:
       override_dirname:
         exclude_keys: [hydra.launcher, hydra/launcher, resume, experiment]
+  help:  # python -m wmr_exp --help
+    app_name: wmr_exp
+    header: |-
+      == wmr_exp: robust optimal trajectory tracking of a wheeled mobile robot ==
+        python -m wmr_exp [group=option ...] [key=value ...]   one run (a run directory under runs/)
+        python -m wmr_exp -m key=a,b [hydra/launcher=batch]    a sweep (launchers: batch, joblib,
+                                                               submitit_local, submitit_slurm)
+        python -m wmr_exp -m +experiment=NAME                  a preset sweep (group experiment)
+        python -m wmr_exp.report DIR ...                       figures and tables from runs and sweeps
+    footer: |-
+      The base_* entries are the schemas the options build on, not options.  README.md describes
+      every group and key.  Powered by Hydra (https://hydra.cc); --hydra-help shows Hydra's flags.
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups (group=option) ==
+      $APP_CONFIG_GROUPS
+
+      == Config (override any key: key=value) ==
+      $CONFIG
+      ${hydra.help.footer}
   # End of a multirun: one table of every run (sweep_metrics.parquet/.csv), a count of failed
   # runs and a non-zero exit status if any failed; a progress line while it runs.
   callbacks:

@@ -77,6 +77,11 @@ def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
                         "sys.argv=['wmr_exp','--help']\nrunpy.run_module('wmr_exp', run_name='__main__')"],
                        capture_output=True, text=True, timeout=300)
     assert "LOADED False" in h.stdout
+    # the help says what the program does and how to run its four modes, then Hydra's groups
+    assert h.stdout.startswith("== wmr_exp: robust optimal trajectory tracking")
+    for line in ("python -m wmr_exp -m +experiment=NAME", "python -m wmr_exp.report DIR",
+                 "controller: actor_critic, actor_critic_plus", "experiment: ablation, gains_cost"):
+        assert line in h.stdout, line
 
 
 def test_command_line_process_collector_settings(tmp_path):
