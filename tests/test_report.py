@@ -622,3 +622,15 @@ def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
     monkeypatch.setitem(run.summary, "W_star", [2.0 * w for w in run.summary["W_star"]])
     figures.fig_overlay_weights(Path("unused"), learners, figures.condition_colors(learners), ("png",))
     assert drawn == [2, 0]
+
+
+def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
+    """The MLP learner has no weights comparable with W*; its run page shows Fig. 9 as the value
+    error, critic loss and HJB residual over time."""
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.3", "controller.prior_steps=20"), tmp_path / "runs" / "m")
+    out = tmp_path / "r"
+    build_report([tmp_path / "runs"], out, formats=("png",), log=io.StringIO(), jobs=1)
+    figs = sorted(p.name for p in (out / "figures" / "runs").glob("*/*.png"))
+    assert "fig9_learning.png" in figs and "fig9_weights.png" not in figs
+    page = next((out / "runs").glob("*.html")).read_text()
+    assert "fig9_learning.png" in page and "relative error ‖V̂ − eᵀPe‖/‖eᵀPe‖" in page

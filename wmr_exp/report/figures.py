@@ -162,6 +162,26 @@ def fig_weights(stem, frame, color, formats, *, w_star):
     return style.save(fig, stem, formats)
 
 
+@style.styled
+def fig_mlp_learning(stem, frame, color, formats):
+    """Fig. 9 for the MLP learner (no weights comparable with W*): the value error against the
+    Riccati value on the learner's box, the critic loss, and the HJB residual at the live state."""
+    t = frame["t"].to_numpy()
+    fig, axes = style.figure(3.3, nrows=3)
+    v = frame["mlp_V_err"].to_numpy()
+    m = np.isfinite(v)  # evaluated every few ticks
+    axes[0, 0].plot(t[m], v[m], color=color, marker=".", markersize=2.5, linewidth=0.9)
+    axes[0, 0].set_ylabel(r"$\hat V$ error [–]")
+    axes[1, 0].plot(t, frame["mlp_loss_critic"], color=color, linewidth=0.8)
+    axes[1, 0].set_ylabel("critic loss")
+    axes[2, 0].plot(t, np.abs(frame["mlp_delta"].to_numpy()), color=color, linewidth=0.6)
+    axes[2, 0].set_ylabel(r"$|\delta|$ at $e(t)$")
+    for ax in axes[:, 0]:
+        _log_if_wide(ax, decades=1.0)
+    _t_axis(axes, t)
+    return style.save(fig, stem, formats)
+
+
 APPLIED = dict(color="0.15", linewidth=0.8, linestyle=(0, (3, 1.5)))
 
 
@@ -230,6 +250,8 @@ def run_figures(outdir: Path, run, frame, color, formats) -> dict[str, list[str]
     if run.is_learner:
         out["fig9_weights"] = fig_weights(outdir / "fig9_weights", frame, color, formats,
                                           w_star=run.summary.get("W_star"))
+    elif "mlp_V_err" in frame:
+        out["fig9_learning"] = fig_mlp_learning(outdir / "fig9_learning", frame, color, formats)
     out["fig10_torques"] = fig_torques(outdir / "fig10_torques", frame, color, formats, t_explore=t_explore)
     out["fig11_path"] = fig_path(outdir / "fig11_path", frame, color, formats)
     return out
@@ -243,6 +265,9 @@ CAPTIONS = {
     "fig8_disturbance": "Matched disturbance $d$ and its estimate (cf. Fig. 8).",
     "fig9_weights": "Critic and actor weights; dotted: Riccati optimum W*; dash-dot: the paper's reported "
                     "final weights (cf. Fig. 9).",
+    "fig9_learning": "The MLP learner: relative error ‖V̂ − eᵀPe‖/‖eᵀPe‖ of its value against the Riccati "
+                     "value on its box (every 20 ticks), its critic loss mean (δ/ρ)², and the HJB residual |δ| "
+                     "at the live state (cf. Fig. 9).",
     "fig10_torques": "Wheel torques; shaded: exploration window (cf. Fig. 10).",
     "fig11_path": "Path in the plane (cf. Fig. 11).",
 }
