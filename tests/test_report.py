@@ -626,7 +626,7 @@ def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
 
 def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
     """The MLP learner has no weights comparable with W*; its run page shows Fig. 9 as the value
-    error, critic loss and HJB residual over time."""
+    error, critic loss and HJB residual over time, and the index page its value error overlay."""
     run(make_cfg("controller=mlp_actor_critic", "sim.T=0.3", "controller.prior_steps=20"), tmp_path / "runs" / "m")
     out = tmp_path / "r"
     build_report([tmp_path / "runs"], out, formats=("png",), log=io.StringIO(), jobs=1)
@@ -634,3 +634,8 @@ def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
     assert "fig9_learning.png" in figs and "fig9_weights.png" not in figs
     page = next((out / "runs").glob("*.html")).read_text()
     assert "fig9_learning.png" in page and "relative error ‖V̂ − eᵀPe‖/‖eᵀPe‖" in page
+    # and the cross-run counterpart of the weight overlay
+    assert (out / "figures" / "overlay_value.png").is_file()
+    assert not (out / "figures" / "overlay_weights.png").exists()
+    index = (out / "index.html").read_text()
+    assert "overlay_value.png" in index and "MLP learners: relative error of the value" in index

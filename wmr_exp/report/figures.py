@@ -488,6 +488,31 @@ def fig_overlay_weights(stem, conds, colors, formats):
 
 
 @style.styled
+def fig_overlay_value(stem, conds, colors, formats):
+    """The MLP learners' value error ‖V̂ − eᵀPe‖/‖eᵀPe‖ on their boxes over time, one curve per
+    condition (median over seeds, band min..max): their counterpart of the weight overlay."""
+    conds = [c for c in conds if c.n > 0 and "mlp_V_err" in c.included[0].signals]
+    if not conds or len(conds) > MANY_CONDITIONS:
+        return []
+    fig, axes = style.figure(1.9)
+    ax = axes[0, 0]
+    for c in conds:
+        rows = [r.signals[["t", "mlp_V_err"]].dropna().to_numpy() for r in c.included]
+        t = rows[0][:, 0]  # evaluated every few ticks, the same ticks in every run of a condition
+        ys = np.array([np.interp(t, x[:, 0], x[:, 1]) for x in rows])
+        if len(ys) > 1:
+            ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
+        ax.plot(t, np.median(ys, 0), color=colors[c.label])
+    _log_if_wide(ax, decades=1.0)
+    ax.set_ylabel(r"$\|\hat V - e^\top P e\| / \|e^\top P e\|$")
+    ax.set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
+    ax.set_xlabel("t [s]")
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds],
+                ncol=min(len(conds), 2))
+    return style.save(fig, stem, formats)
+
+
+@style.styled
 def fig_sweep(stem, conds, colors, param, formats):
     """Each index of each error against a swept numeric parameter, one line per controller
     (and per value of any other factor): mean over seeds, whiskers ±1 std."""

@@ -99,6 +99,10 @@ def fig12_caption(ctx) -> str:
             "dots: seeds (cf. paper Fig. 12).")
 
 
+VALUE_CAPTION = ("MLP learners: relative error of the value V̂ against the Riccati value eᵀPe on the "
+                 "learner's box, median over seeds, band min–max.")
+
+
 def overlay_note(ctx) -> str:
     """Why overlays are missing ("" if none is): too many conditions for one figure."""
     if ctx.cross["overlay_errors"]:
@@ -134,6 +138,8 @@ def index_page(ctx) -> str:
         b.append(fig_html(ctx.cross["overlay_weights"], "figures", "",
                           "Relative weight error to the Riccati optimum W* (log scale); dash-dot: where the paper's "
                           "reported final weights sit (when all conditions share one W*)."))
+    if ctx.cross.get("overlay_value"):
+        b.append(fig_html(ctx.cross["overlay_value"], "figures", "", VALUE_CAPTION))
     b.append("</div>")
     if "convergence" in ctx.tables:
         b.append("<h3>Learner convergence</h3>" + table_html(ctx.tables["convergence"], ""))
@@ -223,6 +229,8 @@ def markdown(ctx) -> str:
            fig(ctx.cross["overlay_errors"], "figures", "Tracking errors, median over seeds, band min–max")]
     if ctx.cross.get("overlay_weights"):
         out.append(fig(ctx.cross["overlay_weights"], "figures", "Relative weight error to W*"))
+    if ctx.cross.get("overlay_value"):
+        out.append(fig(ctx.cross["overlay_value"], "figures", VALUE_CAPTION))
     if "convergence" in ctx.tables:
         out += ["### Learner convergence\n", tab(ctx.tables["convergence"])]
     for param, files in ctx.cross.get("sweeps", {}).items():

@@ -54,7 +54,7 @@ NEEDED_SIGNALS = (
 )
 # What is kept in memory per run for the cross-run curves (the rest is re-read per figure).
 KEPT_SIGNALS = ("t", *ERRORS, "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
-                "Gamma_00", "Gamma_11", "Gamma_22", "d_1", "d_2", "d_hat_1", "d_hat_2")
+                "Gamma_00", "Gamma_11", "Gamma_22", "d_1", "d_2", "d_hat_1", "d_hat_2", "mlp_V_err")
 
 
 class ReportInputError(ValueError):
