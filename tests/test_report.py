@@ -607,6 +607,36 @@ def test_conditions_of_one_controller_get_distinct_colours():
     assert [got["ac 0"], got["ac 1"]] == style.shades(base["actor_critic"], 2) and got["pd"] == base["pd"]
 
 
+def test_a_learner_overlay_of_one_controller_gets_distinct_colours(monkeypatch):
+    """A Q/R grid of actor_critic beside LQR: the weight overlay shows only the actor_critic
+    conditions, which in the report's colours are shades of one; there they get distinct
+    colours.  Learners of several controllers, or a one-controller report, keep the report's."""
+    import pandas as pd
+
+    from wmr_exp.report import figures, style
+
+    t = np.linspace(0.0, 1.0, 11)
+
+    def cond(ctrl, label, learner=True):
+        frame = pd.DataFrame({"t": t, **{f"{p}_{i}": 1.0 + t * (i + 1) for p in ("Wc", "Wa") for i in range(3)}})
+        run = types.SimpleNamespace(is_learner=learner, signals=frame, summary={"W_star": [1.0, 2.0, 3.0]})
+        return types.SimpleNamespace(controller=ctrl, label=label, n=1, included=[run])
+
+    grid = [cond("actor_critic", f"ac q={q}") for q in (1, 5, 25)]
+    conds = grid + [cond("lqr", "lqr", learner=False)]
+    colors = figures.condition_colors(conds)
+    assert len({colors[c.label] for c in grid}) == 3  # shades of one colour...
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        [ln.get_color() for ln in fig.axes[0].get_lines()]) or [])
+    figures.fig_overlay_weights(Path("unused"), conds, colors, ("png",))
+    assert drawn[-1][:3] == figures._distinct(3)  # ...drawn in distinct ones
+    two = [grid[0], cond("actor_critic_plus", "plus"), conds[-1]]
+    figures.fig_overlay_weights(Path("unused"), two, figures.condition_colors(two), ("png",))
+    assert drawn[-1][:2] == [figures.condition_colors(two)[c.label] for c in two[:2]]
+    assert figures._drawn_colors(grid, grid, figures.condition_colors(grid)) == figures.condition_colors(grid)
+
+
 def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
     """The weight overlay's dash-dot line (the paper's final weights as an error to W*) is drawn
     only when every run has the same W*: a Q/R sweep has one optimum per cost."""

@@ -455,9 +455,10 @@ def relative_weight_error(frame, prefix, w_ref):
 @style.styled
 def fig_overlay_weights(stem, conds, colors, formats):
     """Relative weight error ‖Ŵ − W*‖/‖W*‖ of every learner condition over time (median, band)."""
-    conds = [c for c in conds if c.n > 0 and c.included[0].is_learner]
-    if not conds or len(conds) > MANY_CONDITIONS:
+    shown = [c for c in conds if c.n > 0 and c.included[0].is_learner]
+    if not shown or len(shown) > MANY_CONDITIONS:
         return []
+    conds, colors = shown, _drawn_colors(shown, conds, colors)
     # the paper's weights as an error to W* only when every condition has the same W* (Q, R and
     # plant): against another cost's optimum that line would mean nothing
     stars = np.array([r.summary["W_star"] for c in conds for r in c.included], float)
@@ -491,9 +492,10 @@ def fig_overlay_weights(stem, conds, colors, formats):
 def fig_overlay_value(stem, conds, colors, formats):
     """The MLP learners' value error ‖V̂ − eᵀPe‖/‖eᵀPe‖ on their boxes over time, one curve per
     condition (median over seeds, band min..max): their counterpart of the weight overlay."""
-    conds = [c for c in conds if c.n > 0 and "mlp_V_err" in c.included[0].signals]
-    if not conds or len(conds) > MANY_CONDITIONS:
+    shown = [c for c in conds if c.n > 0 and "mlp_V_err" in c.included[0].signals]
+    if not shown or len(shown) > MANY_CONDITIONS:
         return []
+    conds, colors = shown, _drawn_colors(shown, conds, colors)
     fig, axes = style.figure(1.9)
     ax = axes[0, 0]
     for c in conds:
@@ -574,6 +576,16 @@ def _series_colors(series: dict, colors: dict) -> dict[str, str]:
     if len({cs[0].controller for cs in series.values()}) > 1 or len(series) == 1:
         return {name: colors[cs[len(cs) // 2].label] for name, cs in series.items()}
     return dict(zip(series, _distinct(len(series))))
+
+
+def _drawn_colors(shown, conds, colors: dict) -> dict[str, str]:
+    """Colours of the conditions a learner overlay draws (``shown``, of the report's ``conds``):
+    the report's, unless the overlay shows several conditions of one controller while the report
+    has several controllers (a Q/R grid of actor_critic beside LQR): then they would be shades of
+    one colour, hard to tell apart, and get distinct colours, as the lines of a sweep figure do."""
+    if len(shown) > 1 and len({c.controller for c in shown}) == 1 and len({c.controller for c in conds}) > 1:
+        return dict(zip([c.label for c in shown], _distinct(len(shown))))
+    return colors
 
 
 def condition_colors(conds) -> dict[str, str]:
