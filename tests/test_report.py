@@ -637,6 +637,39 @@ def test_a_learner_overlay_of_one_controller_gets_distinct_colours(monkeypatch):
     assert figures._drawn_colors(grid, grid, figures.condition_colors(grid)) == figures.condition_colors(grid)
 
 
+def test_shaded_conditions_get_dash_patterns(monkeypatch):
+    """Several controllers with several conditions each: a controller's i-th condition (or sweep
+    line) gets the i-th dash pattern, the same in every figure, so the same value of the other
+    factor reads alike in each controller's shades; one controller's conditions stay solid."""
+    from wmr_exp.report import figures, style
+
+    def cond(ctrl, label, **factors):
+        return types.SimpleNamespace(controller=ctrl, label=label, factors=factors)
+
+    conds = [cond(k, f"{k} d={d}") for k in ("actor_critic", "pd") for d in ("paper", "random", "step")]
+    got = figures._dashes(conds, conds)
+    assert [got[c.label] for c in conds] == ["-", "--", ":"] * 2
+    assert figures._dashes(conds[1:3], conds) == {"actor_critic d=random": "-", "actor_critic d=step": "-"}
+    assert figures._dashes([conds[2], conds[5]], conds) == {"actor_critic d=step": ":", "pd d=step": ":"}
+    many = [cond("pd", f"pd {i}") for i in range(5)] + [cond("lqr", "lqr")]
+    assert [figures._dashes(many, many)[c.label] for c in many] == ["-", "--", ":", "-.", "-", "-"]
+
+    # a sweep figure: r picks the dash pattern in both controllers' lines
+    import pandas as pd
+
+    metrics = pd.DataFrame(1.0, index=list(figures.ERRORS), columns=list(figures.INDICES))
+    runs = [types.SimpleNamespace(metrics=metrics)]
+    grid = [types.SimpleNamespace(controller=k, label=f"{k} q={q} r={r}", n=1, included=runs,
+                                  factors={"vars.q": q, "vars.r": r})
+            for k in ("actor_critic", "lqr") for r in (0.2, 1.0) for q in (1.0, 5.0)]
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        {ln.get_label(): ln.get_linestyle() for ln in fig.legends[0].get_lines()}) or [])
+    figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "vars.q", ("png",))
+    assert drawn[0] == {"actor_critic · vars.r=0.2": "-", "actor_critic · vars.r=1": "--",
+                        "lqr · vars.r=0.2": "-", "lqr · vars.r=1": "--"}
+
+
 def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
     """The weight overlay's dash-dot line (the paper's final weights as an error to W*) is drawn
     only when every run has the same W*: a Q/R sweep has one optimum per cost."""

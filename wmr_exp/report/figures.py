@@ -410,9 +410,10 @@ def _stack(cond, name):
 def fig_overlay_errors(stem, conds, colors, formats):
     """Tracking errors of every condition overlaid: median over seeds, band min..max (none for
     more than MANY_CONDITIONS conditions)."""
-    conds = [c for c in conds if c.n > 0]
-    if len(conds) > MANY_CONDITIONS:
+    shown = [c for c in conds if c.n > 0]
+    if len(shown) > MANY_CONDITIONS:
         return []
+    conds, dash = shown, _dashes(shown, conds)
     fig, axes = style.figure(4.6, nrows=len(ERRORS))
     for ax, e in zip(axes[:, 0], ERRORS):
         ax.axhline(0.0, color="0.5", linewidth=0.6)
@@ -420,13 +421,13 @@ def fig_overlay_errors(stem, conds, colors, formats):
             t, ys = _stack(c, e)
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
-            ax.plot(t, np.median(ys, 0), color=colors[c.label])
+            ax.plot(t, np.median(ys, 0), color=colors[c.label], linestyle=dash[c.label])
         ax.set_ylabel(ylabel(e))
     t_end = max(c.included[0].signals["t"].iloc[-1] for c in conds)
     axes[0, 0].set_xlim(0, t_end)
     axes[-1, 0].set_xlabel("t [s]")
-    _legend_top(fig, [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds],
-                ncol=min(len(conds), 2))
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})")
+                      for c in conds], ncol=min(len(conds), 2))
     return style.save(fig, stem, formats)
 
 
@@ -458,7 +459,8 @@ def fig_overlay_weights(stem, conds, colors, formats):
     shown = [c for c in conds if c.n > 0 and c.included[0].is_learner]
     if not shown or len(shown) > MANY_CONDITIONS:
         return []
-    conds, colors = shown, _drawn_colors(shown, conds, colors)
+    colors = _drawn_colors(shown, conds, colors)
+    conds, dash = shown, _dashes(shown, conds)
     # the paper's weights as an error to W* only when every condition has the same W* (Q, R and
     # plant): against another cost's optimum that line would mean nothing
     stars = np.array([r.summary["W_star"] for c in conds for r in c.included], float)
@@ -474,14 +476,14 @@ def fig_overlay_weights(stem, conds, colors, formats):
             ys = np.maximum(ys, 1e-6)
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
-            ax.plot(t, np.median(ys, 0), color=colors[c.label])
+            ax.plot(t, np.median(ys, 0), color=colors[c.label], linestyle=dash[c.label])
         if one_optimum:
             ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
         _log_if_wide(ax)
         ax.set_ylabel(rf"{name}" "\n" rf"$\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$")
     axes[0, 0].set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     axes[-1, 0].set_xlabel("t [s]")
-    h = [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds]
+    h = [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})") for c in conds]
     if one_optimum:
         h.append(Line2D([], [], **style.PAPER, label="paper's final weights"))
     _legend_top(fig, h, ncol=2)
@@ -495,7 +497,8 @@ def fig_overlay_value(stem, conds, colors, formats):
     shown = [c for c in conds if c.n > 0 and "mlp_V_err" in c.included[0].signals]
     if not shown or len(shown) > MANY_CONDITIONS:
         return []
-    conds, colors = shown, _drawn_colors(shown, conds, colors)
+    colors = _drawn_colors(shown, conds, colors)
+    conds, dash = shown, _dashes(shown, conds)
     fig, axes = style.figure(1.9)
     ax = axes[0, 0]
     for c in conds:
@@ -504,13 +507,13 @@ def fig_overlay_value(stem, conds, colors, formats):
         ys = np.array([np.interp(t, x[:, 0], x[:, 1]) for x in rows])
         if len(ys) > 1:
             ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
-        ax.plot(t, np.median(ys, 0), color=colors[c.label])
+        ax.plot(t, np.median(ys, 0), color=colors[c.label], linestyle=dash[c.label])
     _log_if_wide(ax, decades=1.0)
     ax.set_ylabel(r"$\|\hat V - e^\top P e\| / \|e^\top P e\|$")
     ax.set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     ax.set_xlabel("t [s]")
-    _legend_top(fig, [Line2D([], [], color=colors[c.label], label=f"{c.label} (n={c.n})") for c in conds],
-                ncol=min(len(conds), 2))
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})")
+                      for c in conds], ncol=min(len(conds), 2))
     return style.save(fig, stem, formats)
 
 
@@ -527,6 +530,11 @@ def fig_sweep(stem, conds, colors, param, formats):
     fig, axes = style.figure(0.95 * len(INDICES) + 0.5, width=style.PAGE, nrows=len(INDICES), ncols=len(ERRORS),
                              sharex=True, sharey=False)
     line_color = _series_colors(series, colors)
+    # several controllers: a controller's lines are shades of its colour; the i-th of them also
+    # gets the i-th dash pattern, so the same value of the other factor reads the same in each
+    firsts = {name: cs[0] for name, cs in series.items()}
+    dash = _dashes(list(firsts.values()), list(firsts.values()))
+    line_dash = {name: dash[c.label] for name, c in firsts.items()}
     for name, cs in series.items():
         cs = sorted(cs, key=lambda c: numeric(c.factors[param]))
         xs = np.array([numeric(c.factors[param]) for c in cs])
@@ -536,8 +544,8 @@ def fig_sweep(stem, conds, colors, param, formats):
                 vals = [np.array([r.metrics.loc[e, idx] for r in c.included]) for c in cs]
                 mean = np.array([v.mean() for v in vals])
                 std = np.array([v.std(ddof=1) if len(v) > 1 else 0.0 for v in vals])
-                axes[i, j].errorbar(xs, mean, yerr=std, color=color, marker="o", markersize=2.5,
-                                    linewidth=0.9, elinewidth=0.6, capsize=1.5, label=name)
+                axes[i, j].errorbar(xs, mean, yerr=std, color=color, linestyle=line_dash[name], marker="o",
+                                    markersize=2.5, linewidth=0.9, elinewidth=0.6, capsize=1.5, label=name)
     for i, idx in enumerate(INDICES):
         axes[i, 0].set_ylabel(idx)
         for j, e in enumerate(ERRORS):
@@ -556,7 +564,7 @@ def fig_sweep(stem, conds, colors, param, formats):
             ax.set_xticks(xs_all, [f"{x:g}" for x in xs_all])
     for j in range(len(ERRORS)):
         axes[-1, j].set_xlabel(param)
-    h = [Line2D([], [], color=line_color[n], marker="o", markersize=2.5, label=n)
+    h = [Line2D([], [], color=line_color[n], linestyle=line_dash[n], marker="o", markersize=2.5, label=n)
          for n, cs in series.items()]
     _legend_top(fig, h, ncol=min(len(h), 4))
     return style.save(fig, stem, formats)
@@ -576,6 +584,25 @@ def _series_colors(series: dict, colors: dict) -> dict[str, str]:
     if len({cs[0].controller for cs in series.values()}) > 1 or len(series) == 1:
         return {name: colors[cs[len(cs) // 2].label] for name, cs in series.items()}
     return dict(zip(series, _distinct(len(series))))
+
+
+#: dash patterns for the shaded conditions (or sweep lines) of one controller, in order
+DASHES = ("-", "--", ":", "-.")
+
+
+def _dashes(shown, conds) -> dict[str, str]:
+    """A line style per condition of ``shown`` (of the report's ``conds``): where several
+    controllers are drawn, a controller's conditions are shades of its colour, and its i-th
+    condition in ``conds`` also gets DASHES[i mod 4], so shades need not be told apart by colour
+    alone; conditions of one controller are drawn in distinct colours and stay solid."""
+    if len({c.controller for c in shown}) == 1:
+        return {c.label: "-" for c in shown}
+    rank: dict[str, int] = {}
+    seen: dict[str, int] = {}
+    for c in conds:
+        rank[c.label] = seen.get(c.controller, 0)
+        seen[c.controller] = rank[c.label] + 1
+    return {c.label: DASHES[rank.get(c.label, 0) % len(DASHES)] for c in shown}
 
 
 def _drawn_colors(shown, conds, colors: dict) -> dict[str, str]:
