@@ -663,11 +663,24 @@ def test_shaded_conditions_get_dash_patterns(monkeypatch):
                                   factors={"vars.q": q, "vars.r": r})
             for k in ("actor_critic", "lqr") for r in (0.2, 1.0) for q in (1.0, 5.0)]
     drawn = []
-    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
-        {ln.get_label(): ln.get_linestyle() for ln in fig.legends[0].get_lines()}) or [])
+
+    def save(fig, stem, formats):
+        leg = fig.legends[0]
+        drawn.append(([(ln.get_label(), ln.get_linestyle()) for ln in leg.get_lines()], leg._ncols,
+                      [t.get_text() for t in fig.axes[-1].get_xticklabels()]))
+        return []
+
+    monkeypatch.setattr(style, "save", save)
     figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "vars.q", ("png",))
-    assert drawn[0] == {"actor_critic · vars.r=0.2": "-", "actor_critic · vars.r=1": "--",
-                        "lqr · vars.r=0.2": "-", "lqr · vars.r=1": "--"}
+    # one legend column per controller, so that a row is one value of r (one dash pattern)
+    assert drawn[0][:2] == ([("actor_critic · vars.r=0.2", "-"), ("actor_critic · vars.r=1", "--"),
+                             ("lqr · vars.r=0.2", "-"), ("lqr · vars.r=1", "--")], 2)
+    assert drawn[0][2] == ["1", "5"]
+    # a log axis (q from 1 to 100) is labelled with the swept values, not only its decades
+    for c in grid[1::2]:
+        c.factors["vars.q"] = 100.0
+    figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "vars.q", ("png",))
+    assert drawn[1][2] == ["1", "100"]
 
 
 def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):

@@ -6,6 +6,7 @@ Every function draws one figure, saves it in the requested formats and returns t
 
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import matplotlib
@@ -13,7 +14,7 @@ import numpy as np
 from matplotlib import colors as mcolors
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import NullFormatter
+from matplotlib.ticker import NullFormatter, NullLocator
 
 from ..metrics import ERRORS, INDICES
 from . import style
@@ -556,17 +557,27 @@ def fig_sweep(stem, conds, colors, param, formats):
             if ys.min() > 0 and ys.max() / ys.min() > 30:
                 _log(axes[i, j])
     xs_all = sorted({numeric(c.factors[param]) for c in conds})
-    if xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20:
+    log_x = xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20
+    if log_x:
         for ax in axes.ravel():
             _log(ax, "x")
-    elif len(xs_all) <= 8:
+    # the swept values themselves as ticks (a log axis would label only its decades), as long as
+    # their labels fit a panel: on a log axis values crowd at one end
+    if len(xs_all) <= (5 if log_x else 8):
         for ax in axes[-1]:
             ax.set_xticks(xs_all, [f"{x:g}" for x in xs_all])
+            ax.xaxis.set_minor_locator(NullLocator())
     for j in range(len(ERRORS)):
         axes[-1, j].set_xlabel(param)
+    # the legend fills column by column: with as many lines per controller, one column each, so
+    # a row holds one value of the other factors (one dash pattern) across the controllers
+    order = list(dict.fromkeys(c.controller for c in firsts.values()))
+    names = sorted(series, key=lambda n: order.index(firsts[n].controller))  # stable: a controller's lines in order
     h = [Line2D([], [], color=line_color[n], linestyle=line_dash[n], marker="o", markersize=2.5, label=n)
-         for n, cs in series.items()]
-    _legend_top(fig, h, ncol=min(len(h), 4))
+         for n in names]
+    counts = list(collections.Counter(c.controller for c in firsts.values()).values())
+    ncol = len(counts) if 1 < len(counts) <= 4 and len(set(counts)) == 1 else min(len(h), 4)
+    _legend_top(fig, h, ncol=ncol)
     return style.save(fig, stem, formats)
 
 
