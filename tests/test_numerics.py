@@ -94,7 +94,11 @@ def test_paper_loop_matches_errata_value_and_radau_at_0_3s():
 def test_paper_loop_matches_radau_over_the_full_horizon():
     sc, r = sim()
     ref = ReferenceLoop(sc)
-    _, _, y = ref.solve(sc.T, method="Radau", rtol=1e-10, atol=1e-12)
+    # for states the loop does not depend on (zero Jacobian columns) scipy's difference
+    # Jacobian enlarges its step until it overflows to inf, which still gives those columns'
+    # zeros: its overflow warnings say nothing about either solution
+    with np.errstate(over="ignore"):
+        _, _, y = ref.solve(sc.T, method="Radau", rtol=1e-10, atol=1e-12)
     last = r.signals[-1]
     np.testing.assert_allclose(last[cl.S_WC:cl.S_WC + 3], ref.weights(y)[0], atol=1e-4)
     np.testing.assert_allclose(last[cl.S_X:cl.S_X + 3], ref.pose(y), atol=1e-6)
