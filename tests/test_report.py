@@ -330,6 +330,40 @@ def test_conditions_and_swept_parameters():
     assert loading.swept_parameters(conds) == ["controller.xi"]
 
 
+def test_the_steady_state_table_names_the_worst_seed(report, sweep):
+    """Median and worst seed of rms_ss per condition and error, from each run's metrics.csv; a
+    condition whose seeds agree shows its value alone, one that has a bad seed names it."""
+    out, _, _ = report
+    got = pd.read_csv(out / "tables" / "steady_state.csv")
+    runs = {}
+    for d in sweep.iterdir():
+        if (d / "metrics.csv").is_file() and (d / "summary.json").is_file():
+            try:
+                s = json.loads((d / "summary.json").read_text())
+            except ValueError:  # the fixture's corrupt copy
+                continue
+            if s.get("status") == "ok" and s.get("schema_version") == 2:
+                runs.setdefault(s["controller"], []).append((s["seed"], pd.read_csv(d / "metrics.csv").set_index("error")))
+    for ctrl, rs in runs.items():
+        rs = sorted({seed: m for seed, m in rs}.items())  # copies of a run (corrupt/old-schema fixtures) are one
+        for e in ERRORS:
+            v = np.array([m.loc[e, "rms_ss"] for _, m in rs])
+            row = got[(got["condition"] == ctrl) & (got["error"] == e)].iloc[0]
+            assert row["median"] == pytest.approx(np.median(v), rel=1e-12)
+            assert row["max"] == pytest.approx(v.max(), rel=1e-12) and row["worst_seed"] == rs[int(v.argmax())][0]
+    assert "steady_state" in (out / "index.html").read_text()
+
+    def cond(label, values, columns=("ISE", "rms_ss")):
+        included = [types.SimpleNamespace(seed=i, run_id=f"{label}{i}", metrics=pd.DataFrame(
+            {"ISE": 1.0, "rms_ss": v}, index=list(ERRORS))[list(columns)]) for i, v in enumerate(values)]
+        return types.SimpleNamespace(label=label, controller=label, n=len(values), included=included)
+
+    t = tables.steady_state_table([cond("good", [0.01, 0.01, 0.01]), cond("mlp", [0.01, 2.0, 0.02])])
+    assert t.rows[0][2] == "0.0100" and t.rows[1][2] == "0.0200 (max 2.00, seed 1)"
+    # runs written before metrics.csv had rms_ss: no table
+    assert tables.steady_state_table([cond("old", [0.1], columns=("ISE",))]) is None
+
+
 def test_latex_escaping():
     assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W$c"
     assert tables.latex_escape("e_θ") == r"$e_\theta$"

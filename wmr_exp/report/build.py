@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..metrics import INDICES
 from ..rundir import atomic_write_text
 from . import claims as claims_mod
 from . import figures, html, loading, tables
@@ -59,7 +60,7 @@ def representative(cond):
     rs = cond.included
     if len(rs) <= 2:
         return rs[0]
-    m = np.log(np.array([r.metrics.to_numpy().ravel() for r in rs]) + 1e-300)
+    m = np.log(np.array([r.metrics[list(INDICES)].to_numpy().ravel() for r in rs]) + 1e-300)
     dist = np.abs(m - np.median(m, axis=0)).sum(axis=1)
     return rs[int(np.argmin(dist))]
 
@@ -203,6 +204,9 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     rl = tables.run_level_table(conds)
     if rl is not None:
         ctx.tables["run_indices"] = rl
+    ss = tables.steady_state_table(conds)
+    if ss is not None:
+        ctx.tables["steady_state"] = ss
     conv = tables.convergence_table(conds)
     if conv is not None:
         ctx.tables["convergence"] = conv

@@ -128,6 +128,8 @@ def index_page(ctx) -> str:
          table_html(ctx.tables["indices"], "")]
     if "run_indices" in ctx.tables:
         b.append(table_html(ctx.tables["run_indices"], ""))
+    if "steady_state" in ctx.tables:
+        b.append(table_html(ctx.tables["steady_state"], ""))
     b.append("<h2>Across runs</h2>")
     if overlay_note(ctx):
         b.append(f'<p class="note">{esc(overlay_note(ctx))}</p>')
@@ -224,6 +226,7 @@ def markdown(ctx) -> str:
            "## Performance indices (Fig. 12)\n",
            fig(ctx.cross["fig12_indices"], "figures", fig12_caption(ctx)),
            tab(ctx.tables["indices"]), tab(ctx.tables["run_indices"]) if "run_indices" in ctx.tables else "",
+           tab(ctx.tables["steady_state"]) if "steady_state" in ctx.tables else "",
            "## Across runs\n",
            overlay_note(ctx) + "\n" if overlay_note(ctx) else "",
            fig(ctx.cross["overlay_errors"], "figures", "Tracking errors, median over seeds, band min–max")]

@@ -68,7 +68,7 @@ class Run:
     status: str = "skipped"  # ok, diverged, failed, interrupted (summary.json), or skipped (unreadable)
     reason: str = ""
     summary: dict = field(default_factory=dict)
-    metrics: pd.DataFrame | None = None  # index = error, columns = INDICES
+    metrics: pd.DataFrame | None = None  # index = error, columns = INDICES (+ rms_ss, if the run has it)
     run_indices: dict = field(default_factory=dict)  # run-level indices of metrics.csv (J, effort, ...), if any
     signals: pd.DataFrame | None = None  # KEPT_SIGNALS only
     signal_source: str = ""  # "mcap" or "parquet"
@@ -219,7 +219,9 @@ def _read_metrics(path: Path) -> tuple[pd.DataFrame, dict]:
     if absent:
         raise ValueError(f"metrics.csv lacks row(s) {', '.join(absent)}")
     run_level = {k: float(m[k].iloc[0]) for k in RUN_LEVEL if k in m.columns}
-    return m.loc[list(ERRORS), list(INDICES)].astype(float), run_level
+    # the steady-state RMS error too, where the run has it (the steady-state table)
+    cols = list(INDICES) + (["rms_ss"] if "rms_ss" in m.columns else [])
+    return m.loc[list(ERRORS), cols].astype(float), run_level
 
 
 def read_run(path: Path, *, keep_frame: bool = False) -> Run:

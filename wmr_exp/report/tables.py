@@ -163,7 +163,8 @@ def index_table(conds) -> Table:
     order = list(ERROR_NAME.values())
     rows.sort(key=lambda r: order.index(r[0]))  # grouped by error, conditions in their order
     alike = [c.label for c in conds if c.n > 1 and
-             all(np.array_equal(r.metrics.to_numpy(), c.included[0].metrics.to_numpy()) for r in c.included)]
+             all(np.array_equal(r.metrics[list(INDICES)].to_numpy(), c.included[0].metrics[list(INDICES)].to_numpy())
+                 for r in c.included)]
     extra = (f" The seeds of {', '.join(alike)} gave identical indices (nothing in those runs draws on the "
              "seed), so their spread is 0." if alike else "")
     return Table("indices", "Performance indices (38)-(41), mean ± std over seeds (n = seeds counted)",
@@ -171,6 +172,41 @@ def index_table(conds) -> Table:
                  note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed, "
                       "interrupted and skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
                       "t-interval, min and max." + extra)
+
+
+# ---- steady state -------------------------------------------------------------------------------
+STEADY_UNITS = {"e_x": "m", "e_y": "m", "e_theta": "rad", "e_v": "m/s", "e_w": "rad/s"}
+
+
+def steady_state_table(conds) -> Table | None:
+    """The steady-state RMS error (metrics.csv's rms_ss: the last quarter of each run) per condition
+    and error: the median over seeds and the worst seed, by name.  Means hide a learner that fails
+    on a few seeds (a robot spinning, 2 m off the reference, in a run that ends ok); the worst
+    seed shows it, and says which run to look at."""
+    rows, data = [], []
+    for c in conds:
+        if c.n == 0 or not all("rms_ss" in r.metrics.columns for r in c.included):
+            continue
+        row = [c.label, str(c.n)]
+        for e in ERRORS:
+            v = np.array([r.metrics.loc[e, "rms_ss"] for r in c.included], float)
+            k = int(np.nanargmax(v)) if np.isfinite(v).any() else 0
+            worst = c.included[k]
+            d = {"median": float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan,
+                 "max": float(v[k]), "worst_seed": worst.seed, "worst_run": worst.run_id, **mean_spread(v)}
+            data.append({"condition": c.label, "controller": c.controller, "error": e, **d})
+            same = c.n == 1 or d["std"] == 0.0  # identical seeds: no worst one to name
+            row.append(fmt(d["median"]) if same else f"{fmt(d['median'])} (max {fmt(d['max'])}, seed {worst.seed})")
+        rows.append(row)
+    if not rows:
+        return None
+    return Table("steady_state", "Steady-state RMS error over the last quarter of each run: median over seeds "
+                 "(worst seed)", ["condition", "n", *[f"{ERROR_NAME[e]} [{STEADY_UNITS[e]}]" for e in ERRORS]],
+                 rows, pd.DataFrame(data), align="lr" + "r" * len(ERRORS),
+                 note="rms_ss of metrics.csv, √(∫ e² dt / (T/4)) over [3T/4, T], runs with status ok. A run "
+                      "ends ok when its numerics do not diverge, also when it does not track: the worst seed "
+                      "shows such runs (e_θ is not wrapped, so a robot that spins has a large e_θ). "
+                      "tables/steady_state.csv adds the mean, std, min and the worst run's directory.")
 
 
 # ---- run-level indices --------------------------------------------------------------------------
