@@ -63,11 +63,12 @@ def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
     members += [("sim.T=0.3", "controller.lr_critic=0.05", "controller.lr_halving=20", "disturbance=random"),
                 ("sim.T=0.3", "plant.mismatch.m=1.3", "controller.extrapolation.extent=[1.5,3.0]",
                  "controller.prior=[8.0,0.5,15.0]", "controller.R=[[0.05,0.0],[0.0,0.2]]"),
+                ("sim.T=0.3", "controller.extrapolation.follow=1.5", "seed=5"),  # its box grows
                 ("sim.T=0.3", "controller.c1=500", "seed=4")]  # the sampled loop is unstable: diverges at t ≈ 0.155 s
     scs = scenarios(*members)
     assert len({structure_key(s) for s in scs}) == 1
     batch = simulate_batch(scs)
-    assert [r.status for r in batch] == ["ok"] * 5 + ["diverged"]
+    assert [r.status for r in batch] == ["ok"] * 6 + ["diverged"]
     assert "bound" in batch[-1].reason and 0 < len(batch[-1].signals) < scs[-1].n_samples
     for sc, b in zip(scs, batch):
         solo = simulate(sc)
@@ -78,6 +79,29 @@ def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
     # the members differ (seeds, parameters): equality above is not vacuous
     assert not np.array_equal(batch[0].signals, batch[1].signals)
     assert not np.array_equal(batch[0].extra["mlp_loss_critic"], batch[3].extra["mlp_loss_critic"])
+
+
+def test_the_box_follows_the_live_error():
+    """extrapolation.follow = f: at every tick each member's box grows to hold f·|e| of its live
+    error, never shrinks, and only for the members that ask for it; the draws themselves (the
+    members' generators) are the same, only scaled to the larger box."""
+    from wmr_exp.mlp import MLPBatch
+
+    kw = dict(n_x=2, n_u=2, Q=np.eye(2), R=np.eye(2), seeds=[3, 3], n_points=4, extent=[1.0, 2.0])
+    fixed, follows = MLPBatch(**kw), MLPBatch(**kw, follow=[0.0, 1.5])
+    e = np.array([[3.0, -0.5], [3.0, -0.5]])
+    for L in (fixed, follows):
+        L.track(e)
+    assert np.array_equal(fixed.hi, [[1.0, 2.0], [1.0, 2.0]])
+    assert np.array_equal(follows.hi, [[1.0, 2.0], [4.5, 2.0]]) and np.array_equal(follows.lo, -follows.hi)
+    follows.track(np.zeros((2, 2)))  # it never shrinks
+    assert np.array_equal(follows.hi[1], [4.5, 2.0])
+    a, b = fixed.sample(), follows.sample()
+    assert np.array_equal(a[0], b[0]) and np.allclose(b[1][:, 0], 4.5 * a[1][:, 0]) and np.array_equal(a[1][:, 1], b[1][:, 1])
+    # in a run: the live e_v(0) ≈ 2.3 exceeds the box's 2.5 / 1.5, so the learner's box grows
+    sc, = scenarios(("sim.T=0.1", "controller.extrapolation.follow=1.5"))
+    r = simulate(sc)
+    assert r.ok and r.learner.batch.hi[0, 0] > 2.5
 
 
 def test_the_thread_split_does_not_change_results():

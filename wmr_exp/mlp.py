@@ -289,7 +289,7 @@ class MLPBatch:
     def __init__(self, *, n_x: int, n_u: int, Q, R, seeds, critic_depth: int = 2, critic_width: int = 32,
                  critic_features: int = 8, actor_depth: int = 2, actor_width: int = 32,
                  activation: str = "tanh", lr_critic=1e-2, lr_actor=1e-2, updates: int = 1,
-                 n_points: int = 0, extent=1.0, lr_halving=0.0):
+                 n_points: int = 0, extent=1.0, lr_halving=0.0, follow=0.0):
         self.n_x, self.n_u = int(n_x), int(n_u)
         seeds = [int(s) for s in np.atleast_1d(seeds)]
         B = self.B = len(seeds)
@@ -310,6 +310,7 @@ class MLPBatch:
         ext = np.asarray(extent, dtype=float)
         ext = np.broadcast_to(ext if ext.ndim == 2 else np.broadcast_to(ext, (self.n_x,)), (B, self.n_x))
         self.lo, self.hi = -ext.copy(), ext.copy()
+        self.follow = _per_member(follow, B, "follow")
         self.rngs = [np.random.default_rng(s) for s in seeds]
         nets_c, nets_a = [], []
         for s in seeds:  # the draws of a learner alone: critic then actor from the member's seed
@@ -335,6 +336,7 @@ class MLPBatch:
         new.Q_np, new.R_np, new.Rinv_np = self.Q_np[idx], self.R_np[idx], self.Rinv_np[idx]
         new.Q, new.R = self.Q[idx], self.R[idx]
         new.lo, new.hi = self.lo[idx], self.hi[idx]
+        new.follow = self.follow[idx]
         new.rngs = [copy.deepcopy(self.rngs[i]) for i in idx]
         new.phi, new.psi = self.phi.take(idx), self.psi.take(idx)
         new.opt_c, new.opt_a = self.opt_c.take(new.phi.params, idx), self.opt_a.take(new.psi.params, idx)
@@ -414,6 +416,14 @@ class MLPBatch:
         (Z, N), (Fz, _), (Gz, _) = self._layout(X), self._layout(F), self._layout(G)
         with _single_thread(), torch.no_grad():
             return self._value_delta(Z, Fz, Gz, self._policy(Z))[1][:, 1:N + 1].numpy().copy()
+
+    def track(self, e: np.ndarray) -> None:
+        """Grow each member's box to hold follow·|e| of its live error e (B, n_x); members with
+        follow = 0 keep theirs.  Boxes never shrink."""
+        on = self.follow > 0.0
+        if on.any():
+            self.hi[on] = np.maximum(self.hi[on], self.follow[on, None] * np.abs(e[on]))
+            self.lo[on] = -self.hi[on]
 
     def sample(self) -> np.ndarray:
         """Extrapolation states for one learning step (uniform in each member's box; seeded)
@@ -606,7 +616,8 @@ class _RobotGroup:
             activation=str(getattr(c0.activation, "value", c0.activation)),
             lr_critic=[c.lr_critic for c in cfgs], lr_actor=[c.lr_actor for c in cfgs],
             lr_halving=[c.lr_halving for c in cfgs], updates=c0.updates, n_points=c0.extrapolation.n,
-            extent=[[float(v) for v in c.extrapolation.extent] for c in cfgs])
+            extent=[[float(v) for v in c.extrapolation.extent] for c in cfgs],
+            follow=[float(c.extrapolation.follow) for c in cfgs])
         self.prior_fit = (np.full(self.B, np.nan), np.full(self.B, np.nan))
         self.P0 = None
         if c0.prior is not None:
@@ -650,6 +661,8 @@ class _RobotGroup:
         """τ_o at the measured errors e (B, 2) = (e_v, e_w) per member with the current actor,
         then one learning step; returns (τ_o (B, 2), extra columns (B, len(COLUMNS)))."""
         L = self.learner
+        if not self.freeze:
+            L.track(e)
         X = np.concatenate([e[:, None, :], L.sample()], 1) if L.n_points else e[:, None, :]
         F = np.zeros_like(X)
         G = np.broadcast_to(self.g[:, None], (*X.shape[:2], 2, 2))

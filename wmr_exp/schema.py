@@ -257,6 +257,10 @@ class SampledExtrapolationConf:
 
     n: int = 64
     extent: List[float] = field(default_factory=lambda: [2.5, 2.5])
+    # > 0: at every tick the box grows to hold follow·|e_i| of the live error (it never shrinks),
+    # so the networks are trained where the robot is (README: over 64 seeds it halves the seeds
+    # that fail to track); 0: the box stays at extent
+    follow: float = 1.5
 
 
 @dataclass

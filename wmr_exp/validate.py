@@ -197,7 +197,7 @@ RULES: dict[str, Check] = {
     # a half-width (polynomial grid) or one per error (MLP sampling box)
     "controller.extrapolation.extent": Check(lambda v: gt(0).ok(v) or vec(2, gt(0)).ok(v),
                                              "a finite number > 0 or a list of 2 such numbers"),
-    "controller.extrapolation.gain": ge(0),
+    "controller.extrapolation.gain": ge(0), "controller.extrapolation.follow": ge(0),
     # MLP actor-critic (mlp.py)
     "controller.critic.depth": int_ge(1), "controller.critic.width": int_ge(1),
     "controller.critic.features": int_ge(1), "controller.actor.depth": int_ge(1),
