@@ -58,7 +58,9 @@ def measure(overrides=(), repeat: int = 3, truth: bool = False) -> dict:
     }
     out["agree"] = out["pose_diff"] <= 1e-4 and out["weight_diff"] <= 1e-3
     if truth:
-        _, _, yt = ref.solve(sc.T, method="Radau", rtol=1e-11, atol=1e-13)
+        # scipy's difference Jacobian overflows harmlessly on the columns the loop ignores
+        with np.errstate(over="ignore"):
+            _, _, yt = ref.solve(sc.T, method="Radau", rtol=1e-11, atol=1e-13)
         wt = np.r_[ref.weights(yt)]
         out["engine_err_vs_radau"] = float(np.abs(w_eng - wt).max())
         out["reference_err_vs_radau"] = float(np.abs(w_ref - wt).max())

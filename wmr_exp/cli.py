@@ -121,6 +121,13 @@ def one_line(exc: BaseException) -> str:
         if isinstance(exc, ConfigCompositionException):
             m = re.match(r"Error merging override (.*)", _first(str(exc)))
             override = f" (override {m.group(1)})" if m else ""
+            key = m.group(1).split("=", 1)[0].lstrip("+~") if m else ""
+            # OmegaConf reads `a.b.c=1` on a value `a.b` as assigning a dict to it
+            if full_key and key.startswith(full_key + ".") and "dict" in msg:
+                return f"{full_key} is a single value, it has no key {key[len(full_key) + 1:]!r}{override}"
+            if full_key and "is not a ListConfig" in msg:
+                return f"{full_key}: takes a list in brackets, shaped as its default in --help (a sweep over " \
+                       f"lists: -m '{full_key}=[..],[..]'){override}"
         return f"{full_key}: {msg}{override}" if full_key else f"{msg}{override}"
     return _first(str(exc)) or type(exc).__name__
 
