@@ -63,13 +63,22 @@ def capacity(workers: int) -> float:
 def ceiling(sweep_dir: Path, wall: float, workers: int) -> tuple[float, float]:
     """Amdahl's bound of a serial sweep: (its serial part [s], the best speed-up ``workers``
     could give).  A job's span is from Hydra's first file of the run directory
-    (.hydra/config.yaml) to its last (summary.json); the rest of the wall time (start-up,
-    composition, the sweep table) is serial in any launcher.  The bound assumes free cores and
-    workers that start at no cost."""
-    spans = sum((d / "summary.json").stat().st_mtime - (d / ".hydra" / "config.yaml").stat().st_mtime
-                for d in sweep_dir.iterdir() if (d / "summary.json").is_file())
-    serial = max(0.0, wall - spans)
-    return serial, wall / (serial + spans / workers)
+    (.hydra/config.yaml) to its last (summary.json).  Serial in any launcher: the wall time
+    before the first job and after the last (start-up, composition, the sweep table), and what
+    the first job pays beyond a typical one (importing the project, loading numba's kernels),
+    which every worker pays before its first job.  The rest (the spans and Hydra's bookkeeping
+    between them) divides among the workers.  The bound assumes free cores and workers that
+    start at no other cost."""
+    runs = sorted((d for d in sweep_dir.iterdir() if (d / "summary.json").is_file()),
+                  key=lambda d: (d / ".hydra" / "config.yaml").stat().st_mtime)
+    first = [(d / ".hydra" / "config.yaml").stat().st_mtime for d in runs]
+    last = [(d / "summary.json").stat().st_mtime for d in runs]
+    spans = [b - a for a, b in zip(first, last)]
+    gaps = sum(max(0.0, a - b) for b, a in zip(last, first[1:]))
+    outside = max(0.0, wall - sum(spans) - gaps)
+    excess = max(0.0, spans[0] - float(np.median(spans[1:]))) if len(spans) > 1 else 0.0
+    serial = outside + excess
+    return serial, wall / (serial + (sum(spans) - excess + gaps) / workers)
 
 
 def cpu_children() -> float:
@@ -112,8 +121,9 @@ def main() -> None:
             s_part, bound = ceiling(a, t_serial, args.workers)
             print(f"pair {i + 1}: 20 runs of T = {args.T:g} s: serial {t_serial:.1f} s ({c1 - c0:.1f} CPU s), "
                   f"joblib×{args.workers} {t_par:.1f} s ({c2 - c1:.1f} CPU s), speed-up {t_serial / t_par:.2f}x; "
-                  f"serial part of the serial sweep {s_part:.1f} s, so at most {bound:.2f}x with {args.workers} "
-                  f"free workers that start at no cost; "
+                  f"serial part of the serial sweep (outside the jobs, and the first job's imports) "
+                  f"{s_part:.1f} s, so at most {bound:.2f}x with {args.workers} free workers that start at no "
+                  f"other cost; "
                   f"machine capacity for {args.workers} processes now {cap:.2f}x "
                   f"(load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores)")
     print(f"sweep speed-up, joblib with {args.workers} workers vs serial: {np.median(ratios):.2f}x "

@@ -48,3 +48,24 @@ def test_sweep_ceiling_is_amdahls_bound(tmp_path):
     serial, bound = bench_sweep.ceiling(tmp_path, 10.0, 2)
     assert serial == pytest.approx(2.0) and bound == pytest.approx(10.0 / 6.0)
     assert bench_sweep.ceiling(tmp_path, 10.0, 1)[1] == pytest.approx(1.0)
+
+
+def test_sweep_ceiling_divides_the_gaps_and_keeps_the_first_jobs_imports(tmp_path):
+    """A 13 s serial sweep: jobs of 3, 2, 2, 2 s with 0.5 s of Hydra's bookkeeping between
+    them.  Serial: 2.5 s outside the jobs and the first job's extra 1 s (imports, which each
+    worker pays); the other 8 s of spans and 1.5 s of gaps divide among the workers."""
+    import os
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_sweep
+
+    for j, (a, b) in enumerate([(100.0, 103.0), (103.5, 105.5), (106.0, 108.0), (108.5, 110.5)]):
+        d = tmp_path / f"{3 - j}_run"  # names in another order than the times
+        (d / ".hydra").mkdir(parents=True)
+        (d / ".hydra" / "config.yaml").write_text("")
+        (d / "summary.json").write_text("{}")
+        os.utime(d / ".hydra" / "config.yaml", (a, a))
+        os.utime(d / "summary.json", (b, b))
+    serial, bound = bench_sweep.ceiling(tmp_path, 13.0, 2)
+    assert serial == pytest.approx(3.5) and bound == pytest.approx(13.0 / (3.5 + 9.5 / 2))
+    assert bench_sweep.ceiling(tmp_path, 13.0, 1)[1] == pytest.approx(1.0)
