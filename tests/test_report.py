@@ -491,6 +491,7 @@ def test_a_report_of_many_conditions_draws_a_grid_and_no_overlays(sweep, tmp_pat
         assert files == ["fig12_indices.png", *left], files
         page = (out / "index.html").read_text()
         assert "one row per condition" in page and note in page
+        assert '<div class="wide"><figure><a href="figures/fig12_indices.png">' in page  # full width
         assert note in (out / "report.md").read_text()
     # the grid's numbers, independently: seed means per condition from the runs' metrics tables
     _, conds = loading.load([sweep], log=io.StringIO())
@@ -557,6 +558,11 @@ def test_many_uncovered_claims_leave_the_page_for_the_table_files(sweep, tmp_pat
     assert ">not covered<" not in page and "| not covered |" not in md
     note = f"{n_left} checks that these runs do not cover"
     assert note in page and note in md
+    # every check left out: no table header without rows on the page or in the Markdown
+    section = page[page.index("Paper vs reproduction"):page.index("Performance indices")]
+    assert "<table" not in section, section
+    md_section = md[md.index("## Paper vs reproduction"):md.index("## Performance indices")]
+    assert "| claim |" not in md_section, md_section
 
 
 def test_the_torque_figure_shows_the_applied_torque_where_a_limit_clips_it(tmp_path, monkeypatch):

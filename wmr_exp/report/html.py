@@ -26,7 +26,7 @@ td.v-diverged,td.v-failed,td.v-interrupted,td.v-skipped{color:#a61b1b;font-weigh
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px}
 figure{margin:0} figure img{width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}
 table.figs{table-layout:fixed;width:100%} table.figs td{border:none;padding:4px} table.figs img{width:100%;max-width:560px}
-.cross{display:grid;grid-template-columns:repeat(auto-fill,minmax(420px,1fr));gap:16px}
+.wide{margin:.6em 0} .cross{display:grid;grid-template-columns:repeat(auto-fill,minmax(420px,1fr));gap:16px}
 code{background:#f3f3f3;padding:0 3px}
 """
 
@@ -60,7 +60,8 @@ def fig_html(files: list[str], folder: str, here: str, caption: str) -> str:
 def table_html(t, here: str) -> str:
     files = " · ".join(f'<a href="{esc(rel(f"tables/{t.name}.{x}", here))}">{x.upper()}</a>' for x in ("csv", "md", "tex"))
     note = f'<p class="note">{esc(t.note)}</p>' if t.note else ""
-    return f'{t.html()}<p class="files">{esc(t.title)} — {files}</p>{note}'
+    body = t.html() if t.rows else ""  # e.g. every claim left out of the page: no empty header
+    return f'{body}<p class="files">{esc(t.title)} — {files}</p>{note}'
 
 
 def verdict_counts(t) -> str:
@@ -124,7 +125,9 @@ def index_page(ctx) -> str:
          "runs in this report show. Thresholds are fixed in <code>wmr_exp/report/claims.py</code>.</p>",
          table_html(claims_on_page(ctx.tables["claims"]), ""),
          "<h2>Performance indices (Fig. 12)</h2>",
-         '<div class="cross">' + fig_html(ctx.cross["fig12_indices"], "figures", "", fig12_caption(ctx)) + "</div>",
+         # the heatmap of many conditions is wide (long row labels): the page's full width
+         f'<div class="{"wide" if figures.many(ctx.conds) else "cross"}">'
+         + fig_html(ctx.cross["fig12_indices"], "figures", "", fig12_caption(ctx)) + "</div>",
          table_html(ctx.tables["indices"], "")]
     if "run_indices" in ctx.tables:
         b.append(table_html(ctx.tables["run_indices"], ""))
@@ -219,7 +222,7 @@ def markdown(ctx) -> str:
         return f"![{caption}]({folder}/{png})\n\n*{caption}*\n" if png else ""
 
     def tab(t):
-        return (f"{t.markdown()}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
+        return (f"{t.markdown() if t.rows else ''}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
                 f"[TeX](tables/{t.name}.tex)\n\n" + (f"{t.note}\n" if t.note else ""))
 
     out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(claims_on_page(ctx.tables["claims"])),
