@@ -144,3 +144,20 @@ def test_bad_writer_count_is_one_line_naming_the_key(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert p.stderr.strip().splitlines()[-1] == "wmr_exp: error: hydra.launcher.writers must be >= 1 or null, got 0"
     assert not any(sweep.rglob("summary.json"))
+
+
+def test_a_batch_reports_its_progress(caplog):
+    """simulate_batch(progress=...): a line per period with the members simulated so far, and
+    none without it; results do not depend on it."""
+    import logging
+
+    scs = scenarios(*[("controller=pd", "sim.T=1", f"seed={s}", "disturbance=random") for s in range(3)])
+    caplog.set_level(logging.INFO, logger="wmr_exp.progress")
+    quiet = simulate_batch(scs)
+    assert "members simulated" not in caplog.text
+    loud = simulate_batch(scs, progress=1e-9)
+    lines = [r.getMessage() for r in caplog.records if "members simulated" in r.getMessage()]
+    assert lines and all(m.startswith("batch of 3: ") and "/3 members simulated" in m and "ETA" in m for m in lines)
+    assert any("3/3 members simulated" in m for m in lines)
+    for a, b in zip(quiet, loud):
+        assert a.signals.tobytes() == b.signals.tobytes()

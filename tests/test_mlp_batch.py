@@ -202,3 +202,29 @@ def test_batch_launcher_batches_mlp_runs_into_the_run_directories_of_solo_runs(t
         for part in ("critic", "actor"):
             for k in ref[part]:
                 assert torch.equal(sd[part][k], ref[part][k])
+
+
+def test_a_batch_of_mlp_runs_reports_the_simulated_time(caplog, capfd):
+    """The lockstep members of an MLP batch report the simulated time they reached: one line per
+    period for the batch in this process, one per part when it is split over forked processes
+    (whose lines go to the same stderr); the results do not depend on it."""
+    import logging
+
+    scs = scenarios(*[("sim.T=0.2", f"seed={s}") for s in range(2)])
+    caplog.set_level(logging.INFO, logger="wmr_exp.progress")
+    one = simulate_batch(scs, processes=1, progress=1e-9)
+    lines = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("batch of 2: t = ") and "of 0.2 s" in m and "ETA" in m for m in lines), lines
+    assert any("(100%)" in m for m in lines)
+    # forked parts: their records go through the handlers the children inherit
+    handler = logging.StreamHandler(sys.stderr)
+    logging.getLogger("wmr_exp.progress").addHandler(handler)
+    try:
+        capfd.readouterr()
+        split = simulate_batch(scs, processes=2, progress=1e-9)
+        err = capfd.readouterr().err
+    finally:
+        logging.getLogger("wmr_exp.progress").removeHandler(handler)
+    assert "batch of 2 (part 1 of 2, 1 member): t = " in err and "batch of 2 (part 2 of 2, 1 member): t = " in err, err
+    for a, b in zip(one, split):
+        assert_same_run(a, b)

@@ -47,7 +47,7 @@ def _pad(rows: list[np.ndarray], fill_row: np.ndarray) -> np.ndarray:
     return out
 
 
-def _external_part(scenarios: list[Scenario]) -> list[SimResult]:
+def _external_part(scenarios: list[Scenario], on_chunk=None) -> list[SimResult]:
     """One part of an external controller's batch, in a forked process."""
     import sys
 
@@ -58,15 +58,19 @@ def _external_part(scenarios: list[Scenario]) -> list[SimResult]:
         # in a forked child (libgomp hangs at its first parallel region); one thread never starts
         # one (the learner's own calls are single-threaded anyway)
         sys.modules["torch"].set_num_threads(1)
-    return run_external(scenarios, workers=1)
+    return run_external(scenarios, on_chunk=on_chunk, workers=1)
 
 
-def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -> list[SimResult]:
+def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
+                   progress: float = 0.0) -> list[SimResult]:
     """Run scenarios of one structure as one batch; results in the same order.
 
     ``processes``: for an external controller (the MLP learner), the members are split into this
     many parts simulated in forked processes (default: the cores this process may use; 1: this
-    process); results do not depend on it."""
+    process); results do not depend on it.  ``progress > 0``: a progress line every that many
+    seconds (:mod:`wmr_exp.progress`): the simulated time of each part of an external batch
+    (its members run in lockstep), the members done of a compiled one."""
+    from .progress import BatchProgress, RunProgress
     if not scenarios:
         return []
     keys = {structure_key(s) for s in scenarios}
@@ -86,9 +90,17 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -
         # two parts against 31.1 s as one batch, 32 members of 2 s 3.8-4.4 s against 4.7 s.
         k = min(len(scenarios), default_jobs() if processes is None else max(1, int(processes)))
         parts = [p.tolist() for p in np.array_split(np.arange(len(scenarios)), k)]
+
+        def watch(j: int, p: list) -> list:
+            # one instance for the part's lockstep members: its line goes on while any runs
+            where = f" (part {j} of {k}, {len(p)} member{'s' if len(p) > 1 else ''})" if k > 1 else ""
+            bar = RunProgress(f"of {len(scenarios)}{where}", scenarios[0].T, progress, what="batch")
+            return [bar] * len(p)
+
         if k == 1:
-            return run_external(scenarios, workers=1)
-        done = run_all([lambda p=p: _external_part([scenarios[i] for i in p]) for p in parts], k)
+            return run_external(scenarios, on_chunk=watch(1, parts[0]), workers=1)
+        done = run_all([lambda j=j, p=p: _external_part([scenarios[i] for i in p], watch(j, p))
+                        for j, p in enumerate(parts, 1)], k)
         return [r for part in done for r in part]
     s0 = scenarios[0]
     B, n = len(scenarios), s0.n_samples
@@ -112,12 +124,15 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None) -
     t0 = time.perf_counter()
     bounds = np.array([s.bound for s in scenarios])
 
+    finished = BatchProgress(f"of {B}", B, progress)
+
     def member(b: int) -> None:
         # the very dispatcher a solo run uses (compiled nogil): threads run members truly in
         # parallel, and no member is compiled differently from a run done alone
         STATUS[b], TFAIL[b] = _run(X[b], RS[b], n, P[b], TABLES[b], s0.dt, n, s0.sampled, ACTIVE[b],
                                    BREAKS[b], s0.rtol, s0.atol, s0.h_min, 0.0, bounds[b], s0.max_steps,
                                    GAMMA0[b], RESET[b], OUT[b])
+        finished()
 
     member(0)  # compiles or loads the kernel once, outside the pool
     with ThreadPoolExecutor(max_workers=min(_threads(), B)) as pool:

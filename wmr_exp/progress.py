@@ -27,10 +27,11 @@ def duration(seconds: float) -> str:
 
 class RunProgress:
     """``simulate(..., on_chunk=RunProgress(...))``: a line every ``period`` s of wall time with
-    the simulated time reached and an ETA from the rate so far (period 0: silent)."""
+    the simulated time reached and an ETA from the rate so far (period 0: silent).  ``what``
+    names the thing that runs ("run", or "batch" for lockstep members sharing one instance)."""
 
-    def __init__(self, name: str, T: float, period: float):
-        self.name, self.T, self.period = name, float(T), float(period)
+    def __init__(self, name: str, T: float, period: float, *, what: str = "run"):
+        self.name, self.T, self.period, self.what = name, float(T), float(period), what
         self.t0 = self.last = time.perf_counter()
 
     def __call__(self, rows) -> None:
@@ -44,8 +45,31 @@ class RunProgress:
         frac = t_sim / self.T if self.T > 0 else 1.0
         elapsed = now - self.t0
         eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
-        log.info("run %s: t = %.4g of %.4g s (%.0f%%), %s elapsed, ETA %s",
-                 self.name, t_sim, self.T, 100 * frac, duration(elapsed), duration(eta))
+        log.info("%s %s: t = %.4g of %.4g s (%.0f%%), %s elapsed, ETA %s",
+                 self.what, self.name, t_sim, self.T, 100 * frac, duration(elapsed), duration(eta))
+
+
+class BatchProgress:
+    """Members of a compiled batch, each run whole on a thread: call it as each one finishes; a
+    line every ``period`` s of wall time with the members done and an ETA (period 0: silent)."""
+
+    def __init__(self, name: str, total: int, period: float):
+        self.name, self.total, self.period = name, int(total), float(period)
+        self.done = 0
+        self.t0 = self.last = time.perf_counter()
+        self._lock = threading.Lock()
+
+    def __call__(self) -> None:
+        with self._lock:
+            self.done += 1
+            now = time.perf_counter()
+            if self.period <= 0 or now - self.last < self.period:
+                return
+            self.last = now
+            elapsed = now - self.t0
+            eta = elapsed * (self.total - self.done) / self.done
+            log.info("batch %s: %d/%d members simulated, %s elapsed, ETA %s",
+                     self.name, self.done, self.total, duration(elapsed), duration(eta))
 
 
 def _final_status(run_dir: Path) -> str | None:

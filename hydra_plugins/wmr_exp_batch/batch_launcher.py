@@ -115,7 +115,8 @@ class BatchLauncher(Launcher):
         for g, members in enumerate(groups.values(), 1):
             log.info(f"\tbatch of {len(members)} simulations")
             t0 = time.perf_counter()
-            for i, res in zip(members, simulate_batch([scenarios[i] for i in members])):
+            every = float(configs[members[0]].logging.progress)  # the sweep's period of lines
+            for i, res in zip(members, simulate_batch([scenarios[i] for i in members], progress=every)):
                 results[i] = (scenarios[i], res)
             # the sweep's progress line counts written runs: say when the simulations are done
             then = "writing the run directories" if g == len(groups) else "next batch"
