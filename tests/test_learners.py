@@ -285,10 +285,20 @@ def test_time_within():
 
 @pytest.mark.slow
 def test_mlp_reaches_the_optimum_on_the_paper_scenario(tmp_path):
+    """The learner's spread, not one seed (README): over seeds 0-7 of the paper scenario (20 s)
+    the value, greedy-policy gain and actor gain errors against the Riccati optimum are within
+    5% in the median and 10% on every seed.  Without the step-size warm-up two of these seeds
+    stayed 64-85% off."""
     from wmr_exp.app import run
+    from wmr_exp.batch import simulate_batch
 
     s = run(make_cfg("controller=mlp_actor_critic", "disturbance=paper"), tmp_path)
-    c = s["convergence"]
-    assert s["status"] == "ok"
-    assert c["V_err"] <= 0.05 and c["K_greedy_err"] <= 0.05 and c["K_err"] <= 0.05, c
-    json.dumps(c)
+    assert s["status"] == "ok" and s["convergence"]["V_err"] <= 0.05, s["convergence"]
+    json.dumps(s["convergence"])
+    scs = [Scenario.from_config(make_cfg("controller=mlp_actor_critic", f"seed={k}")) for k in range(8)]
+    runs = simulate_batch(scs)
+    assert [r.status for r in runs] == ["ok"] * 8
+    conv = [summarize(r.frame(), sc.controller, r.learner) for sc, r in zip(scs, runs)]
+    for key in ("V_err", "K_greedy_err", "K_err"):
+        v = np.array([c[key] for c in conv])
+        assert np.median(v) <= 0.05 and v.max() <= 0.10, (key, v.round(3))

@@ -60,7 +60,8 @@ def test_batch_split_over_processes_gives_the_same_results():
 
 def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
     members = [("sim.T=0.3", f"seed={s}") for s in range(3)]
-    members += [("sim.T=0.3", "controller.lr_critic=0.05", "controller.lr_halving=20", "disturbance=random"),
+    members += [("sim.T=0.3", "controller.lr_critic=0.05", "controller.lr_halving=20", "controller.lr_warmup=0",
+                 "disturbance=random"),
                 ("sim.T=0.3", "plant.mismatch.m=1.3", "controller.extrapolation.extent=[1.5,3.0]",
                  "controller.prior=[8.0,0.5,15.0]", "controller.R=[[0.05,0.0],[0.0,0.2]]"),
                 ("sim.T=0.3", "controller.extrapolation.follow=1.5", "seed=5"),  # its box grows
@@ -79,6 +80,28 @@ def test_members_equal_solo_runs_and_a_diverging_member_stops_alone():
     # the members differ (seeds, parameters): equality above is not vacuous
     assert not np.array_equal(batch[0].signals, batch[1].signals)
     assert not np.array_equal(batch[0].extra["mlp_loss_critic"], batch[3].extra["mlp_loss_critic"])
+
+
+def test_the_step_sizes_warm_up():
+    """lr_warmup = w: step k (1, 2, ...) is taken at min(1, k/w) of the step size.  Two members
+    alike but for w = 0 and w = 4: Adam's first step moves each weight by about lr·sign(gradient),
+    so the warming member's critic (whose first gradient is the same in both) moves a quarter as
+    far."""
+    from wmr_exp.mlp import MLPBatch
+
+    kw = dict(n_x=2, n_u=2, Q=np.eye(2), R=np.eye(2), seeds=[3, 3], n_points=8, extent=[1.0, 1.0])
+    L = MLPBatch(**kw, lr_warmup=[0, 4])
+    X = np.random.default_rng(0).uniform(-1, 1, (2, 8, 2))
+    X[1] = X[0]
+    F, G = -X, np.broadcast_to(np.eye(2), (2, 8, 2, 2)).copy()
+    before = [p.detach().clone() for p in L.phi.params]
+    L.learn(X, F, G)
+    for p0, p in zip(before, L.phi.params):
+        d = (p.detach() - p0).numpy()
+        big = np.abs(d[0]) > 1e-4  # weights Adam moved by ~lr
+        assert big.any() and np.allclose(d[1][big], 0.25 * d[0][big], rtol=1e-3)
+    with pytest.raises(ValueError, match="lr_warmup"):
+        MLPBatch(**kw, lr_warmup=[0, 4, 8])
 
 
 def test_the_box_follows_the_live_error():

@@ -88,6 +88,7 @@ BAD = [
     (["controller.Wc0=[10.0,1.0]"], "controller.Wc0"),
     (["controller.reset_below=5000"], "controller.reset_below"),
     (["controller.extrapolation.n=20"], "controller.extrapolation.n"),
+    (["controller=mlp_actor_critic", "controller.lr_warmup=-5"], "controller.lr_warmup"),
     (["controller.name=../../elsewhere"], "controller.name"),
     (["controller=pd", "controller.kp=[5.0,-1.0]"], "controller.kp"),
     (["controller=pd", "controller.t_filter=0"], "controller.t_filter"),

@@ -283,13 +283,13 @@ class MLPBatch:
 
     Arrays are per member along the first axis: states X (B, N, n_x), drifts F (B, N, n_x),
     input matrices G (B, N, n_x, n_u).  Per-member (one value or B values): ``seeds``, ``Q``
-    (n_x×n_x or B of them), ``R``, ``lr_critic``, ``lr_actor``, ``lr_halving``, ``extent``
+    (n_x×n_x or B of them), ``R``, ``lr_critic``, ``lr_actor``, ``lr_halving``, ``lr_warmup``, ``extent``
     (n_x values or B rows of them)."""
 
     def __init__(self, *, n_x: int, n_u: int, Q, R, seeds, critic_depth: int = 2, critic_width: int = 32,
                  critic_features: int = 8, actor_depth: int = 2, actor_width: int = 32,
                  activation: str = "tanh", lr_critic=1e-2, lr_actor=1e-2, updates: int = 1,
-                 n_points: int = 0, extent=1.0, lr_halving=0.0, follow=0.0):
+                 n_points: int = 0, extent=1.0, lr_halving=0.0, follow=0.0, lr_warmup=0.0):
         self.n_x, self.n_u = int(n_x), int(n_u)
         seeds = [int(s) for s in np.atleast_1d(seeds)]
         B = self.B = len(seeds)
@@ -325,6 +325,10 @@ class MLPBatch:
         # constant step leaves a noise floor; the decay lets the weights settle
         self.lr0 = (_per_member(lr_critic, B, "lr_critic"), _per_member(lr_actor, B, "lr_actor"))
         self.lr_halving = _per_member(lr_halving, B, "lr_halving")
+        # and × min(1, k/lr_warmup) (0: none): Adam's first steps, from a few samples of a
+        # large early residual, are its noisiest, and at full size they can leave the critic
+        # flat in e_ω and the actor's e_ω feedback at zero for good (README)
+        self.lr_warmup = _per_member(lr_warmup, B, "lr_warmup")
         self.k = 0
 
     # ---- membership ------------------------------------------------------------------------
@@ -342,6 +346,7 @@ class MLPBatch:
         new.opt_c, new.opt_a = self.opt_c.take(new.phi.params, idx), self.opt_a.take(new.psi.params, idx)
         new.lr0 = (self.lr0[0][idx], self.lr0[1][idx])
         new.lr_halving = self.lr_halving[idx]
+        new.lr_warmup = self.lr_warmup[idx]
         return new
 
     # ---- the two approximators (torch, batched) --------------------------------------------
@@ -464,6 +469,8 @@ class MLPBatch:
                 on = self.lr_halving > 0.0
                 f[on] = 1.0 / (1.0 + self.k / self.lr_halving[on])
                 self.k += 1
+                on = self.lr_warmup > 0.0
+                f[on] *= np.minimum(1.0, self.k / self.lr_warmup[on])
                 loss_c = (w * (delta / rho) ** 2).sum(-1)
                 grads = torch.autograd.grad(loss_c.sum(), self.phi.params)
                 self.opt_c.step(grads, _tensor(self.lr0[0] * f))
@@ -525,12 +532,12 @@ class MLPActorCritic:
                  critic_features: int = 8, actor_depth: int = 2, actor_width: int = 32,
                  activation: str = "tanh", lr_critic: float = 1e-2, lr_actor: float = 1e-2,
                  updates: int = 1, n_points: int = 0, extent=1.0, lr_halving: float = 0.0,
-                 seed: int = 0, batch: MLPBatch | None = None):
+                 lr_warmup: float = 0.0, seed: int = 0, batch: MLPBatch | None = None):
         self.batch = batch if batch is not None else MLPBatch(
             n_x=n_x, n_u=n_u, Q=Q, R=R, seeds=[seed], critic_depth=critic_depth,
             critic_width=critic_width, critic_features=critic_features, actor_depth=actor_depth,
             actor_width=actor_width, activation=activation, lr_critic=lr_critic, lr_actor=lr_actor,
-            updates=updates, n_points=n_points, extent=extent, lr_halving=lr_halving)
+            updates=updates, n_points=n_points, extent=extent, lr_halving=lr_halving, lr_warmup=lr_warmup)
         if self.batch.B != 1:
             raise ValueError(f"MLPActorCritic is one learner; got a batch of {self.batch.B}")
 
@@ -615,7 +622,8 @@ class _RobotGroup:
             actor_depth=c0.actor.depth, actor_width=c0.actor.width,
             activation=str(getattr(c0.activation, "value", c0.activation)),
             lr_critic=[c.lr_critic for c in cfgs], lr_actor=[c.lr_actor for c in cfgs],
-            lr_halving=[c.lr_halving for c in cfgs], updates=c0.updates, n_points=c0.extrapolation.n,
+            lr_halving=[c.lr_halving for c in cfgs], lr_warmup=[c.lr_warmup for c in cfgs],
+            updates=c0.updates, n_points=c0.extrapolation.n,
             extent=[[float(v) for v in c.extrapolation.extent] for c in cfgs],
             follow=[float(c.extrapolation.follow) for c in cfgs])
         self.prior_fit = (np.full(self.B, np.nan), np.full(self.B, np.nan))

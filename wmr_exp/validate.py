@@ -202,7 +202,7 @@ RULES: dict[str, Check] = {
     "controller.critic.depth": int_ge(1), "controller.critic.width": int_ge(1),
     "controller.critic.features": int_ge(1), "controller.actor.depth": int_ge(1),
     "controller.actor.width": int_ge(1), "controller.lr_critic": gt(0), "controller.lr_actor": gt(0),
-    "controller.lr_halving": ge(0), "controller.updates": int_ge(1),
+    "controller.lr_halving": ge(0), "controller.lr_warmup": ge(0), "controller.updates": int_ge(1),
     "controller.prior": optional(vec(3), "seeded random initial weights"),
     "controller.prior_steps": int_ge(0),
     # PD baseline
