@@ -271,8 +271,10 @@ class MLPConf(HierarchicalConf):
     critic: CriticNetConf = field(default_factory=CriticNetConf)
     actor: ActorNetConf = field(default_factory=ActorNetConf)
     activation: Activation = Activation.tanh
-    lr_critic: float = 2.0e-2  # Adam step sizes
-    lr_actor: float = 1.0e-2
+    # Adam step sizes; twice those without the warm-up below, which the warm-up makes safe
+    # (README: over 64 seeds 4.0e-2/2.0e-2 beat 2.0e-2/1.0e-2; 8.0e-2/4.0e-2 began to fail)
+    lr_critic: float = 4.0e-2
+    lr_actor: float = 2.0e-2
     lr_halving: float = 0.0  # step sizes lr/(1 + k/lr_halving) after k steps (0: constant)
     # and × min(1, k/lr_warmup) in step k = 1, 2, ... (0: none); over 64 seeds of the paper
     # scenario it cut the seeds more than 0.1 m off the reference from 10 to 1 (README)
