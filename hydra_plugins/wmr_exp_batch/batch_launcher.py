@@ -1,6 +1,7 @@
 """``hydra/launcher=batch``: a multirun whose jobs are simulated as vectorized batches in one
-process, then written one by one through Hydra's usual job machinery (same run directories,
-``.hydra/`` files and logs as the basic launcher).
+process, then written one by one through Hydra's job machinery (same run directories,
+``.hydra/`` files and logs as the basic launcher; Hydra's ``run_job`` without its repeated
+copies, :mod:`.job`).
 
     python -m wmr_exp -m seed='range(64)' hydra/launcher=batch
 
@@ -31,10 +32,12 @@ from pathlib import Path
 from typing import List, Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, open_dict
+
+from .job import run_job, task_config
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +88,7 @@ class BatchLauncher(Launcher):
 
             numba.set_num_threads(int(self.threads))
 
-        configs, scenarios = [], []
+        configs, task_cfgs, scenarios = [], [], []
         checked: dict = {}  # job index -> warnings of its validation (the run does not repeat it)
         for i, overrides in enumerate(job_overrides):
             idx = initial_job_idx + i
@@ -94,8 +97,9 @@ class BatchLauncher(Launcher):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
             configs.append(cfg)
-            # what the job itself sees: the config without Hydra's node
-            job_cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+            # what the job itself gets (the config without Hydra's node), validated here
+            job_cfg = task_config(cfg)
+            task_cfgs.append(job_cfg)
             found = validate.problems(job_cfg)
             if any(p.error for p in found):  # refused by the job itself, never simulated
                 scenarios.append(None)
@@ -128,7 +132,8 @@ class BatchLauncher(Launcher):
             task = (self.task_function if pre is None else
                     (lambda c, pre=pre, w=checked[i]: app.run(c, precomputed=pre, checked=w)))
             ret = run_job(hydra_context=self.hydra_context, task_function=task, config=configs[i],
-                          job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+                          task_cfg=task_cfgs[i], job_dir_key="hydra.sweep.dir",
+                          job_subdir_key="hydra.sweep.subdir")
             configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
             return ret
 

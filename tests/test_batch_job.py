@@ -1,0 +1,105 @@
+"""The batch launcher's job runner (hydra_plugins/wmr_exp_batch/job.py) against Hydra's own:
+the same task config node by node, the same YAML bytes, the same job directories."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict, read_write
+
+from hydra_plugins.wmr_exp_batch.job import YamlCache, task_config
+from wmr_exp.app import CONF_DIR
+
+PRESETS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
+CASES = [[], ["controller=mlp_actor_critic"], ["controller=pd", "seed=3", "disturbance=random"],
+         *[[f"+experiment={p}"] for p in PRESETS]]
+
+
+@pytest.fixture(scope="module")
+def composed():
+    import wmr_exp.app  # noqa: F401  (registers the schemas)
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        yield [compose("config", overrides=o, return_hydra_config=True) for o in CASES]
+
+
+def _hydra_task_config(config: DictConfig) -> DictConfig:
+    """What hydra.core.utils.run_job hands the task."""
+    task_cfg = copy.deepcopy(config)
+    with read_write(task_cfg):
+        with open_dict(task_cfg):
+            del task_cfg["hydra"]
+    return task_cfg
+
+
+def _same_nodes(a, b, path="") -> None:
+    assert type(a) is type(b), path
+    assert a._metadata == b._metadata, path
+    if isinstance(a, DictConfig):
+        assert list(a.keys()) == list(b.keys()), path
+        for k in a.keys():
+            x, y = a._get_node(k), b._get_node(k)
+            assert x._get_parent() is a and y._get_parent() is b, path
+            _same_nodes(x, y, f"{path}.{k}")
+    elif isinstance(a, ListConfig):
+        assert len(a) == len(b), path
+        for i in range(len(a)):
+            _same_nodes(a._get_node(i), b._get_node(i), f"{path}[{i}]")
+    else:
+        assert repr(a._value()) == repr(b._value()), path
+
+
+def test_task_config_is_hydras_node_by_node(composed):
+    for cfg in composed:
+        ours, hydras = task_config(cfg), _hydra_task_config(cfg)
+        _same_nodes(ours, hydras)
+        assert ours._get_parent() is None and OmegaConf.is_struct(ours)
+        assert "hydra" in cfg  # the job's own config keeps its node
+
+
+def test_yaml_cache_writes_omegaconfs_bytes(composed):
+    cache = YamlCache()
+    for _ in range(2):  # the second pass is served from the cache
+        for cfg in composed:
+            for part in (cfg, cfg.hydra, task_config(cfg), cfg.hydra.overrides.task):
+                assert cache.to_yaml(part) == OmegaConf.to_yaml(part)
+    # values equal under == but written differently, a long string folded at its depth, odd keys
+    for value in (1, 1.0, True, "1", "true", None, [1, 2], {}, "x " * 60, "a: b"):
+        c = OmegaConf.create({"top": {"k": value, "other": 2}, "flat": value, "key: odd": {"n": value}})
+        assert cache.to_yaml(c) == OmegaConf.to_yaml(c), value
+    assert cache.to_yaml(OmegaConf.create({})) == OmegaConf.to_yaml(OmegaConf.create({}))
+    assert cache.to_yaml(OmegaConf.create([1, "2"])) == OmegaConf.to_yaml(OmegaConf.create([1, "2"]))
+
+
+def test_batch_jobs_write_the_basic_launchers_files(tmp_path):
+    """The same sweep through Hydra's basic launcher and the batch launcher: the same
+    .hydra/config.yaml and overrides.yaml bytes, and hydra.yaml the same but for the launcher."""
+    dirs = {}
+    for launcher in ("basic", "batch"):
+        sweep = tmp_path / launcher
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "controller.kc=2", "sim.T=0.2",
+                            f"hydra/launcher={launcher}", f"hydra.sweep.dir={sweep}", "logging.progress=0"],
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        dirs[launcher] = sorted(d for d in sweep.iterdir() if d.is_dir())
+    assert [d.name for d in dirs["basic"]] == [d.name for d in dirs["batch"]] and len(dirs["basic"]) == 2
+    for a, b in zip(dirs["basic"], dirs["batch"]):
+        for name in ("config.yaml", "overrides.yaml"):
+            assert (a / ".hydra" / name).read_bytes() == (b / ".hydra" / name).read_bytes(), name
+        ha, hb = (yaml.safe_load((d / ".hydra" / "hydra.yaml").read_text())["hydra"] for d in (a, b))
+        for h, d in ((ha, a), (hb, b)):
+            assert h["runtime"]["output_dir"] == str(d)
+            assert h["job"]["num"] == int(d.name.split("_")[0])
+            for key in ("launcher", "sweep"):
+                h.pop(key)
+            h["runtime"].pop("output_dir")
+            h["runtime"]["choices"].pop("hydra/launcher")
+            h["overrides"].pop("hydra")  # hydra/launcher=..., hydra.sweep.dir=...
+        assert ha == hb
+        assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
