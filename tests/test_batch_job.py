@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from conftest import same_nodes
 from hydra_plugins.wmr_exp_batch.job import YamlCache, task_config
 from wmr_exp.app import CONF_DIR
 
@@ -38,27 +39,10 @@ def _hydra_task_config(config: DictConfig) -> DictConfig:
     return task_cfg
 
 
-def _same_nodes(a, b, path="") -> None:
-    assert type(a) is type(b), path
-    assert a._metadata == b._metadata, path
-    if isinstance(a, DictConfig):
-        assert list(a.keys()) == list(b.keys()), path
-        for k in a.keys():
-            x, y = a._get_node(k), b._get_node(k)
-            assert x._get_parent() is a and y._get_parent() is b, path
-            _same_nodes(x, y, f"{path}.{k}")
-    elif isinstance(a, ListConfig):
-        assert len(a) == len(b), path
-        for i in range(len(a)):
-            _same_nodes(a._get_node(i), b._get_node(i), f"{path}[{i}]")
-    else:
-        assert repr(a._value()) == repr(b._value()), path
-
-
 def test_task_config_is_hydras_node_by_node(composed):
     for cfg in composed:
         ours, hydras = task_config(cfg), _hydra_task_config(cfg)
-        _same_nodes(ours, hydras)
+        same_nodes(ours, hydras)
         assert ours._get_parent() is None and OmegaConf.is_struct(ours)
         assert "hydra" in cfg  # the job's own config keeps its node
 

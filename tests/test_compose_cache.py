@@ -10,6 +10,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 import wmr_exp.schema  # noqa: F401
+from conftest import same_nodes
 from wmr_exp.app import CONF_DIR
 from wmr_exp.compose_cache import SweepConfigCache
 
@@ -51,13 +52,14 @@ def test_derived_configs_equal_hydras_own_composition(loader):
     cache = SweepConfigCache(loader)
     for job in JOBS:
         try:
-            want = OmegaConf.to_yaml(real(loader, master, job))
+            want = real(loader, master, job)
         except ConfigCompositionException as exc:
             with pytest.raises(ConfigCompositionException, match=str(exc)[:40]):
                 cache.load_sweep_config(master, job)
             continue
-        got = OmegaConf.to_yaml(cache.load_sweep_config(master, job))
-        assert got == want, job
+        got = cache.load_sweep_config(master, job)
+        assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want), job
+        same_nodes(got, want)
     # one composition per shape and group choice; the rest derived
     assert (cache.composed, cache.derived) == (8, 7)
 
@@ -222,3 +224,24 @@ def test_a_run_writes_the_same_hydra_files_with_one_composition(tmp_path):
         run_dir.rename(tmp_path / how)
     assert set(files["on"]) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
     assert files["on"] == files["off"]
+
+
+def test_copy_config_is_a_node_for_node_copy_also_where_pickle_refuses():
+    import dataclasses
+    import pickle
+
+    from wmr_exp.compose_cache import copy_config
+
+    @dataclasses.dataclass
+    class Local:  # not reachable by its name: pickle refuses it
+        kc: float = 2.0
+        xi: list = dataclasses.field(default_factory=lambda: [1.0, 3.0])
+
+    for cfg in (OmegaConf.create({"a": {"b": [1, 2.5, "x"], "c": None}, "d": True}),
+                OmegaConf.structured(Local)):
+        OmegaConf.set_struct(cfg, True)
+        copied = copy_config(cfg)
+        assert copied is not cfg
+        same_nodes(copied, cfg)
+    with pytest.raises(Exception):
+        pickle.dumps(cfg)  # the second case took the deep copy
