@@ -24,16 +24,27 @@ from typing import Any, Sequence
 from omegaconf import DictConfig, OmegaConf
 
 
-def copy_config(cfg: DictConfig) -> DictConfig:
+def copy_config(cfg: DictConfig, *, pickled: bool = True) -> DictConfig:
     """A deep copy of a config, node for node (types, flags, parents; tests/test_compose_cache.py)
     through OmegaConf's pickle support: ~2.3x faster than ``copy.deepcopy`` (3.3 against 7.6 ms
     for a whole job config with its Hydra node), whose Python-level recursion dominates.  Pickle
     refers to a node's structured-config class by name and refuses one that name no longer
-    reaches (a plugin module Hydra has imported twice, as in a joblib worker): then a deep copy."""
+    reaches (a plugin module Hydra has imported twice, as in a joblib worker): then a deep copy
+    (``pickled=False``: the deep copy at once)."""
+    if pickled:
+        try:
+            return pickle.loads(pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
+        except Exception:  # noqa: BLE001  (whatever pickle refuses, the deep copy is the reference)
+            pass
+    return copy.deepcopy(cfg)
+
+
+def _picklable(cfg: DictConfig) -> bool:
     try:
-        return pickle.loads(pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
-    except Exception:  # noqa: BLE001  (whatever pickle refuses, the deep copy is the reference)
-        return copy.deepcopy(cfg)
+        pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+        return True
+    except Exception:  # noqa: BLE001
+        return False
 
 
 class SweepConfigCache:
@@ -46,6 +57,7 @@ class SweepConfigCache:
         self._compose = loader.load_sweep_config  # the real composition
         self._parser = OverridesParser.create()
         self._bases: dict[tuple, tuple[DictConfig, list]] = {}  # shape -> (config, overrides)
+        self._pickled: dict[int, bool] = {}  # id of a base -> whether pickle copies it
         # keep=True: a config made for the sweeper's legality check is kept for the launcher's
         # request of the same job (the check and the launch share this loader)
         self._keep = keep
@@ -99,7 +111,9 @@ class SweepConfigCache:
         # group choices (controller=pd, +experiment=x) change the defaults tree: equal in every
         # job derived from this one
         fixed = self._fixed(parsed, cfg.hydra.runtime.choices)
-        self._bases[(id(master_config), shape, fixed)] = (copy_config(cfg), parsed)
+        base = copy_config(cfg)
+        self._bases[(id(master_config), shape, fixed)] = (base, parsed)
+        self._pickled[id(base)] = _picklable(base)  # asked once per base, not once per job
 
     def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -117,7 +131,7 @@ class SweepConfigCache:
             choices = base.hydra.runtime.choices
             if self._fixed(parsed, choices) != fixed:
                 continue
-            cfg = copy_config(base)
+            cfg = copy_config(base, pickled=self._pickled[id(base)])
             try:
                 ConfigLoaderImpl._apply_overrides_to_config(
                     [o for o, f in zip(parsed, fixed) if f is None], cfg)

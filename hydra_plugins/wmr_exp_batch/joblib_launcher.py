@@ -11,8 +11,9 @@ Hydra's joblib launcher sends every job on its own: each job unpickles Hydra's g
 worker, about 0.4 s of CPU a job here, as much as a 300 s run.  Here the jobs go in contiguous
 chunks, about two per worker: a chunk sets Hydra's state once, composes its first job, and
 derives the others from it (:mod:`wmr_exp.compose_cache`, checked equal to Hydra's own
-composition).  Each job then runs through Hydra's ``run_job`` exactly as before (same run
-directories, ``.hydra/`` files and logs); the returns come back in job order.  joblib's
+composition).  Each job then runs through Hydra's ``run_job`` as redone for the batch launcher
+(:mod:`.job`: same run directories, ``.hydra/`` files and logs, without Hydra's repeated copies);
+the returns come back in job order.  joblib's
 ``timeout`` applies to a chunk, since a chunk is one joblib task.
 """
 
@@ -29,10 +30,12 @@ from hydra.core.config_search_path import ConfigSearchPath
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.singleton import Singleton
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
 from hydra.plugins.search_path_plugin import SearchPathPlugin
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
+
+from hydra_plugins.wmr_exp_batch.job import run_job, task_config
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +94,9 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
             sweep_config.hydra.job.id = "{}_{}".format(sweep_config.hydra.job.name, idx)
             sweep_config.hydra.job.num = idx
         HydraConfig.instance().set_config(sweep_config)
-        returns.append(run_job(hydra_context=hydra_context, config=sweep_config, task_function=task_function,
-                               job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir"))
+        returns.append(run_job(hydra_context=hydra_context, config=sweep_config, task_cfg=task_config(sweep_config),
+                               task_function=task_function, job_dir_key="hydra.sweep.dir",
+                               job_subdir_key="hydra.sweep.subdir"))
     return returns
 
 
