@@ -201,3 +201,14 @@ def test_kernels_divide_by_zero_as_ieee_floats():
     assert ratio(1.0, 0.0) == math.inf
     assert math.isnan(ratio(0.0, 0.0))
     assert ratio(3.0, 2.0) == 1.5
+
+
+def test_sampled_ticks_start_with_the_step_that_followed_the_last_ticks_first():
+    """After each tick the held torque jumps; starting the tick with the step grown over the
+    previous tick's smooth end had ~40% of the actor-critic's sampled steps rejected."""
+    sc = Scenario.from_config(make_cfg("sim=sampled", "sim.T=1"))
+    whole = simulate(sc)
+    assert whole.status == "ok" and whole.rejected <= 0.01 * whole.steps, (whole.steps, whole.rejected)
+    chunked = simulate(sc, chunk=0.1)  # the restart step is run state: chunks change nothing
+    assert chunked.signals.tobytes() == whole.signals.tobytes()
+    assert (chunked.steps, chunked.rejected) == (whole.steps, whole.rejected)

@@ -196,8 +196,9 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
                 # what the controller measured at the tick (equal to the true values without noise)
                 hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EVM], sk[cl.S_EWM]
                 hold[cl.H_V], hold[cl.H_W] = sk[cl.S_VM], sk[cl.S_WM]
-            status, h, st, rj = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
-                                        hmin, fixed_h, max_steps - steps - rejected, wk, bound)
+            # each tick starts with the step proposed after the last tick's first one (advance)
+            status, _, st, rj, h = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
+                                           hmin, fixed_h, max_steps - steps - rejected, wk, bound)
             steps += st
             rejected += rj
             rs[R_H], rs[R_STEPS], rs[R_REJ] = h, steps, rejected

@@ -305,7 +305,12 @@ def beyond(x, bound):
 def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk, bound=math.inf):
     """Integrate x from t0 to t1 in place, landing exactly on t1.
 
-    Returns (status, h_next, steps, rejected).  `h` is the step to try first; `fixed_h > 0`
+    Returns (status, h_next, steps, rejected, h_restart).  `h` is the step to try first;
+    `h_restart` is the step the controller proposed after the first accepted step (h_next if
+    none was taken): where t0 is a discontinuity met again and again (a digital controller's
+    tick, after which the held torque jumps), it is the step to try first at the next one,
+    where h_next, grown over the smooth end of the interval, is typically rejected several
+    times over in the fast transient after the jump.  `fixed_h > 0`
     switches error control off and takes equal steps of at most that size (order checks).
     Every accepted step is checked against `bound` (BOUND), so a solution blowing up inside a
     long interval stops at once instead of grinding through ever smaller steps.
@@ -320,9 +325,10 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
         nfix = max(int(math.ceil((t1 - t0) / fixed_h - 1e-9)), 1)
         h = (t1 - t0) / nfix
     need_jac = True
+    h_restart = -1.0
     while t < t1:
         if steps + rejected >= max_steps:
-            return MAX_STEPS, h, steps, rejected
+            return MAX_STEPS, h, steps, rejected, h if h_restart < 0.0 else h_restart
         hs = min(h, t1 - t)
         if t1 - (t + hs) < 1e-12 * max(1.0, abs(t1)):
             hs = t1 - t
@@ -332,7 +338,7 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol, nz)
         if fixed_h > 0.0:
             if not (ok and finite):
-                return NONFINITE, h, steps, rejected
+                return NONFINITE, h, steps, rejected, h
             x[:] = xn
             steps += 1
             t = t0 + steps * h if steps < nfix else t1
@@ -342,10 +348,12 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
             t = t + hs if hs < t1 - t else t1
             steps += 1
             h = next_step(h, hs, err, last_rejected)
+            if h_restart < 0.0:
+                h_restart = h
             last_rejected = False
             need_jac = True
             if beyond(x, bound):
-                return BOUND, h, steps, rejected
+                return BOUND, h, steps, rejected, h_restart
         else:
             # same (t, x): the Jacobian is still exact, only the step changes
             h = hs * (0.2 if not (ok and finite) else max(0.2, 0.9 * err ** -0.25))
@@ -353,5 +361,5 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
             last_rejected = True
             need_jac = False
             if h < hmin:
-                return STEP_UNDERFLOW if finite else NONFINITE, h, steps, rejected
-    return OK, h, steps, rejected
+                return STEP_UNDERFLOW if finite else NONFINITE, h, steps, rejected, h
+    return OK, h, steps, rejected, h if h_restart < 0.0 else h_restart
