@@ -276,6 +276,19 @@ def test_generic_mlp_lowers_its_hjb_residual_and_is_deterministic():
     assert np.linalg.norm(a.learner.value(E) - Vs) < np.linalg.norm(V0 - Vs)
 
 
+def test_generic_mlp_takes_the_step_size_warm_up():
+    """learn_mlp(lr_warmup=k): the first k learning steps ramp up as for the robot's learner;
+    the default 0 leaves the steps as they were."""
+    kw = dict(Q=Q2, R=R2, T=0.3, dt=0.01, critic=(1, 8, 4), actor=(1, 8), n_points=8, extent=1.5,
+              prior=2 * np.eye(2), prior_steps=20, seed=1)
+    plain, off = (learn_mlp(f_lin, g_lin, [1.0, -1.0], **kw, **extra) for extra in ({}, {"lr_warmup": 0.0}))
+    warm = learn_mlp(f_lin, g_lin, [1.0, -1.0], **kw, lr_warmup=100.0)
+    assert np.array_equal(plain.losses, off.losses, equal_nan=True)
+    assert not np.array_equal(plain.losses, warm.losses, equal_nan=True)  # smaller first steps
+    assert np.array_equal(warm.losses, learn_mlp(f_lin, g_lin, [1.0, -1.0], **kw, lr_warmup=100.0).losses,
+                          equal_nan=True)
+
+
 def test_time_within():
     t = np.arange(6.0)
     assert time_within(t, np.array([1, 0.01, 1, 0.04, 0.03, 0.02])) == 3.0

@@ -310,7 +310,7 @@ def learn_polynomial(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: 
 def learn_mlp(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: float, dt: float,
               critic=(2, 32, 8), actor=(2, 32), activation: str = "tanh",
               lr_critic: float = 1e-2, lr_actor: float = 1e-2, lr_halving: float = 0.0,
-              updates: int = 1, n_points: int = 32, extent=1.0, prior=None,
+              lr_warmup: float = 0.0, updates: int = 1, n_points: int = 32, extent=1.0, prior=None,
               prior_steps: int = 300, exploration: Callable | None = None,
               seed: int = 0) -> LearnResult:
     """Run the MLP actor-critic (wmr_exp/mlp.py) on ẋ = f(x) + g(x)u from x0 over [0, T].
@@ -331,7 +331,8 @@ def learn_mlp(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: float, 
     L = MLPActorCritic(n_x=n, n_u=m, Q=Q, R=R, critic_depth=int(critic[0]), critic_width=int(critic[1]),
                        critic_features=int(critic[2]), actor_depth=int(actor[0]), actor_width=int(actor[1]),
                        activation=activation, lr_critic=lr_critic, lr_actor=lr_actor,
-                       lr_halving=lr_halving, updates=updates, n_points=n_points, extent=extent, seed=seed)
+                       lr_halving=lr_halving, lr_warmup=lr_warmup, updates=updates, n_points=n_points,
+                       extent=extent, seed=seed)
 
     def G_of(X):
         return np.array([np.atleast_2d(np.asarray(g(xi), dtype=float)) for xi in X])
