@@ -84,7 +84,9 @@ def bench_batch(quick: bool) -> Row:
     with tempfile.TemporaryDirectory() as d:
         _cli([f"sim.T={T}", f"hydra.run.dir={d}/warm"], d)
         _cli(["-m", "seed=0,1", f"sim.T={T}", "hydra/launcher=batch", f"hydra.sweep.dir={d}/warmb"], d)
-        one = _best(lambda: _cli([f"sim.T={T}", "disturbance=random", f"hydra.run.dir={d}/o{time.time_ns()}"], d), 2)
+        # best of 3: on a shared machine a slow baseline flatters the ratio
+        one = _best(lambda: _cli([f"sim.T={T}", "disturbance=random", f"hydra.run.dir={d}/o{time.time_ns()}"], d),
+                    1 if quick else 3)
         many = _best(lambda: _cli(["-m", f"seed=range({n})", "disturbance=random", f"sim.T={T}",
                                     "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d), 1)
     return Row(f"{n}-run batched sweep vs one run (CLI, T={T} s)", many / one, "<= 4x",
