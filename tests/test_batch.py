@@ -161,3 +161,21 @@ def test_a_batch_reports_its_progress(caplog):
     assert any("3/3 members simulated" in m for m in lines)
     for a, b in zip(quiet, loud):
         assert a.signals.tobytes() == b.signals.tobytes()
+
+
+def test_member_pool_runs_each_handed_run_as_the_solo_run():
+    """MemberPool (the batch launcher's): runs start when handed over, each equal to the run
+    done alone; an external controller is refused (it batches in simulate_batch)."""
+    from wmr_exp.batch import MemberPool
+
+    scs = scenarios(*[("sim.T=1", f"seed={s}", "disturbance=random") for s in range(3)],
+                    ("sim=sampled", "controller=pd", "sim.T=0.5"))
+    with MemberPool(total=len(scs), threads=2) as pool:
+        futures = [pool.submit(sc) for sc in scs]
+        got = [f.result() for f in futures]
+    for sc, r in zip(scs, got):
+        solo = simulate(sc)
+        assert r.status == solo.status and r.signals.tobytes() == solo.signals.tobytes()
+    mlp = Scenario.from_config(make_cfg("controller=mlp_actor_critic", "sim.T=0.02"))
+    with MemberPool() as pool, pytest.raises(ValueError, match="external"):
+        pool.submit(mlp)

@@ -1,10 +1,11 @@
-"""Batched simulation: many runs of the same structure integrated in one compiled call.
+"""Batched simulation: many runs of the same structure simulated together.
 
 Members share the structure (mode, horizon, output period, tolerances, state layout) and may
 differ in every numeric parameter (seed-dependent disturbances, gains, plant factors, initial
 pose...).  Each member runs the very same compiled loop as a run done alone (its own adaptive
 steps), so its results are bitwise identical to the solo run; members run in parallel on the
-machine's cores (threads over the compiled, GIL-free solo kernel), and one member diverging leaves the others untouched.
+machine's cores (threads over the compiled, GIL-free solo kernel: `MemberPool`, which starts
+each run as soon as it is handed over), and one member diverging leaves the others untouched.
 Runs of an external controller (the MLP learner) go through :func:`wmr_exp.external.run_external`:
 one lockstep tick loop whose controller call is batched across members (the same code a solo
 run takes, as its batch of one), one such loop per part of the members in forked processes.
@@ -12,7 +13,6 @@ run takes, as its batch of one), one such loop per part of the members in forked
 
 from __future__ import annotations
 
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 from . import _jit  # noqa: F401,I001  (sets the cache directory before numba is imported)
@@ -20,10 +20,7 @@ from . import _jit  # noqa: F401,I001  (sets the cache directory before numba is
 import numba
 import numpy as np
 
-from . import closedloop as cl
-from . import disturbance
-from .engine import N_RUNSTATE, R_K, R_REJ, R_STEPS, Scenario, SimResult, _run
-from .integrator import OK, STATUS_TEXT
+from .engine import Scenario, SimResult, simulate
 
 
 def _threads() -> int:
@@ -36,15 +33,6 @@ def structure_key(sc: Scenario) -> tuple:
     # external controllers batch their learners too: those must share an architecture
     return (sc.n_samples, sc.dt, sc.sampled, sc.rtol, sc.atol, sc.h_min, sc.max_steps,
             external, sc.controller.batch_key() if external else ())
-
-
-def _pad(rows: list[np.ndarray], fill_row: np.ndarray) -> np.ndarray:
-    m = max(len(r) for r in rows)
-    out = np.empty((len(rows), m, fill_row.shape[0]))
-    for i, r in enumerate(rows):
-        out[i, :len(r)] = r
-        out[i, len(r):] = fill_row
-    return out
 
 
 def _external_part(scenarios: list[Scenario], on_chunk=None) -> list[SimResult]:
@@ -70,7 +58,7 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
     process); results do not depend on it.  ``progress > 0``: a progress line every that many
     seconds (:mod:`wmr_exp.progress`): the simulated time of each part of an external batch
     (its members run in lockstep), the members done of a compiled one."""
-    from .progress import BatchProgress, RunProgress
+    from .progress import RunProgress
     if not scenarios:
         return []
     keys = {structure_key(s) for s in scenarios}
@@ -102,50 +90,56 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
         done = run_all([lambda j=j, p=p: _external_part([scenarios[i] for i in p], watch(j, p))
                         for j, p in enumerate(parts, 1)], k)
         return [r for part in done for r in part]
-    s0 = scenarios[0]
-    B, n = len(scenarios), s0.n_samples
-    X = np.stack([s.x0 for s in scenarios]).copy()
-    RS = np.zeros((B, N_RUNSTATE))
-    P = np.stack([s.p for s in scenarios])
-    # padding rows are never active (t_on = +inf), padding breaks are +inf: neither changes
-    # a member's arithmetic, so results equal the solo runs bit for bit
-    never = disturbance.never_row()
-    TABLES = _pad([s.table for s in scenarios], never)
-    nb = max(1, max(len(s.breaks) for s in scenarios))
-    BREAKS = np.full((B, nb), np.inf)
-    for i, s in enumerate(scenarios):
-        BREAKS[i, :len(s.breaks)] = s.breaks
-    ACTIVE = np.stack([s.active for s in scenarios])
-    GAMMA0 = np.stack([s.gamma0 for s in scenarios])
-    RESET = np.array([s.reset_below for s in scenarios])
-    OUT = np.full((B, n, cl.N_SIG), np.nan)
-    STATUS = np.zeros(B, dtype=np.int64)
-    TFAIL = np.zeros(B)
-    t0 = time.perf_counter()
-    bounds = np.array([s.bound for s in scenarios])
+    with MemberPool(total=len(scenarios), progress=progress) as pool:
+        futures = [pool.submit(s) for s in scenarios]
+        return [f.result() for f in futures]
 
-    finished = BatchProgress(f"of {B}", B, progress)
 
-    def member(b: int) -> None:
-        # the very dispatcher a solo run uses (compiled nogil): threads run members truly in
-        # parallel, and no member is compiled differently from a run done alone
-        STATUS[b], TFAIL[b] = _run(X[b], RS[b], n, P[b], TABLES[b], s0.dt, n, s0.sampled, ACTIVE[b],
-                                   BREAKS[b], s0.rtol, s0.atol, s0.h_min, 0.0, bounds[b], s0.max_steps,
-                                   GAMMA0[b], RESET[b], OUT[b])
-        finished()
+def _member(sc: Scenario) -> SimResult:
+    # a compiled run whole, in one call of the very kernel a run done alone uses (compiled,
+    # nogil: threads run members truly in parallel; chunking never changes a result)
+    return simulate(sc, chunk=max(sc.T, sc.dt))
 
-    member(0)  # compiles or loads the kernel once, outside the pool
-    with ThreadPoolExecutor(max_workers=min(_threads(), B)) as pool:
-        list(pool.map(member, range(1, B)))
-    wall = (time.perf_counter() - t0) / B
-    results = []
-    for b, s in enumerate(scenarios):
-        steps, rej = int(RS[b, R_STEPS]), int(RS[b, R_REJ])
-        if STATUS[b] == OK:
-            results.append(SimResult(OUT[b], "ok", "", s.T, steps, rej, wall, X[b].copy()))
-        else:
-            k = int(RS[b, R_K])
-            reason = f"{STATUS_TEXT[int(STATUS[b])]} at t = {TFAIL[b]:.6g} s"
-            results.append(SimResult(OUT[b, :k], "diverged", reason, float(TFAIL[b]), steps, rej, wall,
-                                     X[b].copy()))
-    return results
+
+class MemberPool:
+    """Compiled runs on the machine's cores, each started as soon as it is handed over:
+    ``submit(scenario)`` returns a Future of its SimResult, equal to the run done alone bit for
+    bit.  Threads over the compiled, GIL-free kernel, so a caller can go on preparing the next
+    runs in Python while the handed ones simulate.  The first run loads (or compiles) the kernel
+    before any other starts.  ``total``: the runs expected (for the progress line, which counts
+    the runs done; ``progress`` its period in seconds, 0: silent).  Leaving the ``with`` block
+    waits for the running runs; after an exception the ones not started are cancelled."""
+
+    def __init__(self, *, total: int = 0, progress: float = 0.0, threads: int | None = None):
+        from .progress import BatchProgress
+
+        self.finished = BatchProgress(f"of {total}", total, progress)
+        self._pool = ThreadPoolExecutor(max_workers=max(1, threads or _threads()))
+        self._first = None
+
+    def expect(self, total: int) -> None:
+        """The number of runs the progress line counts towards, once it is known."""
+        self.finished.total, self.finished.name = int(total), f"of {int(total)}"
+
+    def _run(self, sc: Scenario) -> SimResult:
+        res = _member(sc)
+        self.finished()
+        return res
+
+    def _after_first(self, sc: Scenario) -> SimResult:
+        self._first.result()  # the kernel is loaded
+        return self._run(sc)
+
+    def submit(self, sc: Scenario):
+        if getattr(sc.controller, "external", False):
+            raise ValueError("MemberPool runs compiled controllers; an external one batches in simulate_batch")
+        if self._first is None:
+            self._first = self._pool.submit(self._run, sc)
+            return self._first
+        return self._pool.submit(self._after_first, sc)
+
+    def __enter__(self) -> "MemberPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=exc_type is not None)

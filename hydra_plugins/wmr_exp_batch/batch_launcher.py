@@ -5,12 +5,14 @@ copies, :mod:`.job`).
 
     python -m wmr_exp -m seed='range(64)' hydra/launcher=batch
 
-Jobs are grouped by structure (mode, horizon, dt, tolerances); each group is one compiled call
-that runs its members in parallel (``hydra.launcher.threads``, default: all cores).  Every
-member's results are bitwise identical to the same run done alone.  Runs of the MLP learner
-(an external, Python-side controller) are batched too: one tick loop, the members' networks
-evaluated and trained as batched tensors (:mod:`wmr_exp.external`).  Jobs whose scenario cannot
-be built run as usual.
+Each compiled run starts on the cores as soon as its job is composed, validated and built
+(threads over the GIL-free compiled kernel, ``hydra.launcher.threads``, default: all cores;
+:class:`wmr_exp.batch.MemberPool`), while the launcher prepares the next jobs.  Every member's
+results are bitwise identical to the same run done alone.  Runs of the MLP learner (an
+external, Python-side controller) are batched by structure (mode, horizon, dt, tolerances,
+architecture) after the compiled ones: one tick loop, the members' networks evaluated and
+trained as batched tensors (:mod:`wmr_exp.external`).  Jobs whose scenario cannot be built run
+as usual.
 Job configs are composed once per shape (:mod:`wmr_exp.compose_cache`), not twice per job.
 
 Writing the run directories (Hydra's job machinery, metrics, parquet, signals.mcap) costs more
@@ -75,7 +77,7 @@ class BatchLauncher(Launcher):
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from wmr_exp import app, validate
-        from wmr_exp.batch import simulate_batch, structure_key
+        from wmr_exp.batch import MemberPool, simulate_batch, structure_key
         from wmr_exp.engine import Scenario
 
         setup_globals()
@@ -90,41 +92,57 @@ class BatchLauncher(Launcher):
 
         configs, task_cfgs, scenarios = [], [], []
         checked: dict = {}  # job index -> warnings of its validation (the run does not repeat it)
-        for i, overrides in enumerate(job_overrides):
-            idx = initial_job_idx + i
-            cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
-            with open_dict(cfg):
-                cfg.hydra.job.id = idx
-                cfg.hydra.job.num = idx
-            configs.append(cfg)
-            # what the job itself gets (the config without Hydra's node), validated here
-            job_cfg = task_config(cfg)
-            task_cfgs.append(job_cfg)
-            found = validate.problems(job_cfg)
-            if any(p.error for p in found):  # refused by the job itself, never simulated
-                scenarios.append(None)
-                continue
-            checked[i] = [p.message for p in found]
-            try:
-                sc = Scenario.from_config(job_cfg)
+        results: dict = {}
+        started: dict = {}  # job index -> Future of its compiled run, started as soon as prepared
+        t0 = time.perf_counter()
+        every = float(self.config.logging.progress)  # the sweep's period of progress lines
+        # compiled runs simulate on the cores while the next jobs are prepared (Python)
+        with MemberPool(total=len(job_overrides), progress=every) as pool:
+            for i, overrides in enumerate(job_overrides):
+                idx = initial_job_idx + i
+                cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+                with open_dict(cfg):
+                    cfg.hydra.job.id = idx
+                    cfg.hydra.job.num = idx
+                configs.append(cfg)
+                # what the job itself gets (the config without Hydra's node), validated here
+                job_cfg = task_config(cfg)
+                task_cfgs.append(job_cfg)
+                found = validate.problems(job_cfg)
+                if any(p.error for p in found):  # refused by the job itself, never simulated
+                    scenarios.append(None)
+                    continue
+                checked[i] = [p.message for p in found]
+                try:
+                    sc = Scenario.from_config(job_cfg)
+                except Exception:  # reported by the job itself when it runs
+                    scenarios.append(None)
+                    continue
                 scenarios.append(sc)
-            except Exception:  # reported by the job itself when it runs
-                scenarios.append(None)
-
+                if not getattr(sc.controller, "external", False):
+                    started[i] = pool.submit(sc)
+            pool.expect(len(started))
+            if started:
+                log.info(f"	{len(started)} compiled simulations started while the jobs were prepared")
+            for i, future in started.items():
+                results[i] = (scenarios[i], future.result())
+        if started:
+            log.info(f"	{len(started)} compiled runs simulated in {time.perf_counter() - t0:.1f} s")
+        # external controllers (the MLP learner): one batch per structure, after the compiled
+        # runs (its parts are forked processes, which no running thread may hold a lock across)
         groups: dict = {}
         for i, sc in enumerate(scenarios):
-            if sc is not None:
+            if sc is not None and i not in started:
                 groups.setdefault(structure_key(sc), []).append(i)
-        results: dict = {}
-        for g, members in enumerate(groups.values(), 1):
-            log.info(f"\tbatch of {len(members)} simulations")
+        for members in groups.values():
+            log.info(f"	batch of {len(members)} simulations")
             t0 = time.perf_counter()
-            every = float(configs[members[0]].logging.progress)  # the sweep's period of lines
+            every = float(configs[members[0]].logging.progress)
             for i, res in zip(members, simulate_batch([scenarios[i] for i in members], progress=every)):
                 results[i] = (scenarios[i], res)
-            # the sweep's progress line counts written runs: say when the simulations are done
-            then = "writing the run directories" if g == len(groups) else "next batch"
-            log.info(f"\tbatch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s; {then}")
+            log.info(f"	batch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s")
+        # the sweep's progress line counts written runs: say when the simulations are done
+        log.info("	simulations done; writing the run directories")
 
         def write(i: int) -> JobReturn:
             log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(job_overrides[i]))}")
