@@ -28,7 +28,6 @@ _KERNEL_MODULES = (
     "jacobian.py",
     "integrator.py",
     "engine.py",
-    "batch.py",
 )
 
 

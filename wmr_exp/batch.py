@@ -117,9 +117,10 @@ class MemberPool:
         self._pool = ThreadPoolExecutor(max_workers=max(1, threads or _threads()))
         self._first = None
 
-    def expect(self, total: int) -> None:
-        """The number of runs the progress line counts towards, once it is known."""
-        self.finished.total, self.finished.name = int(total), f"of {int(total)}"
+    def expect(self, total: int, *, up_to: bool = False) -> None:
+        """The number of runs the progress line counts towards (``up_to``: at most that many,
+        while the caller does not know yet)."""
+        self.finished.total, self.finished.name = int(total), f"of {'up to ' if up_to else ''}{int(total)}"
 
     def _run(self, sc: Scenario) -> SimResult:
         res = _member(sc)

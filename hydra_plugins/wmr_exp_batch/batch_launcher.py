@@ -98,6 +98,7 @@ class BatchLauncher(Launcher):
         every = float(self.config.logging.progress)  # the sweep's period of progress lines
         # compiled runs simulate on the cores while the next jobs are prepared (Python)
         with MemberPool(total=len(job_overrides), progress=every) as pool:
+            pool.expect(len(job_overrides), up_to=True)  # some jobs may be refused or external
             for i, overrides in enumerate(job_overrides):
                 idx = initial_job_idx + i
                 cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
