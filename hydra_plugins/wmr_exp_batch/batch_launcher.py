@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class BatchLauncherConf:
     _target_: str = "hydra_plugins.wmr_exp_batch.batch_launcher.BatchLauncher"
-    threads: Optional[int] = None  # numba threads for the batch; null: all cores
+    threads: Optional[int] = None  # threads for the compiled runs (1..numba's maximum); null: all cores
     writers: Optional[int] = None  # processes writing the run directories; null: the usable cores
 
 
@@ -59,6 +59,14 @@ class BatchLauncher(Launcher):
         super().__init__()
         if writers is not None and int(writers) < 1:
             raise ValueError(f"hydra.launcher.writers must be >= 1 or null, got {writers}")
+        if threads is not None:
+            from wmr_exp import _jit  # noqa: F401  (numba's cache set-up before numba)
+            import numba
+
+            most = int(numba.config.NUMBA_NUM_THREADS)
+            if not 1 <= int(threads) <= most:
+                raise ValueError(f"hydra.launcher.threads must be null or 1..{most} (the threads numba "
+                                 f"may use), got {threads}")
         self.threads = threads
         self.writers = writers
         self.config: Optional[DictConfig] = None
