@@ -325,3 +325,15 @@ def test_sweep_eta_uses_the_rate_since_the_first_finished_run(tmp_path, monkeypa
     line = sp.line()
     assert "5/10 runs done" in line and "1 min 45 s elapsed" in line
     assert line.endswith("ETA 6 s"), line  # 5 runs left at (105 - 100) / 4 s a run; not 105 s
+
+
+def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path):
+    sweep = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.1", "hydra/launcher=joblib",
+                        "hydra.launcher.n_jobs=0", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == (
+        "wmr_exp: error: hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
+        "(-1: every core, -2: all but one) or null, got 0")
+    assert not any(sweep.rglob("summary.json"))

@@ -101,6 +101,14 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
 
 
 class ChunkedJoblibLauncher(JoblibLauncher):
+    def __init__(self, **kwargs: Any) -> None:
+        # joblib refuses 0 only when the jobs are launched, as every job's failure
+        n_jobs = kwargs.get("n_jobs")
+        if n_jobs is not None and int(n_jobs) == 0:
+            raise ValueError("hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
+                             "(-1: every core, -2: all but one) or null, got 0")
+        super().__init__(**kwargs)
+
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
         from joblib import Parallel, delayed, effective_n_jobs
