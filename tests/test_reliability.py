@@ -625,3 +625,30 @@ def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tm
     group = meta.metadata.row_group(0)
     assert all("RLE_DICTIONARY" not in group.column(i).encodings for i in range(group.num_columns))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["direct.parquet", "pandas.parquet"]
+
+
+def test_a_failed_runs_error_line_says_which_summary_records_it(tmp_path, capsys, monkeypatch):
+    """An unexpected exception inside a run: the last line names the run's summary.json, which
+    records it; one raised outside any run says no run recorded it."""
+    from wmr_exp import compose_cache, engine
+
+    def boom(sc, **kw):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(engine, "simulate", boom)
+    code, _, err = cli(capsys, ["controller=pd", SHORT], tmp_path / "a")
+    assert code != 0
+    assert err.strip().splitlines()[-1] == (
+        f"wmr_exp: error: run failed: RuntimeError: boom ({tmp_path / 'a' / 'summary.json'} records it)")
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["status"] == "failed" and "boom" in s["reason"]
+    monkeypatch.undo()
+
+    def early(self):
+        raise RuntimeError("before any run")
+
+    monkeypatch.setattr(compose_cache.ModeComposition, "__enter__", early)
+    code, _, err = cli(capsys, ["controller=pd", SHORT], tmp_path / "b")
+    assert code != 0 and not (tmp_path / "b").exists()
+    assert err.strip().splitlines()[-1] == (
+        "wmr_exp: error: run failed: RuntimeError: before any run (no run recorded it; the trace above has the details)")

@@ -153,6 +153,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             with guard.deferred():
                 summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
                 _finish(out, summary, cfg, t_start, mlog)
+            _recorded(exc, out)
             raise
         with guard.deferred():  # from here on a signal only takes effect once the files are written
             try:
@@ -193,6 +194,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             except Exception as exc:
                 summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
                 _finish(out, summary, cfg, t_start, mlog)
+                _recorded(exc, out)
                 raise
             _finish(out, summary, cfg, t_start, mlog)
         if status == "diverged":
@@ -205,6 +207,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     if interrupted is not None:
         raise interrupted
     return summary
+
+
+def _recorded(exc: BaseException, out: Path) -> None:
+    """Mark an exception as recorded in ``out``/summary.json (the command line's error line
+    says where; an exception no run recorded says nothing of a summary)."""
+    try:
+        exc.wmr_summary = str(out / "summary.json")  # type: ignore[attr-defined]
+    except AttributeError:  # an exception type without attributes
+        pass
 
 
 def _headline(summary: dict, table, out: Path) -> str:

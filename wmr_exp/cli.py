@@ -254,7 +254,9 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
         code = EXIT_FAILED
     except Exception as exc:  # a bug: the trace is what a report needs
         traceback.print_exception(exc)
-        _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} (summary.json records it)")
+        where = getattr(exc, "wmr_summary", None)
+        said = f"{where} records it" if where else "no run recorded it; the trace above has the details"
+        _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
         code = EXIT_FAILED
     finally:
         for s, h in previous_handlers.items():
