@@ -652,3 +652,20 @@ def test_a_failed_runs_error_line_says_which_summary_records_it(tmp_path, capsys
     assert code != 0 and not (tmp_path / "b").exists()
     assert err.strip().splitlines()[-1] == (
         "wmr_exp: error: run failed: RuntimeError: before any run (no run recorded it; the trace above has the details)")
+
+
+def test_validation_hands_over_the_scenario_it_built():
+    """validate.problems(built=[]) receives the scenario its last check builds (the batch
+    launcher simulates that one instead of building it again): the same run."""
+    from wmr_exp import validate
+    from wmr_exp.engine import Scenario, simulate
+
+    cfg = make_cfg("disturbance=random", "seed=4", "sim.T=0.3")
+    built: list = []
+    assert not any(p.error for p in validate.problems(cfg, built=built))
+    assert len(built) == 1 and isinstance(built[0], Scenario)
+    assert simulate(built[0]).signals.tobytes() == simulate(Scenario.from_config(cfg)).signals.tobytes()
+    refused: list = []
+    assert any(p.error for p in validate.problems(make_cfg("plant.m=-1"), built=refused))
+    assert refused == []
+    assert validate.problems(cfg) == validate.problems(cfg, built=[])  # the same problems either way

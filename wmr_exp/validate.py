@@ -486,7 +486,7 @@ def _scenario(cfg, out: list[Problem]) -> None:
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
-            Scenario.from_config(cfg)
+            sc = Scenario.from_config(cfg)
     except ValueError as exc:
         line = _first_line(exc)
         m = _KEYED.match(line)
@@ -494,6 +494,10 @@ def _scenario(cfg, out: list[Problem]) -> None:
             raise
         v = _get(cfg, m.group(1))
         out.append(Problem(m.group(1), None if v is _MISSING else _plain(v), "", text=line))
+        return
+    sink = _BUILT.get()
+    if sink is not None:
+        sink.append(sc)
 
 
 def _compiled(cfg, out: list[Problem]) -> None:
@@ -508,8 +512,15 @@ def _compiled(cfg, out: list[Problem]) -> None:
 CONSISTENCY = (_sim_grid, _disturbance, _learner, _bound, _theorem2)
 
 
-def problems(cfg) -> list[Problem]:
-    """Every problem of a composed config: errors first (in key order), then warnings."""
+#: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway
+_BUILT: contextvars.ContextVar = contextvars.ContextVar("built", default=None)
+
+
+def problems(cfg, *, built: list | None = None) -> list[Problem]:
+    """Every problem of a composed config: errors first (in key order), then warnings.
+
+    ``built``: a list that receives the run's Scenario if the check built one (the scenario is
+    built as the run builds it, the last check; the batch launcher simulates that one)."""
     out: list[Problem] = []
     try:
         plain = OmegaConf.to_container(cfg, resolve=True)
@@ -518,9 +529,11 @@ def problems(cfg) -> list[Problem]:
         out.append(Problem(key, _raw(cfg, key), f"a value whose interpolation resolves ({str(exc).splitlines()[0]})"))
         return out
     token = _LEAVES.set((cfg, _flat(plain, "", {})))
+    sink = _BUILT.set(built)
     try:
         return _problems(cfg, out)
     finally:
+        _BUILT.reset(sink)
         _LEAVES.reset(token)
 
 

@@ -117,13 +117,14 @@ class BatchLauncher(Launcher):
                 # what the job itself gets (the config without Hydra's node), validated here
                 job_cfg = task_config(cfg)
                 task_cfgs.append(job_cfg)
-                found = validate.problems(job_cfg)
+                built: list = []  # the scenario the validation builds, simulated as it is
+                found = validate.problems(job_cfg, built=built)
                 if any(p.error for p in found):  # refused by the job itself, never simulated
                     scenarios.append(None)
                     continue
                 checked[i] = [p.message for p in found]
                 try:
-                    sc = Scenario.from_config(job_cfg)
+                    sc = built[0] if built else Scenario.from_config(job_cfg)
                 except Exception:  # reported by the job itself when it runs
                     scenarios.append(None)
                     continue
