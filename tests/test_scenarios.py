@@ -410,6 +410,13 @@ def test_indices_on_analytic_signals():
     assert ri["chattering"] == pytest.approx(2 + 4 + 4 + (2 - 3 * math.sin(10.0)), rel=1e-6)
     assert ri["peak_tau"] == 2.0
     assert ri["saturated_fraction"] == pytest.approx(np.mean(np.abs(3 * np.sin(t)) > 2), abs=1e-9)
+    # a blown-up run's torques: its effort is inf, without numpy's overflow warning on stderr
+    frame["tau_applied_2"] = frame["tau_2"] = 1e200
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert metrics.run_indices(frame)["effort"] == math.inf
 
 
 def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):

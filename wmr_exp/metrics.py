@@ -85,9 +85,11 @@ def run_indices(frame: pd.DataFrame) -> dict[str, float]:
     t = frame["t"].to_numpy()
     tau = frame[["tau_applied_1", "tau_applied_2"]].to_numpy()
     cmd = frame[["tau_1", "tau_2"]].to_numpy()
+    with np.errstate(over="ignore", invalid="ignore"):  # as in indices(): a blown-up run's effort is inf
+        effort = _trapz(np.sum(tau * tau, axis=1), t)
     return {
         "J": _trapz(frame["cost_rate"].to_numpy(), t),
-        "effort": _trapz(np.sum(tau * tau, axis=1), t),
+        "effort": effort,
         "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
         "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,
         "saturated_fraction": float(np.mean(np.any(cmd != tau, axis=1))) if len(t) else math.nan,
