@@ -146,16 +146,20 @@ def _single_thread():
 
 class _Stack:
     """B MLPs of one architecture: the layers of `_net` (torch's default initialisation, drawn
-    per member from its own seed), every member's weights in one row of a (B, P) tensor (one
-    Adam update and one norm per network, not one per layer); the forward pass views them as
-    weights (B, out, in) and biases (B, 1, out)."""
+    per member from its own seed), every member's weights in one row of a (B, P) tensor
+    ``theta`` (one Adam update and one norm per network, not one per layer).  The passes use
+    ``layers``, a copy of theta as contiguous weights (B, out, in) and biases (B, 1, out) that
+    autograd differentiates directly, made again after each update (:meth:`descend`): views of
+    theta would be copied in every pass, and each view's gradient would come back as a full
+    (B, P) tensor of zeros but its block, summed over the layers."""
 
     def __init__(self, theta: torch.Tensor, shapes: list[tuple], activation: str):
-        self.theta = theta  # (B, P), requires grad
+        self.theta = theta  # (B, P), updated in place by Adam
         self.shapes = shapes  # per layer: weight (out, in), bias (1, out)
         self.params = [theta]
         self.activation = activation
         self.act = _ACT_FN[activation]
+        self.refresh()
 
     @classmethod
     def of(cls, nets: list[torch.nn.Sequential], activation: str) -> "_Stack":
@@ -167,20 +171,39 @@ class _Stack:
         # padded to a multiple of ALIGN (see there); the padding gets zero gradients, so Adam
         # leaves it at 0
         theta = torch.cat([theta, theta.new_zeros(len(nets), -theta.shape[1] % ALIGN)], 1)
-        return cls(theta.contiguous().requires_grad_(True), shapes, activation)
+        return cls(theta.contiguous(), shapes, activation)
 
     def _views(self, theta) -> list[torch.Tensor]:
+        """The layers of theta, each copied to fresh contiguous memory (a strided batch would
+        let the matrix-product kernel vary with B)."""
         B, out, a = theta.shape[0], [], 0
         for shp in self.shapes:
             n = shp[0] * shp[1]
-            # contiguous: a strided batch would let the matrix-product kernel vary with B
-            out.append(theta[:, a:a + n].reshape(B, *shp).contiguous())
+            w = theta.new_empty((B, *shp))
+            w.view(B, n).copy_(theta[:, a:a + n])
+            out.append(w)
             a += n
         return out
 
+    def refresh(self) -> None:
+        """``layers`` from theta (after theta changed)."""
+        self.layers = [w.requires_grad_(True) for w in self._views(self.theta)]
+
+    def descend(self, opt: "_Adam", loss: torch.Tensor, lr: torch.Tensor) -> None:
+        """One step of `opt` on theta along the gradient of `loss` in the layers (the
+        padding's gradient is 0)."""
+        grads = torch.autograd.grad(loss, self.layers)
+        B = self.theta.shape[0]
+        parts = [g.reshape(B, -1) for g in grads]
+        pad = self.theta.shape[1] - sum(g.shape[1] for g in parts)
+        if pad:
+            parts.append(self.theta.new_zeros(B, pad))
+        opt.step([torch.cat(parts, 1)], lr)
+        self.refresh()
+
     def __call__(self, X: torch.Tensor) -> torch.Tensor:
         """X (B, N, in) -> (B, N, out)."""
-        ps = self._views(self.theta)
+        ps = self.layers
         h = X
         last = len(ps) // 2 - 1
         for i in range(0, len(ps), 2):
@@ -192,7 +215,7 @@ class _Stack:
     def jvp(self, X: torch.Tensor, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The outputs at X and their directional derivatives along T (forward mode: one
         tangent per point), both differentiable in the weights."""
-        ps = self._views(self.theta)
+        ps = self.layers
         act_d = _ACT_D[self.activation]
         h, t = X, T
         last = len(ps) // 2 - 1
@@ -205,20 +228,20 @@ class _Stack:
         return h, t
 
     def take(self, idx) -> "_Stack":
-        return _Stack(self.theta.detach()[idx].clone().requires_grad_(True), self.shapes, self.activation)
+        return _Stack(self.theta[idx].clone(), self.shapes, self.activation)
 
     def state_dict(self, b: int) -> dict:
         """Member b's weights with the keys of the equivalent torch.nn.Sequential."""
-        ps = self._views(self.theta.detach()[b:b + 1])
+        ps = self._views(self.theta[b:b + 1])
         out = {}
         for j in range(0, len(ps), 2):
-            out[f"{j}.weight"] = ps[j][0].clone()
-            out[f"{j}.bias"] = ps[j + 1][0, 0].clone()
+            out[f"{j}.weight"] = ps[j][0]
+            out[f"{j}.bias"] = ps[j + 1][0, 0]
         return out
 
     def sq_norm(self) -> torch.Tensor:
         """Σ of the squared weights per member, (B,)."""
-        t = self.theta.detach()
+        t = self.theta
         return (t * t).sum(1)
 
 
@@ -472,14 +495,12 @@ class MLPBatch:
                 on = self.lr_warmup > 0.0
                 f[on] *= np.minimum(1.0, self.k / self.lr_warmup[on])
                 loss_c = (w * (delta / rho) ** 2).sum(-1)
-                grads = torch.autograd.grad(loss_c.sum(), self.phi.params)
-                self.opt_c.step(grads, _tensor(self.lr0[0] * f))
+                self.phi.descend(self.opt_c, loss_c.sum(), _tensor(self.lr0[0] * f))
                 # policy improvement: minimise the Hamiltonian with the critic fixed
                 _, dV = self._value_grad(Z, False)
                 ham = _quad(U_a, self.R) + (dV * _apply(G, U_a)).sum(-1)
                 loss_a = (w * ham / rho).sum(-1)
-                grads = torch.autograd.grad(loss_a.sum(), self.psi.params)
-                self.opt_a.step(grads, _tensor(self.lr0[1] * f))
+                self.psi.descend(self.opt_a, loss_a.sum(), _tensor(self.lr0[1] * f))
                 lc, la = loss_c.detach().numpy().copy(), loss_a.detach().numpy().copy()
             return first, (lc, la)
 
@@ -508,8 +529,8 @@ class MLPBatch:
                 U0 = -torch.bmm((G * XP.unsqueeze(-1)).sum(-2), Rinv.transpose(1, 2))
                 lc = (w * (self._value(X) - V0) ** 2).sum(-1)
                 la = (w * ((self._policy(X) - U0) ** 2).sum(-1)).sum(-1)
-                opt_c.step(torch.autograd.grad(lc.sum(), self.phi.params), lr_t)
-                opt_a.step(torch.autograd.grad(la.sum(), self.psi.params), lr_t)
+                self.phi.descend(opt_c, lc.sum(), lr_t)
+                self.psi.descend(opt_a, la.sum(), lr_t)
                 ec = torch.sqrt(lc.detach() / (w * V0 ** 2).sum(-1)).numpy().copy()
                 ea = torch.sqrt(la.detach() / (w * (U0 ** 2).sum(-1)).sum(-1)).numpy().copy()
         return ec, ea
