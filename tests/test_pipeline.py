@@ -59,6 +59,8 @@ def test_same_seed_same_metrics(tmp_path):
 
 
 def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
+    """Nor pandas: a run's tables are written without it (wmr_exp.columns), all its files
+    included (signals.mcap, timeseries.parquet, metrics.csv)."""
     code = (
         "import sys, runpy\n"
         f"sys.argv = ['wmr_exp', 'sim.T=0.2', 'hydra.run.dir={tmp_path}/r']\n"
@@ -66,12 +68,14 @@ def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
     )
     wrapper = (
         "import atexit, sys\n"
-        "atexit.register(lambda: print('LOADED', 'torch' in sys.modules, 'matplotlib' in sys.modules))\n"
+        "atexit.register(lambda: print('LOADED', 'torch' in sys.modules, 'matplotlib' in sys.modules,"
+        " 'pandas' in sys.modules))\n"
         + code
     )
     p = subprocess.run([sys.executable, "-c", wrapper], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert "LOADED False False" in p.stdout
+    assert "LOADED False False False" in p.stdout
+    assert {f.name for f in (tmp_path / "r").iterdir()} >= {"signals.mcap", "timeseries.parquet", "metrics.csv"}
     h = subprocess.run([sys.executable, "-c", "import atexit, sys, runpy\n"
                         "atexit.register(lambda: print('LOADED', 'torch' in sys.modules))\n"
                         "sys.argv=['wmr_exp','--help']\nrunpy.run_module('wmr_exp', run_name='__main__')"],

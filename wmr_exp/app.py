@@ -133,7 +133,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 bad = int(np.count_nonzero(~np.isfinite(res.signals)))
                 if bad and res.status == "ok":
                     res.status, res.reason = "diverged", f"non-finite signal values ({bad} of them)"
-                frame, status, reason, t_end = res.frame(), res.status, res.reason, res.t_end
+                frame, status, reason, t_end = res.columns(), res.status, res.reason, res.t_end
                 learner = res.learner
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time}
             except Interrupted as exc:
@@ -142,7 +142,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     if feed is not None:
                         feed.flush()
                     frame = _frame(blocks)
-                    t_end = float(frame["t"].iloc[-1]) if len(frame) else 0.0
+                    t_end = float(frame["t"][-1]) if len(frame) else 0.0
                     status, reason, integ = "interrupted", f"{exc.signame} at t = {t_end:.6g} s", None
                     interrupted.t = t_end
         except Interrupted as exc:  # a second signal, before the simulation started
@@ -160,8 +160,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 ctrl = sc.controller if sc is not None else None
                 wc, wa = (None, None)
                 if ctrl is not None and hasattr(ctrl, "initial_weights") and len(frame):
-                    wc = frame[["Wc_0", "Wc_1", "Wc_2"]].iloc[-1].to_numpy()
-                    wa = frame[["Wa_0", "Wa_1", "Wa_2"]].iloc[-1].to_numpy()
+                    wc = frame[["Wc_0", "Wc_1", "Wc_2"]][-1]
+                    wa = frame[["Wa_0", "Wa_1", "Wa_2"]][-1]
                 summary.update(
                     status=status,
                     reason=reason,
@@ -176,12 +176,13 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     integrator=integ,
                 )
                 summary["indices"] = metrics.run_indices(frame)
-                table = metrics.table(frame, {**labels(cfg), "status": status}, run=summary["indices"])
+                # rows of plain values, written as pandas would write them (without its import)
+                table = metrics.rows(frame, {**labels(cfg), "status": status}, run=summary["indices"])
                 conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None
                         else dict.fromkeys(convergence.KEYS))
                 summary["convergence"] = conv
-                for key in convergence.KEYS:  # one value per run, repeated on each row like the labels
-                    table[key] = conv[key]
+                for row in table:  # one value per run, repeated on each row like the labels
+                    row.update((key, conv[key]) for key in convergence.KEYS)
                 if learner is not None and hasattr(learner, "state_dict"):
                     import torch  # only reached by torch learners
 
@@ -221,7 +222,7 @@ def _recorded(exc: BaseException, out: Path) -> None:
 def _headline(summary: dict, table, out: Path) -> str:
     """The line a finished command-line run ends with: its time, each error's ISE and, for the
     polynomial learner, how far its critic weights ended from the optimum W*."""
-    ise = ", ".join(f"{e} {v:.3g}" for e, v in zip(table["error"], table["ISE"]))
+    ise = ", ".join(f"{row['error']} {row['ISE']:.3g}" for row in table)
     w = (summary.get("convergence") or {}).get("W_err")
     learned = f"; critic weights {100 * w:.1f} % from W*" if isinstance(w, float) and w == w else ""
     return f"run ok in {summary['wall_time']:.2f} s: ISE {ise}{learned} ({out})"
@@ -235,12 +236,12 @@ def _multirun() -> bool:
 
 def _frame(blocks):
     import numpy as np
-    import pandas as pd
 
     from .closedloop import N_SIG, SIGNALS
+    from .columns import Columns
 
     rows = np.concatenate(blocks) if blocks else np.zeros((0, N_SIG))
-    return pd.DataFrame(rows, columns=list(SIGNALS))
+    return Columns(rows, SIGNALS)
 
 
 def _open_log(out: Path, cfg, sc):

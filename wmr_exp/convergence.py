@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from .columns import column, matrix
+
 KEYS = ("W_err", "Wa_Wc_err", "t_W_5pct", "V_err", "K_err", "K_greedy_err", "hjb_residual")
 N_GRID = 21
 
@@ -51,8 +53,8 @@ def _range(x: np.ndarray) -> tuple[float, float]:
 
 
 def visited_grid(frame, n: int = N_GRID) -> np.ndarray:
-    a = np.linspace(*_range(frame["e_v"].to_numpy()), n)
-    b = np.linspace(*_range(frame["e_w"].to_numpy()), n)
+    a = np.linspace(*_range(column(frame, "e_v")), n)
+    b = np.linspace(*_range(column(frame, "e_w")), n)
     return np.array(np.meshgrid(a, b, indexing="ij")).reshape(2, -1).T
 
 
@@ -86,8 +88,8 @@ def _summarize(frame, controller, learner) -> dict:
     E = visited_grid(frame)
     Vs = _quad(E, P)
     if hasattr(controller, "initial_weights"):  # polynomial actor-critic
-        Wc = frame[["Wc_0", "Wc_1", "Wc_2"]].to_numpy()
-        Wa = frame[["Wa_0", "Wa_1", "Wa_2"]].to_numpy()
+        Wc = matrix(frame, ["Wc_0", "Wc_1", "Wc_2"])
+        Wa = matrix(frame, ["Wa_0", "Wa_1", "Wa_2"])
         err = np.linalg.norm(Wc - Ws, axis=1) / np.linalg.norm(Ws)
         wc, wa = Wc[-1], Wa[-1]
         Pc, Pa = _P_of(wc), _P_of(wa)
@@ -95,7 +97,7 @@ def _summarize(frame, controller, learner) -> dict:
         out.update(
             W_err=float(err[-1]),
             Wa_Wc_err=float(np.linalg.norm(wa - wc) / np.linalg.norm(Ws)),
-            t_W_5pct=time_within(frame["t"].to_numpy(), err),
+            t_W_5pct=time_within(column(frame, "t"), err),
             V_err=_rel(_quad(E, Pc), Vs),
             K_err=_rel(Rinv @ g.T @ Pa, K),
             K_greedy_err=_rel(Rinv @ g.T @ Pc, K),
@@ -111,9 +113,9 @@ def _summarize(frame, controller, learner) -> dict:
         delta = learner.residual(E, np.zeros_like(E), G)
         t_5 = None
         if "mlp_V_err" in frame:
-            col = frame["mlp_V_err"].to_numpy()
+            col = column(frame, "mlp_V_err")
             m = np.isfinite(col)
-            t_5 = time_within(frame["t"].to_numpy()[m], col[m])
+            t_5 = time_within(column(frame, "t")[m], col[m])
         out.update(
             t_W_5pct=t_5,
             V_err=_rel(learner.value(E), Vs),

@@ -296,13 +296,16 @@ class SimResult:
             return self.extra[name]
         return self.signals[:, cl.SIGNALS.index(name)]
 
-    def frame(self):
-        import pandas as pd
+    def columns(self):
+        """The signals by name without pandas (:class:`wmr_exp.columns.Columns`): the columns of
+        :meth:`frame`."""
+        from .columns import Columns
 
-        df = pd.DataFrame(self.signals, columns=list(cl.SIGNALS))
-        for name, col in self.extra.items():
-            df[name] = col
-        return df
+        return Columns(self.signals, cl.SIGNALS, self.extra)
+
+    def frame(self):
+        """The signals as a pandas DataFrame, closedloop.SIGNALS then the ``extra`` columns."""
+        return self.columns().to_frame()
 
 
 def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk=None) -> SimResult:

@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pandas as pd
+
+from .columns import column, matrix
 
 ERRORS = ("e_x", "e_y", "e_theta", "e_v", "e_w")
 INDICES = ("ISE", "ITSE", "IAE", "ITAE")
@@ -80,32 +81,40 @@ def indices(t: np.ndarray, e: np.ndarray) -> dict[str, float]:
         }
 
 
-def run_indices(frame: pd.DataFrame) -> dict[str, float]:
-    """Run-level indices: cost (27), control effort, chattering, peak torque, saturation share."""
-    t = frame["t"].to_numpy()
-    tau = frame[["tau_applied_1", "tau_applied_2"]].to_numpy()
-    cmd = frame[["tau_1", "tau_2"]].to_numpy()
+def run_indices(frame) -> dict[str, float]:
+    """Run-level indices: cost (27), control effort, chattering, peak torque, saturation share.
+    ``frame``: the run's signals (a DataFrame, or :class:`wmr_exp.columns.Columns`)."""
+    t = column(frame, "t")
+    tau = matrix(frame, ["tau_applied_1", "tau_applied_2"])
+    cmd = matrix(frame, ["tau_1", "tau_2"])
     with np.errstate(over="ignore", invalid="ignore"):  # as in indices(): a blown-up run's effort is inf
         effort = _trapz(np.sum(tau * tau, axis=1), t)
     return {
-        "J": _trapz(frame["cost_rate"].to_numpy(), t),
+        "J": _trapz(column(frame, "cost_rate"), t),
         "effort": effort,
         "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
         "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,
         "saturated_fraction": float(np.mean(np.any(cmd != tau, axis=1))) if len(t) else math.nan,
-        "constraint_drift": (float(np.abs(frame["constraint_drift"].to_numpy()).max())
+        "constraint_drift": (float(np.abs(column(frame, "constraint_drift")).max())
                              if "constraint_drift" in frame and len(t) else math.nan),
     }
 
 
-def table(frame: pd.DataFrame, labels: dict[str, object], *, run: dict[str, float] | None = None) -> pd.DataFrame:
-    """One row per error signal: its indices, the run-level indices (``run``: those of
-    :func:`run_indices`, if the caller has them already), the run's labels."""
-    t = frame["t"].to_numpy()
+def rows(frame, labels: dict[str, object], *, run: dict[str, float] | None = None) -> list[dict]:
+    """metrics.csv's rows, one per error signal: its indices, the run-level indices (``run``:
+    those of :func:`run_indices`, if the caller has them already), the run's labels."""
+    t = column(frame, "t")
     run = run_indices(frame) if run is None else run
-    rows = []
+    out = []
     for name in ERRORS:
-        row = {"error": name, **indices(t, frame[name].to_numpy()), **run}
+        row = {"error": name, **indices(t, column(frame, name)), **run}
         row.update(labels)
-        rows.append(row)
-    return pd.DataFrame(rows)
+        out.append(row)
+    return out
+
+
+def table(frame, labels: dict[str, object], *, run: dict[str, float] | None = None):
+    """:func:`rows` as a pandas DataFrame."""
+    import pandas as pd
+
+    return pd.DataFrame(rows(frame, labels, run=run))

@@ -73,32 +73,52 @@ def write_json(path: Path, obj) -> None:
 
 
 def write_csv(path: Path, frame) -> None:
+    """A DataFrame, or a list of row dicts (written as their DataFrame would be, without pandas
+    for plain values: :func:`wmr_exp.columns.csv_text`)."""
+    if isinstance(frame, list):
+        from .columns import csv_text
+
+        atomic_write_text(path, csv_text(frame))
+        return
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.17g"))
 
 
 def write_parquet(path: Path, frame) -> None:
+    """A DataFrame, or a run's :class:`wmr_exp.columns.Columns` (the same file as its
+    DataFrame's, without pandas)."""
+    from .columns import Columns
+
     path = Path(path)
     tmp = _tmp_name(path)
-    # Dictionary encoding only where values repeat: on float columns (every signal) pyarrow
-    # builds a hash table per column and then falls back to plain pages, which took ~80% of
-    # the write of a long run and made the file ~25% larger.
-    dictionary = [str(c) for c, dt in frame.dtypes.items() if dt.kind not in "fc"]
     try:
-        if _all_floats(frame):
-            # a run's time series: the columns handed to Arrow as they are, which skips pandas'
-            # per-column conversion (9.4 -> 4.1 ms a 20 s run); it reads back as the same frame
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-
-            table = pa.Table.from_arrays([pa.array(frame[c].to_numpy()) for c in frame.columns],
-                                         names=[str(c) for c in frame.columns])
-            pq.write_table(table, tmp, use_dictionary=False)
+        if isinstance(frame, Columns) or _all_floats(frame):
+            _write_float_columns(tmp, frame)
         else:
+            # Dictionary encoding only where values repeat: on float columns (every signal)
+            # pyarrow builds a hash table per column and then falls back to plain pages, which
+            # took ~80% of the write of a long run and made the file ~25% larger.
+            dictionary = [str(c) for c, dt in frame.dtypes.items() if dt.kind not in "fc"]
             frame.to_parquet(tmp, index=False, use_dictionary=dictionary)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _write_float_columns(path: Path, frame) -> None:
+    """A run's time series: the columns handed to Arrow as they are, which skips pandas'
+    per-column conversion (9.4 -> 4.1 ms a 20 s run); it reads back as the same frame."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    def arrow(col):
+        a = np.ascontiguousarray(col)
+        if a.dtype == np.float64:  # as pa.array(a), which would import pandas to rule out its types
+            return pa.Array.from_buffers(pa.float64(), len(a), [None, pa.py_buffer(a)])
+        return pa.array(a)
+
+    table = pa.Table.from_arrays([arrow(frame[c]) for c in frame.columns], names=[str(c) for c in frame.columns])
+    pq.write_table(table, path, use_dictionary=False)
 
 
 def _all_floats(frame) -> bool:
