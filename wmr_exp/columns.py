@@ -44,9 +44,7 @@ class Columns:
             if key in self._extra:
                 return self._extra[key]
             return self._rows[:, self._index[key]]
-        # a list of names: (n, len) with column-major memory, the layout of
-        # DataFrame[[...]].to_numpy() (so a sum over it adds in the same order)
-        return np.array([self[k] for k in key]).T
+        return matrix(self, key)
 
     def __contains__(self, name) -> bool:
         return name in self._index or name in self._extra
