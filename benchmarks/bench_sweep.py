@@ -7,8 +7,9 @@ that both sweeps produce the same table (the launcher never changes a result) an
 speed-up (target ≥ 1.8× on 2 free cores).  With it the script prints the machine's capacity at
 that moment (how much faster 2 CPU-bound processes finish than 1: ≈ 2 on free cores, less when
 other processes share them), the CPU seconds of each sweep and the load average: on a shared
-machine no launcher can beat the capacity, and each joblib worker's start-up (Python, numba's
-cached kernels) costs CPU that the serial sweep pays once.
+machine no launcher can beat the capacity.  The joblib launcher forks its workers once it has
+loaded the jobs' modules and kernels (with ``hydra.launcher.backend=loky``, each worker's fresh
+Python loads them again, CPU that the serial sweep pays once).
 
     python benchmarks/bench_sweep.py [--T 300] [--repeat 1] [--workers 2]
 """
@@ -66,7 +67,7 @@ def ceiling(sweep_dir: Path, wall: float, workers: int) -> tuple[float, float]:
     (.hydra/config.yaml) to its last (summary.json).  Serial in any launcher: the wall time
     before the first job and after the last (start-up, composition, the sweep table), and what
     the first job pays beyond a typical one (importing the project, loading numba's kernels),
-    which every worker pays before its first job.  The rest (the spans and Hydra's bookkeeping
+    which the joblib launcher pays before it forks its workers.  The rest (the spans and Hydra's bookkeeping
     between them) divides among the workers.  The bound assumes free cores and workers that
     start at no other cost."""
     runs = sorted((d for d in sweep_dir.iterdir() if (d / "summary.json").is_file()),
@@ -88,10 +89,10 @@ def cpu_children() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    # A 20 s run costs well under a second of CPU, while Hydra composes every job's config in
-    # the launching process before it launches any (~0.2 s per job, serial) and each joblib
-    # worker starts a Python with numba's cached kernels (a few CPU seconds): by Amdahl's law
-    # two workers approach 2x only when the runs are long against that, hence T = 300 s.
+    # A 20 s run costs well under a second of CPU, while the launching process starts, checks
+    # every job's config and loads the jobs' modules and kernels before any worker starts
+    # (about 1.5 s, serial): by Amdahl's law two workers approach 2x only when the runs are long
+    # against that, hence T = 300 s.
     ap.add_argument("--T", type=float, default=300.0, help="horizon of each run [s] (default 300)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs of sweeps; the median ratio is reported")
     ap.add_argument("--workers", type=int, default=2)

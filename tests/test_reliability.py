@@ -606,6 +606,30 @@ def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
         assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
 
 
+@pytest.mark.slow
+def test_an_idle_joblib_worker_stays_quiet_when_interrupted(tmp_path):
+    """Three workers for two jobs: the idle one gets the forwarded SIGTERM too, and neither dies
+    with a traceback nor is replaced; the two runs finalize as interrupted."""
+    sweep = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=3",
+                          *LONG, "seed=0,1", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    started = 0
+    for line in p.stdout:
+        assert "backend=fork" in line or "Joblib.Parallel" not in line
+        started += "simulating" in line
+        if started == 2:
+            break
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=180)
+    assert p.returncode == 143, err
+    assert "Traceback" not in err + out, err
+    for d in sorted(d for d in sweep.iterdir() if d.is_dir()):
+        assert json.loads((d / "summary.json").read_text())["status"] == "interrupted"
+
+
 def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tmp_path):
     """All-float frames (a run's time series) skip pandas' conversion: same frame read back
     (NaN and ±inf kept, any index dropped as with index=False), plain pages, no temporary."""

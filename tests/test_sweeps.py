@@ -96,6 +96,57 @@ def test_joblib_two_workers_gives_the_same_table(basic_sweep, tmp_path):
         assert a.read_text() == (tmp_path / a.parent.parent.name / ".hydra" / "config.yaml").read_text()
 
 
+def test_joblib_forks_its_workers_and_loky_gives_the_same_table(basic_sweep, tmp_path):
+    """Default (Linux): workers forked from the launcher once it has loaded the jobs' modules and
+    kernels; hydra.launcher.backend=loky: loky's fresh workers.  The same runs either way."""
+    p = multirun(tmp_path / "fork", *SWEEP, *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    assert p.returncode == 0, p.stderr
+    assert "backend=fork" in p.stdout and "forking 2 workers" in p.stdout
+    q = multirun(tmp_path / "loky", *SWEEP, *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+                 "hydra.launcher.backend=loky")
+    assert q.returncode == 0, q.stderr
+    assert "backend=loky" in q.stdout and "forking" not in q.stdout
+    for d in ("fork", "loky"):
+        _same_results(basic_sweep[0], tmp_path / d)
+        assert (sorted(x.name for x in (tmp_path / d).iterdir() if x.is_dir())
+                == sorted(x.name for x in basic_sweep[0].iterdir() if x.is_dir()))
+
+
+@pytest.mark.slow
+def test_joblib_forked_workers_run_the_mlp_learner_as_the_basic_launcher(tmp_path):
+    """torch is loaded in each forked worker, never before the fork: the same bytes as in one
+    process."""
+    runs = {}
+    for launcher in ("basic", "joblib"):
+        workers = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else []
+        p = multirun(tmp_path / launcher, "controller=mlp_actor_critic", "seed=0,1", *TINY, f"hydra/launcher={launcher}",
+                     *workers)
+        assert p.returncode == 0, p.stderr
+        runs[launcher] = {d.name: (d / "metrics.csv").read_bytes() for d in (tmp_path / launcher).iterdir() if d.is_dir()}
+    assert len(runs["basic"]) == 2 and runs["basic"] == runs["joblib"]
+
+
+@pytest.mark.parametrize("controller", ["actor_critic", "mlp_actor_critic"])
+def test_joblib_warm_up_loads_the_kernels_but_never_torch(controller, tmp_path):
+    """What the forked workers inherit: a compiled controller's kernels are loaded (the engine's
+    run kernel has its compiled signature); an external one's torch is not (a forked torch
+    thread pool hangs the child)."""
+    code = ("from hydra import compose, initialize_config_dir\n"
+            "import sys\n"
+            "from wmr_exp.app import CONF_DIR\n"
+            "from hydra_plugins.wmr_exp_batch.joblib_launcher import warm\n"
+            "with initialize_config_dir(config_dir=CONF_DIR, version_base='1.3'):\n"
+            f"    c = compose(config_name='config', overrides=['controller={controller}', 'sim.T=0.2'],"
+            " return_hydra_config=True)\n"
+            "warm(c)\n"
+            "from wmr_exp import engine\n"
+            "print(len(engine._run.signatures), 'torch' in sys.modules, 'pyarrow.parquet' in sys.modules)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == (["1", "False", "True"] if controller == "actor_critic" else ["0", "False", "True"])
+
+
 def test_joblib_chunks_cover_every_job_once_in_order():
     from hydra_plugins.wmr_exp_batch.joblib_launcher import CHUNKS_PER_WORKER, chunks
 

@@ -31,6 +31,17 @@ def stopped() -> int | None:
     return _stopped
 
 
+def between_runs(signum, frame) -> None:
+    """SIGINT/SIGTERM handler of a worker process outside its runs (a forked joblib worker,
+    waiting for its next jobs or between them; a run's :class:`Guard` takes over inside it):
+    the signal stops the jobs still to come here, which then do not start.  It never raises:
+    a worker waiting for its next jobs stays, takes the jobs still queued (which end at once,
+    leaving no directory) and leaves when the launcher has none left."""
+    global _stopped
+    if _stopped is None:
+        _stopped = signum
+
+
 class Interrupted(KeyboardInterrupt):
     """The run was stopped by a signal; ``t`` is the simulated time reached (if known) and
     ``status`` what the run directory records: ``interrupted``, or the run's own status when

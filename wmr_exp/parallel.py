@@ -1,5 +1,6 @@
 """Independent tasks in forked processes: the report's runs and figures, the MLP learner's
-batch split over the cores (:func:`wmr_exp.batch.simulate_batch`).
+batch split over the cores (:func:`wmr_exp.batch.simulate_batch`), the joblib launcher's chunks
+of jobs (:func:`fork_map`).
 
 Fork (Linux): the workers see the tasks as closures over the parent's data, which would not
 pickle; only each task's result travels back.  Elsewhere, and with jobs=1, the tasks run in this
@@ -46,3 +47,95 @@ def run_all(tasks: list, jobs: int) -> list:
             return out
     finally:
         _TASKS = None
+
+
+def fork_map(tasks: list, workers: int, *, init=None) -> list:
+    """[task() for task in tasks] in ``workers`` forked processes, each task sent to the next
+    free worker (tasks of unequal length balance); results in task order.  Linux only.
+
+    Unlike a multiprocessing pool, no lock is shared: each worker has its own pipes, reads the
+    index of its next task and writes back the result, so a worker is never killed to end the
+    pool (they leave when told there is nothing left) and one that dies cannot hang the others
+    by holding a queue's lock.  ``init()`` runs first in each worker.  A task that raises makes
+    its exception (if it pickles; else a RuntimeError with its text) raised here once every
+    worker has ended; a worker that dies is reported the same way.  If this process is
+    interrupted meanwhile, the workers are killed (SIGKILL) and the exception goes on."""
+    import pickle
+    import signal
+    from multiprocessing.connection import wait
+
+    global _TASKS
+    if not tasks:
+        return []
+    ctx = multiprocessing.get_context("fork")
+    _TASKS = tasks
+    procs, conns = [], {}
+    try:
+        for _ in range(max(1, min(workers, len(tasks)))):
+            parent_end, child_end = ctx.Pipe()
+            pid = os.fork()
+            if pid == 0:  # worker: tasks until told to stop, then leave without cleanup handlers
+                parent_end.close()
+                for other in conns:  # the earlier workers' ends: each pipe has two holders only
+                    other.close()
+                code = 0
+                try:
+                    if init is not None:
+                        init()
+                    while (k := child_end.recv()) is not None:
+                        try:
+                            child_end.send(("ok", k, _TASKS[k]()))
+                        except BaseException as exc:  # noqa: BLE001  (raised in the parent)
+                            try:
+                                blob = pickle.dumps(exc)
+                            except Exception:  # noqa: BLE001
+                                blob = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+                            child_end.send(("error", k, blob))
+                except BaseException:  # noqa: BLE001  (the pipe closed: the parent is gone)
+                    code = 1
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(code)
+            child_end.close()
+            procs.append(pid)
+            conns[parent_end] = None  # the task each worker is on
+        todo = iter(range(len(tasks)))
+        results: dict = {}
+        failure = None
+        for conn in conns:
+            conns[conn] = next(todo, None)
+            conn.send(conns[conn])
+        while any(k is not None for k in conns.values()):
+            for conn in wait([c for c, k in conns.items() if k is not None]):
+                try:
+                    kind, k, value = conn.recv()
+                except EOFError:  # the worker died on its task
+                    if failure is None:
+                        failure = RuntimeError(f"a worker process ended during task {conns[conn]}")
+                    conns[conn] = None
+                    continue
+                if kind == "ok":
+                    results[k] = value
+                elif failure is None:
+                    failure = pickle.loads(value)
+                conns[conn] = next(todo, None) if failure is None else None
+                conn.send(conns[conn])
+    except BaseException:
+        for pid in procs:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        raise
+    finally:
+        for conn in conns:
+            conn.close()
+        for pid in procs:
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+        _TASKS = None
+    if failure is not None:
+        raise failure
+    return [results[k] for k in range(len(tasks))]

@@ -15,10 +15,27 @@ composition).  Each job then runs through Hydra's ``run_job`` as redone for the 
 (:mod:`.job`: same run directories, ``.hydra/`` files and logs, without Hydra's repeated copies);
 the returns come back in job order.  joblib's
 ``timeout`` applies to a chunk, since a chunk is one joblib task.
+
+Workers (on Linux, with ``hydra.launcher.backend`` and ``timeout`` null, the defaults) are
+forked from this process once it has loaded what every job needs: the project's modules,
+numba's compiled kernels (by a zero-length simulation of the first job) and the run record's
+package versions.  loky's workers start a new Python each and load all of it again: ~1.5 s of
+CPU per worker here, which on two cores is wall time, against ~0.5 s once in this process
+before the fork.  The job configs are derived from the compositions this process made for the
+sweeper's check (the cache is inherited); the chunks reach the workers through the fork
+(:func:`wmr_exp.parallel.fork_map`: each worker takes the next chunk when it is free), and only
+the returns are pickled, on the way back.  The workers get the thread limits loky sets
+(``cpu_count() // n_jobs`` threads for OpenMP, BLAS and the like, for the libraries a job
+imports: torch), and a signal outside a run only stops the jobs still to come
+(:func:`wmr_exp.interrupts.between_runs`).  Of joblib's settings ``n_jobs`` applies; the others
+(``pre_dispatch``, ``batch_size``, ``verbose``, memmapping) concern loky's own dispatch, which
+the fork does not use.  ``hydra.launcher.backend=loky``, a ``timeout`` (which loky enforces) and
+every platform but Linux give loky's fresh workers.
 """
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Sequence
@@ -86,7 +103,8 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
     setup_globals()
     Singleton.set_state(singleton_state)
     loader = hydra_context.config_loader
-    SweepConfigCache(loader, keep=False).install()
+    if not isinstance(getattr(loader.load_sweep_config, "__self__", None), SweepConfigCache):
+        SweepConfigCache(loader, keep=False).install()  # a forked worker inherits the launcher's
     returns = []
     for idx, overrides in jobs:
         sweep_config = loader.load_sweep_config(config, list(overrides))
@@ -100,14 +118,91 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
     return returns
 
 
+def _forked_chunk(*call) -> List[JobReturn]:
+    """A chunk in a forked worker; its returns pickle with the standard pickle (the way back)."""
+    from omegaconf import OmegaConf
+
+    from hydra_plugins.wmr_exp_batch.batch_launcher import _portable
+
+    out = []
+    for ret in _execute_chunk(*call):
+        # the Hydra node refers to this module's config class, which pickle cannot name (Hydra
+        # imports plugin modules twice); the sweeper reads only status and return value
+        if ret.hydra_cfg is not None:
+            ret.hydra_cfg = OmegaConf.create(OmegaConf.to_container(ret.hydra_cfg))
+        out.append(_portable(ret))
+    return out
+
+
+def _worker_init(env: Dict[str, str]) -> None:
+    """A forked worker's start: loky's thread limits, and the signal handler of a worker
+    between runs (the command line's, inherited, would raise in a worker waiting for its next
+    chunk, which then died instead of skipping the chunks still queued)."""
+    import os
+    import signal
+
+    from wmr_exp import interrupts
+
+    os.environ.update(env)
+    for s in interrupts.SIGNALS:
+        signal.signal(s, interrupts.between_runs)
+
+
+def loky_thread_limits(workers: int) -> Dict[str, str]:
+    """The environment loky gives its workers: OpenMP, BLAS and the like limited to
+    ``cpu_count() // workers`` threads (unless set here already)."""
+    from joblib._parallel_backends import LokyBackend
+
+    return LokyBackend()._prepare_worker_env(workers)
+
+
+def warm(config: DictConfig) -> None:
+    """Load in this process what a job of ``config`` needs (see the module docstring).  Only for
+    a compiled controller: an external one (the MLP learner) would load torch, whose thread pool
+    must not be inherited; its workers load torch themselves.  A config that does not build
+    loads the modules only: its job reports the problem itself."""
+    import dataclasses
+
+    import pyarrow.parquet  # noqa: F401  (timeseries.parquet)
+
+    from wmr_exp import app, controllers, mcap_log, metrics, rundir, validate  # noqa: F401
+    from wmr_exp.engine import simulate
+
+    rundir._package_versions()
+    job_cfg = task_config(config)
+    if controllers.is_external(job_cfg.controller):
+        return
+    built: list = []
+    try:
+        found = validate.problems(job_cfg, built=built)
+    except Exception:  # noqa: BLE001  (the job itself reports it)
+        return
+    if built and not any(p.error for p in found):
+        simulate(dataclasses.replace(built[0], T=0.0))  # loads the kernels of the run
+
+
 class ChunkedJoblibLauncher(JoblibLauncher):
     def __init__(self, **kwargs: Any) -> None:
+        import os
+        import sys
+
         # joblib refuses 0 only when the jobs are launched, as every job's failure
         n_jobs = kwargs.get("n_jobs")
         if n_jobs is not None and int(n_jobs) == 0:
             raise ValueError("hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
                              "(-1: every core, -2: all but one) or null, got 0")
         super().__init__(**kwargs)
+        # forked workers (module docstring); joblib's timeout needs loky, which enforces it
+        self.fork = (kwargs.get("backend") is None and kwargs.get("timeout") is None
+                     and sys.platform == "linux" and hasattr(os, "fork"))
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        super().setup(hydra_context=hydra_context, task_function=task_function, config=config)
+        if self.fork:
+            from wmr_exp.compose_cache import SweepConfigCache
+
+            # the sweeper's check composes through it; the forked workers inherit its bases
+            SweepConfigCache(hydra_context.config_loader, keep=False).install()
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
@@ -121,17 +216,37 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         joblib_cfg = self.joblib
         joblib_cfg["backend"] = "loky"  # as Hydra's launcher: the threading backend cannot run Hydra jobs
         process_joblib_cfg(joblib_cfg)
-        parts = chunks(len(job_overrides), effective_n_jobs(joblib_cfg.get("n_jobs")))
+        workers = effective_n_jobs(joblib_cfg.get("n_jobs"))
+        parts = chunks(len(job_overrides), workers)
+        shown = {**joblib_cfg, "backend": "fork" if self.fork else "loky"}
         log.info("Joblib.Parallel({}) is launching {} jobs in {} chunks".format(
-            ",".join([f"{k}={v}" for k, v in joblib_cfg.items()]), len(job_overrides), len(parts)))
+            ",".join([f"{k}={v}" for k, v in shown.items()]), len(job_overrides), len(parts)))
         log.info("Launching jobs, sweep output dir : {}".format(sweep_dir))
         for idx, overrides in enumerate(job_overrides):
             log.info("\t#{} : {}".format(idx, " ".join(filter_overrides(overrides))))
         singleton_state = Singleton.get_state()
-        out = Parallel(**joblib_cfg)(
-            delayed(_execute_chunk)([(initial_job_idx + i, job_overrides[i]) for i in part], self.hydra_context,
-                                    self.config, self.task_function, singleton_state)
-            for part in parts)
+        calls = [([(initial_job_idx + i, job_overrides[i]) for i in part], self.hydra_context, self.config,
+                  self.task_function, singleton_state) for part in parts]
+        if self.fork:
+            out = self._forked(calls, job_overrides[0], workers)
+        else:
+            out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
         runs = [r for chunk in out for r in chunk]
         assert len(runs) == len(job_overrides) and all(isinstance(r, JobReturn) for r in runs)
         return runs
+
+    def _forked(self, calls: list, first: Sequence[str], workers: int) -> list:
+        import functools
+
+        from wmr_exp.parallel import fork_map
+
+        assert self.hydra_context is not None and self.config is not None
+        t0 = time.perf_counter()
+        warm(self.hydra_context.config_loader.load_sweep_config(self.config, list(first)))
+        log.info(f"Loaded the jobs' modules and kernels in {time.perf_counter() - t0:.1f} s; forking "
+                 f"{min(workers, len(calls))} workers")
+        env = loky_thread_limits(workers)
+        # the workers see the chunks through the fork: only an index goes to a worker, only its
+        # returns come back
+        return fork_map([functools.partial(_forked_chunk, *call) for call in calls], workers,
+                        init=functools.partial(_worker_init, env))
