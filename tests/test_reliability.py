@@ -470,6 +470,30 @@ def test_second_signal_raises_at_once_except_while_finalizing():
             time.sleep(0.5)
 
 
+def test_a_forked_joblib_worker_between_runs_notes_signals_and_never_raises(monkeypatch):
+    """What a forked worker does with a signal outside a run (waiting for its next chunk, or
+    between the jobs of one): the jobs still to come do not start, and it never raises, however
+    often the signal comes (a worker that died there would lose the chunks it was to skip)."""
+    from hydra_plugins.wmr_exp_batch.joblib_launcher import _worker_init
+    from wmr_exp import interrupts
+
+    monkeypatch.setattr(interrupts, "_stopped", None)
+    before = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    monkeypatch.setattr(os, "environ", dict(os.environ))  # _worker_init sets loky's thread limits
+    try:
+        _worker_init({"OMP_NUM_THREADS": "1"})
+        assert os.environ["OMP_NUM_THREADS"] == "1"
+        assert all(signal.getsignal(s) is interrupts.between_runs for s in interrupts.SIGNALS)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGTERM):
+            os.kill(os.getpid(), sig)
+            time.sleep(0.01)
+            time.sleep(REPEAT / 2)
+        assert interrupts.stopped() == signal.SIGTERM  # the first one
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+
+
 def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch):
     """The in-process path: a signal during the simulation gives status interrupted and raises."""
     from wmr_exp import engine
@@ -581,38 +605,12 @@ def test_summary_records_how_to_reproduce(tmp_path, capsys):
 @pytest.mark.parametrize("group", [False, True], ids=["SIGTERM-to-parent", "SIGINT-to-group"])
 def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
     """Ctrl-C in a terminal (SIGINT to the process group) or SIGTERM to the launcher process:
-    the runs in progress in the workers finalize as interrupted, queued jobs never start."""
+    the runs in progress in the (forked) workers finalize as interrupted, queued jobs never
+    start, and no worker dies with a traceback (one waiting for its next chunk only notes the
+    signal: interrupts.between_runs)."""
     sweep = tmp_path / "sweep"
     p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
                           *LONG, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
-    started = 0
-    for line in p.stdout:
-        started += "simulating" in line
-        if started == 2:
-            break
-    time.sleep(1.5)
-    if group:
-        os.killpg(p.pid, signal.SIGINT)
-    else:
-        p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=180)
-    assert p.returncode == (130 if group else 143), err
-    jobs = sorted(d for d in sweep.iterdir() if d.is_dir())
-    assert len(jobs) == 2  # the two queued jobs left nothing behind
-    for d in jobs:
-        s = json.loads((d / "summary.json").read_text())
-        assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
-
-
-@pytest.mark.slow
-def test_an_idle_joblib_worker_stays_quiet_when_interrupted(tmp_path):
-    """Three workers for two jobs: the idle one gets the forwarded SIGTERM too, and neither dies
-    with a traceback nor is replaced; the two runs finalize as interrupted."""
-    sweep = tmp_path / "sweep"
-    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=3",
-                          *LONG, "seed=0,1", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     started = 0
@@ -621,13 +619,19 @@ def test_an_idle_joblib_worker_stays_quiet_when_interrupted(tmp_path):
         started += "simulating" in line
         if started == 2:
             break
-    time.sleep(1.0)
-    p.send_signal(signal.SIGTERM)
+    time.sleep(1.5)
+    if group:
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=180)
-    assert p.returncode == 143, err
-    assert "Traceback" not in err + out, err
-    for d in sorted(d for d in sweep.iterdir() if d.is_dir()):
-        assert json.loads((d / "summary.json").read_text())["status"] == "interrupted"
+    assert p.returncode == (130 if group else 143), err
+    assert "Traceback" not in out + err, err
+    jobs = sorted(d for d in sweep.iterdir() if d.is_dir())
+    assert len(jobs) == 2  # the two queued jobs left nothing behind
+    for d in jobs:
+        s = json.loads((d / "summary.json").read_text())
+        assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
 
 
 def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tmp_path):
