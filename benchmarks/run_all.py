@@ -113,7 +113,7 @@ def bench_sweep(quick: bool) -> Row:
         s_part, bound = bench_sweep.ceiling(Path(d) / "serial", serial, 2)
     return Row(f"20-run sweep (T={T:g} s): serial vs 2 joblib workers", serial / par, ">= 1.8x",
                f"serial {serial:.1f} s vs 2 workers {par:.1f} s; the serial sweep's serial part (start-up, "
-               f"composition, table, and the first job's imports, which each worker pays) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x")
+               f"composition, table, and the first job's imports, which the launcher pays before it forks the workers) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x")
 
 
 def bench_mlp_batch(quick: bool) -> Row:
