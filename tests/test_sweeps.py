@@ -112,6 +112,14 @@ def test_joblib_forks_its_workers_and_loky_gives_the_same_table(basic_sweep, tmp
                 == sorted(x.name for x in basic_sweep[0].iterdir() if x.is_dir()))
 
 
+def test_joblib_forked_workers_take_one_job_at_a_time(tmp_path):
+    """Forked: each job its own chunk, to whichever worker is free (loky: ~2 chunks a worker)."""
+    p = multirun(tmp_path, "controller=pd", "seed=range(5)", *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    assert p.returncode == 0, p.stderr
+    assert "launching 5 jobs in 5 chunks" in p.stdout
+    assert len(table(tmp_path).drop_duplicates("run")) == 5
+
+
 @pytest.mark.slow
 def test_joblib_forked_workers_run_the_mlp_learner_as_the_basic_launcher(tmp_path):
     """torch is loaded in each forked worker, never before the fork: the same bytes as in one

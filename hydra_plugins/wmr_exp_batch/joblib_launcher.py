@@ -22,9 +22,9 @@ numba's compiled kernels (by a zero-length simulation of the first job) and the 
 package versions.  loky's workers start a new Python each and load all of it again: ~1.5 s of
 CPU per worker here, which on two cores is wall time, against ~0.5 s once in this process
 before the fork.  The job configs are derived from the compositions this process made for the
-sweeper's check (the cache is inherited); the chunks reach the workers through the fork
-(:func:`wmr_exp.parallel.fork_map`: each worker takes the next chunk when it is free), and only
-the returns are pickled, on the way back.  The workers get the thread limits loky sets
+sweeper's check (the cache is inherited); the jobs reach the workers through the fork, one
+job a chunk (:func:`wmr_exp.parallel.fork_map`: each worker takes the next job when it is free,
+so long and short jobs balance), and only the returns are pickled, on the way back.  The workers get the thread limits loky sets
 (``cpu_count() // n_jobs`` threads for OpenMP, BLAS and the like, for the libraries a job
 imports: torch), and a signal outside a run only stops the jobs still to come
 (:func:`wmr_exp.interrupts.between_runs`).  Of joblib's settings ``n_jobs`` applies; the others
@@ -217,7 +217,11 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         joblib_cfg["backend"] = "loky"  # as Hydra's launcher: the threading backend cannot run Hydra jobs
         process_joblib_cfg(joblib_cfg)
         workers = effective_n_jobs(joblib_cfg.get("n_jobs"))
-        parts = chunks(len(job_overrides), workers)
+        # a forked worker starts a job for the cost of deriving its config, so each job is a
+        # chunk of its own there, handed to whichever worker is free (long and short jobs
+        # balance); loky's workers pay for every chunk (Hydra's state unpickled, a composition)
+        parts = ([range(i, i + 1) for i in range(len(job_overrides))] if self.fork
+                 else chunks(len(job_overrides), workers))
         shown = {**joblib_cfg, "backend": "fork" if self.fork else "loky"}
         log.info("Joblib.Parallel({}) is launching {} jobs in {} chunks".format(
             ",".join([f"{k}={v}" for k, v in shown.items()]), len(job_overrides), len(parts)))
