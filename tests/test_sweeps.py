@@ -230,11 +230,14 @@ def test_completed_checks_status_metrics_and_config(tmp_path):
     assert sweep.completed(tmp_path, cfg) is None
 
 
-def test_failures_are_isolated_and_reported(tmp_path):
+@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+def test_failures_are_isolated_and_reported(launcher, tmp_path):
     # q0 of the wrong length is refused when the job starts (failed); a PD loop sampled far too
-    # slowly for a high gain grows past sim.bound (diverged: a result, not a failure)
+    # slowly for a high gain grows past sim.bound (diverged: a result, not a failure).  The
+    # first job is a refused one (the joblib launcher's warm-up before the fork meets it).
     p = multirun(tmp_path, "controller=pd", "sim=sampled", "sim.dt=0.1", "sim.T=2", "sim.bound=1e3",
-                 "logging.timeseries=false", "controller.kp=[5.0,5.0],[60.0,60.0]", "sim.q0=[1.0,1.0,0.5],[1.0,1.0]")
+                 "logging.timeseries=false", "controller.kp=[5.0,5.0],[60.0,60.0]", "sim.q0=[1.0,1.0],[1.0,1.0,0.5]",
+                 f"hydra/launcher={launcher}")
     assert p.returncode == 1
     assert "2 of 4 runs failed" in p.stderr
     t = table(tmp_path)

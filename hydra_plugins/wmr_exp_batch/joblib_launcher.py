@@ -169,16 +169,16 @@ def warm(config: DictConfig) -> None:
     from wmr_exp.engine import simulate
 
     rundir._package_versions()
-    job_cfg = task_config(config)
-    if controllers.is_external(job_cfg.controller):
-        return
-    built: list = []
     try:
+        job_cfg = task_config(config)
+        if controllers.is_external(job_cfg.controller):
+            return
+        built: list = []
         found = validate.problems(job_cfg, built=built)
-    except Exception:  # noqa: BLE001  (the job itself reports it)
+        if built and not any(p.error for p in found):
+            simulate(dataclasses.replace(built[0], T=0.0))  # loads the kernels of the run
+    except Exception:  # noqa: BLE001  (only a head start: the job itself reports any problem)
         return
-    if built and not any(p.error for p in found):
-        simulate(dataclasses.replace(built[0], T=0.0))  # loads the kernels of the run
 
 
 class ChunkedJoblibLauncher(JoblibLauncher):
