@@ -112,6 +112,16 @@ def test_joblib_forks_its_workers_and_loky_gives_the_same_table(basic_sweep, tmp
                 == sorted(x.name for x in basic_sweep[0].iterdir() if x.is_dir()))
 
 
+def test_joblib_forks_only_without_backend_or_timeout():
+    """loky for an explicit backend and for a timeout (loky enforces it); no jobs, no workers."""
+    from hydra_plugins.wmr_exp_batch.joblib_launcher import ChunkedJoblibLauncher
+
+    assert ChunkedJoblibLauncher(n_jobs=2).fork is (sys.platform == "linux")
+    assert not ChunkedJoblibLauncher(n_jobs=2, backend="loky").fork
+    assert not ChunkedJoblibLauncher(n_jobs=2, timeout=60).fork
+    assert ChunkedJoblibLauncher(n_jobs=2)._forked([], [], 2) == []
+
+
 def test_joblib_forked_workers_take_one_job_at_a_time(tmp_path):
     """Forked: each job its own chunk, to whichever worker is free (loky: ~2 chunks a worker)."""
     p = multirun(tmp_path, "controller=pd", "seed=range(5)", *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")

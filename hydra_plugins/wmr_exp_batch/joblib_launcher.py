@@ -244,6 +244,8 @@ class ChunkedJoblibLauncher(JoblibLauncher):
 
         from wmr_exp.parallel import fork_map
 
+        if not calls:
+            return []
         assert self.hydra_context is not None and self.config is not None
         t0 = time.perf_counter()
         warm(self.hydra_context.config_loader.load_sweep_config(self.config, list(first)))
