@@ -70,13 +70,16 @@ def bench_engine(quick: bool) -> Row:
 
 
 def bench_cli(quick: bool) -> Row:
+    import bench_startup
+
     T = "0.5" if quick else "20"
-    with tempfile.TemporaryDirectory() as d:
-        _cli([f"sim.T={T}", f"hydra.run.dir={d}/warm"], d)  # numba cache warm
-        bare = _best(lambda: subprocess.run([sys.executable, "-c", "import hydra, numpy"], check=True), 3)
-        full = _best(lambda: _cli([f"sim.T={T}", f"hydra.run.dir={d}/r{time.time_ns()}"], d), 1 if quick else 3)
-    return Row(f"CLI paper run (T={T} s, all files) vs bare `python -c 'import hydra, numpy'`", full / bare, "<= 3x",
-               f"run {full:.2f} s vs bare {bare:.2f} s")
+    # the bare baseline, the run, and the stages of a run's start, interleaved (best of 3)
+    t = bench_startup.measure([f"sim.T={T}"], repeat=1 if quick else 3)
+    return Row(f"CLI paper run (T={T} s, all files) vs bare `python -c 'import hydra, numpy'`", t["run"] / t["bare"],
+               "<= 3x", f"run {t['run']:.2f} s vs bare {t['bare']:.2f} s; the same command one control period "
+               f"long, without the signal files, {t['start']:.2f} s ({t['start'] / t['bare']:.2f}x bare: import numba "
+               f"{t['numba'] - t['bare']:+.2f} s, the run's other modules {t['modules'] - t['numba']:+.2f} s, then "
+               f"composition, validation, numba's cached kernels {t['start'] - t['modules']:+.2f} s; bench_startup.py)")
 
 
 def bench_batch(quick: bool) -> Row:

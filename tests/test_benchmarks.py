@@ -20,6 +20,7 @@ def test_benchmark_suite_quick_mode_writes_its_table(tmp_path):
     assert "Machine:" in text
     rows = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert len(rows) >= 3
+    assert "the same command one control period long" in text  # the CLI row quotes its start-up floor
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert len(cells) == 5
