@@ -93,7 +93,8 @@ def bench_batch(quick: bool) -> Row:
         many = _best(lambda: _cli(["-m", f"seed=range({n})", "disturbance=random", f"sim.T={T}",
                                     "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d), 1)
     return Row(f"{n}-run batched sweep vs one run (CLI, T={T} s)", many / one, "<= 4x",
-               f"{n} runs {many:.2f} s vs one run {one:.2f} s")
+               f"{n} runs {many:.2f} s vs one run {one:.2f} s: each run after the first "
+               f"{(many - one) / (n - 1) * 1e3:.0f} ms (the target leaves {3 * one / (n - 1) * 1e3:.0f} ms)")
 
 
 def bench_mcap(quick: bool) -> Row:
