@@ -119,7 +119,7 @@ def test_joblib_forks_only_without_backend_or_timeout():
     assert ChunkedJoblibLauncher(n_jobs=2).fork is (sys.platform == "linux")
     assert not ChunkedJoblibLauncher(n_jobs=2, backend="loky").fork
     assert not ChunkedJoblibLauncher(n_jobs=2, timeout=60).fork
-    assert ChunkedJoblibLauncher(n_jobs=2)._forked([], [], 2) == []
+    assert ChunkedJoblibLauncher(n_jobs=2)._forked([], 2) == []
 
 
 def test_joblib_forked_workers_take_one_job_at_a_time(tmp_path):
@@ -409,3 +409,26 @@ def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path):
         "wmr_exp: error: hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
         "(-1: every core, -2: all but one) or null, got 0")
     assert not any(sweep.rglob("summary.json"))
+
+
+def test_joblib_resume_of_a_finished_sweep_loads_nothing_before_the_fork(tmp_path):
+    """The forked workers' head start (the jobs' modules and numba's kernels) is for jobs that
+    run: a resumed sweep loads it for the first incomplete job, and not at all when every run
+    directory is complete (the workers then only skip)."""
+    args = ["controller=pd", "seed=0,1,2", *TINY, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+    assert multirun(tmp_path, *args).returncode == 0
+    before = summaries(tmp_path)
+    p = multirun(tmp_path, *args, "resume=true")
+    assert p.returncode == 0, p.stderr
+    log = p.stderr + p.stdout
+    assert "Every job's run directory is complete (resume): nothing loaded" in log
+    assert "Loaded the jobs' modules" not in log
+    assert summaries(tmp_path) == before
+
+    victim = sorted(before, key=lambda d: int(d.split("_")[0]))[1]  # job 1
+    (tmp_path / victim / "metrics.csv").unlink()
+    p = multirun(tmp_path, *args, "resume=true")
+    assert p.returncode == 0, p.stderr
+    assert "Loaded the jobs' modules" in p.stderr + p.stdout
+    again = summaries(tmp_path)
+    assert [k for k in again if again[k][0] != before[k][0]] == [victim]

@@ -18,8 +18,9 @@ the returns come back in job order.  joblib's
 
 Workers (on Linux, with ``hydra.launcher.backend`` and ``timeout`` null, the defaults) are
 forked from this process once it has loaded what every job needs: the project's modules,
-numba's compiled kernels (by a zero-length simulation of the first job) and the run record's
-package versions.  loky's workers start a new Python each and load all of it again: ~1.5 s of
+numba's compiled kernels (by a zero-length simulation of the first job that will run: with
+``resume=true``, the first whose run directory is not complete; nothing when every one is) and
+the run record's package versions.  loky's workers start a new Python each and load all of it again: ~1.5 s of
 CPU per worker here, which on two cores is wall time, against ~0.5 s once in this process
 before the fork.  The job configs are derived from the compositions this process made for the
 sweeper's check (the cache is inherited); the jobs reach the workers through the fork, one
@@ -38,7 +39,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
 from hydra_plugins.hydra_joblib_launcher.joblib_launcher import JoblibLauncher
@@ -181,6 +182,30 @@ def warm(config: DictConfig) -> None:
         return
 
 
+def first_to_run(loader, config: DictConfig, jobs: Sequence[tuple]) -> Optional[DictConfig]:
+    """The config of the first of ``jobs`` ((index, overrides) pairs) that will run: the first
+    one, or with ``resume=true`` the first whose run directory is not complete; None if every
+    one is (a resumed sweep that is done loads nothing before its workers skip every job).  A
+    job whose directory cannot be worked out here counts as one that runs."""
+    from omegaconf import OmegaConf
+
+    from wmr_exp import sweep
+
+    for idx, overrides in jobs:
+        cfg = loader.load_sweep_config(config, list(overrides))
+        if not cfg.get("resume"):
+            return cfg
+        try:
+            with open_dict(cfg):  # as the job runner sets them: the directory may use them
+                cfg.hydra.job.id = cfg.hydra.job.num = idx
+            run_dir = Path(str(OmegaConf.select(cfg, "hydra.sweep.dir"))) / str(OmegaConf.select(cfg, "hydra.sweep.subdir"))
+            if sweep.completed(run_dir, task_config(cfg)) is None:
+                return cfg
+        except Exception:  # noqa: BLE001  (the job itself finds out)
+            return cfg
+    return None
+
+
 class ChunkedJoblibLauncher(JoblibLauncher):
     def __init__(self, **kwargs: Any) -> None:
         import os
@@ -232,14 +257,14 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         calls = [([(initial_job_idx + i, job_overrides[i]) for i in part], self.hydra_context, self.config,
                   self.task_function, singleton_state) for part in parts]
         if self.fork:
-            out = self._forked(calls, job_overrides[0], workers)
+            out = self._forked(calls, workers)
         else:
             out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
         runs = [r for chunk in out for r in chunk]
         assert len(runs) == len(job_overrides) and all(isinstance(r, JobReturn) for r in runs)
         return runs
 
-    def _forked(self, calls: list, first: Sequence[str], workers: int) -> list:
+    def _forked(self, calls: list, workers: int) -> list:
         import functools
 
         from wmr_exp.parallel import fork_map
@@ -248,9 +273,14 @@ class ChunkedJoblibLauncher(JoblibLauncher):
             return []
         assert self.hydra_context is not None and self.config is not None
         t0 = time.perf_counter()
-        warm(self.hydra_context.config_loader.load_sweep_config(self.config, list(first)))
-        log.info(f"Loaded the jobs' modules and kernels in {time.perf_counter() - t0:.1f} s; forking "
-                 f"{min(workers, len(calls))} workers")
+        job = first_to_run(self.hydra_context.config_loader, self.config, [job for c in calls for job in c[0]])
+        if job is None:
+            log.info(f"Every job's run directory is complete (resume): nothing loaded; forking "
+                     f"{min(workers, len(calls))} workers")
+        else:
+            warm(job)
+            log.info(f"Loaded the jobs' modules and kernels in {time.perf_counter() - t0:.1f} s; forking "
+                     f"{min(workers, len(calls))} workers")
         env = loky_thread_limits(workers)
         # the workers see the chunks through the fork: only an index goes to a worker, only its
         # returns come back
