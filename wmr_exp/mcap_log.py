@@ -242,7 +242,12 @@ class RowPlan:
         rows[:] = self.template
         rec = rows.view(self.dtype)[:, 0]
         for field, names in self.runs:
-            rec[field] = cols[names[0]] if len(names) == 1 else np.column_stack([cols[c] for c in names])
+            if len(names) == 1:
+                rec[field] = cols[names[0]]
+            else:  # column by column into the strided field: no stacked copy in between
+                dest = rec[field]
+                for j, c in enumerate(names):
+                    dest[:, j] = cols[c]
         return rows
 
 
