@@ -432,3 +432,29 @@ def test_joblib_resume_of_a_finished_sweep_loads_nothing_before_the_fork(tmp_pat
     assert "Loaded the jobs' modules" in p.stderr + p.stdout
     again = summaries(tmp_path)
     assert [k for k in again if again[k][0] != before[k][0]] == [victim]
+
+
+def test_first_to_run_looks_at_a_bounded_number_of_jobs(monkeypatch):
+    """Resuming a large finished sweep: the launcher checks at most RESUME_SCAN run directories
+    before its workers check each one again, then takes the next job's config."""
+    from omegaconf import OmegaConf
+
+    from hydra_plugins.wmr_exp_batch.joblib_launcher import RESUME_SCAN, first_to_run
+
+    asked = []
+
+    class Loader:
+        def load_sweep_config(self, master, overrides):
+            asked.append(overrides)
+            return OmegaConf.create({"resume": True, "seed": int(overrides[0].split("=")[1]),
+                                     "hydra": {"sweep": {"dir": "/sweep", "subdir": "${hydra.job.num}"},
+                                               "job": {"id": 0, "num": 0}}})
+
+    monkeypatch.setattr(sweep, "completed", lambda run_dir, cfg: {"status": "ok"})  # every one done
+    jobs = [(i, [f"seed={i}"]) for i in range(3 * RESUME_SCAN)]
+    assert first_to_run(Loader(), None, jobs).seed == RESUME_SCAN  # the next job after the scan
+    assert len(asked) == RESUME_SCAN + 1
+    asked.clear()
+    assert first_to_run(Loader(), None, jobs[:5]) is None and len(asked) == 5
+    monkeypatch.setattr(sweep, "completed", lambda run_dir, cfg: None if str(run_dir).endswith("/3") else {})
+    assert first_to_run(Loader(), None, jobs).seed == 3  # the first incomplete one

@@ -182,15 +182,24 @@ def warm(config: DictConfig) -> None:
         return
 
 
+#: jobs that `first_to_run` looks at, at most (~15 ms each: a derived config and its summary)
+RESUME_SCAN = 32
+
+
 def first_to_run(loader, config: DictConfig, jobs: Sequence[tuple]) -> Optional[DictConfig]:
     """The config of the first of ``jobs`` ((index, overrides) pairs) that will run: the first
     one, or with ``resume=true`` the first whose run directory is not complete; None if every
     one is (a resumed sweep that is done loads nothing before its workers skip every job).  A
-    job whose directory cannot be worked out here counts as one that runs."""
+    job whose directory cannot be worked out here counts as one that runs.  Only the first
+    ``RESUME_SCAN`` jobs are looked at (a large resumed sweep would otherwise check every run
+    directory here before the workers check them again): beyond them, the next job is taken."""
     from omegaconf import OmegaConf
 
     from wmr_exp import sweep
 
+    if len(jobs) > RESUME_SCAN:
+        head = first_to_run(loader, config, jobs[:RESUME_SCAN])
+        return head if head is not None else loader.load_sweep_config(config, list(jobs[RESUME_SCAN][1]))
     for idx, overrides in jobs:
         cfg = loader.load_sweep_config(config, list(overrides))
         if not cfg.get("resume"):
