@@ -399,6 +399,42 @@ def test_sweep_eta_uses_the_rate_since_the_first_finished_run(tmp_path, monkeypa
     assert line.endswith("ETA 6 s"), line  # 5 runs left at (105 - 100) / 4 s a run; not 105 s
 
 
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork")
+def test_a_fork_waits_for_the_progress_thread_to_finish_its_line(tmp_path):
+    """Workers are forked while the sweep's progress thread runs: a fork must not catch it in
+    the middle of writing a line (the child would inherit the stream's lock held)."""
+    import threading
+
+    from wmr_exp import progress
+
+    writing, events = threading.Event(), []
+
+    class SlowHandler(logging.Handler):
+        def emit(self, record):
+            writing.set()
+            events.append("write start")
+            time.sleep(0.3)
+            events.append("write end")
+
+    handler, level = SlowHandler(), progress.log.level
+    progress.log.addHandler(handler)
+    progress.log.setLevel(logging.INFO)
+    sp = SweepProgress(tmp_path, total=1, period=0.01)
+    try:
+        sp.start()
+        assert writing.wait(10)
+        pid = os.fork()
+        if pid == 0:
+            os._exit(0)
+        events.append("forked")
+        os.waitpid(pid, 0)
+    finally:
+        sp.stop()
+        progress.log.removeHandler(handler)
+        progress.log.setLevel(level)
+    assert events.index("write end") < events.index("forked"), events
+
+
 def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path):
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.1", "hydra/launcher=joblib",

@@ -8,11 +8,22 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from pathlib import Path
 
 log = logging.getLogger("wmr_exp.progress")
+
+# Held by the sweep's progress thread while it writes a line, and by a fork of this process
+# (os.register_at_fork): a worker process forked while that thread was inside stderr's buffer
+# lock would inherit the lock held by a thread it does not have, and hang at its first log line.
+# (logging's own locks are reset in a forked child; a stream's buffer lock is not.)  The hook
+# runs before logging's, so the fork never waits with logging's lock held.
+FORK_LOCK = threading.Lock()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=FORK_LOCK.acquire, after_in_parent=FORK_LOCK.release,
+                        after_in_child=FORK_LOCK.release)
 
 
 def duration(seconds: float) -> str:
@@ -140,7 +151,9 @@ class SweepProgress:
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period):
-            log.info(self.line())
+            text = self.line()  # the sweep directory's scan, outside the lock
+            with FORK_LOCK:
+                log.info(text)
 
     def stop(self) -> None:
         self._stop.set()
