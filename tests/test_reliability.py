@@ -124,6 +124,9 @@ BAD = [
     (["plant.noise.pose=0.01"], "plant.noise"),  # needs sim=sampled
     (["trajectory.name=line", "trajectory.w_r=0.3"], "trajectory.w_r"),
     (["disturbance=step", "disturbance.step.t_on=5", "disturbance.step.t_off=2"], "disturbance.step.t_off"),
+    # a group's schema chosen as an option (--help lists base_* entries): its ??? values
+    (["controller=base_pd"], "controller.name"),
+    (["controller=base_actor_critic"], "controller.name"),
 ]
 
 
@@ -144,7 +147,7 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,key", [(["plant.m=-1"], "plant.m"), (["controller.kc2=1"], "controller.kc2"),
-                                      (["controller=nope"], "controller")])
+                                      (["controller=nope"], "controller"), (["controller=base_pd"], "pd_tuned")])
 def test_bad_input_subprocess(args, key, tmp_path):
     """The real command line behaves like the in-process one: status 2, one line, nothing left."""
     run_dir = tmp_path / "run"
