@@ -73,13 +73,15 @@ def bench_cli(quick: bool) -> Row:
     import bench_startup
 
     T = "0.5" if quick else "20"
-    # the bare baseline, the run, and the stages of a run's start, interleaved (best of 3)
-    t = bench_startup.measure([f"sim.T={T}"], repeat=1 if quick else 3)
+    # the bare baseline, the run, and the stages of a run's start, interleaved (best of 3); the
+    # full suite builds the ahead-of-time engine first (as a user does once), quick mode does not
+    t = bench_startup.measure([f"sim.T={T}"], repeat=1 if quick else 3, build=not quick)
+    engine = "the ahead-of-time engine" if t["aot"] else "numba's JIT (the ahead-of-time engine not built)"
     return Row(f"CLI paper run (T={T} s, all files) vs bare `python -c 'import hydra, numpy'`", t["run"] / t["bare"],
-               "<= 3x", f"run {t['run']:.2f} s vs bare {t['bare']:.2f} s; the same command one control period "
-               f"long, without the signal files, {t['start']:.2f} s ({t['start'] / t['bare']:.2f}x bare: import numba "
-               f"{t['numba'] - t['bare']:+.2f} s, the run's other modules {t['modules'] - t['numba']:+.2f} s, then "
-               f"composition, validation, numba's cached kernels {t['start'] - t['modules']:+.2f} s; bench_startup.py)")
+               "<= 3x", f"run {t['run']:.2f} s vs bare {t['bare']:.2f} s, with {engine}; the run's modules "
+               f"{t['modules'] - t['bare']:+.2f} s over bare, the same command one control period long without "
+               f"the signal files {t['start']:.2f} s ({t['start'] / t['bare']:.2f}x bare); with numba's JIT "
+               f"(WMR_EXP_AOT=0) the run takes {t['run_jit']:.2f} s ({t['run_jit'] / t['bare']:.2f}x); bench_startup.py")
 
 
 def bench_batch(quick: bool) -> Row:

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# The tests exercise numba's JIT whatever the developer has built; tests/test_aot.py builds and
+# checks the ahead-of-time engine on its own (set before any kernel is called).
+os.environ.setdefault("WMR_EXP_AOT", "0")
 
 import pytest
 from hydra import compose, initialize_config_dir

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -138,17 +139,15 @@ def test_batch_launcher_writers_write_the_same_run_directories(tmp_path):
 
 @pytest.mark.parametrize("override,message", [
     ("hydra.launcher.writers=0", "hydra.launcher.writers must be >= 1 or null, got 0"),
-    ("hydra.launcher.threads=0", "hydra.launcher.threads must be null or 1..{n} (the threads numba may use), got 0"),
-    ("hydra.launcher.threads=999", "hydra.launcher.threads must be null or 1..{n} (the threads numba may use), got 999"),
+    ("hydra.launcher.threads=0", "hydra.launcher.threads must be null or 1..{n} (the machine's cores), got 0"),
+    ("hydra.launcher.threads=999", "hydra.launcher.threads must be null or 1..{n} (the machine's cores), got 999"),
 ])
 def test_bad_writer_or_thread_count_is_one_line_naming_the_key(tmp_path, override, message):
-    import numba
-
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.2", "hydra/launcher=batch",
                         override, f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-    assert p.stderr.strip().splitlines()[-1] == "wmr_exp: error: " + message.format(n=numba.config.NUMBA_NUM_THREADS)
+    assert p.stderr.strip().splitlines()[-1] == "wmr_exp: error: " + message.format(n=os.cpu_count())
     assert not any(sweep.rglob("summary.json"))
 
 

@@ -245,3 +245,59 @@ def test_copy_config_is_a_node_for_node_copy_also_where_pickle_refuses():
         same_nodes(copied, cfg)
     with pytest.raises(Exception):
         pickle.dumps(cfg)  # the second case took the deep copy
+
+
+_DEFERRED = """
+import sys
+deferred = sys.argv[1] == "1"
+if deferred:
+    from wmr_exp.compose_cache import defer_structured_configs
+    defer_structured_configs()
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
+from wmr_exp.app import CONF_DIR
+
+def nodes(d):
+    for v in d.values():
+        yield from (nodes(v) if isinstance(v, dict) else [v])
+
+with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    for ov in {cases!r}:
+        c = compose(config_name="config", overrides=ov, return_hydra_config=True)
+        print(OmegaConf.to_yaml(c, resolve=False).replace(str(CONF_DIR), "CONF"))
+    try:
+        compose(config_name="config", overrides=["controller.kc=abc"])
+    except Exception as exc:
+        print(type(exc).__name__, str(exc).splitlines()[0])
+all_ = list(nodes(ConfigStore.instance().repo))
+made = [n for n in all_ if type(n).__name__ != "DeferredNode" or n._made[0] is not None]
+print("made", len(made), "of", len(all_))
+"""
+
+
+def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
+    """cli.own_process defers the structured configs' conversion to their first load: every
+    composed config (with its Hydra node) and a bad value's error are the same as with Hydra's
+    eager store, and a run converts only the schemas it loads."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    cases = [[], ["controller=pd", "plant=lagrangian"], ["controller=mlp_actor_critic"],
+             ["hydra/launcher=joblib"], ["hydra/launcher=submitit_local"], ["hydra/launcher=batch"],
+             ["+experiment=tune_pd", "hydra/sweeper=optuna"]]
+    code = _DEFERRED.format(cases=cases)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = {}
+    for mode in ("0", "1"):
+        p = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, env=env, cwd=tmp_path)
+        assert p.returncode == 0, p.stderr[-3000:]
+        out[mode] = p.stdout
+    eager, deferred = (out[m].rsplit("made", 1) for m in ("0", "1"))
+    assert deferred[0] == eager[0] and "ConfigCompositionException" in eager[0]
+    made, total = map(int, deferred[1].split()[0::2])
+    assert int(eager[1].split()[0]) == int(eager[1].split()[2]) == total
+    assert 0 < made < total

@@ -165,11 +165,46 @@ def test_riccati_solutions_are_reused_by_exact_inputs_and_never_shared():
     first = riccati(g, Q, R)
     first[0][:] = 0.0  # a caller's copy: the next answer is unaffected
     again = riccati(g.copy(), Q.copy(), R.copy())
-    np.testing.assert_array_equal(again[0], solve_continuous_are(np.zeros((2, 2)), g, Q, R) * 0.5
-                                  + solve_continuous_are(np.zeros((2, 2)), g, Q, R).T * 0.5)
+    np.testing.assert_allclose(again[0], solve_continuous_are(np.zeros((2, 2)), g, Q, R), rtol=1e-12,
+                               atol=1e-14)
     other = riccati(g, 6 * np.eye(2), R)  # other weights: solved anew
     assert not np.allclose(other[2], again[2])
     assert len(optimal._SOLVED) <= optimal._SOLVED_MAX
+
+
+def test_riccati_closed_form_matches_scipy_and_declines_what_it_should():
+    """P = S^-1/2 (S^1/2 Q S^1/2)^1/2 S^-1/2 against scipy's CARE solver (A = 0) on random
+    systems of 1..4 states; ill-conditioned or indefinite inputs go to scipy."""
+    from wmr_exp import optimal
+
+    rng = np.random.default_rng(7)
+    used = 0
+    for i in range(600):
+        n = 2 if i % 3 else int(rng.integers(1, 5))
+        g = rng.normal(size=(n, n)) * 10 ** rng.uniform(-2, 2)
+        A, B = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+        Q = A @ A.T + 10 ** rng.uniform(-3, 1) * np.eye(n)
+        R = B @ B.T + 10 ** rng.uniform(-3, 1) * np.eye(n)
+        Q, R = 0.5 * (Q + Q.T), 0.5 * (R + R.T)
+        P = optimal.closed_form(g, Q, R)
+        S = g @ np.linalg.solve(R, g.T)
+        if np.linalg.cond(S) > optimal.COND_MAX:
+            assert P is None
+            continue
+        used += 1
+        P_ref = solve_continuous_are(np.zeros((n, n)), g, Q, R)
+        np.testing.assert_allclose(P, P_ref, rtol=1e-9, atol=1e-12 * np.abs(P_ref).max())
+        assert np.linalg.eigvals(-S @ P).real.max() < 0  # the stabilizing solution
+    assert used > 500
+    g = np.array([[1.0, 1.0], [1.0, 1.0]])  # singular: S is
+    assert optimal.closed_form(g, np.eye(2), np.eye(2)) is None
+    assert optimal.closed_form(np.eye(2), np.diag([1.0, 0.0]), np.eye(2)) is None  # Q only semidefinite
+    assert optimal.closed_form(np.eye(2), np.array([[1.0, 0.1], [0.0, 1.0]]), np.eye(2)) is None  # not symmetric
+    assert optimal.closed_form(np.ones((2, 3)), np.eye(2), np.eye(3)) is None
+    # declined inputs still get scipy's answer
+    P, _, _ = riccati(np.diag([1.0, 1e-5]), np.eye(2), np.eye(2))
+    np.testing.assert_allclose(P, solve_continuous_are(np.zeros((2, 2)), np.diag([1.0, 1e-5]), np.eye(2),
+                                                       np.eye(2)), rtol=1e-9)
 
 
 def test_w_star_in_summary_uses_the_run_plant(tmp_path):

@@ -1,16 +1,31 @@
-"""Numba set-up shared by every compiled module.
+"""Compiled kernels: numba's JIT, made on first use, or the engine compiled ahead of time.
+
+``@njit`` marks a kernel.  Importing the kernel modules does not import numba: each kernel is a
+:class:`Kernel` holding its Python function.  The first call that needs numba's JIT turns every
+kernel into a numba dispatcher at once and puts the dispatchers in place of the kernels in the
+package's module globals (where numba, compiling a caller, looks its callees up).
+
+``@njit(aot=SIGNATURE)`` also marks an entry point of the ahead-of-time engine
+(:mod:`wmr_exp.aot`, built by ``python -m wmr_exp.aot``): where that module has been built
+for the current kernel sources, a call from Python goes to its machine code, and a run that
+needs nothing else never imports numba (~0.45 s of a command-line run's ~1 s: numba's import,
+its compiler context and the cached kernels).  The same LLVM compiles both, with the same
+options; ``tests/test_aot.py`` checks their results bitwise equal.  ``WMR_EXP_AOT=0`` turns
+the ahead-of-time engine off.  Its functions hold the GIL, so the batch launcher's threads use
+the JIT (:func:`dispatchers`).
 
 Numba's on-disk cache only notices edits to the file that holds a cached function, not to the
-files it calls into.  The kernels here span several modules, so the cache directory is keyed by
-a hash of all of their sources: any edit to any of them starts a fresh cache, and no stale
-machine code is ever loaded.  The cache lives in the user's cache directory, which is writable
-even when the package is installed read-only.
+files it calls into.  The kernels span several modules, so the cache directory is keyed by a
+hash of all of their sources: any edit to any of them starts a fresh cache, and no stale
+machine code is ever loaded (the ahead-of-time module is keyed the same way).  The cache lives
+in the user's cache directory, which is writable even when the package is installed read-only.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
@@ -40,20 +55,135 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-import sys  # noqa: E402
+SOURCE_HASH = _source_hash()
+CACHE_ROOT = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "wmr_exp"
 
 if "NUMBA_CACHE_DIR" not in os.environ:
-    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    os.environ["NUMBA_CACHE_DIR"] = str(base / "wmr_exp" / "numba" / _source_hash())
+    os.environ["NUMBA_CACHE_DIR"] = str(CACHE_ROOT / "numba" / SOURCE_HASH)
     if "numba" in sys.modules:  # numba was imported first: make it see the directory anyway
         import numba.core.config
 
         numba.core.config.reload_config()
 
-import numba  # noqa: E402  (must follow the cache-dir set-up)
-
 #: Compiled, cached, no Python objects; fastmath stays off so results are bitwise reproducible.
 #: error_model="numpy": a float division by zero gives IEEE inf/nan (the engine reports a
 #: non-finite state as divergence) instead of a Python exception, and the divisions need no
-#: zero test (the paper run ~5% faster; identical results).
-njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+#: zero test (the paper run ~5% faster; identical results).  The ahead-of-time build uses the
+#: same error model (:mod:`wmr_exp.aot`).
+JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+_KERNELS: list["Kernel"] = []
+_jit = None  # numba.njit(**JIT_OPTIONS) once the kernels are dispatchers
+_aot_module = False  # False: not looked for yet; None: none usable
+
+
+class Kernel:
+    """A compiled function before numba is needed: calls go to the ahead-of-time engine's
+    machine code if this is one of its entry points and the module is built, else to the numba
+    dispatcher (made, with every other kernel's, on the first such call).  Other attributes
+    (``signatures``, ``inspect_types``...) are the dispatcher's."""
+
+    def __init__(self, fn, aot: str | None):
+        self.py_func = fn
+        self.aot = aot
+        self.__name__, self.__qualname__ = fn.__name__, fn.__qualname__
+        self.__module__, self.__doc__ = fn.__module__, fn.__doc__
+        self.dispatcher = None
+        self._call = None
+
+    def __call__(self, *args):
+        call = self._call
+        if call is None:
+            call = self._call = (self.aot and aot_function(self)) or dispatchers()[self]
+        return call(*args)
+
+    def __getattr__(self, name):  # only for names the kernel does not have itself
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(dispatchers()[self], name)
+
+    def __reduce__(self):  # by reference, as numba pickles a dispatcher's callers
+        return (_kernel, (self.__module__, self.__name__))
+
+    def __repr__(self) -> str:
+        return f"<kernel {self.__module__}.{self.__qualname__}>"
+
+
+def _kernel(module: str, name: str):
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
+
+
+def njit(fn=None, *, aot: str | None = None):
+    """Mark a kernel (see the module doc); ``aot``: its signature as an entry point of the
+    ahead-of-time engine, in numba's notation."""
+    if fn is None:
+        return lambda f: njit(f, aot=aot)
+    if _jit is not None:  # a module imported after the switch: numba's dispatcher at once
+        return _jit(fn)
+    k = Kernel(fn, aot)
+    _KERNELS.append(k)
+    return k
+
+
+def dispatchers() -> dict:
+    """Kernel -> numba dispatcher, every kernel switched to numba's JIT (imports numba): the
+    dispatchers replace the kernels in the package's module globals, so that compiled callers
+    find compiled callees, and Python callers that hold a kernel reach the same dispatcher."""
+    global _jit
+    if _jit is None:
+        import numba
+
+        jit = numba.njit(**JIT_OPTIONS)
+        for k in _KERNELS:
+            k.dispatcher = jit(k.py_func)
+        swap = {id(k): k.dispatcher for k in _KERNELS}
+        for name, mod in list(sys.modules.items()):
+            if mod is not None and (name == __package__ or name.startswith(__package__ + ".")):
+                for key, value in list(vars(mod).items()):
+                    if id(value) in swap:
+                        setattr(mod, key, swap[id(value)])
+        _jit = jit
+    return {k: k.dispatcher for k in _KERNELS}
+
+
+def aot_path() -> Path:
+    """Where the ahead-of-time module for the current kernel sources is (or would be) built."""
+    import sysconfig
+
+    return CACHE_ROOT / "aot" / SOURCE_HASH / f"wmr_exp_kernels{sysconfig.get_config_var('EXT_SUFFIX')}"
+
+
+def aot_enabled() -> bool:
+    return os.environ.get("WMR_EXP_AOT", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def aot_function(k: Kernel):
+    """The ahead-of-time engine's function for kernel ``k``, or None (not built for these
+    sources, or turned off)."""
+    global _aot_module
+    if _aot_module is False:
+        _aot_module = None
+        path = aot_path()
+        if aot_enabled() and path.is_file():
+            import importlib.util
+
+            try:
+                spec = importlib.util.spec_from_file_location("wmr_exp_kernels", path)
+                mod = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(mod)
+                _aot_module = mod
+            except ImportError:  # e.g. built against another numpy: the JIT works all the same
+                _aot_module = None
+    if _aot_module is None:
+        return None
+    return getattr(_aot_module, export_name(k), None)
+
+
+def export_name(k: Kernel) -> str:
+    return f"{k.__module__.rsplit('.', 1)[-1]}__{k.__name__}"
+
+
+def kernels() -> list[Kernel]:
+    return list(_KERNELS)

@@ -15,16 +15,15 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 
-from . import _jit  # noqa: F401,I001  (sets the cache directory before numba is imported)
-
-import numba
 import numpy as np
 
 from .engine import Scenario, SimResult, simulate
 
 
 def _threads() -> int:
-    return max(1, numba.get_num_threads())
+    from .parallel import default_jobs
+
+    return default_jobs()
 
 
 def structure_key(sc: Scenario) -> tuple:
@@ -97,7 +96,8 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
 
 def _member(sc: Scenario) -> SimResult:
     # a compiled run whole, in one call of the very kernel a run done alone uses (compiled,
-    # nogil: threads run members truly in parallel; chunking never changes a result)
+    # GIL-free, ahead of time or by numba's JIT: threads run members truly in parallel;
+    # chunking never changes a result)
     return simulate(sc, chunk=max(sc.T, sc.dt))
 
 

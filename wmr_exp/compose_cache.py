@@ -233,3 +233,56 @@ class ModeComposition:
             ConfigLoaderImpl._apply_overrides_to_config(parsed, cfg)
             cfg.hydra.overrides.hydra.append(parsed[0].input_line)
         return cfg
+
+
+def defer_structured_configs() -> None:
+    """Make ``ConfigStore.store`` keep a dataclass schema as it is and convert it to a config
+    (``OmegaConf.structured``, 1-4 ms a schema here) when Hydra first loads it, in this process.
+
+    Hydra converts every stored schema at once: the project's ten and those of every installed
+    launcher and sweeper plugin (joblib, submitit, Optuna...), 26 schemas and ~37 ms at each
+    start of ``python -m wmr_exp``, of which a run loads about half.  The node a load returns is
+    the one the eager store would have made (the conversion is the same call, made later), and
+    Hydra still deep-copies it at each load.  Only dataclass classes are deferred (an instance
+    could be changed after it is stored); the command line installs this (``cli.own_process``),
+    library callers keep Hydra's store."""
+    import dataclasses
+
+    from hydra.core.config_store import ConfigNode, ConfigStore
+
+    if getattr(ConfigStore.store, "_deferred", False):
+        return
+    eager = ConfigStore.store
+
+    class DeferredNode(ConfigNode):
+        # ``node`` is made on first access and shared with the shallow copies that
+        # ConfigStore.load makes (which then replace their own ``node`` with a deep copy)
+        def __init__(self, name, schema, group, package, provider):  # noqa: D401
+            self.name, self.group, self.package, self.provider = name, group, package, provider
+            self._schema, self._made, self._own = schema, [None], None
+
+        @property
+        def node(self):
+            if self._own is not None:
+                return self._own
+            if self._made[0] is None:
+                self._made[0] = OmegaConf.structured(self._schema)
+            return self._made[0]
+
+        @node.setter
+        def node(self, value):
+            self._own = value
+
+    def store(self, name, node, group=None, package=None, provider=None):
+        if not (isinstance(node, type) and dataclasses.is_dataclass(node)):
+            return eager(self, name=name, node=node, group=group, package=package, provider=provider)
+        cur = self.repo
+        if group is not None:
+            for d in group.split("/"):
+                cur = cur.setdefault(d, {})
+        if not name.endswith(".yaml"):
+            name = f"{name}.yaml"
+        cur[name] = DeferredNode(name, node, group, package, provider)
+
+    store._deferred = True
+    ConfigStore.store = store

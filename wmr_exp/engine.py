@@ -120,7 +120,7 @@ class _TrajView:
         return getattr(self._cfg, key)
 
 
-@njit
+@njit(aot="void(f8, f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1])")
 def _signals(t, x, p, table, hold, sig):
     dx = np.empty(x.shape[0])
     cl.closed_loop(t, x, p, table, hold, sig, dx)
@@ -162,7 +162,12 @@ R_T, R_H, R_LASTREJ, R_STEPS, R_REJ, R_K = range(6)
 N_RUNSTATE = 6
 
 
-@njit
+# the arguments of simulate(): C-contiguous arrays, as Scenario makes them
+_RUN_SIGNATURE = ("Tuple((i8, f8))(f8[::1], f8[::1], i8, f8[::1], f8[:, ::1], f8, i8, b1, b1[::1], f8[::1], "
+                  "f8, f8, f8, f8, f8, i8, f8[::1], f8, f8[:, ::1])")
+
+
+@njit(aot=_RUN_SIGNATURE)
 def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmin, fixed_h,
          bound, max_steps, gamma0, reset_below, out):
     """Advance the run until out[0:k_end] holds the signals at t_k = k dt.

@@ -50,7 +50,7 @@ REDUCED, LAGRANGIAN = 0, 1
 MODELS = {"reduced": REDUCED, "lagrangian": LAGRANGIAN}
 
 
-@njit
+@njit(aot="UniTuple(f8, 4)(f8[::1])")
 def input_gain(pp):
     """Entries (g00, g01, g10, g11) of g = M̄⁻¹ B̄."""
     m, inertia, b, r = pp[PL_M], pp[PL_I], pp[PL_B], pp[PL_R]

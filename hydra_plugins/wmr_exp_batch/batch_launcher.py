@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class BatchLauncherConf:
     _target_: str = "hydra_plugins.wmr_exp_batch.batch_launcher.BatchLauncher"
-    threads: Optional[int] = None  # threads for the compiled runs (1..numba's maximum); null: all cores
+    threads: Optional[int] = None  # threads for the compiled runs (1..the machine's cores); null: the usable cores
     writers: Optional[int] = None  # processes writing the run directories; null: the usable cores
 
 
@@ -60,13 +60,10 @@ class BatchLauncher(Launcher):
         if writers is not None and int(writers) < 1:
             raise ValueError(f"hydra.launcher.writers must be >= 1 or null, got {writers}")
         if threads is not None:
-            from wmr_exp import _jit  # noqa: F401  (numba's cache set-up before numba)
-            import numba
-
-            most = int(numba.config.NUMBA_NUM_THREADS)
+            most = os.cpu_count() or 1
             if not 1 <= int(threads) <= most:
-                raise ValueError(f"hydra.launcher.threads must be null or 1..{most} (the threads numba "
-                                 f"may use), got {threads}")
+                raise ValueError(f"hydra.launcher.threads must be null or 1..{most} (the machine's cores), "
+                                 f"got {threads}")
         self.threads = threads
         self.writers = writers
         self.config: Optional[DictConfig] = None
@@ -93,10 +90,6 @@ class BatchLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         log.info(f"Launching {len(job_overrides)} jobs as batches")
-        if self.threads:
-            import numba
-
-            numba.set_num_threads(int(self.threads))
 
         configs, task_cfgs, scenarios = [], [], []
         checked: dict = {}  # job index -> warnings of its validation (the run does not repeat it)
@@ -105,7 +98,7 @@ class BatchLauncher(Launcher):
         t0 = time.perf_counter()
         every = float(self.config.logging.progress)  # the sweep's period of progress lines
         # compiled runs simulate on the cores while the next jobs are prepared (Python)
-        with MemberPool(total=len(job_overrides), progress=every) as pool:
+        with MemberPool(total=len(job_overrides), progress=every, threads=self.threads) as pool:
             pool.expect(len(job_overrides), up_to=True)  # some jobs may be refused or external
             for i, overrides in enumerate(job_overrides):
                 idx = initial_job_idx + i

@@ -1,0 +1,138 @@
+"""The engine compiled ahead of time (wmr_exp.aot) and the kernels' switch to numba's JIT."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+import pytest
+
+from wmr_exp import _jit
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _env(cache_home, aot: str) -> dict:
+    # numba's JIT cache stays where it is (warm); the ahead-of-time module goes to cache_home
+    return {**os.environ, "PYTHONPATH": ROOT, "XDG_CACHE_HOME": str(cache_home), "WMR_EXP_AOT": aot,
+            "NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"]}
+
+
+def _py(code: str, env: dict, cwd) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+def test_importing_the_kernel_modules_does_not_import_numba(tmp_path):
+    p = _py("import sys\nfrom wmr_exp import app, engine, plant, validate, controllers\n"
+            "print('numba' in sys.modules, type(engine._run).__name__, type(plant.input_gain).__name__)",
+            _env(tmp_path, "1"), tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["False", "Kernel", "Kernel"]
+
+
+def test_the_switch_to_the_jit_leaves_no_kernel_in_the_package():
+    from wmr_exp import engine, integrator, jacobian
+
+    table = _jit.dispatchers()
+    assert set(table) == set(_jit.kernels()) and len(table) > 40
+    for mod in [m for n, m in sys.modules.items() if n.startswith("wmr_exp.") and m is not None]:
+        left = [k for k, v in vars(mod).items() if isinstance(v, _jit.Kernel)]
+        assert not left, (mod.__name__, left)
+    assert engine._run is table[next(k for k in table if k.__name__ == "_run")]
+    assert integrator.closed_loop is jacobian.cl.closed_loop  # a name imported across modules
+    assert type(engine._run).__name__ == "CPUDispatcher"
+
+
+def test_entry_points_have_signatures_and_distinct_export_names():
+    from wmr_exp import aot
+
+    entries = aot.entry_points()
+    names = [_jit.export_name(k) for k in entries]
+    assert sorted(names) == ["engine___run", "engine___signals", "plant__input_gain"]
+    assert len(set(names)) == len(names) and all(k.aot for k in entries)
+
+
+def test_check_says_not_built_and_exits_1(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], capture_output=True, text=True,
+                       env=_env(tmp_path, "1"), cwd=tmp_path)
+    assert p.returncode == 1 and "not built" in p.stdout and str(tmp_path) in p.stdout
+
+
+def test_a_failed_build_says_so_in_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys):
+    from wmr_exp import aot
+
+    CC = aot._pycc()[0]
+
+    def broken(self):
+        raise OSError("no C compiler")
+
+    monkeypatch.setattr(CC, "compile", broken)
+    monkeypatch.setattr(_jit, "CACHE_ROOT", tmp_path)
+    assert aot.main([]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no C compiler" in err[0] and "JIT" in err[0]
+    assert not _jit.aot_path().exists()
+    assert [p.name for p in _jit.aot_path().parent.iterdir()] == []  # the build directory is gone
+
+
+_SCENARIOS = ([], ["sim=sampled", "sim.T=3"], ["controller=pd", "disturbance=sum"], ["plant=lagrangian", "sim.T=5"],
+              ["disturbance=random", "seed=3"], ["controller=lqr", "plant=mismatch", "trajectory=figure8"])
+
+_DIGESTS = """
+import hashlib, sys
+from hydra import compose, initialize_config_dir
+from wmr_exp.app import CONF_DIR
+from wmr_exp.engine import Scenario, simulate
+for ov in {scenarios!r}:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        c = compose(config_name="config", overrides=ov)
+    r = simulate(Scenario.from_config(c), chunk=0.7)
+    print(r.status, r.steps, hashlib.sha1(r.signals.tobytes()).hexdigest())
+print("numba" in sys.modules)
+"""
+
+
+@pytest.mark.slow
+def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_numba(tmp_path):
+    env = _env(tmp_path, "1")
+    build = subprocess.run([sys.executable, "-m", "wmr_exp.aot"], capture_output=True, text=True, env=env,
+                           cwd=tmp_path)
+    assert build.returncode == 0, build.stderr
+    assert subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], env=env, cwd=tmp_path,
+                          capture_output=True).returncode == 0
+    code = _DIGESTS.format(scenarios=list(_SCENARIOS))
+    aot, jit = _py(code, env, tmp_path), _py(code, _env(tmp_path, "0"), tmp_path)
+    assert aot.returncode == 0 and jit.returncode == 0, aot.stderr + jit.stderr
+    assert aot.stdout.split("\n")[-2:] == ["False", ""] and jit.stdout.split("\n")[-2:] == ["True", ""]
+    assert aot.stdout.splitlines()[:-1] == jit.stdout.splitlines()[:-1]
+    assert all(line.startswith("ok ") for line in aot.stdout.splitlines()[:-1])
+
+    # the command line: the same run directory contents, numba never imported
+    runs = {}
+    for mode in ("1", "0"):
+        run_dir = tmp_path / f"run{mode}"
+        p = subprocess.run([sys.executable, "-X", "importtime", "-m", "wmr_exp", "sim.T=2",
+                            f"hydra.run.dir={run_dir}"], capture_output=True, text=True,
+                           env=_env(tmp_path, mode), cwd=tmp_path)
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert (" numba\n" in p.stderr) == (mode == "0")
+        if mode == "1":  # nor scipy: the paper's Riccati equation has a closed form (numba imports it)
+            assert " scipy\n" not in p.stderr
+        runs[mode] = hashlib.sha1((run_dir / "timeseries.parquet").read_bytes()).hexdigest()
+    assert runs["1"] == runs["0"]
+
+    # an edit to a kernel module changes the key: that module is not loaded, the JIT is used
+    p = _py("import sys\nfrom wmr_exp import _jit\n_jit.SOURCE_HASH = 'edited'\n"
+            "from wmr_exp import engine\n"
+            "print(_jit.aot_function(engine._run), 'numba' in sys.modules)", env, tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["None", "False"]
+
+
+def test_aot_can_be_turned_off(monkeypatch):
+    monkeypatch.setenv("WMR_EXP_AOT", "0")
+    assert not _jit.aot_enabled()
+    monkeypatch.setenv("WMR_EXP_AOT", "1")
+    assert _jit.aot_enabled()

@@ -1,0 +1,129 @@
+"""The engine compiled ahead of time: ``python -m wmr_exp.aot``.
+
+Builds, with numba's ahead-of-time compiler (``numba.pycc``), an extension module holding the
+entry points a run calls from Python (kernels marked ``@njit(aot=SIGNATURE)``, see
+:mod:`wmr_exp._jit`), into the user's cache directory, keyed by the kernels' sources like
+numba's own cache.  Runs then call its machine code and never import numba unless something
+else needs the JIT (the batch launcher's threads, the tests' kernels): a command-line run
+starts ~0.45 s sooner.  It takes ~30 s and a C compiler (the one Python's own extension
+modules are built with); without it, or after any edit to a kernel module until it is built
+again, runs use numba's JIT exactly as before.  ``--check`` only says whether the module for
+the current sources is built; ``--force`` rebuilds it.
+
+The build compiles the same Python functions with the JIT's options (numba's numpy error
+model: a division by zero gives inf/nan, not an exception), for the CPU it runs on, like the
+JIT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from . import _jit
+
+#: The modules whose kernels are entry points (importing them registers every kernel).
+ENTRY_MODULES = ("wmr_exp.plant", "wmr_exp.engine")
+
+
+def entry_points() -> list:
+    for name in ENTRY_MODULES:
+        importlib.import_module(name)
+    return [k for k in _jit.kernels() if k.aot]
+
+
+def _pycc():
+    """numba.pycc's CC and compiler module.  pycc is pending deprecation in numba (0.57 on) with
+    no replacement yet; the warning is said once in the README, not at every build."""
+    import warnings
+
+    from numba.core.errors import NumbaPendingDeprecationWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
+        from numba.pycc import CC
+        from numba.pycc import compiler
+    return CC, compiler
+
+
+def build(*, force: bool = False, verbose: bool = False) -> Path:
+    """Build the module for the current kernel sources (unless it is there) and return its path.
+
+    The module is compiled in a temporary directory and moved into place in one rename, so a
+    run never sees half a file and two builds at once leave one whole module."""
+    target = _jit.aot_path()
+    if target.is_file() and not force:
+        return target
+    kernels = entry_points()
+    if not kernels:
+        raise RuntimeError("no kernel is marked as an entry point (@njit(aot=...))")
+    _jit.dispatchers()  # the entry points' callees, as numba compiles them
+    from numba.core.compiler import Flags
+
+    CC, pycc_compiler = _pycc()
+
+    class _Flags(Flags):  # the JIT's options where pycc's defaults differ
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.error_model = _jit.JIT_OPTIONS["error_model"]  # pycc's default is Python's
+            # nogil: the wrapper releases the GIL around the call, so the signal writer's thread
+            # and the batch launcher's threads run beside the engine, as with the JIT
+            self.release_gil = _jit.JIT_OPTIONS["nogil"]
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".build-", dir=target.parent))
+    saved = pycc_compiler.Flags
+    pycc_compiler.Flags = _Flags
+    try:
+        cc = CC("wmr_exp_kernels")
+        cc.output_dir = str(work)
+        cc.verbose = verbose
+        cc.target_cpu = "host"  # the JIT's target too
+        for k in kernels:
+            cc.export(_jit.export_name(k), k.aot)(k.py_func)
+        cc.compile()
+        built = work / target.name
+        if not built.is_file():
+            raise RuntimeError(f"numba.pycc wrote no {target.name} in {work}")
+        os.replace(built, target)
+    finally:
+        pycc_compiler.Flags = saved
+        shutil.rmtree(work, ignore_errors=True)
+    return target
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m wmr_exp.aot", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="only say whether the module is built")
+    ap.add_argument("--force", action="store_true", help="rebuild it even if it is there")
+    ap.add_argument("--verbose", action="store_true", help="show the compiler's commands")
+    args = ap.parse_args(argv)
+    target = _jit.aot_path()
+    if args.check:
+        state = "built" if target.is_file() else "not built"
+        print(f"ahead-of-time engine for these kernel sources: {state} ({target})")
+        if not _jit.aot_enabled():
+            print("WMR_EXP_AOT is set to turn it off: runs use numba's JIT")
+        return 0 if target.is_file() else 1
+    if target.is_file() and not args.force:
+        print(f"already built: {target}")
+        return 0
+    t0 = time.perf_counter()
+    try:
+        build(force=args.force, verbose=args.verbose)
+    except Exception as exc:  # noqa: BLE001  (one line: runs go on with the JIT)
+        print(f"error: the ahead-of-time build failed ({type(exc).__name__}: {exc}); runs use numba's JIT",
+              file=sys.stderr)
+        return 1
+    print(f"built {target} in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
