@@ -97,11 +97,25 @@ print("numba" in sys.modules)
 @pytest.mark.slow
 def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_numba(tmp_path):
     env = _env(tmp_path, "1")
-    build = subprocess.run([sys.executable, "-m", "wmr_exp.aot"], capture_output=True, text=True, env=env,
-                           cwd=tmp_path)
-    assert build.returncode == 0, build.stderr
+    # the command line: the first run builds the module, then both runs write the same files,
+    # and neither the built run nor the next imports numba
+    runs = {}
+    for name, mode in (("first", "1"), ("aot", "1"), ("jit", "0")):
+        run_dir = tmp_path / name
+        p = subprocess.run([sys.executable, "-X", "importtime", "-m", "wmr_exp", "sim.T=2",
+                            f"hydra.run.dir={run_dir}"], capture_output=True, text=True,
+                           env=_env(tmp_path, mode), cwd=tmp_path)
+        assert p.returncode == 0, p.stderr[-2000:]
+        log = (run_dir / "app.log").read_text()
+        assert ("compiling the engine ahead of time" in log) == (name == "first"), log
+        assert (" numba\n" in p.stderr) == (name == "jit")
+        if mode == "1":  # nor scipy: the paper's Riccati equation has a closed form (numba imports it)
+            assert " scipy\n" not in p.stderr
+        runs[name] = hashlib.sha1((run_dir / "timeseries.parquet").read_bytes()).hexdigest()
+    assert runs["first"] == runs["aot"] == runs["jit"]
     assert subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], env=env, cwd=tmp_path,
                           capture_output=True).returncode == 0
+
     code = _DIGESTS.format(scenarios=list(_SCENARIOS))
     aot, jit = _py(code, env, tmp_path), _py(code, _env(tmp_path, "0"), tmp_path)
     assert aot.returncode == 0 and jit.returncode == 0, aot.stderr + jit.stderr
@@ -109,26 +123,49 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
     assert aot.stdout.splitlines()[:-1] == jit.stdout.splitlines()[:-1]
     assert all(line.startswith("ok ") for line in aot.stdout.splitlines()[:-1])
 
-    # the command line: the same run directory contents, numba never imported
-    runs = {}
+    # the batch launcher's threads run it too (it releases the GIL): the same tables
+    tables = {}
     for mode in ("1", "0"):
-        run_dir = tmp_path / f"run{mode}"
-        p = subprocess.run([sys.executable, "-X", "importtime", "-m", "wmr_exp", "sim.T=2",
-                            f"hydra.run.dir={run_dir}"], capture_output=True, text=True,
+        sweep = tmp_path / f"sweep{mode}"
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1,2", "disturbance=random", "sim.T=1",
+                            "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
                            env=_env(tmp_path, mode), cwd=tmp_path)
         assert p.returncode == 0, p.stderr[-2000:]
-        assert (" numba\n" in p.stderr) == (mode == "0")
-        if mode == "1":  # nor scipy: the paper's Riccati equation has a closed form (numba imports it)
-            assert " scipy\n" not in p.stderr
-        runs[mode] = hashlib.sha1((run_dir / "timeseries.parquet").read_bytes()).hexdigest()
-    assert runs["1"] == runs["0"]
+        tables[mode] = [hashlib.sha1(f.read_bytes()).hexdigest() for f in sorted(sweep.glob("*/timeseries.parquet"))]
+    assert len(tables["1"]) == 3 and tables["1"] == tables["0"]
 
-    # an edit to a kernel module changes the key: that module is not loaded, the JIT is used
+    # an edit to a kernel module changes the key: that module is not loaded
     p = _py("import sys\nfrom wmr_exp import _jit\n_jit.SOURCE_HASH = 'edited'\n"
-            "from wmr_exp import engine\n"
-            "print(_jit.aot_function(engine._run), 'numba' in sys.modules)", env, tmp_path)
+            "print(_jit.aot_path().is_file())", env, tmp_path)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["None", "False"]
+    assert p.stdout.split() == ["False"]
+
+
+def test_a_failed_automatic_build_is_said_once_and_runs_go_on_with_the_jit(tmp_path, monkeypatch, caplog):
+    import logging
+
+    from wmr_exp import aot
+
+    calls = []
+
+    def failing(cmd, **kwargs):
+        calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, 1, "", "error: the ahead-of-time build failed (OSError: no C "
+                                                       "compiler); runs use numba's JIT\n")
+
+    monkeypatch.setattr(_jit, "CACHE_ROOT", tmp_path / "wmr_exp")  # where XDG_CACHE_HOME=tmp_path puts it
+    monkeypatch.setattr(subprocess, "run", failing)
+    with caplog.at_level(logging.INFO, logger="wmr_exp"):
+        assert aot.build_for_run() is None
+        assert aot.build_for_run() is None  # the failure is remembered: no second attempt
+    assert len(calls) == 1 and calls[0][1:] == ["-m", "wmr_exp.aot"]
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "failed (OSError: no C compiler): this run" in warned[0] and "--force" in warned[0]
+    assert "no C compiler" in aot._failure_marker().read_text()
+    monkeypatch.undo()
+    out = subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], capture_output=True, text=True,
+                         env=_env(tmp_path, "1"), cwd=tmp_path)
+    assert out.returncode == 1 and "last build failed" in out.stdout and "no C compiler" in out.stdout
 
 
 def test_aot_can_be_turned_off(monkeypatch):

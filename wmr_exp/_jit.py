@@ -6,13 +6,13 @@ kernel into a numba dispatcher at once and puts the dispatchers in place of the 
 package's module globals (where numba, compiling a caller, looks its callees up).
 
 ``@njit(aot=SIGNATURE)`` also marks an entry point of the ahead-of-time engine
-(:mod:`wmr_exp.aot`, built by ``python -m wmr_exp.aot``): where that module has been built
-for the current kernel sources, a call from Python goes to its machine code, and a run that
-needs nothing else never imports numba (~0.45 s of a command-line run's ~1 s: numba's import,
-its compiler context and the cached kernels).  The same LLVM compiles both, with the same
+(:mod:`wmr_exp.aot`): a call from Python goes to its machine code, and a run that needs
+nothing else never imports numba (~0.4 s of a command-line run's ~1 s: numba's import, its
+compiler context and the cached kernels).  The first run after an edit to a kernel module (or
+on a new machine) builds that module for the current sources, once, as it would otherwise
+compile the JIT's kernels; ``python -m wmr_exp.aot`` builds it beforehand.  The same LLVM compiles both, with the same
 options; ``tests/test_aot.py`` checks their results bitwise equal.  ``WMR_EXP_AOT=0`` turns
-the ahead-of-time engine off.  Its functions hold the GIL, so the batch launcher's threads use
-the JIT (:func:`dispatchers`).
+the ahead-of-time engine off (the tests do, but for tests/test_aot.py).
 
 Numba's on-disk cache only notices edits to the file that holds a cached function, not to the
 files it calls into.  The kernels span several modules, so the cache directory is keyed by a
@@ -160,12 +160,17 @@ def aot_enabled() -> bool:
 
 
 def aot_function(k: Kernel):
-    """The ahead-of-time engine's function for kernel ``k``, or None (not built for these
-    sources, or turned off)."""
+    """The ahead-of-time engine's function for kernel ``k``, or None (turned off, or its build
+    failed).  The first call in a process where the module for these sources is missing builds
+    it (:func:`wmr_exp.aot.build_for_run`)."""
     global _aot_module
     if _aot_module is False:
         _aot_module = None
         path = aot_path()
+        if aot_enabled() and not path.is_file():
+            from .aot import build_for_run
+
+            build_for_run()  # once for these sources, in a child process; None if it failed
         if aot_enabled() and path.is_file():
             import importlib.util
 

@@ -4,11 +4,12 @@ Builds, with numba's ahead-of-time compiler (``numba.pycc``), an extension modul
 entry points a run calls from Python (kernels marked ``@njit(aot=SIGNATURE)``, see
 :mod:`wmr_exp._jit`), into the user's cache directory, keyed by the kernels' sources like
 numba's own cache.  Runs then call its machine code and never import numba unless something
-else needs the JIT (the batch launcher's threads, the tests' kernels): a command-line run
-starts ~0.45 s sooner.  It takes ~30 s and a C compiler (the one Python's own extension
-modules are built with); without it, or after any edit to a kernel module until it is built
-again, runs use numba's JIT exactly as before.  ``--check`` only says whether the module for
-the current sources is built; ``--force`` rebuilds it.
+else needs the JIT: a command-line run starts ~0.4 s sooner.  The first run that finds the
+module missing for the current sources builds it (:func:`build_for_run`); this command does
+it beforehand (e.g. on a cluster's login node before a sweep).  It takes 10-30 s and a C
+compiler (the one Python's own extension modules are built with); where the build fails,
+runs use numba's JIT exactly as before.  ``--check`` only says whether the module for the
+current sources is built; ``--force`` rebuilds it (and tries again after a failed build).
 
 The build compiles the same Python functions with the JIT's options (numba's numpy error
 model: a division by zero gives inf/nan, not an exception), for the CPU it runs on, like the
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -98,6 +100,56 @@ def build(*, force: bool = False, verbose: bool = False) -> Path:
     return target
 
 
+def _first_line(exc: BaseException) -> str:
+    return next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+
+
+def _failure_marker() -> Path:
+    return _jit.aot_path().with_name("build-failed.txt")
+
+
+def build_for_run() -> Path | None:
+    """The module for the current sources, built now if it is missing (what a run's first
+    kernel call does): in a child process (``python -m wmr_exp.aot``), so the run itself never
+    imports numba, and under a lock in the cache directory, so that the runs of a sweep
+    starting together build it once.  None if the build failed: the run goes on with numba's
+    JIT, says why in one line, and later runs do not try again until ``--force`` (the reason is
+    kept beside the module)."""
+    import logging
+    import subprocess
+
+    log = logging.getLogger("wmr_exp")
+    target, marker = _jit.aot_path(), _failure_marker()
+    if marker.is_file():
+        return None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.parent / ".lock", "w") as lock:
+        try:
+            import fcntl
+
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        except (ImportError, OSError):  # no locks here (Windows, some network file systems)
+            pass
+        if target.is_file() or marker.is_file():
+            return target if target.is_file() else None
+        log.info("compiling the engine ahead of time for these kernel sources (once, 10-30 s; later runs "
+                 "load it)")
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "wmr_exp.aot"], capture_output=True, text=True,
+                           env={**os.environ, "WMR_EXP_AOT": "1"})
+        if p.returncode == 0 and target.is_file():
+            log.info("compiled the engine ahead of time in %.0f s: %s", time.perf_counter() - t0, target)
+            return target
+        lines = [ln for ln in (p.stderr or p.stdout or "").splitlines() if ln.strip()]
+        reason = lines[-1].strip() if lines else f"exit status {p.returncode}"
+        inner = re.fullmatch(r"error: the ahead-of-time build failed \((.*)\); runs use numba's JIT", reason)
+        reason = inner.group(1) if inner else reason
+        marker.write_text(reason + "\n")
+        log.warning("the ahead-of-time build failed (%s): this run and later ones use numba's JIT; "
+                    "python -m wmr_exp.aot --force tries again", reason)
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmr_exp.aot", description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="only say whether the module is built")
@@ -108,6 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         state = "built" if target.is_file() else "not built"
         print(f"ahead-of-time engine for these kernel sources: {state} ({target})")
+        if not target.is_file() and _failure_marker().is_file():
+            print(f"its last build failed ({_failure_marker().read_text().strip()}): runs use numba's JIT "
+                  "until python -m wmr_exp.aot --force")
         if not _jit.aot_enabled():
             print("WMR_EXP_AOT is set to turn it off: runs use numba's JIT")
         return 0 if target.is_file() else 1
@@ -118,9 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         build(force=args.force, verbose=args.verbose)
     except Exception as exc:  # noqa: BLE001  (one line: runs go on with the JIT)
-        print(f"error: the ahead-of-time build failed ({type(exc).__name__}: {exc}); runs use numba's JIT",
-              file=sys.stderr)
+        print(f"error: the ahead-of-time build failed ({type(exc).__name__}: {_first_line(exc)}); runs use "
+              "numba's JIT", file=sys.stderr)
         return 1
+    _failure_marker().unlink(missing_ok=True)
     print(f"built {target} in {time.perf_counter() - t0:.0f} s")
     return 0
 
