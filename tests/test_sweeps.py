@@ -79,6 +79,25 @@ def test_basic_launcher_sweep_and_table(basic_sweep):
     assert "4 runs: 4 ok, 0 diverged, 0 failed" in p.stderr + p.stdout
 
 
+def test_the_table_reads_metrics_as_pandas_does(basic_sweep):
+    """aggregate reads each metrics.csv with the csv module: the same table, values and dtypes,
+    as through pd.read_csv (how it read them before)."""
+    from wmr_exp import aggregate
+
+    d, _ = basic_sweep
+    frame = aggregate.collect(d)
+    for run_name, rows in frame.groupby("run", sort=False):
+        m = pd.read_csv(d / run_name / "metrics.csv")
+        cols = [c for c in m.columns if c not in (*aggregate.LABELS, "error", "status")]
+        expected = m[cols].reset_index(drop=True)
+        got = rows[cols].reset_index(drop=True).astype(expected.dtypes.to_dict())
+        pd.testing.assert_frame_equal(got, expected)
+    assert frame["ISE"].dtype == np.float64 and frame["job"].dtype == np.int64
+    assert aggregate._value("") != aggregate._value("")  # NaN
+    assert [aggregate._value(v) for v in ("0", "-3", "1e-05", "2.5", "inf", "abc")] == [0, -3, 1e-05, 2.5,
+                                                                                     math.inf, "abc"]
+
+
 def _same_results(a: Path, b: Path) -> None:
     ta, tb = table(a).set_index(["run", "error"]), table(b).set_index(["run", "error"])
     assert sorted(ta.index) == sorted(tb.index)

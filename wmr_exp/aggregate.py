@@ -22,6 +22,7 @@ any run failed (like the sweep itself), 2 if SWEEP_DIR holds no run directory.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import re
@@ -52,11 +53,18 @@ def run_dirs(sweep_dir: Path) -> list[Path]:
     return sorted(found, key=key)
 
 
-def _overrides(run_dir: Path) -> dict[str, object]:
+def _parser():
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    lines = yaml.safe_load((run_dir / ".hydra" / "overrides.yaml").read_text()) or []
-    parser = OverridesParser.create()
+    return OverridesParser.create()
+
+
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where PyYAML has it
+
+
+def _overrides(run_dir: Path, parser=None) -> dict[str, object]:
+    lines = yaml.load((run_dir / ".hydra" / "overrides.yaml").read_text(), Loader=_YAML_LOADER) or []
+    parser = parser or _parser()
     out: dict[str, object] = {}
     for line in lines:
         o = parser.parse_override(str(line))
@@ -78,7 +86,32 @@ def _labels_from_config(run_dir: Path) -> dict[str, object]:
     return out
 
 
-def _run_rows(sweep_dir: Path, run_dir: Path) -> tuple[list[dict], list[str]]:
+def _read_metrics(path: Path) -> tuple[list[str], list[list[str]]]:
+    """metrics.csv as its header and rows of text (the csv module: ~20x faster than a
+    DataFrame per run, which was most of a 64-run sweep's table)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        return header, list(reader)
+
+
+_INT = re.compile(r"[+-]?\d+")
+
+
+def _value(text: str):
+    """An index value as ``pd.read_csv`` types it: empty is NaN, an integer an int, else a float
+    (metrics.csv writes floats with 17 digits: float() reads them back exactly)."""
+    if text == "":
+        return math.nan
+    if _INT.fullmatch(text):
+        return int(text)
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], list[str]]:
     """The run's rows and the names of its override columns."""
     m = re.match(r"(\d+)", run_dir.name)
     head: dict[str, object] = {"run": str(run_dir.relative_to(sweep_dir)), "job": int(m.group(1)) if m else None}
@@ -88,14 +121,15 @@ def _run_rows(sweep_dir: Path, run_dir: Path) -> tuple[list[dict], list[str]]:
         summary = {"status": "failed", "reason": "no summary.json: the run did not finish (killed or still running)"}
     tail = {k: summary.get(k) for k in SUMMARY_COLUMNS}
     labels = {k: summary[k] for k in LABELS if k in summary} or _labels_from_config(run_dir)
-    overrides = {k: v for k, v in _overrides(run_dir).items() if k not in LABELS}
+    overrides = {k: v for k, v in _overrides(run_dir, parser).items() if k not in LABELS}
     base = {**head, **overrides, **labels}
     metrics_file = run_dir / "metrics.csv"
     if metrics_file.is_file() and summary.get("status") in ("ok", "diverged"):
-        metrics = pd.read_csv(metrics_file)
-        index_columns = [c for c in metrics.columns if c not in (*LABELS, "error", "status")]
-        rows = [{**base, "error": r["error"], **{i: r[i] for i in index_columns}, **tail}
-                for r in metrics.to_dict("records")]
+        header, records = _read_metrics(metrics_file)
+        index_columns = [(j, c) for j, c in enumerate(header) if c not in (*LABELS, "error", "status")]
+        at_error = header.index("error")
+        rows = [{**base, "error": r[at_error], **{c: _value(r[j]) for j, c in index_columns}, **tail}
+                for r in records]
     else:
         rows = [{**base, "error": e, **{i: math.nan for i in INDEX_COLUMNS}, **tail} for e in ERRORS]
     return rows, list(overrides)
@@ -106,8 +140,9 @@ def collect(sweep_dir: str | Path) -> pd.DataFrame:
     sweep_dir = Path(sweep_dir)
     rows: list[dict] = []
     params: dict[str, None] = {}  # override columns in order of first appearance
+    parser = _parser()
     for d in run_dirs(sweep_dir):
-        r, p = _run_rows(sweep_dir, d)
+        r, p = _run_rows(sweep_dir, d, parser)
         rows += r
         params.update(dict.fromkeys(p))
     frame = pd.DataFrame(rows)
