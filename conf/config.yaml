@@ -26,6 +26,8 @@ hydra:
                                                                submitit_local, submitit_slurm)
         python -m wmr_exp -m +experiment=NAME                  a preset sweep (group experiment)
         python -m wmr_exp.report DIR ...                       figures and tables from runs and sweeps
+        python -m wmr_exp.aot [--check]                        compile the engine ahead of time (the
+                                                               first run does it if need be)
     footer: |-
       The base_* entries are the schemas the options build on, not options.  README.md describes
       every group and key.  Powered by Hydra (https://hydra.cc); --hydra-help shows Hydra's flags.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -112,6 +113,8 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
         if mode == "1":  # nor scipy: the paper's Riccati equation has a closed form (numba imports it)
             assert " scipy\n" not in p.stderr
         runs[name] = hashlib.sha1((run_dir / "timeseries.parquet").read_bytes()).hexdigest()
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["integrator"]["kernels"] == ("jit" if name == "jit" else "aot")
     assert runs["first"] == runs["aot"] == runs["jit"]
     assert subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], env=env, cwd=tmp_path,
                           capture_output=True).returncode == 0
@@ -166,6 +169,16 @@ def test_a_failed_automatic_build_is_said_once_and_runs_go_on_with_the_jit(tmp_p
     out = subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], capture_output=True, text=True,
                          env=_env(tmp_path, "1"), cwd=tmp_path)
     assert out.returncode == 1 and "last build failed" in out.stdout and "no C compiler" in out.stdout
+
+
+def test_the_run_record_names_the_engine_that_ran(tmp_path):
+    from conftest import make_cfg
+
+    from wmr_exp.app import run
+
+    summary = run(make_cfg("sim.T=0.1"), tmp_path / "r")  # the tests run numba's JIT
+    assert summary["integrator"]["kernels"] == "jit"
+    assert _jit.backend(object()) == "jit"
 
 
 def test_aot_can_be_turned_off(monkeypatch):

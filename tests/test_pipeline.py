@@ -83,7 +83,7 @@ def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
     assert "LOADED False" in h.stdout
     # the help says what the program does and how to run its four modes, then Hydra's groups
     assert h.stdout.startswith("== wmr_exp: robust optimal trajectory tracking")
-    for line in ("python -m wmr_exp -m +experiment=NAME", "python -m wmr_exp.report DIR",
+    for line in ("python -m wmr_exp -m +experiment=NAME", "python -m wmr_exp.report DIR", "python -m wmr_exp.aot",
                  "controller: actor_critic, actor_critic_plus", "experiment: ablation, gains_cost"):
         assert line in h.stdout, line
 

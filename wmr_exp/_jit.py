@@ -186,6 +186,14 @@ def aot_function(k: Kernel):
     return getattr(_aot_module, export_name(k), None)
 
 
+def backend(k) -> str:
+    """What calls to kernel ``k`` from Python run: ``"aot"`` (the ahead-of-time module) or
+    ``"jit"`` (numba's dispatcher), as the run record says."""
+    if isinstance(k, Kernel) and k._call is not None and k._call is not k.dispatcher:
+        return "aot"
+    return "jit"
+
+
 def export_name(k: Kernel) -> str:
     return f"{k.__module__.rsplit('.', 1)[-1]}__{k.__name__}"
 
