@@ -144,6 +144,27 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
     assert p.stdout.split() == ["False"]
 
 
+@pytest.mark.slow
+def test_runs_started_together_build_the_module_once(tmp_path):
+    """Two runs that find the module missing at the same moment (a sweep's workers, SLURM jobs):
+    one builds it under the cache directory's lock, the other waits and loads it."""
+    env = _env(tmp_path, "1")
+    procs = [subprocess.Popen([sys.executable, "-m", "wmr_exp", "sim.T=0.5", f"hydra.run.dir={tmp_path / f'r{i}'}"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+             for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-2000:]
+    logs = [(tmp_path / f"r{i}" / "app.log").read_text() for i in range(2)]
+    assert sum("compiling the engine ahead of time" in log for log in logs) == 1, logs
+    for i in range(2):
+        assert json.loads((tmp_path / f"r{i}" / "summary.json").read_text())["integrator"]["kernels"] == "aot"
+    built = tmp_path / "wmr_exp" / "aot"
+    assert [p.name for p in built.iterdir()] == [_jit.SOURCE_HASH]
+    left = sorted(p.name for p in (built / _jit.SOURCE_HASH).iterdir())
+    assert left == [".lock", _jit.aot_path().name]  # no build directory left behind
+
+
 def test_a_failed_automatic_build_is_said_once_and_runs_go_on_with_the_jit(tmp_path, monkeypatch, caplog):
     import logging
 
