@@ -12,8 +12,9 @@ runs use numba's JIT exactly as before.  ``--check`` only says whether the modul
 current sources is built; ``--force`` rebuilds it (and tries again after a failed build).
 
 The build compiles the same Python functions with the JIT's options (numba's numpy error
-model: a division by zero gives inf/nan, not an exception), for the CPU it runs on, like the
-JIT.
+model: a division by zero gives inf/nan, not an exception; the GIL released around a call),
+for the architecture's baseline CPU (the module is shared by the machines that share the cache
+directory; a failed build is remembered per machine).
 """
 
 from __future__ import annotations
@@ -86,7 +87,11 @@ def build(*, force: bool = False, verbose: bool = False) -> Path:
         cc = CC("wmr_exp_kernels")
         cc.output_dir = str(work)
         cc.verbose = verbose
-        cc.target_cpu = "host"  # the JIT's target too
+        # the architecture's baseline CPU, not this one's: a cache directory shared by a cluster's
+        # nodes (a home directory) holds one module that runs on all of them.  The engine is
+        # scalar code, and no CPU feature changes its IEEE results (fastmath off): the same bits
+        # and the same speed as the JIT's code for this CPU (tests/test_aot.py, bench_startup.py)
+        cc.target_cpu = ""
         for k in kernels:
             cc.export(_jit.export_name(k), k.aot)(k.py_func)
         cc.compile()
@@ -105,7 +110,10 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _failure_marker() -> Path:
-    return _jit.aot_path().with_name("build-failed.txt")
+    # per machine: a node without a C compiler does not stop the others that share the cache
+    import socket
+
+    return _jit.aot_path().with_name(f"build-failed-{socket.gethostname()}.txt")
 
 
 def build_for_run() -> Path | None:
