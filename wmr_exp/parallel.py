@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import pickle
 import sys
 
 _TASKS: list | None = None  # the forked workers' view of the tasks
@@ -24,8 +25,10 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _task(i: int):
-    return _TASKS[i]()
+def _task(i: int) -> bytes:
+    # plain pickle: multiprocessing's own pickler sends each torch tensor through shared memory
+    # (torch registers that reduction), ~0.1-0.3 s for the MLP learner's 32-member results here
+    return pickle.dumps(_TASKS[i](), protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def run_all(tasks: list, jobs: int) -> list:
@@ -38,7 +41,8 @@ def run_all(tasks: list, jobs: int) -> list:
         with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
             # a few tasks per message: reading a run takes ~30 ms, so one at a time would be
             # dominated by the round trips
-            out = pool.map(_task, range(len(tasks)), chunksize=max(1, len(tasks) // (8 * jobs)))
+            out = [pickle.loads(b) for b in
+                   pool.map(_task, range(len(tasks)), chunksize=max(1, len(tasks) // (8 * jobs)))]
             # the workers end on their own: leaving the block would SIGTERM them, and a worker
             # of the command line has its SIGTERM handler (cli), which then printed tracebacks
             # from inside the worker's exit (on an error the block still terminates them)
@@ -60,7 +64,6 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
     its exception (if it pickles; else a RuntimeError with its text) raised here once every
     worker has ended; a worker that dies is reported the same way.  If this process is
     interrupted meanwhile, the workers are killed (SIGKILL) and the exception goes on."""
-    import pickle
     import signal
     from multiprocessing.connection import wait
 
@@ -83,8 +86,8 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
                     if init is not None:
                         init()
                     while (k := child_end.recv()) is not None:
-                        try:
-                            child_end.send(("ok", k, _TASKS[k]()))
+                        try:  # the result as plain pickle bytes (see _task)
+                            child_end.send(("ok", k, pickle.dumps(_TASKS[k](), protocol=pickle.HIGHEST_PROTOCOL)))
                         except BaseException as exc:  # noqa: BLE001  (raised in the parent)
                             try:
                                 blob = pickle.dumps(exc)
@@ -115,7 +118,7 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
                     conns[conn] = None
                     continue
                 if kind == "ok":
-                    results[k] = value
+                    results[k] = pickle.loads(value)
                 elif failure is None:
                     failure = pickle.loads(value)
                 conns[conn] = next(todo, None) if failure is None else None
