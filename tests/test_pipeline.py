@@ -114,3 +114,26 @@ def test_command_line_process_collector_settings(tmp_path):
                         "import sys; sys.argv = ['wmr-exp', '--help']\napp.console()"],
                        capture_output=True, text=True, timeout=300)
     assert q.returncode == 0 and "FROZEN True" in q.stdout, q.stderr
+
+
+def test_package_versions_are_importlib_metadatas():
+    """The run record reads versions from the dist-info directory names (fast path): the same
+    as importlib.metadata for the recorded packages and for every installed distribution."""
+    from importlib import metadata
+
+    from wmr_exp import rundir
+
+    recorded = rundir.package_versions()
+    for name, version in recorded.items():
+        try:
+            expected = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            expected = None
+        assert version == expected, name
+    assert recorded["wmr_exp"] and recorded["numpy"]
+    scanned = rundir._dist_info_versions()
+    names = {rundir._normalized(d.metadata["Name"]) for d in metadata.distributions() if d.metadata["Name"]}
+    checked = [n for n in names if n in scanned]
+    assert len(checked) > 20
+    for n in checked:
+        assert scanned[n] == metadata.version(n), n

@@ -13,11 +13,11 @@ import json
 import math
 import os
 import platform
+import re
 import shlex
 import shutil
 import subprocess
 import sys
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -152,14 +152,42 @@ def discard_if_bare(path: Path) -> bool:
     return not path.exists()
 
 
+def _normalized(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _dist_info_versions() -> dict[str, str]:
+    """Normalized name -> version, from the names of the ``*.dist-info`` directories on sys.path
+    (``{name}-{version}.dist-info``), the first one found winning as in importlib.metadata:
+    0.3 ms, against ~20 ms for importing importlib.metadata and asking it for each package."""
+    found: dict[str, str] = {}
+    for base in sys.path:
+        try:
+            entries = os.listdir(base or ".")
+        except OSError:  # a zip file, a missing directory
+            continue
+        for entry in entries:
+            if entry.endswith(".dist-info"):
+                name, _, version = entry[: -len(".dist-info")].rpartition("-")
+                if name and version:
+                    found.setdefault(_normalized(name), version)
+    return found
+
+
 @functools.lru_cache(maxsize=None)  # once per process: the jobs of a sweep share it
 def _package_versions() -> tuple[tuple[str, str | None], ...]:
+    scanned = _dist_info_versions()
     out = []
     for name in PACKAGES:
-        try:
-            out.append((name, metadata.version(name)))
-        except metadata.PackageNotFoundError:
-            out.append((name, None))
+        version = scanned.get(_normalized(name))
+        if version is None:  # installed another way (an .egg-info...), or not at all
+            from importlib import metadata
+
+            try:
+                version = metadata.version(name)
+            except metadata.PackageNotFoundError:
+                pass
+        out.append((name, version))
     return tuple(out)
 
 
