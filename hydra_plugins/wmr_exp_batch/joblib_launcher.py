@@ -18,7 +18,7 @@ the returns come back in job order.  joblib's
 
 Workers (on Linux, with ``hydra.launcher.backend`` and ``timeout`` null, the defaults) are
 forked from this process once it has loaded what every job needs: the project's modules,
-numba's compiled kernels (by a zero-length simulation of the first job that will run: with
+the compiled engine (ahead of time, or numba's JIT kernels; by a zero-length simulation of the first job that will run: with
 ``resume=true``, the first whose run directory is not complete; nothing when every one is) and
 the run record's package versions.  loky's workers start a new Python each and load all of it again: ~1.5 s of
 CPU per worker here, which on two cores is wall time, against ~0.5 s once in this process
