@@ -12,6 +12,13 @@ one stage of a run's start, timed against the bare ``python -c 'import hydra, nu
                compiler context (which imports scipy.linalg for BLAS) and the run's kernels
                from numba's cache
 
+Every process runs with Python's bytecode cache, as on a user's machine and as the baseline's
+packages have it (pip compiled them when it installed them): ``PYTHONDONTWRITEBYTECODE``, which
+some containers set, is removed from the processes' environment, so that the project's modules
+(an editable install is not compiled by pip) are compiled once, not at every run.  Without
+the cache a run compiles them every time: ~20-60 ms more here (min 563 against 543 ms, median
+664 against 599 ms, eight runs each).
+
 The runs use the ahead-of-time engine (``python -m wmr_exp.aot``, built first unless
 ``--no-build``) where it is built, as a user's runs do.  ``start`` is what any run costs
 before it simulates: its ratio to ``bare`` says what the CLI row's target leaves for the
@@ -41,7 +48,9 @@ START = ["sim.T=${sim.dt}", "logging.mcap=false", "logging.timeseries=false"]
 
 
 def _env(**extra) -> dict:
-    return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **extra}
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **extra}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # the bytecode cache on (see the module doc)
+    return env
 
 
 def aot_built(build: bool) -> bool:

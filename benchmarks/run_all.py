@@ -81,7 +81,8 @@ def bench_cli(quick: bool) -> Row:
                "<= 3x", f"run {t['run']:.2f} s vs bare {t['bare']:.2f} s, with {engine}; the run's modules "
                f"{t['modules'] - t['bare']:+.2f} s over bare, the same command one control period long without "
                f"the signal files {t['start']:.2f} s ({t['start'] / t['bare']:.2f}x bare); with numba's JIT "
-               f"(WMR_EXP_AOT=0) the run takes {t['run_jit']:.2f} s ({t['run_jit'] / t['bare']:.2f}x); bench_startup.py")
+               f"(WMR_EXP_AOT=0) the run takes {t['run_jit']:.2f} s ({t['run_jit'] / t['bare']:.2f}x); Python's bytecode "
+               f"cache on; bench_startup.py")
 
 
 def bench_batch(quick: bool) -> Row:
@@ -148,6 +149,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small sizes, for smoke tests")
     ap.add_argument("--out", default=str(ROOT / "reports" / "benchmarks.md"))
     args = ap.parse_args(argv)
+    # every process with Python's bytecode cache, as on a user's machine and as the baselines'
+    # packages have it (bench_startup.py); a container may set PYTHONDONTWRITEBYTECODE
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     rows = []
     for bench in BENCHES:
         try:
