@@ -192,6 +192,19 @@ def test_a_failed_automatic_build_is_said_once_and_runs_go_on_with_the_jit(tmp_p
     assert out.returncode == 1 and "last build failed" in out.stdout and "no C compiler" in out.stdout
 
 
+def test_an_unwritable_cache_directory_leaves_the_run_on_the_jit(tmp_path, monkeypatch, caplog):
+    import logging
+
+    from wmr_exp import aot
+
+    (tmp_path / "file").write_text("")
+    monkeypatch.setattr(_jit, "CACHE_ROOT", tmp_path / "file" / "wmr_exp")  # mkdir fails under a file
+    with caplog.at_level(logging.WARNING, logger="wmr_exp"):
+        assert aot.build_for_run() is None
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "cannot be built" in warned[0] and "JIT" in warned[0]
+
+
 def test_the_run_record_names_the_engine_that_ran(tmp_path):
     from conftest import make_cfg
 

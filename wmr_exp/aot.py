@@ -130,6 +130,15 @@ def build_for_run() -> Path | None:
     target, marker = _jit.aot_path(), _failure_marker()
     if marker.is_file():
         return None
+    try:
+        return _build_locked(target, marker, log, subprocess)
+    except OSError as exc:  # a cache directory that cannot be written: the JIT, as numba's cache does
+        log.warning("the ahead-of-time engine cannot be built in %s (%s): runs use numba's JIT",
+                    target.parent, exc)
+        return None
+
+
+def _build_locked(target: Path, marker: Path, log, subprocess) -> Path | None:
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(target.parent / ".lock", "w") as lock:
         try:
