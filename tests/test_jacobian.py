@@ -34,7 +34,7 @@ CASES = [
 def jacobians(sc, x, t, hold, with_t=False):
     n = x.shape[0]
     sig, f0 = np.zeros(cl.N_SIG), np.zeros(n)
-    integrator._f(t, x, sc.p, sc.table, hold, sig, f0)
+    cl.closed_loop(t, x, sc.p, sc.table, hold, sig, f0)
     ja, fta = np.zeros((n, n)), np.zeros(n)
     covered = jacobian.analytic(t, x, sc.p, sc.table, hold, sc.active, sig, ja, fta, jacobian.make_work(n))
     jf, ftf = np.zeros((n, n)), np.zeros(n)
@@ -102,8 +102,7 @@ def rates_fd(u, g, lp):
     """Central differences of learners.rates over u = (e_v, e_w, Ŵc, Ŵa, Γ)."""
     def f(v):
         out = np.zeros(15)
-        learners.rates(v[0], v[1], v[2:5].copy(), v[5:8].copy(), v[8:17].copy(), g, lp,
-                       out[0:3], out[3:6], out[6:15])
+        learners.rates(v[0], v[1], v[2:5].copy(), v[5:8].copy(), v[8:17].copy(), g, lp, out)
         return out
 
     L = np.zeros((15, 17))

@@ -89,8 +89,9 @@ def test_generic_law_equals_the_compiled_law_on_the_robot():
         wc, wa = rng.normal(size=3) * 5, rng.normal(size=3) * 5
         M = rng.normal(size=(3, 3))
         gam = M @ M.T + 0.5 * np.eye(3)
-        dwc, dwa, dgam = np.empty(3), np.empty(3), np.empty(9)
-        learners.rates(e[0], e[1], wc, wa, gam.ravel(), g.ravel(), lp, dwc, dwa, dgam)
+        d = np.empty(15)
+        learners.rates(e[0], e[1], wc, wa, gam.ravel(), g.ravel(), lp, d)
+        dwc, dwa, dgam = d[0:3], d[3:6], d[6:]
         dz = law(0.0, np.concatenate([e, wc, wa, gam.ravel()]))
         np.testing.assert_allclose(dz[2:5], dwc, rtol=1e-10, atol=1e-10)
         np.testing.assert_allclose(dz[5:8], dwa, rtol=1e-10, atol=1e-10)

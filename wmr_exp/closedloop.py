@@ -108,28 +108,25 @@ def exploration_rate(t):
 
 @njit
 def closed_loop(t, x, p, table, hold, sig, dx):
-    pt = p[P_TRUE:P_TRUE + plant.N_PLANT]
-    pn = p[P_NOM:P_NOM + plant.N_PLANT]
-    tp = p[P_TRAJ:P_TRAJ + trajectory.N_TRAJ]
-    cp = p[P_CTRL:P_CTRL + N_CTRL]
-    lp = p[P_LEARN:P_LEARN + learners.N_LEARN]
+    # p is read in place at each part's offset (P_TRUE, P_NOM, ...), never sliced: this runs ~7
+    # times a step, and each view of an array costs two atomic reference-count operations
     sampled = hold[H_USE] != 0.0
 
     # true plant outputs and what the sensors report (v, w below are the measured η)
     th = x[X_TH]
-    v_true, w_true = plant.body_velocity(pt, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2])
+    v_true, w_true = plant.body_velocity(p, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2], P_TRUE)
     xm, ym, thm, v, w = x[X_X], x[X_Y], th, v_true, w_true
-    noisy = pt[plant.PL_NOISE_POSE] != 0.0 or pt[plant.PL_NOISE_VEL] != 0.0
+    noisy = p[P_TRUE + plant.PL_NOISE_POSE] != 0.0 or p[P_TRUE + plant.PL_NOISE_VEL] != 0.0
     if noisy:
-        tick = int(math.floor(t / pt[plant.PL_NOISE_DT] + 0.5))
-        n = noise.sample(pt[plant.PL_NOISE_KEY], tick, pt[plant.PL_NOISE_POSE], pt[plant.PL_NOISE_VEL])
+        tick = int(math.floor(t / p[P_TRUE + plant.PL_NOISE_DT] + 0.5))
+        n = noise.sample(p[P_TRUE + plant.PL_NOISE_KEY], tick, p[P_TRUE + plant.PL_NOISE_POSE], p[P_TRUE + plant.PL_NOISE_VEL])
         xm, ym, thm, v, w = xm + n[0], ym + n[1], thm + n[2], v + n[3], w + n[4]
 
     # reference and kinematic loop (on the measurements)
-    vr, wr, vr_dot, wr_dot = trajectory.velocity(tp, t)
+    vr, wr, vr_dot, wr_dot = trajectory.velocity(p, t, P_TRAJ)
     thd = x[X_THD]
     ex, ey, eth = kinematics.pose_error(xm, ym, thm, x[X_XD], x[X_YD], thd)
-    c1, c2, c3 = cp[C_C1], cp[C_C2], cp[C_C3]
+    c1, c2, c3 = p[P_CTRL + C_C1], p[P_CTRL + C_C2], p[P_CTRL + C_C3]
     vd, wd = kinematics.law(ex, ey, eth, vr, wr, c1, c2, c3)
     exd, eyd, ethd = kinematics.error_rate(ex, ey, eth, v, w, vr, wr)
     vdd, wdd = kinematics.law_rate(ex, ey, eth, exd, eyd, ethd, vr, wr_dot, vr_dot, c1, c2, c3)
@@ -142,19 +139,19 @@ def closed_loop(t, x, p, table, hold, sig, dx):
         ex_t, ey_t, eth_t, ev_t, ew_t = ex, ey, eth, ev, ew
 
     # nominal model, as the controller knows it
-    g = plant.input_gain(pn)
+    g = plant.gain(p, P_NOM)
     det = g[0] * g[3] - g[1] * g[2]
     i00, i01, i10, i11 = g[3] / det, -g[1] / det, -g[2] / det, g[0] / det  # g⁻¹
 
     # disturbance observer and compensation τ_c = −g⁻¹ d̂
     dh1 = dh2 = 0.0
     tc1 = tc2 = 0.0
-    if cp[C_OBS] != 0.0:
-        dh1, dh2 = observer.estimate(x[X_Z], x[X_Z + 1], v, w, cp[C_XI1], cp[C_XI2])
+    if p[P_CTRL + C_OBS] != 0.0:
+        dh1, dh2 = observer.estimate(x[X_Z], x[X_Z + 1], v, w, p[P_CTRL + C_XI1], p[P_CTRL + C_XI2])
         tc1, tc2 = -(i00 * dh1 + i01 * dh2), -(i10 * dh1 + i11 * dh2)
     # feedforward τ_f = g⁻¹ η̇_d
     tf1 = tf2 = 0.0
-    if cp[C_FF] != 0.0:
+    if p[P_CTRL + C_FF] != 0.0:
         tf1, tf2 = i00 * vdd + i01 * wdd, i10 * vdd + i11 * wdd
 
     # measurements the controller's internal dynamics integrate against
@@ -164,28 +161,29 @@ def closed_loop(t, x, p, table, hold, sig, dx):
         evm, ewm, vm, wm = ev, ew, v, w
 
     # optimal term
-    kind = cp[C_KIND]
+    kind = p[P_CTRL + C_KIND]
     to1 = to2 = 0.0
     delta = vhat = 0.0
     for i in range(X_WC, N_X):
         dx[i] = 0.0
     if kind == K_AC:
-        wc = x[X_WC:X_WC + 3]
-        wa = x[X_WA:X_WA + 3]
-        gam = x[X_GAM:X_GAM + 9]
+        # the learner's state as tuples (no views); its rates go to dx[X_WC:X_GAM + 9]
+        wc = (x[X_WC], x[X_WC + 1], x[X_WC + 2])
+        wa = (x[X_WA], x[X_WA + 1], x[X_WA + 2])
+        gam = (x[X_GAM], x[X_GAM + 1], x[X_GAM + 2], x[X_GAM + 3], x[X_GAM + 4], x[X_GAM + 5],
+               x[X_GAM + 6], x[X_GAM + 7], x[X_GAM + 8])
         # the applied τ̂_o uses the live error; the learner's laws use the measured one
-        to1, to2 = learners.actor(ev, ew, wa[0], wa[1], wa[2], g, lp)
-        _, _, delta, vhat = learners.rates(evm, ewm, wc, wa, gam, g, lp,
-                                           dx[X_WC:X_WC + 3], dx[X_WA:X_WA + 3], dx[X_GAM:X_GAM + 9])
+        to1, to2 = learners.actor(ev, ew, wa[0], wa[1], wa[2], g, p, P_LEARN)
+        _, _, delta, vhat = learners.rates(evm, ewm, wc, wa, gam, g, p, dx, P_LEARN, X_WC)
     elif kind == K_LQR:
-        k = cp[C_K:C_K + 4]
-        to1, to2 = -(k[0] * ev + k[1] * ew), -(k[2] * ev + k[3] * ew)
+        k = P_CTRL + C_K
+        to1, to2 = -(p[k] * ev + p[k + 1] * ew), -(p[k + 2] * ev + p[k + 3] * ew)
     elif kind == K_PD:
-        tau_f = cp[C_TF]
+        tau_f = p[P_CTRL + C_TF]
         ed1 = (ev - x[X_F]) / tau_f  # filtered derivative of e_η
         ed2 = (ew - x[X_F + 1]) / tau_f
-        a1 = cp[C_KP] * ev + cp[C_KD] * ed1
-        a2 = cp[C_KP + 1] * ew + cp[C_KD + 1] * ed2
+        a1 = p[P_CTRL + C_KP] * ev + p[P_CTRL + C_KD] * ed1
+        a2 = p[P_CTRL + C_KP + 1] * ew + p[P_CTRL + C_KD + 1] * ed2
         to1, to2 = -(i00 * a1 + i01 * a2), -(i10 * a1 + i11 * a2)
         dx[X_F] = (evm - x[X_F]) / tau_f
         dx[X_F + 1] = (ewm - x[X_F + 1]) / tau_f
@@ -194,7 +192,7 @@ def closed_loop(t, x, p, table, hold, sig, dx):
 
     # probing signal (37)
     pe1 = pe2 = 0.0
-    if cp[C_EXPL] != 0.0 and t < cp[C_TEXPL]:
+    if p[P_CTRL + C_EXPL] != 0.0 and t < p[P_CTRL + C_TEXPL]:
         pe1, pe2 = exploration(t)
 
     tau1 = tc1 + tf1 + to1 + pe1
@@ -203,41 +201,41 @@ def closed_loop(t, x, p, table, hold, sig, dx):
         tm1, tm2 = hold[H_TAU1], hold[H_TAU2]
     else:
         tm1, tm2 = tau1, tau2
-    ta1, ta2 = plant.saturate(pt, tm1, tm2)
+    ta1, ta2 = plant.saturate(p, tm1, tm2, P_TRUE)
     td1, td2 = disturbance.evaluate(table, t)
 
     # plant: reduced model (8) or Euler-Lagrange model (4)-(5); reference generator (11)
     sth, cth = math.sin(th), math.cos(th)
-    if pt[plant.PL_MODEL] == plant.LAGRANGIAN:
-        dl = plant.lagrangian_rhs(pt, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2], ta1, ta2, td1, td2)
+    if p[P_TRUE + plant.PL_MODEL] == plant.LAGRANGIAN:
+        dl = plant.lagrangian_rhs(p, th, x[X_VEL], x[X_VEL + 1], x[X_VEL + 2], ta1, ta2, td1, td2, P_TRUE)
         for i in range(6):
             dx[i] = dl[i]
         lam = dl[6]
         drift = x[X_VEL] * sth - x[X_VEL + 1] * cth  # constraint (2) on the integrated state
     else:
-        dq = plant.reduced_rhs(pt, th, v_true, w_true, ta1, ta2, td1, td2)
+        dq = plant.reduced_rhs(p, th, v_true, w_true, ta1, ta2, td1, td2, P_TRUE)
         dx[X_X], dx[X_Y], dx[X_TH], dx[X_V], dx[X_W] = dq[0], dq[1], dq[2], dq[3], dq[4]
         dx[5] = 0.0
-        lam = plant.constraint_force(pt, th, dq[0], dq[1], dq[2])
+        lam = plant.constraint_force(p, th, dq[0], dq[1], dq[2], P_TRUE)
         drift = dq[0] * sth - dq[1] * cth  # zero by construction (rounding only)
     dx[X_XD], dx[X_YD], dx[X_THD] = vr * math.cos(thd), vr * math.sin(thd), wr
 
     # observer internal state (18): driven by the applied torque through the nominal g (with a
     # torque limit this is the anti-windup form; without one applied = commanded)
-    if cp[C_OBS] != 0.0:
+    if p[P_CTRL + C_OBS] != 0.0:
         gt1, gt2 = g[0] * ta1 + g[1] * ta2, g[2] * ta1 + g[3] * ta2
-        dz = observer.internal_rate(x[X_Z], x[X_Z + 1], vm, wm, gt1, gt2, cp[C_XI1], cp[C_XI2])
+        dz = observer.internal_rate(x[X_Z], x[X_Z + 1], vm, wm, gt1, gt2, p[P_CTRL + C_XI1], p[P_CTRL + C_XI2])
         dx[X_Z], dx[X_Z + 1] = dz[0], dz[1]
     else:
         dx[X_Z] = dx[X_Z + 1] = 0.0
 
     # true matched disturbance d = −g_true τ_d (what d̂ estimates)
-    gt = plant.input_gain(pt)
+    gt = plant.gain(p, P_TRUE)
     d1, d2 = -(gt[0] * td1 + gt[1] * td2), -(gt[2] * td1 + gt[3] * td2)
 
-    q, r = cp[C_Q:C_Q + 4], cp[C_R:C_R + 4]
-    cost = ev_t * (q[0] * ev_t + q[1] * ew_t) + ew_t * (q[2] * ev_t + q[3] * ew_t)
-    cost += to1 * (r[0] * to1 + r[1] * to2) + to2 * (r[2] * to1 + r[3] * to2)
+    q, r = P_CTRL + C_Q, P_CTRL + C_R
+    cost = ev_t * (p[q] * ev_t + p[q + 1] * ew_t) + ew_t * (p[q + 2] * ev_t + p[q + 3] * ew_t)
+    cost += to1 * (p[r] * to1 + p[r + 1] * to2) + to2 * (p[r + 2] * to1 + p[r + 3] * to2)
 
     sig[S_T] = t
     sig[S_X], sig[S_Y], sig[S_TH] = x[X_X], x[X_Y], th

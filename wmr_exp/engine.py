@@ -23,7 +23,7 @@ import numpy as np
 from . import closedloop as cl
 from . import controllers, disturbance, plant, trajectory
 from ._jit import njit
-from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _f, _jacobian,
+from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _jacobian,
                          _step, advance, beyond, interpolate, make_work, next_step)
 from .plant import PlantParams
 from .trajectory import Trajectory
@@ -234,7 +234,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
         if t_stop - (t + hs) < 1e-12 * max(1.0, t_stop):
             hs = t_stop - t
         if need_jac:
-            _f(t, x, p, table, hold, sig, f0)
+            cl.closed_loop(t, x, p, table, hold, sig, f0)
             _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xi, jw)
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, kk,
                                 xn, dense, rtol, atol, nz)

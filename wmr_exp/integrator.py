@@ -48,11 +48,6 @@ D1, D2, D3, D4 = 0.25, -0.1043, 0.1035, -0.0362
 
 
 @njit
-def _f(t, x, p, table, hold, sig, out):
-    closed_loop(t, x, p, table, hold, sig, out)
-
-
-@njit
 def _lu(a, piv, nz):
     """In-place LU with partial pivoting; returns False if singular.  `nz` (n ints) is scratch.
 
@@ -184,9 +179,9 @@ def fd_jacobian(t, x, p, table, hold, active, sig, jac, f1, xp, f2):
             continue
         d = 6.0e-6 * max(1.0, abs(x[j]))
         xp[j] = x[j] + d
-        _f(t, xp, p, table, hold, sig, f1)
+        closed_loop(t, xp, p, table, hold, sig, f1)
         xp[j] = x[j] - d
-        _f(t, xp, p, table, hold, sig, f2)
+        closed_loop(t, xp, p, table, hold, sig, f2)
         xp[j] = x[j]
         for i in range(n):
             jac[i, j] = (f1[i] - f2[i]) / (2.0 * d)
@@ -196,8 +191,8 @@ def fd_jacobian(t, x, p, table, hold, active, sig, jac, f1, xp, f2):
 def _time_derivative(t, x, p, table, hold, sig, ft, f1, f2):
     n = x.shape[0]
     dt = 6.0e-6 * max(1.0, abs(t))
-    _f(t + dt, x, p, table, hold, sig, f1)
-    _f(t - dt, x, p, table, hold, sig, f2)
+    closed_loop(t + dt, x, p, table, hold, sig, f1)
+    closed_loop(t - dt, x, p, table, hold, sig, f2)
     for i in range(n):
         ft[i] = (f1[i] - f2[i]) / (2.0 * dt)
 
@@ -231,31 +226,31 @@ def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dens
     _solve(w, piv, k1)
     for i in range(n):
         u[i] = x[i] + A21 * k1[i]
-    _f(t + CC2 * hs, u, p, table, hold, sig, fa)
+    closed_loop(t + CC2 * hs, u, p, table, hold, sig, fa)
     for i in range(n):
         k2[i] = fa[i] + hs * D2 * ft[i] + C21 * ih * k1[i]
     _solve(w, piv, k2)
     for i in range(n):
         u[i] = x[i] + A31 * k1[i] + A32 * k2[i]
-    _f(t + CC3 * hs, u, p, table, hold, sig, fa)
+    closed_loop(t + CC3 * hs, u, p, table, hold, sig, fa)
     for i in range(n):
         k3[i] = fa[i] + hs * D3 * ft[i] + ih * (C31 * k1[i] + C32 * k2[i])
     _solve(w, piv, k3)
     for i in range(n):
         u[i] = x[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i]
-    _f(t + CC4 * hs, u, p, table, hold, sig, fa)
+    closed_loop(t + CC4 * hs, u, p, table, hold, sig, fa)
     for i in range(n):
         k4[i] = fa[i] + hs * D4 * ft[i] + ih * (C41 * k1[i] + C42 * k2[i] + C43 * k3[i])
     _solve(w, piv, k4)
     for i in range(n):
         u[i] = x[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]
-    _f(t + hs, u, p, table, hold, sig, fa)
+    closed_loop(t + hs, u, p, table, hold, sig, fa)
     for i in range(n):
         k5[i] = fa[i] + ih * (C51 * k1[i] + C52 * k2[i] + C53 * k3[i] + C54 * k4[i])
     _solve(w, piv, k5)
     for i in range(n):
         u[i] += k5[i]
-    _f(t + hs, u, p, table, hold, sig, fa)
+    closed_loop(t + hs, u, p, table, hold, sig, fa)
     for i in range(n):
         k6[i] = fa[i] + ih * (C61 * k1[i] + C62 * k2[i] + C63 * k3[i] + C64 * k4[i] + C65 * k5[i])
     _solve(w, piv, k6)
@@ -333,7 +328,7 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
         if t1 - (t + hs) < 1e-12 * max(1.0, abs(t1)):
             hs = t1 - t
         if need_jac:
-            _f(t, x, p, table, hold, sig, f0)
+            closed_loop(t, x, p, table, hold, sig, f0)
             _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xn, jw)
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol, nz)
         if fixed_h > 0.0:

@@ -55,14 +55,10 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
     ∂f/∂t is the same chain rule with t as one more input (column T of the gradient rows): t
     enters through the reference's rates (and their derivatives, for η̇_d), the disturbance and
     the probing signal."""
-    pt = p[cl.P_TRUE:cl.P_TRUE + plant.N_PLANT]
-    pn = p[cl.P_NOM:cl.P_NOM + plant.N_PLANT]
-    tp = p[cl.P_TRAJ:cl.P_TRAJ + trajectory.N_TRAJ]
-    cp = p[cl.P_CTRL:cl.P_CTRL + cl.N_CTRL]
-    lp = p[cl.P_LEARN:cl.P_LEARN + learners.N_LEARN]
-    if pt[plant.PL_MODEL] == plant.LAGRANGIAN:
+    PT, PC, LO = cl.P_TRUE, cl.P_CTRL, cl.P_LEARN  # p is read at offsets (see closedloop.closed_loop)
+    if p[PT + plant.PL_MODEL] == plant.LAGRANGIAN:
         return False
-    if pt[plant.PL_NOISE_POSE] != 0.0 or pt[plant.PL_NOISE_VEL] != 0.0:
+    if p[PT + plant.PL_NOISE_POSE] != 0.0 or p[PT + plant.PL_NOISE_VEL] != 0.0:
         return False
     gr, L, tmp = jw
     n = x.shape[0]
@@ -80,12 +76,12 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
 
     th, v, w = x[TH], x[V], x[W]
     c, s = math.cos(th), math.sin(th)
-    vr, wr, vr_dot, wr_dot = trajectory.velocity(tp, t)
-    vr_dd, wr_dd = trajectory.acceleration(tp, t)
+    vr, wr, vr_dot, wr_dot = trajectory.velocity(p, t, cl.P_TRAJ)
+    vr_dd, wr_dd = trajectory.acceleration(p, t, cl.P_TRAJ)
     thd = x[THD]
     ex, ey, eth = kinematics.pose_error(x[X], x[Y], th, x[XD], x[YD], thd)
     ce, se = math.cos(eth), math.sin(eth)
-    c1, c2, c3 = cp[cl.C_C1], cp[cl.C_C2], cp[cl.C_C3]
+    c1, c2, c3 = p[PC + cl.C_C1], p[PC + cl.C_C2], p[PC + cl.C_C3]
 
     # (13): e_x = Δx c + Δy s, e_y = −Δx s + Δy c, e_θ = θ_d − θ
     gex, gey, geth = gr[R_EX], gr[R_EY], gr[R_ETH]
@@ -135,28 +131,28 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
             gevm[j], gewm[j] = gev[j], gew[j]
         gvm[V], gwm[W] = 1.0, 1.0
 
-    g = plant.input_gain(pn)
+    g = plant.gain(p, cl.P_NOM)
     det = g[0] * g[3] - g[1] * g[2]
     i00, i01, i10, i11 = g[3] / det, -g[1] / det, -g[2] / det, g[0] / det
     gt1, gt2 = gr[R_TAU1], gr[R_TAU2]  # ∇τ
-    xi1, xi2 = cp[cl.C_XI1], cp[cl.C_XI2]
-    if cp[cl.C_OBS] != 0.0:  # τ_c = −g⁻¹ d̂,  d̂ = ζ + Ξ η (live η)
+    xi1, xi2 = p[PC + cl.C_XI1], p[PC + cl.C_XI2]
+    if p[PC + cl.C_OBS] != 0.0:  # τ_c = −g⁻¹ d̂,  d̂ = ζ + Ξ η (live η)
         gt1[cl.X_Z], gt1[cl.X_Z + 1] = -i00, -i01
         gt2[cl.X_Z], gt2[cl.X_Z + 1] = -i10, -i11
         gt1[V] -= i00 * xi1
         gt1[W] -= i01 * xi2
         gt2[V] -= i10 * xi1
         gt2[W] -= i11 * xi2
-    if cp[cl.C_FF] != 0.0:  # τ_f = g⁻¹ η̇_d
+    if p[PC + cl.C_FF] != 0.0:  # τ_f = g⁻¹ η̇_d
         for j in range(n + 1):
             gt1[j] += i00 * gvdd[j] + i01 * gwdd[j]
             gt2[j] += i10 * gvdd[j] + i11 * gwdd[j]
-    if cp[cl.C_EXPL] != 0.0 and t < cp[cl.C_TEXPL]:  # the probing signal (37): t only
+    if p[PC + cl.C_EXPL] != 0.0 and t < p[PC + cl.C_TEXPL]:  # the probing signal (37): t only
         dpe1, dpe2 = cl.exploration_rate(t)
         gt1[T] += dpe1
         gt2[T] += dpe2
 
-    kind = cp[cl.C_KIND]
+    kind = p[PC + cl.C_KIND]
     ga1, ga2 = gr[R_A1], gr[R_A2]  # ∇τ_o
     if kind == cl.K_AC:  # τ̂_o = −½ R⁻¹ gᵀ ∇Φᵀ Ŵa (live e_η)
         wa0, wa1, wa2 = x[cl.X_WA], x[cl.X_WA + 1], x[cl.X_WA + 2]
@@ -167,19 +163,20 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
         _lin(gp1, wa1, gev, 2.0 * wa2, gew)
         gp1[cl.X_WA + 1] += ev
         gp1[cl.X_WA + 2] += 2.0 * ew
-        ri = lp[learners.LP_RINV:learners.LP_RINV + 4]
+        ri = (p[LO + learners.LP_RINV], p[LO + learners.LP_RINV + 1], p[LO + learners.LP_RINV + 2],
+              p[LO + learners.LP_RINV + 3])
         for j in range(n + 1):
             q0 = g[0] * gp0[j] + g[2] * gp1[j]
             q1 = g[1] * gp0[j] + g[3] * gp1[j]
             ga1[j] = -0.5 * (ri[0] * q0 + ri[1] * q1)
             ga2[j] = -0.5 * (ri[2] * q0 + ri[3] * q1)
     elif kind == cl.K_LQR:  # τ_o = −K e_η
-        k = cp[cl.C_K:cl.C_K + 4]
+        k = (p[PC + cl.C_K], p[PC + cl.C_K + 1], p[PC + cl.C_K + 2], p[PC + cl.C_K + 3])
         _lin(ga1, -k[0], gev, -k[1], gew)
         _lin(ga2, -k[2], gev, -k[3], gew)
     elif kind == cl.K_PD:  # τ_o = −g⁻¹ (K_p e_η + K_d (e_η − z)/T_f),  ż = (e_η,m − z)/T_f
-        tau_f = cp[cl.C_TF]
-        kp0, kp1, kd0, kd1 = cp[cl.C_KP], cp[cl.C_KP + 1], cp[cl.C_KD], cp[cl.C_KD + 1]
+        tau_f = p[PC + cl.C_TF]
+        kp0, kp1, kd0, kd1 = p[PC + cl.C_KP], p[PC + cl.C_KP + 1], p[PC + cl.C_KD], p[PC + cl.C_KD + 1]
         for j in range(n + 1):
             a1 = (kp0 + kd0 / tau_f) * gev[j]
             a2 = (kp1 + kd1 / tau_f) * gew[j]
@@ -204,7 +201,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
     gta1, gta2 = gr[R_TA1], gr[R_TA2]
     if not sampled:
         tau1, tau2 = sig[cl.S_TAU], sig[cl.S_TAU + 1]  # commanded: which channels saturate
-        lim = pt[plant.PL_TAU_MAX]
+        lim = p[PT + plant.PL_TAU_MAX]
         if abs(tau1) < lim:
             for j in range(n + 1):
                 gta1[j] = gt1[j]
@@ -213,7 +210,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
                 gta2[j] = gt2[j]
 
     # reduced plant (8) and reference generator (11)
-    gtr = plant.input_gain(pt)
+    gtr = plant.gain(p, PT)
     jac[X, V], jac[X, TH] = c, -v * s
     jac[Y, V], jac[Y, TH] = s, v * c
     jac[TH, W] = 1.0
@@ -227,7 +224,7 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
     jac[YD, THD] = vr * math.cos(thd)
     ft[XD], ft[YD], ft[THD] = vr_dot * math.cos(thd), vr_dot * math.sin(thd), wr_dot
     # observer (18): ζ̇ = −Ξ (ζ + Ξ η_m + g τ_applied)
-    if cp[cl.C_OBS] != 0.0:
+    if p[PC + cl.C_OBS] != 0.0:
         for j in range(n):
             jac[cl.X_Z, j] = -xi1 * (xi1 * gvm[j] + g[0] * gta1[j] + g[1] * gta2[j])
             jac[cl.X_Z + 1, j] = -xi2 * (xi2 * gwm[j] + g[2] * gta1[j] + g[3] * gta2[j])
@@ -237,8 +234,11 @@ def analytic(t, x, p, table, hold, active, sig, jac, ft, jw):
         jac[cl.X_Z + 1, cl.X_Z + 1] -= xi2
     # learner (32)-(35): through e_η,m and directly through its own states
     if kind == cl.K_AC:
-        learners.rates_jacobian(evm, ewm, x[cl.X_WC:cl.X_WC + 3], x[cl.X_WA:cl.X_WA + 3],
-                                x[cl.X_GAM:cl.X_GAM + 9], g, lp, L, tmp)
+        wc = (x[cl.X_WC], x[cl.X_WC + 1], x[cl.X_WC + 2])
+        wa = (x[cl.X_WA], x[cl.X_WA + 1], x[cl.X_WA + 2])
+        gam = (x[cl.X_GAM], x[cl.X_GAM + 1], x[cl.X_GAM + 2], x[cl.X_GAM + 3], x[cl.X_GAM + 4],
+               x[cl.X_GAM + 5], x[cl.X_GAM + 6], x[cl.X_GAM + 7], x[cl.X_GAM + 8])
+        learners.rates_jacobian(evm, ewm, wc, wa, gam, g, p, L, tmp, LO)
         for r in range(N_LOUT):
             row = cl.X_WC + r
             for j in range(n):

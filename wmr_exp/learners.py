@@ -37,24 +37,28 @@ def basis(ev, ew):
 
 
 @njit
-def actor(ev, ew, wa0, wa1, wa2, g, lp):
-    """τ̂_o = −½ R⁻¹ gᵀ ∇Φᵀ Ŵa for g = (g00, g01, g10, g11)."""
+def actor(ev, ew, wa0, wa1, wa2, g, lp, o=0):
+    """τ̂_o = −½ R⁻¹ gᵀ ∇Φᵀ Ŵa for g = (g00, g01, g10, g11).
+
+    The learner's parameters are lp[o:o + N_LEARN]: the closed loop passes its whole parameter
+    array (a slice would be a view, reference-counted at every call; see plant.gain)."""
     p0 = 2.0 * ev * wa0 + ew * wa1  # ∇Φᵀ Ŵa
     p1 = ev * wa1 + 2.0 * ew * wa2
     q0 = g[0] * p0 + g[2] * p1  # gᵀ ∇Φᵀ Ŵa
     q1 = g[1] * p0 + g[3] * p1
-    ri = lp[LP_RINV:LP_RINV + 4]
+    ri = (lp[o + LP_RINV], lp[o + LP_RINV + 1], lp[o + LP_RINV + 2], lp[o + LP_RINV + 3])
     return -0.5 * (ri[0] * q0 + ri[1] * q1), -0.5 * (ri[2] * q0 + ri[3] * q1)
 
 
 @njit
-def _residual(ev, ew, wc, wa, g, lp):
+def _residual(ev, ew, wc, wa, g, lp, o=0):
     """(τ̂_o, ω, δ) at the error (e_v, e_w)."""
-    t0, t1 = actor(ev, ew, wa[0], wa[1], wa[2], g, lp)
+    t0, t1 = actor(ev, ew, wa[0], wa[1], wa[2], g, lp, o)
     u0 = g[0] * t0 + g[1] * t1  # f + g τ̂_o with f = 0
     u1 = g[2] * t0 + g[3] * t1
     om0, om1, om2 = 2.0 * ev * u0, ew * u0 + ev * u1, 2.0 * ew * u1  # ω = ∇Φ (f + g τ̂_o)
-    q, r = lp[LP_Q:LP_Q + 4], lp[LP_R:LP_R + 4]
+    q = (lp[o + LP_Q], lp[o + LP_Q + 1], lp[o + LP_Q + 2], lp[o + LP_Q + 3])
+    r = (lp[o + LP_R], lp[o + LP_R + 1], lp[o + LP_R + 2], lp[o + LP_R + 3])
     cost = ev * (q[0] * ev + q[1] * ew) + ew * (q[2] * ev + q[3] * ew)
     cost += t0 * (r[0] * t0 + r[1] * t1) + t1 * (r[2] * t0 + r[3] * t1)
     delta = cost + wc[0] * om0 + wc[1] * om1 + wc[2] * om2
@@ -62,59 +66,59 @@ def _residual(ev, ew, wc, wa, g, lp):
 
 
 @njit
-def rates(ev, ew, wc, wa, gam, g, lp, dwc, dwa, dgam):
-    """Write Ŵ̇c, Ŵ̇a, Γ̇ (Γ row-major 3×3) and return (τ̂_o1, τ̂_o2, δ, V̂)."""
-    t0, t1, om0, om1, om2, delta = _residual(ev, ew, wc, wa, g, lp)
+def rates(ev, ew, wc, wa, gam, g, lp, d, o=0, do=0):
+    """Write (Ŵ̇c, Ŵ̇a, Γ̇) (Γ row-major 3×3) into d[do:do + 15] and return (τ̂_o1, τ̂_o2, δ, V̂).
+
+    wc, wa and gam are indexed only (arrays or tuples); lp[o:o + N_LEARN] are the learner's
+    parameters (see `actor`)."""
+    t0, t1, om0, om1, om2, delta = _residual(ev, ew, wc, wa, g, lp, o)
     vhat = wc[0] * ev * ev + wc[1] * ev * ew + wc[2] * ew * ew
-    for i in range(3):
-        dwc[i] = 0.0
-        dwa[i] = 0.0
-    for i in range(9):
-        dgam[i] = 0.0
-    if lp[LP_FREEZE] != 0.0:
+    for i in range(15):
+        d[do + i] = 0.0
+    if lp[o + LP_FREEZE] != 0.0:
         return t0, t1, delta, vhat
-    kc, sigma = lp[LP_KC], lp[LP_SIGMA]
+    kc, sigma = lp[o + LP_KC], lp[o + LP_SIGMA]
     # Γ is symmetric by construction; the law reads its symmetric part so that integration
     # round-off in the antisymmetric part is never fed back: with forgetting, the
     # antisymmetric part of Γ̇ = βΓ − … would otherwise grow as e^{βt} and, once it is O(1),
     # destroy the positive definiteness of Γ (measured: λ_min(Γ) < 0 after 11 s at β = 2).
     gam = _symmetric(gam)
-    _accumulate(om0, om1, om2, delta, gam, kc, sigma, dwc, dgam)
-    npts = int(lp[LP_NPTS])
+    _accumulate(om0, om1, om2, delta, gam, kc, sigma, d, do)
+    npts = int(lp[o + LP_NPTS])
     if npts > 0:
-        k = lp[LP_KCE] / npts
+        k = lp[o + LP_KCE] / npts
         for j in range(npts):
-            e0, e1 = lp[LP_PTS + 2 * j], lp[LP_PTS + 2 * j + 1]
-            _, _, a0, a1, a2, dj = _residual(e0, e1, wc, wa, g, lp)
-            _accumulate(a0, a1, a2, dj, gam, k, sigma, dwc, dgam)
-    beta = lp[LP_BETA]
+            e0, e1 = lp[o + LP_PTS + 2 * j], lp[o + LP_PTS + 2 * j + 1]
+            _, _, a0, a1, a2, dj = _residual(e0, e1, wc, wa, g, lp, o)
+            _accumulate(a0, a1, a2, dj, gam, k, sigma, d, do)
+    beta = lp[o + LP_BETA]
     if beta > 0.0:
         norm = 0.0
         for i in range(9):
             norm += gam[i] * gam[i]
-        fade = 1.0 - math.sqrt(norm) / lp[LP_GMAX]
+        fade = 1.0 - math.sqrt(norm) / lp[o + LP_GMAX]
         if fade > 0.0:
             for i in range(9):
-                dgam[i] += beta * fade * gam[i]
+                d[do + 6 + i] += beta * fade * gam[i]
     # Actor (33): −k_a1/√(1+ωᵀω) ∇Φ G ∇Φᵀ (Ŵa − Ŵc) δ − k_a2 (Ŵa − Ŵc),  G = g R⁻¹ gᵀ
-    G00, G01, G10, G11 = _actor_metric(g, lp)
+    G00, G01, G10, G11 = _actor_metric(g, lp, o)
     d0, d1, d2 = wa[0] - wc[0], wa[1] - wc[1], wa[2] - wc[2]
     p0 = 2.0 * ev * d0 + ew * d1  # ∇Φᵀ (Ŵa − Ŵc)
     p1 = ev * d1 + 2.0 * ew * d2
     s0 = G00 * p0 + G01 * p1
     s1 = G10 * p0 + G11 * p1
-    k = lp[LP_KA1] * delta / math.sqrt(1.0 + om0 * om0 + om1 * om1 + om2 * om2)
-    ka2 = lp[LP_KA2]
-    dwa[0] = -k * (2.0 * ev * s0) - ka2 * d0
-    dwa[1] = -k * (ew * s0 + ev * s1) - ka2 * d1
-    dwa[2] = -k * (2.0 * ew * s1) - ka2 * d2
+    k = lp[o + LP_KA1] * delta / math.sqrt(1.0 + om0 * om0 + om1 * om1 + om2 * om2)
+    ka2 = lp[o + LP_KA2]
+    d[do + 3] = -k * (2.0 * ev * s0) - ka2 * d0
+    d[do + 4] = -k * (ew * s0 + ev * s1) - ka2 * d1
+    d[do + 5] = -k * (2.0 * ew * s1) - ka2 * d2
     return t0, t1, delta, vhat
 
 
 @njit
-def _actor_metric(g, lp):
+def _actor_metric(g, lp, o=0):
     """G = g R⁻¹ gᵀ (row-major) of the actor law (33)."""
-    ri = lp[LP_RINV:LP_RINV + 4]
+    ri = (lp[o + LP_RINV], lp[o + LP_RINV + 1], lp[o + LP_RINV + 2], lp[o + LP_RINV + 3])
     h00 = g[0] * ri[0] + g[1] * ri[2]
     h01 = g[0] * ri[1] + g[1] * ri[3]
     h10 = g[2] * ri[0] + g[3] * ri[2]
@@ -130,19 +134,20 @@ def _symmetric(gam):
 
 
 @njit
-def _accumulate(om0, om1, om2, delta, gam, gain, sigma, dwc, dgam):
+def _accumulate(om0, om1, om2, delta, gam, gain, sigma, d, do):
+    """The critic's terms of one error point into d[do:do + 3] (Ŵ̇c) and d[do + 6:do + 15] (Γ̇)."""
     go0 = gam[0] * om0 + gam[1] * om1 + gam[2] * om2
     go1 = gam[3] * om0 + gam[4] * om1 + gam[5] * om2
     go2 = gam[6] * om0 + gam[7] * om1 + gam[8] * om2
     rho = 1.0 + sigma * (om0 * go0 + om1 * go1 + om2 * go2)
     k = gain / rho
-    dwc[0] -= k * go0 * delta
-    dwc[1] -= k * go1 * delta
-    dwc[2] -= k * go2 * delta
+    d[do] -= k * go0 * delta
+    d[do + 1] -= k * go1 * delta
+    d[do + 2] -= k * go2 * delta
     go = (go0, go1, go2)
     for i in range(3):
         for j in range(3):
-            dgam[3 * i + j] -= k * go[i] * go[j]
+            d[do + 6 + 3 * i + j] -= k * go[i] * go[j]
 
 
 
@@ -164,7 +169,7 @@ def make_tangent_work():
 
 
 @njit
-def _residual_tangent(e0, e1, live, wc, wa, g, lp, tmp):
+def _residual_tangent(e0, e1, live, wc, wa, g, lp, tmp, o=0):
     """_residual at (e0, e1) with the gradients of τ̂, ω, δ over u in tmp; `live`: the error is
     u's own (e_v, e_w), else a fixed extrapolation point."""
     for r in range(T_P0, T_DELTA + 1):
@@ -177,8 +182,8 @@ def _residual_tangent(e0, e1, live, wc, wa, g, lp, tmp):
     if live:
         dp0[U_E], dp0[U_E + 1] = 2.0 * wa[0], wa[1]
         dp1[U_E], dp1[U_E + 1] = wa[1], 2.0 * wa[2]
-    t0, t1 = actor(e0, e1, wa[0], wa[1], wa[2], g, lp)
-    ri = lp[LP_RINV:LP_RINV + 4]
+    t0, t1 = actor(e0, e1, wa[0], wa[1], wa[2], g, lp, o)
+    ri = (lp[o + LP_RINV], lp[o + LP_RINV + 1], lp[o + LP_RINV + 2], lp[o + LP_RINV + 3])
     dt0, dt1, du0, du1 = tmp[T_T0], tmp[T_T1], tmp[T_U0], tmp[T_U1]
     for k in range(N_U):
         q0 = g[0] * dp0[k] + g[2] * dp1[k]
@@ -190,7 +195,8 @@ def _residual_tangent(e0, e1, live, wc, wa, g, lp, tmp):
     u0, u1 = g[0] * t0 + g[1] * t1, g[2] * t0 + g[3] * t1
     om0, om1, om2 = 2.0 * e0 * u0, e1 * u0 + e0 * u1, 2.0 * e1 * u1
     dom0, dom1, dom2 = tmp[T_OM0], tmp[T_OM1], tmp[T_OM2]
-    q, r = lp[LP_Q:LP_Q + 4], lp[LP_R:LP_R + 4]
+    q = (lp[o + LP_Q], lp[o + LP_Q + 1], lp[o + LP_Q + 2], lp[o + LP_Q + 3])
+    r = (lp[o + LP_R], lp[o + LP_R + 1], lp[o + LP_R + 2], lp[o + LP_R + 3])
     dd = tmp[T_DELTA]
     ct0 = 2.0 * r[0] * t0 + (r[1] + r[2]) * t1  # ∂(τᵀRτ)/∂τ
     ct1 = (r[1] + r[2]) * t0 + 2.0 * r[3] * t1
@@ -243,14 +249,15 @@ def _accumulate_tangent(om, delta, gs, gain, sigma, tmp, L):
 
 
 @njit
-def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp):
-    """L[r, k] = ∂(Ŵ̇c, Ŵ̇a, Γ̇)_r / ∂u_k of :func:`rates`, u = (e_v, e_w, Ŵc, Ŵa, Γ)."""
+def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp, o=0):
+    """L[r, k] = ∂(Ŵ̇c, Ŵ̇a, Γ̇)_r / ∂u_k of :func:`rates`, u = (e_v, e_w, Ŵc, Ŵa, Γ); the
+    learner's parameters at lp[o:o + N_LEARN], as for `rates`."""
     for r in range(15):
         for k in range(N_U):
             L[r, k] = 0.0
-    if lp[LP_FREEZE] != 0.0:
+    if lp[o + LP_FREEZE] != 0.0:
         return
-    kc, sigma = lp[LP_KC], lp[LP_SIGMA]
+    kc, sigma = lp[o + LP_KC], lp[o + LP_SIGMA]
     gs = np.empty(9)
     for i in range(3):
         for j in range(3):
@@ -263,23 +270,23 @@ def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp):
             tmp[T_GS + 3 * i + j, U_GAM + 3 * i + j] += 0.5
             tmp[T_GS + 3 * i + j, U_GAM + 3 * j + i] += 0.5
     om = np.empty(3)
-    npts = int(lp[LP_NPTS])
+    npts = int(lp[o + LP_NPTS])
     if npts > 0:  # extrapolation points first: the main point's tangents must be the last in tmp
-        kce = lp[LP_KCE] / npts
+        kce = lp[o + LP_KCE] / npts
         for j in range(npts):
-            a0, a1, a2, dj = _residual_tangent(lp[LP_PTS + 2 * j], lp[LP_PTS + 2 * j + 1], False, wc, wa, g, lp, tmp)
+            a0, a1, a2, dj = _residual_tangent(lp[o + LP_PTS + 2 * j], lp[o + LP_PTS + 2 * j + 1], False, wc, wa, g, lp, tmp, o)
             om[0], om[1], om[2] = a0, a1, a2
             _accumulate_tangent(om, dj, gs, kce, sigma, tmp, L)
-    om0, om1, om2, delta = _residual_tangent(ev, ew, True, wc, wa, g, lp, tmp)
+    om0, om1, om2, delta = _residual_tangent(ev, ew, True, wc, wa, g, lp, tmp, o)
     om[0], om[1], om[2] = om0, om1, om2
     _accumulate_tangent(om, delta, gs, kc, sigma, tmp, L)
-    beta = lp[LP_BETA]
+    beta = lp[o + LP_BETA]
     if beta > 0.0:  # Γ̇ += β fade Γs,  fade = 1 − ‖Γs‖_F/Γ_max
         norm = 0.0
         for i in range(9):
             norm += gs[i] * gs[i]
         norm = math.sqrt(norm)
-        fade = 1.0 - norm / lp[LP_GMAX]
+        fade = 1.0 - norm / lp[o + LP_GMAX]
         if fade > 0.0:
             for k in range(N_U):
                 dnorm = 0.0
@@ -287,18 +294,18 @@ def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp):
                     for i in range(9):
                         dnorm += gs[i] * tmp[T_GS + i, k]
                     dnorm /= norm
-                dfade = -dnorm / lp[LP_GMAX]
+                dfade = -dnorm / lp[o + LP_GMAX]
                 for i in range(9):
                     L[6 + i, k] += beta * (dfade * gs[i] + fade * tmp[T_GS + i, k])
     # actor (33): Ŵ̇a = −k_a1 δ/√(1+ωᵀω) ∇Φ G ∇Φᵀ (Ŵa − Ŵc) − k_a2 (Ŵa − Ŵc)
-    G00, G01, G10, G11 = _actor_metric(g, lp)
+    G00, G01, G10, G11 = _actor_metric(g, lp, o)
     d0, d1, d2 = wa[0] - wc[0], wa[1] - wc[1], wa[2] - wc[2]
     p0 = 2.0 * ev * d0 + ew * d1
     p1 = ev * d1 + 2.0 * ew * d2
     s0 = G00 * p0 + G01 * p1
     s1 = G10 * p0 + G11 * p1
     nrm = math.sqrt(1.0 + om0 * om0 + om1 * om1 + om2 * om2)
-    ka1, ka2 = lp[LP_KA1], lp[LP_KA2]
+    ka1, ka2 = lp[o + LP_KA1], lp[o + LP_KA2]
     kk = ka1 * delta / nrm
     dom = (tmp[T_OM0], tmp[T_OM1], tmp[T_OM2])
     dd = tmp[T_DELTA]

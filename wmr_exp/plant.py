@@ -50,11 +50,21 @@ REDUCED, LAGRANGIAN = 0, 1
 MODELS = {"reduced": REDUCED, "lagrangian": LAGRANGIAN}
 
 
+# The kernels below read a parameter vector at offset `o` (default 0): the closed loop passes its
+# whole parameter array and the plant's offset in it, since a slice would be a view whose
+# reference counting (two atomic operations) costs more than these functions' arithmetic.
+
 @njit(aot="UniTuple(f8, 4)(f8[::1])")
 def input_gain(pp):
     """Entries (g00, g01, g10, g11) of g = M̄⁻¹ B̄."""
-    m, inertia, b, r = pp[PL_M], pp[PL_I], pp[PL_B], pp[PL_R]
-    if pp[PL_FORM] == 0.0:
+    return gain(pp, 0)
+
+
+@njit
+def gain(pp, o):
+    """:func:`input_gain` of the parameters at pp[o:o + N_PLANT]."""
+    m, inertia, b, r = pp[o + PL_M], pp[o + PL_I], pp[o + PL_B], pp[o + PL_R]
+    if pp[o + PL_FORM] == 0.0:
         k, lever = 1.0 / b, r / b
     else:
         k, lever = 1.0 / r, b / r
@@ -62,55 +72,55 @@ def input_gain(pp):
 
 
 @njit
-def saturate(pp, tau1, tau2):
-    lim = pp[PL_TAU_MAX]
+def saturate(pp, tau1, tau2, o=0):
+    lim = pp[o + PL_TAU_MAX]
     return min(max(tau1, -lim), lim), min(max(tau2, -lim), lim)
 
 
 @njit
-def _input_rows(pp):
+def _input_rows(pp, o=0):
     """B(q) = [[k cθ, k cθ], [k sθ, k sθ], [l, −l]]: the factor k and the lever l of Eq. (5)."""
-    if pp[PL_FORM] == 0.0:
-        return 1.0 / pp[PL_B], pp[PL_R] / pp[PL_B]
-    return 1.0 / pp[PL_R], pp[PL_B] / pp[PL_R]
+    if pp[o + PL_FORM] == 0.0:
+        return 1.0 / pp[o + PL_B], pp[o + PL_R] / pp[o + PL_B]
+    return 1.0 / pp[o + PL_R], pp[o + PL_B] / pp[o + PL_R]
 
 
 @njit
-def body_velocity(pp, theta, s3, s4, s5):
+def body_velocity(pp, theta, s3, s4, s5, o=0):
     """η = (v, w) from the velocity slots 3, 4, 5 of the state (layout depends on the model)."""
-    if pp[PL_MODEL] == LAGRANGIAN:
+    if pp[o + PL_MODEL] == LAGRANGIAN:
         return s3 * math.cos(theta) + s4 * math.sin(theta), s5
     return s3, s4
 
 
 @njit
-def constraint_force(pp, theta, xdot, ydot, thdot):
+def constraint_force(pp, theta, xdot, ydot, thdot, o=0):
     """λ of Eq. (5): λ = −m (ẏ sθ + ẋ cθ) θ̇ (+ m α A q̇ with Baumgarte's stabilization)."""
     c, s = math.cos(theta), math.sin(theta)
-    lam = -pp[PL_M] * (ydot * s + xdot * c) * thdot
-    if pp[PL_BAUMGARTE] != 0.0:
-        lam += pp[PL_M] * pp[PL_BAUMGARTE] * (-xdot * s + ydot * c)
+    lam = -pp[o + PL_M] * (ydot * s + xdot * c) * thdot
+    if pp[o + PL_BAUMGARTE] != 0.0:
+        lam += pp[o + PL_M] * pp[o + PL_BAUMGARTE] * (-xdot * s + ydot * c)
     return lam
 
 
 @njit
-def lagrangian_rhs(pp, theta, xdot, ydot, thdot, tau1, tau2, taud1, taud2):
+def lagrangian_rhs(pp, theta, xdot, ydot, thdot, tau1, tau2, taud1, taud2, o=0):
     """(ẋ, ẏ, θ̇, ẍ, ÿ, θ̈, λ) of the Euler-Lagrange model (4)-(5), C = 0, G = 0."""
-    k, lever = _input_rows(pp)
+    k, lever = _input_rows(pp, o)
     c, s = math.cos(theta), math.sin(theta)
     u1, u2 = tau1 - taud1, tau2 - taud2
-    lam = constraint_force(pp, theta, xdot, ydot, thdot)
-    m = pp[PL_M]
+    lam = constraint_force(pp, theta, xdot, ydot, thdot, o)
+    m = pp[o + PL_M]
     f = k * (u1 + u2)
     # M q̈ = B u − Aᵀ λ,  Aᵀ = [−sθ, cθ, 0]ᵀ
     return (xdot, ydot, thdot, (c * f + s * lam) / m, (s * f - c * lam) / m,
-            lever * (u1 - u2) / pp[PL_I], lam)
+            lever * (u1 - u2) / pp[o + PL_I], lam)
 
 
 @njit
-def reduced_rhs(pp, theta, v, w, tau1, tau2, taud1, taud2):
+def reduced_rhs(pp, theta, v, w, tau1, tau2, taud1, taud2, o=0):
     """(ẋ, ẏ, θ̇, v̇, ẇ) of the reduced model (8) for the applied torque and disturbance."""
-    g00, g01, g10, g11 = input_gain(pp)
+    g00, g01, g10, g11 = gain(pp, o)
     u1, u2 = tau1 - taud1, tau2 - taud2
     return (v * math.cos(theta), v * math.sin(theta), w, g00 * u1 + g01 * u2, g10 * u1 + g11 * u2)
 

@@ -32,15 +32,15 @@ DESCRIPTIONS = {
 
 
 @njit
-def velocity(tp, t):
-    """(v_r, w_r, v̇_r, ẇ_r) at time t."""
-    if tp[TR_KIND] == HARMONIC:
-        av, omv, phv = tp[TR_AV], tp[TR_OMV], tp[TR_PHV]
-        aw, omw, phw = tp[TR_AW], tp[TR_OMW], tp[TR_PHW]
-        vr = tp[TR_V0] + av * math.sin(omv * t + phv)
-        wr = tp[TR_W0] + aw * math.sin(omw * t + phw)
+def velocity(tp, t, o=0):
+    """(v_r, w_r, v̇_r, ẇ_r) at time t (the parameters at tp[o:o + N_TRAJ], see plant.gain)."""
+    if tp[o + TR_KIND] == HARMONIC:
+        av, omv, phv = tp[o + TR_AV], tp[o + TR_OMV], tp[o + TR_PHV]
+        aw, omw, phw = tp[o + TR_AW], tp[o + TR_OMW], tp[o + TR_PHW]
+        vr = tp[o + TR_V0] + av * math.sin(omv * t + phv)
+        wr = tp[o + TR_W0] + aw * math.sin(omw * t + phw)
         return vr, wr, av * omv * math.cos(omv * t + phv), aw * omw * math.cos(omw * t + phw)
-    a, om = tp[TR_A], tp[TR_OM]
+    a, om = tp[o + TR_A], tp[o + TR_OM]
     s1, c1 = math.sin(om * t), math.cos(om * t)
     s2, c2 = math.sin(2 * om * t), math.cos(2 * om * t)
     xd1, yd1 = a * om * c1, a * om * c2
@@ -57,18 +57,18 @@ def velocity(tp, t):
 
 
 @njit
-def acceleration(tp, t):
+def acceleration(tp, t, o=0):
     """(v̈_r, ẅ_r) at time t: what ∂f/∂t of the loop needs beyond :func:`velocity`, through the
     feedforward's η̇_d.  Exact for HARMONIC; for the lemniscate a central difference of
     :func:`velocity`'s rates (smooth in t; error ~1e-10 relative, below the integrator's
     tolerances by orders of magnitude)."""
-    if tp[TR_KIND] == HARMONIC:
-        av, omv, phv = tp[TR_AV], tp[TR_OMV], tp[TR_PHV]
-        aw, omw, phw = tp[TR_AW], tp[TR_OMW], tp[TR_PHW]
+    if tp[o + TR_KIND] == HARMONIC:
+        av, omv, phv = tp[o + TR_AV], tp[o + TR_OMV], tp[o + TR_PHV]
+        aw, omw, phw = tp[o + TR_AW], tp[o + TR_OMW], tp[o + TR_PHW]
         return -av * omv * omv * math.sin(omv * t + phv), -aw * omw * omw * math.sin(omw * t + phw)
     h = 1e-4 * max(1.0, abs(t))
-    _, _, vp, wp = velocity(tp, t + h)
-    _, _, vm, wm = velocity(tp, t - h)
+    _, _, vp, wp = velocity(tp, t + h, o)
+    _, _, vm, wm = velocity(tp, t - h, o)
     return (vp - vm) / (2.0 * h), (wp - wm) / (2.0 * h)
 
 
