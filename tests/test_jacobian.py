@@ -81,6 +81,41 @@ def test_chain_rule_jacobian_equals_central_differences(overrides):
         assert saturated_seen  # the clipped channel's zero gradient was exercised
 
 
+ACTIVE_CASES = CASES + [("plant=lagrangian",), ("plant=lagrangian", "controller=pd"),
+                        ("controller=actor_critic", "controller.observer=false")]
+
+
+@pytest.mark.parametrize("overrides", ACTIVE_CASES, ids=lambda o: " ".join(o) or "paper")
+def test_the_step_over_the_active_states_is_the_full_step(overrides):
+    """integrator._step works on the active states only: every other state's derivative must be
+    identically zero, and then the step equals, to the bit, the same step over all states."""
+    sc = Scenario.from_config(make_cfg(*overrides))
+    rng = np.random.default_rng(3)
+    n = sc.x0.shape[0]
+    hold = np.zeros(cl.N_HOLD)
+    if sc.sampled:
+        hold[cl.H_USE] = 1.0
+        hold[[cl.H_TAU1, cl.H_TAU2, cl.H_EV, cl.H_EW, cl.H_V, cl.H_W]] = rng.normal(size=6)
+    wk = integrator.make_work(n)
+    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense, jw, nz, act = wk
+    m = integrator.active_indices(sc.active, act)
+    assert 0 < m < n and list(act[:m]) == list(np.flatnonzero(sc.active))
+    for i, x in enumerate(random_states(sc, rng, 4)):
+        t = (0.05, 0.79, 2.61, 7.3)[i]
+        cl.closed_loop(t, x, sc.p, sc.table, hold, sig, f0)
+        assert np.all(f0[~sc.active] == 0.0), (overrides, np.flatnonzero(f0[~sc.active]))
+        integrator._jacobian(t, x, f0, sc.p, sc.table, hold, sc.active, sig, jac, ft, fa, u, xn, jw)
+        out = []
+        for idx in (act[:m].copy(), np.arange(n)):
+            r = integrator._step(t, x, 1e-4, sc.p, sc.table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn,
+                                 dense, sc.rtol, sc.atol, nz, idx, idx.shape[0])
+            out.append((r, xn.copy(), dense.copy()))
+        (r1, x1, d1), (r2, x2, d2) = out
+        assert r1 == r2 and r1[0] and r1[1]
+        assert x1.tobytes() == x2.tobytes() and d1.tobytes() == d2.tobytes()
+        assert np.abs(x1 - x).max() > 0
+
+
 def test_uncovered_plants_fall_back_to_differences():
     sc = Scenario.from_config(make_cfg("plant=lagrangian"))
     covered, _, _, _ = jacobians(sc, sc.x0.copy(), 0.1, np.zeros(cl.N_HOLD))

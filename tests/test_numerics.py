@@ -53,11 +53,11 @@ def test_lu_solve_matches_numpy(n):
             a[rng.random((n, n)) < 0.4] = 0.0
             a[np.arange(n), np.arange(n)] += 2.0
             lu = a.copy()
-        assert _lu(lu, piv, np.zeros(n, dtype=np.int64))
+        assert _lu(lu, piv, np.zeros(n, dtype=np.int64), n)
         x = b.copy()
-        _solve(lu, piv, x)
+        _solve(lu, piv, x, n)
         np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-11)
-    assert not _lu(np.zeros((n, n)), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
+    assert not _lu(np.zeros((n, n)), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), n)
 
 
 def test_rodas4_converges_with_order_four():

@@ -24,7 +24,7 @@ from . import closedloop as cl
 from . import controllers, disturbance, plant, trajectory
 from ._jit import njit
 from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _jacobian,
-                         _step, advance, beyond, interpolate, make_work, next_step)
+                         _step, active_indices, advance, beyond, interpolate, make_work, next_step)
 from .plant import PlantParams
 from .trajectory import Trajectory
 
@@ -218,7 +218,8 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
         return OK, 0.0
 
     # continuous: natural steps, signals by Rodas4's dense output at the grid points
-    sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense, jw, nz = wk
+    sig, jac, w, piv, ft, f0, fa, u, xn, kk, xi, dense, jw, nz, act = wk
+    m = active_indices(active, act)
     t_end = (n - 1) * dt
     t = rs[R_T]
     last_rejected = rs[R_LASTREJ] != 0.0
@@ -237,7 +238,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
             cl.closed_loop(t, x, p, table, hold, sig, f0)
             _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xi, jw)
         ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, kk,
-                                xn, dense, rtol, atol, nz)
+                                xn, dense, rtol, atol, nz, act, m)
         if ok and finite and err <= 1.0:
             t_new = t + hs if hs < t_stop - t else t_stop
             # grid points inside (t, t_new]: interpolate (all of them, even past k_end, so

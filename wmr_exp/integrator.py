@@ -48,14 +48,14 @@ D1, D2, D3, D4 = 0.25, -0.1043, 0.1035, -0.0362
 
 
 @njit
-def _lu(a, piv, nz):
-    """In-place LU with partial pivoting; returns False if singular.  `nz` (n ints) is scratch.
+def _lu(a, piv, nz, n):
+    """In-place LU with partial pivoting of a[:n, :n]; returns False if singular.  `nz` (n ints)
+    is scratch.
 
     Each elimination step updates the rows below only at the pivot row's nonzero columns: the
     iteration matrix is about half zeros (the pose, reference and observer rows are sparse),
     and skipping a zero term leaves a value unchanged, so this is the same LU to the bit,
     ~25% faster on the paper loop's mid-run Jacobian."""
-    n = a.shape[0]
     for k in range(n):
         m = k
         big = abs(a[k, k])
@@ -86,12 +86,11 @@ def _lu(a, piv, nz):
 
 
 @njit
-def _solve(a, piv, b):
-    """Solve (LU) x = b in place.  Rows go four at a time: each row's sum is one chain of
+def _solve(a, piv, b, n):
+    """Solve (LU) x = b[:n] in place (LU in a[:n, :n]).  Rows go four at a time: each row's sum is one chain of
     dependent subtractions, and four independent chains keep the floating-point pipeline full
     (2x faster than one row at a time on this size).  Forward rows sum in ascending j, backward
     rows in descending j, so every term that is not yet known comes last."""
-    n = a.shape[0]
     for k in range(n):
         m = piv[k]
         if m != k:
@@ -202,68 +201,105 @@ def make_work(n):
     return (np.empty(128), np.empty((n, n)), np.empty((n, n)), np.empty(n, dtype=np.int64),
             np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
             np.empty((6, n)), np.empty(n), np.empty((2, n)), jacobian.make_work(n),
-            np.empty(n, dtype=np.int64))
+            np.empty(n, dtype=np.int64), np.empty(n + 1, dtype=np.int64))
 
 
 @njit
-def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol, nz):
+def active_indices(active, act):
+    """act[:m] = the indices of the active states, ascending; returns m."""
+    m = 0
+    for i in range(active.shape[0]):
+        if active[i]:
+            act[m] = i
+            m += 1
+    return m
+
+
+@njit
+def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol, nz,
+          act, m):
     """One Rodas4 step of size hs from (t, x) with Jacobian `jac`.
 
     Writes the candidate xn and the dense-output coefficients; returns (ok_lu, finite, err).
+
+    The step works on the m active states act[:m] only.  The others' derivative is identically
+    zero (controllers.Controller.active_states), so their rows and columns of the Jacobian are
+    zero, W = I/(hγ) − J is I/(hγ) there, and every stage vector is zero there: the full
+    step's values for them are x itself.  Over the active states this is the full step's
+    arithmetic in the same order (the skipped terms are exact zeros), so the results are the
+    same to the bit, on a smaller matrix (25 of 28 states for the actor-critic, 13 for PD).
     """
     n = x.shape[0]
     ig = 1.0 / (hs * GAMMA)
-    for i in range(n):
-        for j in range(n):
-            w[i, j] = -jac[i, j]
-        w[i, i] += ig
-    if not _lu(w, piv, nz):
+    for a in range(m):
+        i = act[a]
+        for b in range(m):
+            w[a, b] = -jac[i, act[b]]
+        w[a, a] += ig
+    if not _lu(w, piv, nz, m):
         return False, False, math.inf
     ih = 1.0 / hs
-    k1, k2, k3, k4, k5, k6 = k[0], k[1], k[2], k[3], k[4], k[5]
+    # stage vectors k[s, a] over the active states; u, fa and the state vectors stay full-size
     for i in range(n):
-        k1[i] = f0[i] + hs * D1 * ft[i]
-    _solve(w, piv, k1)
-    for i in range(n):
-        u[i] = x[i] + A21 * k1[i]
+        u[i] = x[i]
+    for a in range(m):
+        i = act[a]
+        k[0, a] = f0[i] + hs * D1 * ft[i]
+    _solve(w, piv, k[0], m)
+    for a in range(m):
+        i = act[a]
+        u[i] = x[i] + A21 * k[0, a]
     closed_loop(t + CC2 * hs, u, p, table, hold, sig, fa)
-    for i in range(n):
-        k2[i] = fa[i] + hs * D2 * ft[i] + C21 * ih * k1[i]
-    _solve(w, piv, k2)
-    for i in range(n):
-        u[i] = x[i] + A31 * k1[i] + A32 * k2[i]
+    for a in range(m):
+        i = act[a]
+        k[1, a] = fa[i] + hs * D2 * ft[i] + C21 * ih * k[0, a]
+    _solve(w, piv, k[1], m)
+    for a in range(m):
+        i = act[a]
+        u[i] = x[i] + A31 * k[0, a] + A32 * k[1, a]
     closed_loop(t + CC3 * hs, u, p, table, hold, sig, fa)
-    for i in range(n):
-        k3[i] = fa[i] + hs * D3 * ft[i] + ih * (C31 * k1[i] + C32 * k2[i])
-    _solve(w, piv, k3)
-    for i in range(n):
-        u[i] = x[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i]
+    for a in range(m):
+        i = act[a]
+        k[2, a] = fa[i] + hs * D3 * ft[i] + ih * (C31 * k[0, a] + C32 * k[1, a])
+    _solve(w, piv, k[2], m)
+    for a in range(m):
+        i = act[a]
+        u[i] = x[i] + A41 * k[0, a] + A42 * k[1, a] + A43 * k[2, a]
     closed_loop(t + CC4 * hs, u, p, table, hold, sig, fa)
-    for i in range(n):
-        k4[i] = fa[i] + hs * D4 * ft[i] + ih * (C41 * k1[i] + C42 * k2[i] + C43 * k3[i])
-    _solve(w, piv, k4)
-    for i in range(n):
-        u[i] = x[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]
+    for a in range(m):
+        i = act[a]
+        k[3, a] = fa[i] + hs * D4 * ft[i] + ih * (C41 * k[0, a] + C42 * k[1, a] + C43 * k[2, a])
+    _solve(w, piv, k[3], m)
+    for a in range(m):
+        i = act[a]
+        u[i] = x[i] + A51 * k[0, a] + A52 * k[1, a] + A53 * k[2, a] + A54 * k[3, a]
     closed_loop(t + hs, u, p, table, hold, sig, fa)
-    for i in range(n):
-        k5[i] = fa[i] + ih * (C51 * k1[i] + C52 * k2[i] + C53 * k3[i] + C54 * k4[i])
-    _solve(w, piv, k5)
-    for i in range(n):
-        u[i] += k5[i]
+    for a in range(m):
+        i = act[a]
+        k[4, a] = fa[i] + ih * (C51 * k[0, a] + C52 * k[1, a] + C53 * k[2, a] + C54 * k[3, a])
+    _solve(w, piv, k[4], m)
+    for a in range(m):
+        u[act[a]] += k[4, a]
     closed_loop(t + hs, u, p, table, hold, sig, fa)
-    for i in range(n):
-        k6[i] = fa[i] + ih * (C61 * k1[i] + C62 * k2[i] + C63 * k3[i] + C64 * k4[i] + C65 * k5[i])
-    _solve(w, piv, k6)
+    for a in range(m):
+        i = act[a]
+        k[5, a] = fa[i] + ih * (C61 * k[0, a] + C62 * k[1, a] + C63 * k[2, a] + C64 * k[3, a] + C65 * k[4, a])
+    _solve(w, piv, k[5], m)
     finite = True
     err = 0.0
     for i in range(n):
-        xn[i] = u[i] + k6[i]
+        xn[i] = x[i]
+        dense[0, i] = 0.0
+        dense[1, i] = 0.0
+    for a in range(m):
+        i = act[a]
+        xn[i] = u[i] + k[5, a]
         if not math.isfinite(xn[i]):
             finite = False
         sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
-        err += (k6[i] / sc) ** 2
-        dense[0, i] = H21 * k1[i] + H22 * k2[i] + H23 * k3[i] + H24 * k4[i] + H25 * k5[i]
-        dense[1, i] = H31 * k1[i] + H32 * k2[i] + H33 * k3[i] + H34 * k4[i] + H35 * k5[i]
+        err += (k[5, a] / sc) ** 2
+        dense[0, i] = H21 * k[0, a] + H22 * k[1, a] + H23 * k[2, a] + H24 * k[3, a] + H25 * k[4, a]
+        dense[1, i] = H31 * k[0, a] + H32 * k[1, a] + H33 * k[2, a] + H34 * k[3, a] + H35 * k[4, a]
     return True, finite, math.sqrt(err / n)
 
 
@@ -310,7 +346,8 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
     Every accepted step is checked against `bound` (BOUND), so a solution blowing up inside a
     long interval stops at once instead of grinding through ever smaller steps.
     """
-    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense, jw, nz = wk
+    sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense, jw, nz, act = wk
+    m = active_indices(active, act)
     t = t0
     steps = 0
     rejected = 0
@@ -330,7 +367,8 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
         if need_jac:
             closed_loop(t, x, p, table, hold, sig, f0)
             _jacobian(t, x, f0, p, table, hold, active, sig, jac, ft, fa, u, xn, jw)
-        ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol, nz)
+        ok, finite, err = _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dense, rtol, atol,
+                                nz, act, m)
         if fixed_h > 0.0:
             if not (ok and finite):
                 return NONFINITE, h, steps, rejected, h
