@@ -223,10 +223,11 @@ def _accumulate_tangent(om, delta, gs, gain, sigma, tmp, L):
     """The gradient of _accumulate's increments (normalized critic step) added into L."""
     dom = (tmp[T_OM0], tmp[T_OM1], tmp[T_OM2])
     dd = tmp[T_DELTA]
-    go = np.empty(3)
+    # go = Γs ω as a tuple: no allocation at every step
+    go = (gs[0] * om[0] + gs[1] * om[1] + gs[2] * om[2], gs[3] * om[0] + gs[4] * om[1] + gs[5] * om[2],
+          gs[6] * om[0] + gs[7] * om[1] + gs[8] * om[2])
     dgo = (tmp[T_GO0], tmp[T_GO1], tmp[T_GO2])
     for i in range(3):
-        go[i] = gs[3 * i] * om[0] + gs[3 * i + 1] * om[1] + gs[3 * i + 2] * om[2]
         for k in range(N_U):
             acc = 0.0
             for j in range(3):
@@ -258,10 +259,10 @@ def rates_jacobian(ev, ew, wc, wa, gam, g, lp, L, tmp, o=0):
     if lp[o + LP_FREEZE] != 0.0:
         return
     kc, sigma = lp[o + LP_KC], lp[o + LP_SIGMA]
-    gs = np.empty(9)
-    for i in range(3):
-        for j in range(3):
-            gs[3 * i + j] = 0.5 * (gam[3 * i + j] + gam[3 * j + i])
+    # Γs = (Γ + Γᵀ)/2 row-major, as a tuple (no allocation at every step)
+    gs = (0.5 * (gam[0] + gam[0]), 0.5 * (gam[1] + gam[3]), 0.5 * (gam[2] + gam[6]),
+          0.5 * (gam[3] + gam[1]), 0.5 * (gam[4] + gam[4]), 0.5 * (gam[5] + gam[7]),
+          0.5 * (gam[6] + gam[2]), 0.5 * (gam[7] + gam[5]), 0.5 * (gam[8] + gam[8]))
     for r in range(9):  # ∇Γs: Γs_ij = (γ_ij + γ_ji)/2
         for k in range(N_U):
             tmp[T_GS + r, k] = 0.0
