@@ -54,8 +54,10 @@ def _lu(a, piv, nz, n):
 
     Each elimination step updates the rows below only at the pivot row's nonzero columns: the
     iteration matrix is about half zeros (the pose, reference and observer rows are sparse),
-    and skipping a zero term leaves a value unchanged, so this is the same LU to the bit,
-    ~25% faster on the paper loop's mid-run Jacobian."""
+    and skipping a zero term leaves a value unchanged, so this is the same LU to the bit.  A
+    contiguous update of every column (which the compiler vectorizes) is faster on one mid-run
+    matrix in isolation (1.3 against 1.9 µs) but made the paper run slower (30 against 28 ms,
+    interleaved), so the index list stays."""
     for k in range(n):
         m = k
         big = abs(a[k, k])
