@@ -95,6 +95,49 @@ print("numba" in sys.modules)
 """
 
 
+_THREADS = """
+import hashlib
+from concurrent.futures import ThreadPoolExecutor
+from hydra import compose, initialize_config_dir
+from wmr_exp.app import CONF_DIR
+from wmr_exp.engine import Scenario, simulate
+scs = []
+for ov in {scenarios!r}:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        scs.append(Scenario.from_config(compose(config_name="config", overrides=ov + ["sim.T=1"])))
+digest = lambda sc: hashlib.sha1(simulate(sc, chunk=0.3).signals.tobytes()).hexdigest()
+alone = [digest(sc) for sc in scs]
+# the same Scenario objects (the same arrays) simulated on four threads at once, many times
+with ThreadPoolExecutor(4) as pool:
+    for _ in range(5):
+        assert list(pool.map(digest, scs * 4)) == alone * 4
+print("threads ok")
+"""
+
+
+def test_the_built_modules_reference_counts_are_plain_and_numbas_stay_atomic():
+    """The ahead-of-time module's NRT counts references with plain loads and stores (see
+    aot._PlainRefcounts); numba's own runtime, which the JIT uses, keeps its atomic ones."""
+    from numba.core.registry import cpu_target
+    from numba.core.runtime import nrtdynmod
+
+    from wmr_exp import aot
+
+    ctx = cpu_target.target_context
+    view = aot._nrt_for_pycc(nrtdynmod)
+    assert isinstance(view, aot._PlainRefcounts) and view.incref_decref_ty is nrtdynmod.incref_decref_ty
+
+    def counting(mod):
+        ir_mod, _ = mod.create_nrt_module(ctx)
+        return {op: str(ir_mod.get_global(f"nrt_atomic_{op}")) for op in ("add", "sub")}
+
+    plain, atomic = counting(view), counting(nrtdynmod)
+    for op in ("add", "sub"):
+        assert "atomicrmw" not in plain[op] and "load" in plain[op] and "store" in plain[op], plain[op]
+        assert f"atomicrmw {op}" in atomic[op], atomic[op]
+    assert nrtdynmod._define_atomic_inc_dec is not None and "atomicrmw" in counting(nrtdynmod)["add"]
+
+
 @pytest.mark.slow
 def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_numba(tmp_path):
     env = _env(tmp_path, "1")
@@ -125,6 +168,10 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
     assert aot.stdout.split("\n")[-2:] == ["False", ""] and jit.stdout.split("\n")[-2:] == ["True", ""]
     assert aot.stdout.splitlines()[:-1] == jit.stdout.splitlines()[:-1]
     assert all(line.startswith("ok ") for line in aot.stdout.splitlines()[:-1])
+
+    # its plain reference counts under threads: the same Scenario objects on four threads at once
+    p = _py(_THREADS.format(scenarios=list(_SCENARIOS)), env, tmp_path)
+    assert p.returncode == 0 and p.stdout.strip() == "threads ok", p.stderr[-2000:]
 
     # the batch launcher's threads run it too (it releases the GIL): the same tables
     tables = {}

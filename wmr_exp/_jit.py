@@ -43,6 +43,7 @@ _KERNEL_MODULES = (
     "jacobian.py",
     "integrator.py",
     "engine.py",
+    "aot.py",  # how the ahead-of-time module is built
 )
 
 

@@ -14,7 +14,8 @@ current sources is built; ``--force`` rebuilds it (and tries again after a faile
 The build compiles the same Python functions with the JIT's options (numba's numpy error
 model: a division by zero gives inf/nan, not an exception; the GIL released around a call),
 for the architecture's baseline CPU (the module is shared by the machines that share the cache
-directory; a failed build is remembered per machine).
+directory; a failed build is remembered per machine).  Its reference counts are not atomic
+(`_PlainRefcounts` says why that is safe): the engine ~11% faster than with numba's JIT.
 """
 
 from __future__ import annotations
@@ -55,6 +56,68 @@ def _pycc():
     return CC, compiler
 
 
+def _define_plain_inc_dec(nrtdynmod):
+    """numba's ``_define_atomic_inc_dec`` (nrtdynmod) with a plain load, add and store, returning
+    the new count as the atomic version does."""
+    from llvmlite import ir
+
+    word = nrtdynmod._word_type
+
+    def define(module, op, ordering):
+        fn = ir.Function(module, ir.FunctionType(word, [word.as_pointer()]), name=f"nrt_atomic_{op}")
+        [ptr] = fn.args
+        b = ir.IRBuilder(fn.append_basic_block())
+        new = getattr(b, op)(b.load(ptr), ir.Constant(word, 1))
+        b.store(new, ptr)
+        b.ret(new)
+        return fn
+
+    return define
+
+
+class _PlainRefcounts:
+    """What pycc sees as ``numba.core.runtime.nrtdynmod`` during a build: the same module, except
+    that the reference counting it compiles into the built module uses plain loads and stores.
+
+    Why: numba counts the references of every array argument and every view with atomic
+    read-modify-writes (``lock``-prefixed on x86): 11% of the paper run here, after the kernels
+    were written to need few of them (25-26 against 28.6-29 ms, interleaved).  They need not be
+    atomic in this module: each array argument of an entry point gets a meminfo of its own at
+    the call (numba's ``NRT_adapt_ndarray_from_python`` wraps the array anew at every call),
+    and every other meminfo a call touches is one the call allocated, so no meminfo is touched
+    by two threads at once while kernels run side by side (the batch launcher's threads, the
+    signal writer's).  An array a call returns is released later by Python under the GIL
+    through numba's C runtime, which stays atomic.  numba's own (process-wide) runtime, which the
+    JIT uses, is not changed: the swap lasts the one call that makes the module's copy."""
+
+    def __init__(self, nrtdynmod):
+        self._nrtdynmod = nrtdynmod
+        self._plain = _define_plain_inc_dec(nrtdynmod)
+
+    def __getattr__(self, name):
+        return getattr(self._nrtdynmod, name)
+
+    def create_nrt_module(self, ctx):
+        nd = self._nrtdynmod
+        saved = nd._define_atomic_inc_dec
+        nd._define_atomic_inc_dec = self._plain
+        try:
+            return nd.create_nrt_module(ctx)
+        finally:
+            nd._define_atomic_inc_dec = saved
+
+
+def _nrt_for_pycc(nrtdynmod):
+    """`_PlainRefcounts` where this numba has the private pieces it replaces, else numba's own
+    module (atomic counts: slower, equally correct)."""
+    if all(hasattr(nrtdynmod, n) for n in ("_define_atomic_inc_dec", "_word_type", "create_nrt_module")):
+        try:
+            return _PlainRefcounts(nrtdynmod)
+        except Exception:  # noqa: BLE001  (llvmlite's API moved: keep numba's)
+            pass
+    return nrtdynmod
+
+
 def build(*, force: bool = False, verbose: bool = False) -> Path:
     """Build the module for the current kernel sources (unless it is there) and return its path.
 
@@ -81,8 +144,10 @@ def build(*, force: bool = False, verbose: bool = False) -> Path:
 
     target.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".build-", dir=target.parent))
-    saved = pycc_compiler.Flags
+    saved = pycc_compiler.Flags, getattr(pycc_compiler, "nrtdynmod", None)
     pycc_compiler.Flags = _Flags
+    if saved[1] is not None:
+        pycc_compiler.nrtdynmod = _nrt_for_pycc(saved[1])
     try:
         cc = CC("wmr_exp_kernels")
         cc.output_dir = str(work)
@@ -100,7 +165,9 @@ def build(*, force: bool = False, verbose: bool = False) -> Path:
             raise RuntimeError(f"numba.pycc wrote no {target.name} in {work}")
         os.replace(built, target)
     finally:
-        pycc_compiler.Flags = saved
+        pycc_compiler.Flags = saved[0]
+        if saved[1] is not None:
+            pycc_compiler.nrtdynmod = saved[1]
         shutil.rmtree(work, ignore_errors=True)
     return target
 
