@@ -33,14 +33,14 @@ def measure(overrides=(), repeat: int = 3, truth: bool = False) -> dict:
         cfg = compose(config_name="config", overrides=list(overrides))
     sc = Scenario.from_config(cfg)
     simulate(sc)  # compile / load the cache outside the timing
-    t_eng = []
+    ref = ReferenceLoop(sc)
+    t_eng, t_ref = [], []
+    # interleaved, as many of each (a best of more tries is biased low): a slow spell of a
+    # shared machine then falls on both sides instead of on one side's whole block
     for _ in range(repeat):
         t0 = time.perf_counter()
         res = simulate(sc)
         t_eng.append(time.perf_counter() - t0)
-    ref = ReferenceLoop(sc)
-    t_ref = []
-    for _ in range(repeat):  # as many as the engine: a best of more tries is biased low
         t0 = time.perf_counter()
         _, _, y = ref.solve(sc.T, method="LSODA", rtol=1e-8, atol=1e-10)
         t_ref.append(time.perf_counter() - t0)
