@@ -138,6 +138,22 @@ def test_the_built_modules_reference_counts_are_plain_and_numbas_stay_atomic():
     assert nrtdynmod._define_atomic_inc_dec is not None and "atomicrmw" in counting(nrtdynmod)["add"]
 
 
+def test_a_numba_without_the_replaced_pieces_keeps_its_atomic_counts():
+    """Where numba's private NRT pieces are missing or changed, the build keeps numba's own
+    (atomic) module: slower, equally correct."""
+    import types
+
+    from numba.core.runtime import nrtdynmod
+
+    from wmr_exp import aot
+
+    bare = types.SimpleNamespace(create_nrt_module=nrtdynmod.create_nrt_module)
+    assert aot._nrt_for_pycc(bare) is bare
+    changed = types.SimpleNamespace(create_nrt_module=nrtdynmod.create_nrt_module,
+                                    _define_atomic_inc_dec=nrtdynmod._define_atomic_inc_dec, _word_type=None)
+    assert aot._nrt_for_pycc(changed) is changed  # llvmlite refuses a None word type
+
+
 @pytest.mark.slow
 def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_numba(tmp_path):
     env = _env(tmp_path, "1")

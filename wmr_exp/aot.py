@@ -112,8 +112,12 @@ def _nrt_for_pycc(nrtdynmod):
     module (atomic counts: slower, equally correct)."""
     if all(hasattr(nrtdynmod, n) for n in ("_define_atomic_inc_dec", "_word_type", "create_nrt_module")):
         try:
-            return _PlainRefcounts(nrtdynmod)
-        except Exception:  # noqa: BLE001  (llvmlite's API moved: keep numba's)
+            from llvmlite import ir
+
+            view = _PlainRefcounts(nrtdynmod)
+            view._plain(ir.Module(name="probe"), "add", "monotonic")  # does it still define?
+            return view
+        except Exception:  # noqa: BLE001  (numba's or llvmlite's internals moved: keep numba's)
             pass
     return nrtdynmod
 
