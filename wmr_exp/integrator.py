@@ -89,9 +89,9 @@ def _lu(a, piv, nz, n):
 
 @njit
 def _solve(a, piv, b, n):
-    """Solve (LU) x = b[:n] in place (LU in a[:n, :n]).  Rows go four at a time: each row's sum is one chain of
-    dependent subtractions, and four independent chains keep the floating-point pipeline full
-    (2x faster than one row at a time on this size).  Forward rows sum in ascending j, backward
+    """Solve (LU) x = b[:n] in place, the LU in a[:n, :n].  Rows go four at a time: each row's
+    sum is one chain of dependent subtractions, and four independent chains keep the
+    floating-point pipeline full (2x faster than one row at a time on this size).  Forward rows sum in ascending j, backward
     rows in descending j, so every term that is not yet known comes last."""
     for k in range(n):
         m = piv[k]
@@ -203,7 +203,7 @@ def make_work(n):
     return (np.empty(128), np.empty((n, n)), np.empty((n, n)), np.empty(n, dtype=np.int64),
             np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
             np.empty((6, n)), np.empty(n), np.empty((2, n)), jacobian.make_work(n),
-            np.empty(n, dtype=np.int64), np.empty(n + 1, dtype=np.int64))
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
 
 
 @njit
