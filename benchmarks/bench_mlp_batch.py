@@ -6,7 +6,7 @@ lockstep tick loop, the members' networks as batched tensors on the machine's co
 script checks that the batch's seed-0 member equals the solo run bit for bit and prints
 batched time / one-seed time.
 
-    python benchmarks/bench_mlp_batch.py [--n 32] [--T 2] [--repeat 2]
+    python benchmarks/bench_mlp_batch.py [--n 32] [--T 2] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -32,20 +32,23 @@ def _scenario(seed: int, T: float) -> Scenario:
     return Scenario.from_config(cfg)
 
 
-def _best(fn, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+def _timed(fn) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
 
 
-def measure(n: int = 32, T: float = 2.0, repeat: int = 2) -> dict:
+def measure(n: int = 32, T: float = 2.0, repeat: int = 3) -> dict:
     scs = [_scenario(s, T) for s in range(n)]
     simulate(_scenario(0, 0.02))  # torch import and the compiled kernels outside the timing
-    one, solo = _best(lambda: simulate(scs[0]), repeat)
-    many, batch = _best(lambda: simulate_batch(scs), repeat)
+    # one seed and the batch interleaved, best of `repeat` each: on a shared machine a slow
+    # spell then hits both sides rather than one whole block
+    one = many = float("inf")
+    for _ in range(repeat):
+        t, solo = _timed(lambda: simulate(scs[0]))
+        one = min(one, t)
+        t, batch = _timed(lambda: simulate_batch(scs))
+        many = min(many, t)
     agree = batch[0].signals.tobytes() == solo.signals.tobytes() and all(
         batch[0].extra[k].tobytes() == solo.extra[k].tobytes() for k in solo.extra)
     return {"one_s": one, "batch_s": many, "ratio": many / one, "n": n, "T": T, "agree": agree,
@@ -56,7 +59,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--T", type=float, default=2.0)
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
     r = measure(a.n, a.T, a.repeat)
     print(f"one seed {r['one_s']:.2f} s, {r['n']} seeds batched {r['batch_s']:.2f} s: {r['ratio']:.2f}x "

@@ -126,7 +126,7 @@ def bench_sweep(quick: bool) -> Row:
 def bench_mlp_batch(quick: bool) -> Row:
     import bench_mlp_batch
 
-    n, T, repeat = (4, 0.2, 1) if quick else (32, 2.0, 2)
+    n, T, repeat = (4, 0.2, 1) if quick else (32, 2.0, 3)
     r = bench_mlp_batch.measure(n=n, T=T, repeat=repeat)
     return Row(f"MLP learner: {n} seeds batched vs one seed (T={T:g} s, in process)", r["ratio"], "<= 3x",
                f"{n} seeds {r['batch_s']:.2f} s vs one seed {r['one_s']:.2f} s (learner set-up, prior fit "
