@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -13,6 +15,19 @@ from wmr_exp import closedloop as cl
 from wmr_exp import metrics
 from wmr_exp.columns import Columns, csv_text, matrix
 from wmr_exp.engine import Scenario, simulate
+
+
+CSV_VALUES = [
+    [1.5, math.nan, math.inf, -math.inf, -0.0, 1e-300, 0.1 + 0.2, 2.0 ** 60],  # float64
+    [1.5, None, 3],  # float64 with a missing value and an int
+    [None, None, None],  # object, all missing
+    [3, 0, -7],  # int64
+    [True, False, True],  # bool
+    ["a", "b,c", 'd"e'],  # strings that need quoting
+    ["line\nbreak", None, " lead"],
+    ["é θ ω", "", "x"],
+    [np.float64(2.5), np.int64(4), np.float32(0.5)],
+]
 
 
 def _pandas_csv(rows):
@@ -64,17 +79,7 @@ def test_metrics_rows_are_the_table_of_the_dataframe(run_result):
     assert csv_text(rows) == _pandas_csv(rows)
 
 
-@pytest.mark.parametrize("values", [
-    [1.5, math.nan, math.inf, -math.inf, -0.0, 1e-300, 0.1 + 0.2, 2.0 ** 60],  # float64
-    [1.5, None, 3],  # float64 with a missing value and an int
-    [None, None, None],  # object, all missing
-    [3, 0, -7],  # int64
-    [True, False, True],  # bool
-    ["a", "b,c", 'd"e'],  # strings that need quoting
-    ["line\nbreak", None, " lead"],
-    ["é θ ω", "", "x"],
-    [np.float64(2.5), np.int64(4), np.float32(0.5)],
-])
+@pytest.mark.parametrize("values", CSV_VALUES)
 def test_csv_text_writes_what_pandas_writes(values):
     rows = [{"k": f"r{i}", "v": v, "n": float(i)} for i, v in enumerate(values)]
     assert csv_text(rows) == _pandas_csv(rows)
@@ -89,6 +94,57 @@ def test_csv_text_hands_other_tables_to_pandas(values):
     rows = [{"v": v} for v in values]
     assert csv_text(rows) == _pandas_csv(rows)
     assert csv_text([{"a": 1}, {"b": 2}]) == _pandas_csv([{"a": 1}, {"b": 2}])  # different keys
+
+
+def _pandas_arrow(rows):
+    import pyarrow as pa
+
+    return pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False).replace_schema_metadata(None)
+
+
+@pytest.mark.parametrize("values", [v for v in CSV_VALUES if v != [None, None, None]]
+                         + [[math.nan, math.nan], [None, 2.0], ["x" * 40] * 9 + [None]])
+def test_arrow_table_is_what_pandas_hands_to_parquet(values, tmp_path):
+    """Schema (text as pandas' own string type), values and nulls (NaN and None) as
+    pa.Table.from_pandas of the rows' DataFrame; the parquet file reads back as that frame."""
+    from wmr_exp import rundir
+    from wmr_exp.columns import arrow_table
+
+    rows = [{"k": f"r{i}", "v": v, "n": float(i), "i": i} for i, v in enumerate(values)]
+    got, want = arrow_table(rows), _pandas_arrow(rows)
+    assert got.schema == want.schema, (got.schema, want.schema)
+    assert got.equals(want)
+    assert [c.null_count for c in got.columns] == [c.null_count for c in want.columns]
+    rundir.write_parquet(tmp_path / "t.parquet", rows)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "t.parquet"), pd.DataFrame(rows))
+
+
+@pytest.mark.parametrize("values", [[None, None], [True, 1, 2.0], ["a", 1.5, None], [[1, 2], [3], None]])
+def test_other_tables_go_to_parquet_through_pandas(values, tmp_path):
+    """Other columns are left to pandas: the file it writes (where it can write one)."""
+    from wmr_exp import rundir
+    from wmr_exp.columns import arrow_table
+
+    rows = [{"v": v} for v in values]
+    assert arrow_table(rows) is None and arrow_table([{"a": 1}, {"b": 2}]) is None
+    try:
+        pd.DataFrame(rows).to_parquet(tmp_path / "w.parquet", index=False)
+    except Exception as exc:  # noqa: BLE001  (mixed columns: pandas refuses them, and so do we)
+        with pytest.raises(type(exc)):
+            rundir.write_parquet(tmp_path / "t.parquet", rows)
+        assert not list(tmp_path.glob("t.parquet*"))  # nothing half-written
+        return
+    rundir.write_parquet(tmp_path / "t.parquet", rows)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "t.parquet"), pd.read_parquet(tmp_path / "w.parquet"))
+
+
+def test_arrow_table_leaves_pandas_unimported():
+    code = ("import sys, math\nfrom wmr_exp.columns import arrow_table\n"
+            "t = arrow_table([{'a': 1, 'b': 1.5, 'c': 'x', 'd': True}, {'a': 2, 'b': math.nan, 'c': None, 'd': False}])\n"
+            "print(t.num_rows, 'pandas' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["2", "False"]
 
 
 def test_run_tables_and_timeseries_equal_pandas_writes(tmp_path, run_result):

@@ -278,7 +278,41 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
     assert len(failed) == 2 and all(q == "[1.0,1.0]" for q, _ in failed.index)
     assert all("sim.q0" in r for r in failed["reason"])
     assert t[t["status"] == "failed"][ALL].isna().all().all()
+    _same_files_as_pandas(tmp_path)
     assert aggregate.main([str(tmp_path)]) == 1
+
+
+def _same_files_as_pandas(sweep_dir: Path) -> None:
+    """The sweep table's files are the ones pandas writes of its DataFrame (aggregate writes
+    them without pandas): the CSV byte for byte, the parquet file's schema and values."""
+    import pyarrow.parquet as pq
+
+    frame = aggregate.collect(sweep_dir)
+    assert (sweep_dir / "sweep_metrics.csv").read_text() == frame.to_csv(index=False, float_format="%.17g")
+    frame.to_parquet(sweep_dir / "by_pandas.parquet", index=False)
+    ours, theirs = (pq.read_table(sweep_dir / f).replace_schema_metadata(None)
+                    for f in ("sweep_metrics.parquet", "by_pandas.parquet"))
+    assert ours.schema == theirs.schema and ours.equals(theirs)
+    pd.testing.assert_frame_equal(pd.read_parquet(sweep_dir / "sweep_metrics.parquet"), frame)
+    (sweep_dir / "by_pandas.parquet").unlink()
+
+
+def test_a_sweep_and_its_table_never_import_pandas(tmp_path):
+    """The end of a sweep (its table, counts and failures) and ``python -m wmr_exp.aggregate``
+    run without pandas (~0.3 s of import)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    probe = "import atexit, sys\natexit.register(lambda: print('PANDAS', 'pandas' in sys.modules))\n"
+    sweep_run = probe + (f"sys.argv = ['wmr_exp', '-m', 'controller=pd', 'seed=0,1', 'sim.q0=[1.0,1.0],[0.0,0.0,0.0]', "
+                         f"{', '.join(repr(a) for a in TINY)}, 'hydra.sweep.dir={tmp_path}']\n"
+                         "import runpy\nrunpy.run_module('wmr_exp', run_name='__main__')\n")
+    p = subprocess.run([sys.executable, "-c", sweep_run], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    assert p.returncode == 1 and "2 of 4 runs failed" in p.stderr, p.stderr[-2000:]  # (a refused sim.q0)
+    assert "PANDAS False" in p.stdout
+    (tmp_path / "sweep_metrics.csv").unlink()
+    again = probe + f"from wmr_exp import aggregate\nrc = aggregate.main([{str(tmp_path)!r}])\n"
+    p = subprocess.run([sys.executable, "-c", again], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    assert "4 runs: 2 ok, 0 diverged, 2 failed" in p.stdout and "PANDAS False" in p.stdout, p.stdout + p.stderr
+    _same_files_as_pandas(tmp_path)
 
 
 def test_single_refused_run_exits_nonzero(tmp_path):
@@ -297,12 +331,14 @@ def test_aggregate_reports_runs_without_summary(tmp_path):
     (killed / ".hydra").mkdir(parents=True)
     (killed / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["controller=pd", "seed=1"]))
     (killed / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"controller": {"name": "pd"}, "seed": 1}))
-    t = aggregate.write(tmp_path)
-    assert len(t) == 2 * len(ERRORS)
+    written = aggregate.write(tmp_path)
+    assert len(written) == 2 * len(ERRORS)
+    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 1}
+    t = written.to_frame()
     k = t[t["run"] == "1_seed=1"]
     assert (k["status"] == "failed").all() and k["reason"].str.contains("no summary.json").all()
     assert (k["controller"] == "pd").all() and (k["seed"] == 1).all()
-    assert aggregate.status_counts(t) == {"ok": 1, "diverged": 0, "failed": 1}
+    _same_files_as_pandas(tmp_path)
     assert (tmp_path / "sweep_metrics.parquet").is_file()
 
 

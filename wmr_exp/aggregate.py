@@ -27,9 +27,9 @@ import json
 import math
 import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
-import pandas as pd
 import yaml
 
 from .metrics import ERROR_INDICES, ERRORS, RUN_INDICES
@@ -99,7 +99,7 @@ _INT = re.compile(r"[+-]?\d+")
 
 
 def _value(text: str):
-    """An index value as ``pd.read_csv`` types it: empty is NaN, an integer an int, else a float
+    """An index value as ``pandas.read_csv`` types it: empty is NaN, an integer an int, else a float
     (metrics.csv writes floats with 17 digits: float() reads them back exactly)."""
     if text == "":
         return math.nan
@@ -135,55 +135,102 @@ def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], 
     return rows, list(overrides)
 
 
-def collect(sweep_dir: str | Path) -> pd.DataFrame:
+@dataclass
+class SweepTable:
+    """The sweep table as plain values: ``columns`` in order and ``rows``, one dict per run and
+    error signal with every column in that order (a missing value is None in a text column, NaN
+    in a numeric one).  The command line reads, counts and writes it without pandas (whose
+    import, ~0.3 s, was most of the end of a sweep); :meth:`to_frame` is its DataFrame."""
+
+    columns: list[str]
+    rows: list[dict]
+
+    @property
+    def empty(self) -> bool:
+        return not self.rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def to_frame(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.rows, columns=self.columns)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
+def table(sweep_dir: str | Path) -> SweepTable:
     """The sweep table (see the module doc) of every run directory under ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
     rows: list[dict] = []
     params: dict[str, None] = {}  # override columns in order of first appearance
+    seen: dict[str, None] = {}  # every column, in order of first appearance
     parser = _parser()
     for d in run_dirs(sweep_dir):
         r, p = _run_rows(sweep_dir, d, parser)
         rows += r
         params.update(dict.fromkeys(p))
-    frame = pd.DataFrame(rows)
-    if frame.empty:
-        return frame
+        for row in r:
+            seen.update(dict.fromkeys(row))
+    if not rows:
+        return SweepTable([], [])
     head = ["run", "job", *params, *LABELS, "error"]
-    indices = [c for c in frame.columns if c not in head and c not in SUMMARY_COLUMNS]
-    frame = frame[[*head, *indices, *SUMMARY_COLUMNS]]
+    columns = [*head, *(c for c in seen if c not in head and c not in SUMMARY_COLUMNS), *SUMMARY_COLUMNS]
+    values = {c: [r.get(c) for r in rows] for c in columns}
     for c in params:  # a parameter column is numeric only if every value is a number
-        vals = frame[c].dropna()
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
-            frame[c] = frame[c].map(lambda v: v if v is None or (isinstance(v, float) and math.isnan(v)) else str(v))
-    frame["reason"] = frame["reason"].fillna("").astype(str)
-    return frame
+        if not all(_number(v) for v in values[c] if not _missing(v)):
+            values[c] = [None if _missing(v) else str(v) for v in values[c]]
+    values["reason"] = ["" if _missing(v) else str(v) for v in values["reason"]]
+    for c, vals in values.items():  # a missing value as its DataFrame would hold it
+        numeric = all(_number(v) for v in vals if v is not None)
+        values[c] = [(math.nan if numeric else None) if _missing(v) else v for v in vals]
+    return SweepTable(columns, [dict(zip(columns, r)) for r in zip(*values.values())])
 
 
-def write(sweep_dir: str | Path) -> pd.DataFrame:
-    """Collect the sweep table and write ``sweep_metrics.parquet`` and ``.csv`` in ``sweep_dir``."""
+def collect(sweep_dir: str | Path):
+    """The sweep table of ``sweep_dir`` as a pandas DataFrame."""
+    return table(sweep_dir).to_frame()
+
+
+def write(sweep_dir: str | Path) -> SweepTable:
+    """Collect the sweep table and write ``sweep_metrics.parquet`` and ``.csv`` in ``sweep_dir``
+    (the files a DataFrame of it writes, without pandas: :mod:`wmr_exp.rundir`)."""
     from .rundir import write_csv, write_parquet
 
     sweep_dir = Path(sweep_dir)
-    frame = collect(sweep_dir)
-    if not frame.empty:
-        write_parquet(sweep_dir / f"{TABLE_NAME}.parquet", frame)
-        write_csv(sweep_dir / f"{TABLE_NAME}.csv", frame)
-    return frame
+    t = table(sweep_dir)
+    if not t.empty:
+        write_parquet(sweep_dir / f"{TABLE_NAME}.parquet", t.rows)
+        write_csv(sweep_dir / f"{TABLE_NAME}.csv", t.rows)
+    return t
 
 
-def status_counts(frame: pd.DataFrame) -> dict[str, int]:
+def _runs(t: SweepTable) -> list[dict]:
+    """The first row of each run."""
+    firsts: dict[str, dict] = {}
+    for r in t.rows:
+        firsts.setdefault(r["run"], r)
+    return list(firsts.values())
+
+
+def status_counts(t: SweepTable) -> dict[str, int]:
     """Runs per status (``ok``, ``diverged``, ``failed``)."""
     counts = {"ok": 0, "diverged": 0, "failed": 0}
-    if not frame.empty:
-        for status, n in frame.drop_duplicates("run")["status"].value_counts().items():
-            counts[str(status)] = counts.get(str(status), 0) + int(n)
+    for r in _runs(t):
+        if r["status"] is not None:
+            counts[str(r["status"])] = counts.get(str(r["status"]), 0) + 1
     return counts
 
 
-def failed_runs(frame: pd.DataFrame) -> list[tuple[str, str]]:
-    runs = frame.drop_duplicates("run")
-    runs = runs[runs["status"] == "failed"]
-    return list(zip(runs["run"], runs["reason"]))
+def failed_runs(t: SweepTable) -> list[tuple[str, str]]:
+    return [(r["run"], r["reason"]) for r in _runs(t) if r["status"] == "failed"]
 
 
 def describe(counts: dict[str, int]) -> str:

@@ -84,14 +84,27 @@ def write_csv(path: Path, frame) -> None:
 
 
 def write_parquet(path: Path, frame) -> None:
-    """A DataFrame, or a run's :class:`wmr_exp.columns.Columns` (the same file as its
-    DataFrame's, without pandas)."""
-    from .columns import Columns
+    """A DataFrame, a run's :class:`wmr_exp.columns.Columns`, or a list of row dicts (each the
+    same file as its DataFrame's, without pandas for plain values:
+    :func:`wmr_exp.columns.arrow_table`)."""
+    from .columns import Columns, arrow_table
 
     path = Path(path)
     tmp = _tmp_name(path)
     try:
-        if isinstance(frame, Columns) or _all_floats(frame):
+        table = arrow_table(frame) if isinstance(frame, list) else None
+        if isinstance(frame, list) and table is None:
+            import pandas as pd
+
+            frame = pd.DataFrame(frame)
+        if table is not None:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            # dictionary encoding where pandas' write below has it (not on floats)
+            pq.write_table(table, tmp, use_dictionary=[f.name for f in table.schema
+                                                        if not pa.types.is_floating(f.type)])
+        elif isinstance(frame, Columns) or _all_floats(frame):
             _write_float_columns(tmp, frame)
         else:
             # Dictionary encoding only where values repeat: on float columns (every signal)
