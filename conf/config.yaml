@@ -29,8 +29,8 @@ hydra:
         python -m wmr_exp.aot [--check]                        compile the engine ahead of time (the
                                                                first run does it if need be)
     footer: |-
-      The base_* entries are the schemas the options build on, not options.  README.md describes
-      every group and key.  Powered by Hydra (https://hydra.cc); --hydra-help shows Hydra's flags.
+      Group schema holds the typed schemas the options build on; it is not a choice.  README.md
+      describes every group and key.  Powered by Hydra (https://hydra.cc); --hydra-help shows Hydra's flags.
     template: |-
       ${hydra.help.header}
 

@@ -27,6 +27,25 @@ def test_every_option_composes(group, option):
         assert str(getattr(node.name, "value", node.name)) == option
 
 
+def test_group_options_are_the_conf_files_and_every_schema_is_used():
+    """A group's options (what --help lists and glob(*) sweeps) are its conf files; the schemas
+    they build on are in group schema, each the base of some option."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from wmr_exp.app import CONF_DIR
+    from wmr_exp.schema import SCHEMA_GROUP, SCHEMAS
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        for group in [*GROUPS, "experiment", "ablation"]:
+            assert sorted(loader.get_group_options(group)) == options(group), group
+        assert sorted(loader.get_group_options(SCHEMA_GROUP)) == sorted(SCHEMAS)
+    used = {line.strip()[len("- /schema/"):-len("@_here_")] for f in (ROOT / "conf").rglob("*.yaml")
+            for line in f.read_text().splitlines() if line.strip().startswith("- /schema/")}
+    assert used == set(SCHEMAS)
+
+
 def test_fixed_key_names():
     cfg = make_cfg()
     assert (cfg.plant.m, cfg.plant.I, cfg.plant.b, cfg.plant.r) == (4.5, 2.7, 0.1, 0.05)

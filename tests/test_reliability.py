@@ -124,9 +124,12 @@ BAD = [
     (["plant.noise.pose=0.01"], "plant.noise"),  # needs sim=sampled
     (["trajectory.name=line", "trajectory.w_r=0.3"], "trajectory.w_r"),
     (["disturbance=step", "disturbance.step.t_on=5", "disturbance.step.t_off=2"], "disturbance.step.t_off"),
-    # a group's schema chosen as an option (--help lists base_* entries): its ??? values
-    (["controller=base_pd"], "controller.name"),
-    (["controller=base_actor_critic"], "controller.name"),
+    # the schemas are not options of their groups (group schema), nor options on their own
+    (["controller=base_pd"], "controller/base_pd"),
+    (["controller=pd_schema"], "actor_critic_plus, lqr"),
+    (["schema=pd"], "schema"),
+    (["+schema=pd"], "Key 'schema' not in 'Config'"),
+    (["controller.name=???"], "controller.name has no value"),  # a required value left unset
 ]
 
 

@@ -83,10 +83,12 @@ def verbose(argv: list[str]) -> bool:
 
 
 def _first(text: str) -> str:
-    for line in str(text).splitlines():
-        if line.strip():
-            return line.strip()
-    return ""
+    """The first line of a message; a line that ends with a colon goes on with the next one
+    (Hydra's "... raised while composing config:" is followed by what went wrong)."""
+    lines = [line.strip() for line in str(text).splitlines() if line.strip()]
+    if len(lines) > 1 and lines[0].endswith(":"):
+        return f"{lines[0]} {lines[1]}"
+    return lines[0] if lines else ""
 
 
 def one_line(exc: BaseException) -> str:
@@ -103,7 +105,7 @@ def one_line(exc: BaseException) -> str:
         head = _first(text)
         m = re.search(r"Available options in '([^']*)':\n((?:\t.*\n?)*)", text)
         if m:
-            opts = [o.strip() for o in m.group(2).splitlines() if o.strip() and not o.strip().startswith("base_")]
+            opts = [o.strip() for o in m.group(2).splitlines() if o.strip()]
             return f"{head}; available options in '{m.group(1)}': {', '.join(opts)}"
         return head
     if type(exc).__name__ == "InstantiationException" and exc.__cause__ is not None:

@@ -365,18 +365,20 @@ class Config:
     vars: Dict[str, Any] = field(default_factory=dict)
 
 
+#: The schemas an option builds on (``defaults: [/schema/NAME@_here_]`` in conf/GROUP/*.yaml),
+#: in a group of their own, as Hydra's "schema in a different config group" pattern has them:
+#: so a group's options are its conf files only, and ``controller=glob(*)`` sweeps controllers.
+SCHEMA_GROUP = "schema"
+SCHEMAS = {"plant": PlantConf, "disturbance": DisturbanceConf, "trajectory": TrajectoryConf,
+           "actor_critic": ActorCriticConf, "pd": PDConf, "lqr": LQRConf, "mlp_actor_critic": MLPConf,
+           "sim": SimConf, "logging": LoggingConf}
+
+
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    cs.store(group="plant", name="base_plant", node=PlantConf)
-    cs.store(group="disturbance", name="base_disturbance", node=DisturbanceConf)
-    cs.store(group="trajectory", name="base_trajectory", node=TrajectoryConf)
-    cs.store(group="controller", name="base_actor_critic", node=ActorCriticConf)
-    cs.store(group="controller", name="base_pd", node=PDConf)
-    cs.store(group="controller", name="base_lqr", node=LQRConf)
-    cs.store(group="controller", name="base_mlp_actor_critic", node=MLPConf)
-    cs.store(group="sim", name="base_sim", node=SimConf)
-    cs.store(group="logging", name="base_logging", node=LoggingConf)
+    for name, node in SCHEMAS.items():
+        cs.store(group=SCHEMA_GROUP, name=name, node=node)
 
 
 register()

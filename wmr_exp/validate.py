@@ -539,14 +539,14 @@ def problems(cfg, *, built: list | None = None) -> list[Problem]:
 
 
 def _group_options(group: str) -> list[str]:
-    """The options of a config group (conf/GROUP/*.yaml), without the base_* schemas."""
+    """The options of a config group (conf/GROUP/*.yaml)."""
     conf = Path(__file__).resolve().parent.parent / "conf" / group
     return sorted(p.stem for p in conf.glob("*.yaml")) if conf.is_dir() else []
 
 
 def _missing(cfg) -> list[Problem]:
-    """Keys left ``???``: a value the schema requires and nothing set, as when a group's base_*
-    schema is chosen as if it were an option (``controller=base_pd``)."""
+    """Keys left ``???``: a value the schema requires and nothing set (a schema added on its own,
+    ``+schema/...``, or a group config that sets too little)."""
     out = []
     leaves = _LEAVES.get()  # the resolved config's leaves, ??? as _MISSING (problems())
     found = ([k for k, v in leaves[1].items() if v is _MISSING] if leaves is not None and leaves[0] is cfg
@@ -556,8 +556,8 @@ def _missing(cfg) -> list[Problem]:
             continue
         group = key.split(".")[0]
         options = _group_options(group)
-        allowed = (f"set it ({key}=...) or choose an option of '{group}': {', '.join(options)} (its base_* "
-                   "entries are the schemas the options build on)") if options else f"a value ({key}=...)"
+        allowed = (f"set it ({key}=...) or choose an option of '{group}': {', '.join(options)}"
+                   if options else f"a value ({key}=...)")
         out.append(Problem(key, "???", allowed, text=f"{key} has no value; {allowed}"))
     return out
 

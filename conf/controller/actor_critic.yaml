@@ -1,7 +1,7 @@
 # The paper's controller exactly as printed (errata fixed): kinematic law (15), DO (18),
 # feedforward (24), polynomial actor-critic (32)-(35) with Table 3 gains and probing (37).
 defaults:
-  - base_actor_critic
+  - /schema/actor_critic@_here_
   - _self_
 name: actor_critic
 c1: 2.0

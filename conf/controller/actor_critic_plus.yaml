@@ -9,7 +9,7 @@
 #     from t = 0.
 # Measured (20 s, continuous): ‖Ŵc − W*‖/‖W*‖ < 4% at 5 s and < 1e-4 from 10 s on.
 defaults:
-  - base_actor_critic
+  - /schema/actor_critic@_here_
   - _self_
 name: actor_critic_plus
 Wa0: null

@@ -3,6 +3,6 @@
 # sampled in a box around the visited error region; same kinematic law, DO, feedforward and
 # probing as the paper's controller.  A digital controller: always runs sampled at 1/sim.dt.
 defaults:
-  - base_mlp_actor_critic
+  - /schema/mlp_actor_critic@_here_
   - _self_
 name: mlp_actor_critic

@@ -8,7 +8,7 @@
 # 0.59 1/s on the paper plant) and above the kinematic gain c1 = 2, so the inner loop is faster
 # than the outer one.  `+experiment=tune_pd` tunes them for the learner's cost (27).
 defaults:
-  - base_pd
+  - /schema/pd@_here_
   - _self_
 name: pd
 kp: [5.0, 5.0]

@@ -1,6 +1,6 @@
 # Constant torque over the whole run (field: bias.amplitude [N m]).
 defaults:
-  - base_disturbance
+  - /schema/disturbance@_here_
   - _self_
 name: bias
 profiles: [bias]

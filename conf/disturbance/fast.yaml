@@ -1,6 +1,6 @@
 # High-frequency sinusoid (fast.frequency Hz) that violates Assumption 1 (slowly varying d).
 defaults:
-  - base_disturbance
+  - /schema/disturbance@_here_
   - _self_
 name: fast
 profiles: [fast]

@@ -1,6 +1,6 @@
 # No disturbance: the nominal plant.
 defaults:
-  - base_disturbance
+  - /schema/disturbance@_here_
   - _self_
 name: none
 profiles: [none]

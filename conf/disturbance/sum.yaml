@@ -1,7 +1,7 @@
 # A sum of profiles configured in one place: τ_d = Σ profiles; each keeps its own fields.
 #   python -m wmr_exp disturbance=sum 'disturbance.profiles=[paper,step,random]' disturbance.step.t_on=8
 defaults:
-  - base_disturbance
+  - /schema/disturbance@_here_
   - _self_
 name: sum
 profiles: [paper, step]

@@ -1,7 +1,7 @@
 # @package _global_
 # Question: on the paper's scenario (Table 1 plant, disturbance (36), circle, 20 s), how does
 # every controller the project has compare on the indices (38)-(41) and on the cost (27)?
-# `glob(*,exclude=base_*)` takes every option of conf/controller/, so a new controller joins the
+# `glob(*)` takes every option of conf/controller/, so a new controller joins the
 # comparison without editing this file.  The seeds only change seeded elements (random
 # disturbance, measurement noise, MLP initialisation): on this deterministic scenario the
 # polynomial learner and the baselines give identical rows for every seed, which the table shows.
@@ -19,5 +19,5 @@ hydra:
     dir: runs/sweeps/paper_comparison
   sweeper:
     params:
-      controller: glob(*,exclude=base_*)
+      controller: glob(*)
       seed: range(3)

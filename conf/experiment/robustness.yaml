@@ -12,6 +12,6 @@ hydra:
     dir: runs/sweeps/robustness
   sweeper:
     params:
-      controller: glob(*,exclude=base_*)
-      disturbance: glob(*,exclude=base_*)
+      controller: glob(*)
+      disturbance: glob(*)
       seed: range(3)

@@ -1,6 +1,6 @@
 # What a run writes besides metrics.csv and summary.json.
 defaults:
-  - base_logging
+  - /schema/logging@_here_
   - _self_
 mcap: true          # signals.mcap: every signal as ROS 2 (CDR) messages with their schemas, Foxglove-ready
 decimation: 1       # log every n-th sample (1: the control rate 1/sim.dt)

@@ -1,7 +1,7 @@
 # Model error: the true m, I, b, r = nominal (Table 1) × mismatch factors; the observer,
 # feedforward, learners and Riccati oracle all use the nominal values.
 defaults:
-  - base_plant
+  - /schema/plant@_here_
   - _self_
 name: mismatch
 mismatch:

@@ -1,6 +1,6 @@
 # Table 1 with the input matrix B of Eq. (5) as printed (ERRATA: kept as the default plant).
 defaults:
-  - base_plant
+  - /schema/plant@_here_
   - _self_
 name: paper
 m: 4.5

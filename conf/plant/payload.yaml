@@ -1,7 +1,7 @@
 # The robot carries a load: true mass and inertia = Table 1 × payload.{m, I}; with
 # payload.known=false (default) the controller's model is the unloaded robot.
 defaults:
-  - base_plant
+  - /schema/plant@_here_
   - _self_
 name: payload
 payload:

@@ -3,7 +3,7 @@
 # observer (18) integrates the applied torque (the limit is a known actuator property; fed the
 # unclipped command, d̂ winds up).  1.5 N m clips the paper run's initial transient (peak 3.6).
 defaults:
-  - base_plant
+  - /schema/plant@_here_
   - _self_
 name: saturated
 tau_max: 1.5

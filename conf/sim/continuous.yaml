@@ -1,7 +1,7 @@
 # All states (pose, velocity, observer, critic, actor, Γ, reference) integrated together as
 # one stiff ODE by Rodas4 with error control; signals sampled every dt.
 defaults:
-  - base_sim
+  - /schema/sim@_here_
   - _self_
 mode: continuous
 T: 20.0

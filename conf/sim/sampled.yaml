@@ -2,7 +2,7 @@
 # torque held until the next; the plant (and the controller's internal laws, driven by the
 # held measurements) integrated between ticks.
 defaults:
-  - base_sim
+  - /schema/sim@_here_
   - _self_
 mode: sampled
 T: 20.0

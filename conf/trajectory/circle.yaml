@@ -1,6 +1,6 @@
 # The paper's reference: generator (11) with constant v_r, w_r (a circle of radius v_r/w_r).
 defaults:
-  - base_trajectory
+  - /schema/trajectory@_here_
   - _self_
 name: circle
 v_r: 0.5

@@ -2,7 +2,7 @@
 # started on its tangent (θ_d(0) = q_d0[2] + π/4: q_d0[2] rotates the figure); v_r(t), w_r(t) and their
 # derivatives are analytic, and v_r ≥ (2πa/period)·√(7/16) > 0.
 defaults:
-  - base_trajectory
+  - /schema/trajectory@_here_
   - _self_
 name: figure8
 size: 2.0  # half-width a [m]

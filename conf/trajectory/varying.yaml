@@ -1,7 +1,7 @@
 # Time-varying reference velocities v_r(t) = v_r + a_v sin(omega_v t), w_r(t) = w_r + a_w sin(omega_w t);
 # refused unless v_r > |a_v| (the kinematic law needs v_r(t) > 0).
 defaults:
-  - base_trajectory
+  - /schema/trajectory@_here_
   - _self_
 name: varying
 v_r: 0.5  # mean speed [m/s]
