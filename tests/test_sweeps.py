@@ -269,6 +269,9 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
                  f"hydra/launcher={launcher}")
     assert p.returncode == 1
     assert "2 of 4 runs failed" in p.stderr
+    # a refused config is logged as its one line, without a traceback (the run is not a bug)
+    logs = p.stdout + p.stderr
+    assert logs.count("refused (recorded in its summary.json)") == 2 and "Traceback" not in logs, logs[-3000:]
     t = table(tmp_path)
     assert len(t) == 4 * len(ERRORS)
     runs = t.drop_duplicates("run").set_index(["sim.q0", "controller.kp"])
@@ -549,3 +552,22 @@ def test_first_to_run_looks_at_a_bounded_number_of_jobs(monkeypatch):
     assert first_to_run(Loader(), None, jobs[:5]) is None and len(asked) == 5
     monkeypatch.setattr(sweep, "completed", lambda run_dir, cfg: None if str(run_dir).endswith("/3") else {})
     assert first_to_run(Loader(), None, jobs).seed == 3  # the first incomplete one
+
+
+def test_a_failed_job_is_logged_with_its_traceback_a_refused_one_without(caplog, tmp_path):
+    from wmr_exp.app import log_failure
+    from wmr_exp.validate import ConfigError
+
+    def raised(exc):
+        try:
+            raise exc
+        except Exception as e:  # noqa: BLE001
+            return e
+
+    with caplog.at_level(logging.ERROR, logger="wmr_exp"):
+        log_failure(tmp_path / "a", raised(ConfigError("sim.q0", [1.0], "a list of 3 entries")))
+        log_failure(tmp_path / "b", raised(RuntimeError("boom")))
+    refused, failed = caplog.records[-2:]
+    assert "refused" in refused.getMessage() and "sim.q0 = [1.0]" in refused.getMessage() and not refused.exc_info
+    assert "failed" in failed.getMessage() and failed.exc_info and failed.exc_info[0] is RuntimeError
+    assert "Traceback" in caplog.text and "boom" in caplog.text

@@ -308,6 +308,18 @@ def _finish(out: Path, summary: dict, cfg, t_start: float, mlog=None) -> None:
     rundir.write_json(out / "summary.json", summary)
 
 
+def log_failure(run_dir: Path, exc: BaseException) -> None:
+    """A multirun job's failure in the log: a refused config as its one line (a user's value,
+    not a bug), anything else with its traceback."""
+    from .validate import ConfigError
+
+    if isinstance(exc, ConfigError):
+        log.error("run %s refused (recorded in its summary.json); the sweep goes on: %s", run_dir, exc)
+    else:
+        log.error("run %s failed (recorded in its summary.json); the sweep goes on", run_dir,
+                  exc_info=(type(exc), exc, exc.__traceback__))
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def hydra_main(cfg: DictConfig) -> float | None:
     """One job.  Returns the run's objective (sweep.objective) for sweepers such as Optuna.
@@ -331,7 +343,7 @@ def hydra_main(cfg: DictConfig) -> float | None:
             if not sweep.in_multirun():
                 raise
             sweep.record_failure(output_dir(), cfg, exc)
-            log.exception("run %s failed (recorded in its summary.json); the sweep goes on", output_dir())
+            log_failure(output_dir(), exc)
             return None
         return sweep.objective(summary)
 
