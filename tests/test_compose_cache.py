@@ -64,6 +64,42 @@ def test_derived_configs_equal_hydras_own_composition(loader):
     assert (cache.composed, cache.derived) == (8, 7)
 
 
+MULTIRUNS = [  # (the command line's overrides, jobs expected from the master config)
+    (["seed=range(4)", "sim.T=2"], 4),
+    (["controller=pd", "controller.kp=[1.0,2.0],[3,4]", "seed=0,1", "logging.mcap=false"], 4),
+    (["controller.kc=3,2.5", "+extra_key=1", "trajectory=figure8"], 2),  # an int into a float field
+    (["sim.T=1", "+experiment=gains_cost"], 0),  # the preset sweeps a group (controller)
+    (["controller=pd,lqr", "seed=0,1"], 0),  # a group sweep: the master has neither choice
+    (["+extra_key=1,2", "seed=3"], 0),  # a sweep of additions
+    (["controller.kp=[1.0,2.0]", "seed=1,2", "controller=pd"], 2),  # the sweeper rewrites a list's text
+]
+
+
+@pytest.mark.parametrize("command,from_master", MULTIRUNS, ids=[" ".join(c) for c, _ in MULTIRUNS])
+def test_jobs_derived_from_the_multiruns_composition_equal_hydras(command, from_master):
+    """A sweep over plain values needs no composition at all: each job is the multirun's own
+    composition (made as Hydra makes it) with its values; equal to Hydra's composition of the
+    job as the basic sweeper writes it, node for node.  Any other sweep goes on as before."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", overrides=[*command, "hydra.mode=MULTIRUN"],
+                                           run_mode=RunMode.MULTIRUN)
+        params = [f"{k}={v}" for k, v in (OmegaConf.select(master, "hydra.sweeper.params") or {}).items()]
+        parser = OverridesParser.create(config_loader=loader)
+        jobs = BasicSweeper.split_arguments(parser.parse_overrides([*params, *command]), None)[0]
+        cache = SweepConfigCache(loader)
+        for job in jobs:
+            want = real(loader, master, job)
+            got = cache.load_sweep_config(master, job)
+            assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want), job
+            same_nodes(got, want)
+        assert cache.from_master == from_master
+        assert cache.composed == (0 if from_master == len(jobs) else cache.composed)
+
+
 def test_rejected_value_reads_as_hydras_message(loader):
     loader, master = loader
     cache = SweepConfigCache(loader)
@@ -116,10 +152,10 @@ finally:
 """
 
 
-def test_basic_launcher_composes_once_per_shape(tmp_path):
-    """Hydra's serial launcher composes every job again before running it; with the sweeper's
-    cache installed, a 4-seed sweep is composed once (the check's first job) and the rest
-    derived, with the same run directories as always."""
+def test_basic_launcher_sweep_of_values_composes_no_job(tmp_path):
+    """Hydra's serial launcher composes every job again before running it, and the sweeper's
+    check once before; with the cache, a 4-seed sweep composes none (each job is the multirun's
+    own composition with its seed), with the same run directories as always."""
     import os
     import subprocess
     import sys
@@ -130,7 +166,7 @@ def test_basic_launcher_composes_once_per_shape(tmp_path):
     p = subprocess.run([sys.executable, "-c", COUNT_COMPOSITIONS, str(tmp_path)], capture_output=True, text=True,
                        cwd=ROOT, env=env, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert "compositions 1" in p.stdout, p.stdout
+    assert "compositions 0" in p.stdout, p.stdout
     seeds = sorted(int(OmegaConf.load(f).seed) for f in tmp_path.glob("*/.hydra/config.yaml"))
     assert seeds == [0, 1, 2, 3]
     assert len(list(tmp_path.glob("*/summary.json"))) == 4

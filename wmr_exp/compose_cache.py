@@ -8,7 +8,11 @@ wall time.  Jobs of one sweep usually differ only in the values of a few keys (`
 re-applied, by Hydra's own override code and then the Hydra node's per-job fields
 (``overrides.task``, ``job.override_dirname``) set as Hydra sets them.
 
-`SweepConfigCache` wraps a config loader's ``load_sweep_config`` with that shortcut.  Anything
+A sweep over plain values needs no job composition at all: Hydra composes the multirun's own
+config with every override but the sweeps (and without ``hydra.sweeper.params``), so a job is
+that config with its values of the swept keys, when its other overrides are the multirun's own.
+
+`SweepConfigCache` wraps a config loader's ``load_sweep_config`` with those shortcuts.  Anything
 else (a group choice or ``+key``/``~key`` not seen in a composed job, a Hydra override, a value
 Hydra rejects) goes through the real composition, so errors read exactly as without the cache.
 Equality with Hydra's own composition is checked in ``tests/test_compose_cache.py``.
@@ -64,6 +68,8 @@ class SweepConfigCache:
         self._pending: dict[tuple, DictConfig] = {}
         self.composed = 0  # full compositions (tests count them)
         self.derived = 0
+        self.from_master = 0  # of the derived: from the multirun's own composition
+        self._masters: dict[int, tuple] = {}  # id -> (master config, _master_sweeps' answer)
 
     def install(self) -> "SweepConfigCache":
         """Route the loader's ``load_sweep_config`` through this cache (the sweeper and the
@@ -116,7 +122,7 @@ class SweepConfigCache:
         self._pickled[id(base)] = _picklable(base)  # asked once per base, not once per job
 
     def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
-        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
         try:
             parsed = self._parser.parse_overrides(overrides=overrides)
@@ -125,6 +131,9 @@ class SweepConfigCache:
         shape = self._shape(parsed)
         if shape is None:
             return None
+        cfg = self._from_master(master_config, parsed)
+        if cfg is not None:
+            return cfg
         for (mid, bshape, fixed), (base, _) in self._bases.items():
             if mid != id(master_config) or bshape != shape:
                 continue
@@ -137,18 +146,88 @@ class SweepConfigCache:
                     [o for o, f in zip(parsed, fixed) if f is None], cfg)
             except Exception:
                 return None  # a value Hydra rejects: let the real composition say so
-            job = cfg.hydra.job
-            cfg.hydra.overrides.task = [o.input_line for o in parsed]
-            job.override_dirname = get_overrides_dirname(
-                overrides=parsed,
-                kv_sep=job.config.override_dirname.kv_sep,
-                item_sep=job.config.override_dirname.item_sep,
-                exclude_keys=job.config.override_dirname.exclude_keys,
-            )
-            cfg.hydra.runtime.cwd = os.getcwd()
-            OmegaConf.copy_cache(from_config=master_config, to_config=cfg)
-            return cfg
+            return self._finish(cfg, parsed, master_config)
         return None
+
+    def _master_sweeps(self, master_config: DictConfig) -> tuple[list[str], set[str]] | None:
+        """(the multirun's other overrides, as the sweeper writes them into each job; the keys it
+        sweeps) when its own composition can be a base, else None.  Hydra composes the master
+        config with every command-line override but the sweeps, and never applies
+        ``hydra.sweeper.params``: those keys keep their defaults there.  It can be a base when
+        all of them are plain values (no group, no ``+``/``~``) and no group default is left
+        missing (which multirun rules skip and a job's composition reports).  Worked out once
+        per master config."""
+        from hydra.core.override_parser.types import OverrideType
+
+        key = id(master_config)
+        if key not in self._masters:
+            info = None
+            try:
+                choices = master_config.hydra.runtime.choices
+                task = self._parser.parse_overrides(overrides=list(master_config.hydra.overrides.task))
+                params = OmegaConf.select(master_config, "hydra.sweeper.params") or {}
+                # as the basic sweeper reads them (BasicSweeper._parse_config)
+                swept = [o for o in task if o.is_sweep_override()] + self._parser.parse_overrides(
+                    overrides=[f"{k}={v}" for k, v in params.items()])
+                if (not any(OmegaConf.is_missing(choices, k) for k in choices)
+                        and all(o.type == OverrideType.CHANGE and o.package is None and o.key_or_group not in choices
+                                for o in swept)):
+                    keys = {o.key_or_group for o in swept}
+                    # the line the sweeper writes for a single-valued override (split_arguments)
+                    fixed = [f"{o.get_key_element()}={o.get_value_element_as_str()}" for o in task
+                             if not o.is_sweep_override() and o.key_or_group not in keys]
+                    if len(fixed) + len(keys) == len({o.key_or_group for o in task} | keys):  # no key twice
+                        info = (fixed, keys)
+                        self._pickled[key] = _picklable(master_config)
+            except Exception:  # noqa: BLE001  (then the bases and Hydra's composition)
+                info = None
+            self._masters[key] = (master_config, info)  # (holding the config keeps its id unique)
+        return self._masters[key][1]
+
+    def _from_master(self, master_config: DictConfig, parsed: list) -> DictConfig | None:
+        """A job of the multirun's own sweeps, from the multirun's composition: Hydra composes
+        the master config with every override but the sweeps (their keys keep their defaults),
+        so the job is that config with its values of the swept keys, when the job's other
+        overrides are the multirun's own (as the sweeper makes every job)."""
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+        info = self._master_sweeps(master_config)
+        if info is None:
+            return None
+        from hydra.core.override_parser.types import OverrideType
+
+        fixed, swept = info
+        lines = [o.input_line for o in parsed]
+        values = [o for o in parsed if o.input_line not in fixed]
+        if (any(line not in lines for line in fixed) or len(lines) != len(fixed) + len(values)
+                or sorted(o.key_or_group for o in values) != sorted(swept)
+                or any(o.is_sweep_override() or o.type != OverrideType.CHANGE or o.package is not None
+                       for o in values)):
+            return None
+        cfg = copy_config(master_config, pickled=self._pickled[id(master_config)])
+        try:
+            ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+        except Exception:
+            return None  # a value Hydra rejects: let the real composition say so
+        self.from_master += 1
+        return self._finish(cfg, parsed, master_config)
+
+    @staticmethod
+    def _finish(cfg: DictConfig, parsed: list, master_config: DictConfig) -> DictConfig:
+        """The per-job fields of the Hydra node, as Hydra sets them when it composes a job."""
+        from hydra._internal.config_loader_impl import get_overrides_dirname
+
+        job = cfg.hydra.job
+        cfg.hydra.overrides.task = [o.input_line for o in parsed]
+        job.override_dirname = get_overrides_dirname(
+            overrides=parsed,
+            kv_sep=job.config.override_dirname.kv_sep,
+            item_sep=job.config.override_dirname.item_sep,
+            exclude_keys=job.config.override_dirname.exclude_keys,
+        )
+        cfg.hydra.runtime.cwd = os.getcwd()
+        OmegaConf.copy_cache(from_config=master_config, to_config=cfg)
+        return cfg
 
 
 class ModeComposition:
