@@ -355,7 +355,8 @@ def test_killed_run_leaves_a_stream_readable_file(tmp_path):
     back = mcap_io.read_signals(path, recover=True)
     chunks = _record_offsets(data)[mcap_log.OP_CHUNK]
     n_chunks = len(chunks)
-    assert n_chunks >= 5 and len(back) == 201 + 200 * (n_chunks - 1)  # every complete chunk
+    per = round(make_cfg().logging.chunk / make_cfg().sim.dt)  # samples per chunk
+    assert n_chunks >= 5 and len(back) == per + 1 + per * (n_chunks - 1)  # every complete chunk
     # what is lost is at most a partly written last chunk
     tail = len(data) - mcap_io.complete_prefix(data)
     assert tail < 2 * max(b - a for a, b in zip(chunks, chunks[1:]))

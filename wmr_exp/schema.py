@@ -327,8 +327,10 @@ class LoggingConf:
     decimation: int = 1  # log every n-th control sample
     timeseries: bool = True  # timeseries.parquet with every signal
     # signals.mcap: one zstd chunk per `chunk` seconds of simulated time, flushed to the OS as soon
-    # as the engine produces it (a killed run loses at most the chunk in progress)
-    chunk: float = 1.0
+    # as the engine produces it (a killed run loses at most the chunk in progress); 2 s: each chunk
+    # costs ~0.5 ms beyond its messages, and a paper run with the file took 1.54-1.66x the run
+    # without it against 1.70-1.88x with 1 s chunks (interleaved)
+    chunk: float = 2.0
     background: bool = True  # format and compress chunk k on a worker thread while k+1 is computed
     fsync: bool = False  # also fsync each chunk (survives power loss, not only a killed process)
     zstd_level: int = 1

@@ -5,7 +5,7 @@ defaults:
 mcap: true          # signals.mcap: every signal as ROS 2 (CDR) messages with their schemas, Foxglove-ready
 decimation: 1       # log every n-th sample (1: the control rate 1/sim.dt)
 timeseries: true    # timeseries.parquet
-chunk: 1.0          # signals.mcap: simulated seconds per compressed chunk, each flushed when written
+chunk: 2.0          # signals.mcap: simulated seconds per compressed chunk, each flushed when written
 background: true    # signals.mcap: write chunk k on a worker thread while chunk k+1 is computed
 fsync: false        # fsync every chunk too (power-loss safety; SIGKILL safety needs only the flush)
 zstd_level: 1       # paper run 3.21 MB; 3: 4% smaller, 1.5x the compression time (~12 ms at 1); -1: 5% larger, 0.7x
