@@ -94,9 +94,11 @@ def bench_batch(quick: bool) -> Row:
         one = _best(lambda: _cli([f"sim.T={T}", "disturbance=random", f"hydra.run.dir={d}/o{time.time_ns()}"], d),
                     1 if quick else 3)
         many = _best(lambda: _cli(["-m", f"seed=range({n})", "disturbance=random", f"sim.T={T}",
-                                    "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d), 1)
+                                    "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d),
+                     1 if quick else 2)
     return Row(f"{n}-run batched sweep vs one run (CLI, T={T} s)", many / one, "<= 4x",
-               f"{n} runs {many:.2f} s vs one run {one:.2f} s: each run after the first "
+               f"{n} runs {many:.2f} s vs one run {one:.2f} s (best of {1 if quick else 2} and "
+               f"{1 if quick else 3}): each run after the first "
                f"{(many - one) / (n - 1) * 1e3:.0f} ms (the target leaves {3 * one / (n - 1) * 1e3:.0f} ms)")
 
 
@@ -113,14 +115,20 @@ def bench_mcap(quick: bool) -> Row:
 def bench_sweep(quick: bool) -> Row:
     import bench_sweep
 
-    T = 0.5 if quick else 300.0
+    T, pairs = (0.5, 1) if quick else (300.0, 2)
     with tempfile.TemporaryDirectory() as d:
-        serial = bench_sweep.sweep(Path(d) / "serial", T, [])
-        par = bench_sweep.sweep(Path(d) / "joblib", T, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"])
-        s_part, bound = bench_sweep.ceiling(Path(d) / "serial", serial, 2)
-    return Row(f"20-run sweep (T={T:g} s): serial vs 2 joblib workers", serial / par, ">= 1.8x",
-               f"serial {serial:.1f} s vs 2 workers {par:.1f} s; the serial sweep's serial part (start-up, "
-               f"composition, table, and the first job's imports, which the launcher pays before it forks the workers) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x")
+        # serial and 2 workers interleaved, best of `pairs` each: a slow spell over one sweep
+        # would flatter or sink the ratio (one suite measured 2.18x, above the bound below)
+        serial, par = [], []
+        for i in range(pairs):
+            serial.append((bench_sweep.sweep(Path(d) / f"serial{i}", T, []), Path(d) / f"serial{i}"))
+            par.append(bench_sweep.sweep(Path(d) / f"joblib{i}", T, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]))
+        (t_serial, best_dir), t_par = min(serial), min(par)
+        s_part, bound = bench_sweep.ceiling(best_dir, t_serial, 2)
+    return Row(f"20-run sweep (T={T:g} s): serial vs 2 joblib workers", t_serial / t_par, ">= 1.8x",
+               f"serial {t_serial:.1f} s vs 2 workers {t_par:.1f} s (best of {pairs} each, interleaved); the "
+               f"serial sweep's serial part (start-up, composition, table, and the first job's imports, which the "
+               f"launcher pays before it forks the workers) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x")
 
 
 def bench_mlp_batch(quick: bool) -> Row:
