@@ -100,6 +100,17 @@ def test_jobs_derived_from_the_multiruns_composition_equal_hydras(command, from_
         assert cache.composed == (0 if from_master == len(jobs) else cache.composed)
 
 
+def test_no_defaults_list_interpolates_a_choice():
+    """The cache re-applies values and keeps the defaults tree (module docstring): no config's
+    defaults list may pick an option from a value."""
+    from pathlib import Path
+
+    for f in Path(CONF_DIR).rglob("*.yaml"):
+        defaults = (OmegaConf.load(f) or {}).get("defaults") or []
+        for entry in OmegaConf.to_container(OmegaConf.create({"d": defaults}))["d"]:
+            assert "${" not in str(entry), (f, entry)
+
+
 def test_rejected_value_reads_as_hydras_message(loader):
     loader, master = loader
     cache = SweepConfigCache(loader)

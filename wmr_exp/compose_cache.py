@@ -15,7 +15,10 @@ that config with its values of the swept keys, when its other overrides are the 
 `SweepConfigCache` wraps a config loader's ``load_sweep_config`` with those shortcuts.  Anything
 else (a group choice or ``+key``/``~key`` not seen in a composed job, a Hydra override, a value
 Hydra rejects) goes through the real composition, so errors read exactly as without the cache.
-Equality with Hydra's own composition is checked in ``tests/test_compose_cache.py``.
+Equality with Hydra's own composition is checked in ``tests/test_compose_cache.py``.  Both
+shortcuts take a value for a value: a defaults list that chose an option by interpolating one
+(``- plant: ${name}``) would need the composition again, and no config under conf/ has one (a
+test checks).
 """
 
 from __future__ import annotations
