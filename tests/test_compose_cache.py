@@ -100,6 +100,63 @@ def test_jobs_derived_from_the_multiruns_composition_equal_hydras(command, from_
         assert cache.composed == (0 if from_master == len(jobs) else cache.composed)
 
 
+CHECKED = [  # (a multirun's overrides, of its jobs those the check passes on a scratch copy)
+    (["seed=0,abc,2", "controller.kc=1.5,x,3"], 4),  # refused values among accepted ones
+    (["seed=1", "controller.kc=null,2.0", "sim.T=1,-1"], 2),  # null into a float field; -1 passes here
+    (["controller.nope=1,2"], 0),  # no such key: composed, refused as Hydra refuses it
+    (["controller=pd,lqr", "seed=0,1", "controller.observer=true,x"], 2),  # a group sweep: the first job of
+    # each controller is composed (the base of the others), one of each pair refused
+    (["controller=pd", "controller.kp=[1.0,2.0],[3,4]", "seed=0,1"], 0),  # lists: derived as before
+]
+
+
+@pytest.mark.parametrize("command,checked", CHECKED, ids=[" ".join(c) for c, _ in CHECKED])
+def test_the_legality_check_refuses_what_hydra_refuses(command, checked):
+    """The sweeper's check (``check``, keep=False) applies each job's values to one scratch copy:
+    it refuses exactly the jobs Hydra's own composition refuses, with Hydra's message, whatever
+    the jobs before it left there, and makes no config to keep."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", overrides=[*command, "hydra.mode=MULTIRUN"],
+                                           run_mode=RunMode.MULTIRUN)
+        parser = OverridesParser.create(config_loader=loader)
+        jobs = BasicSweeper.split_arguments(parser.parse_overrides(command), None)[0]
+        cache = SweepConfigCache(loader, keep=False)
+        refused = 0
+        for job in jobs:
+            try:
+                real(loader, master, job)
+            except ConfigCompositionException as exc:
+                refused += 1
+                with pytest.raises(ConfigCompositionException) as mine:
+                    cache.check(master, job)
+                assert str(mine.value) == str(exc), job
+                continue
+            cache.check(master, job)
+        assert refused > 0 or "nope" not in " ".join(command)
+        assert cache.checked == checked
+        assert cache._pending == {}
+        # the check leaves the configs it derives later as they were
+        for job in jobs:
+            try:
+                want = real(loader, master, job)
+            except ConfigCompositionException:
+                continue
+            same_nodes(cache.load_sweep_config(master, job), want)
+
+
+def test_a_check_that_keeps_its_configs_makes_them(loader):
+    loader, master = loader
+    cache = SweepConfigCache(loader)  # keep=True: the batch launcher's
+    for i in range(3):
+        cache.check(master, [f"seed={i}"])
+    assert cache.checked == 0 and len(cache._pending) == 3
+    assert int(cache.load_sweep_config(master, ["seed=2"]).seed) == 2
+
+
 def test_no_defaults_list_interpolates_a_choice():
     """The cache re-applies values and keeps the defaults tree (module docstring): no config's
     defaults list may pick an option from a value."""

@@ -12,6 +12,9 @@ A sweep over plain values needs no job composition at all: Hydra composes the mu
 config with every override but the sweeps (and without ``hydra.sweeper.params``), so a job is
 that config with its values of the swept keys, when its other overrides are the multirun's own.
 
+The sweeper's legality check only needs to know that a job composes: ``SweepConfigCache.check``
+applies a derived job's values to one scratch copy of its source, shared by the check's jobs.
+
 `SweepConfigCache` wraps a config loader's ``load_sweep_config`` with those shortcuts.  Anything
 else (a group choice or ``+key``/``~key`` not seen in a composed job, a Hydra override, a value
 Hydra rejects) goes through the real composition, so errors read exactly as without the cache.
@@ -54,6 +57,29 @@ def _picklable(cfg: DictConfig) -> bool:
         return False
 
 
+def _scalar_changes(cfg: DictConfig, overrides: list) -> bool:
+    """Whether every override assigns a plain scalar to an existing value node of ``cfg`` (an
+    assignment that keeps the node, so that its outcome depends on the node and the value only)."""
+    from omegaconf import ValueNode
+
+    for o in overrides:
+        if not isinstance(o.value(), (str, int, float, bool, type(None))):
+            return False
+        node: Any = cfg
+        for part in o.key_or_group.split("."):
+            if not isinstance(node, DictConfig):
+                return False
+            try:
+                node = node._get_node(part, throw_on_missing_key=False)
+            except Exception:  # noqa: BLE001  (a key the node refuses)
+                return False
+            if node is None:
+                return False
+        if not isinstance(node, ValueNode):
+            return False
+    return True
+
+
 class SweepConfigCache:
     """Drop-in ``load_sweep_config`` for one master config (see the module docstring)."""
 
@@ -72,6 +98,8 @@ class SweepConfigCache:
         self.composed = 0  # full compositions (tests count them)
         self.derived = 0
         self.from_master = 0  # of the derived: from the multirun's own composition
+        self.checked = 0  # jobs the legality check passed on a scratch copy (``check``)
+        self._scratch: dict[int, DictConfig] = {}  # id of a source -> its scratch copy
         self._masters: dict[int, tuple] = {}  # id -> (master config, _master_sweeps' answer)
 
     def install(self) -> "SweepConfigCache":
@@ -131,26 +159,67 @@ class SweepConfigCache:
             parsed = self._parser.parse_overrides(overrides=overrides)
         except Exception:
             return None  # Hydra reports it
+        source = self._source(master_config, parsed)
+        if source is None:
+            return None
+        base, values = source
+        cfg = copy_config(base, pickled=self._pickled[id(base)])
+        try:
+            ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+        except Exception:
+            return None  # a value Hydra rejects: let the real composition say so
+        if base is master_config:
+            self.from_master += 1
+        return self._finish(cfg, parsed, master_config)
+
+    def _source(self, master_config: DictConfig, parsed: list) -> tuple[DictConfig, list] | None:
+        """(the config a job is derived from, the overrides to apply to a copy of it), or None
+        when the job must be composed."""
         shape = self._shape(parsed)
         if shape is None:
             return None
-        cfg = self._from_master(master_config, parsed)
-        if cfg is not None:
-            return cfg
+        values = self._master_values(master_config, parsed)
+        if values is not None:
+            return master_config, values
         for (mid, bshape, fixed), (base, _) in self._bases.items():
             if mid != id(master_config) or bshape != shape:
                 continue
-            choices = base.hydra.runtime.choices
-            if self._fixed(parsed, choices) != fixed:
+            if self._fixed(parsed, base.hydra.runtime.choices) != fixed:
                 continue
-            cfg = copy_config(base, pickled=self._pickled[id(base)])
-            try:
-                ConfigLoaderImpl._apply_overrides_to_config(
-                    [o for o, f in zip(parsed, fixed) if f is None], cfg)
-            except Exception:
-                return None  # a value Hydra rejects: let the real composition say so
-            return self._finish(cfg, parsed, master_config)
+            return base, [o for o, f in zip(parsed, fixed) if f is None]
         return None
+
+    def check(self, master_config: DictConfig, sweep_overrides: Sequence[str]) -> None:
+        """The sweeper's legality check of one job: raises what Hydra's composition of the job
+        raises (the same message), and otherwise returns nothing.
+
+        With ``keep=True`` the job's config is made and kept for the launcher's request.  Else a
+        job that would be derived is checked by applying its values to one scratch copy of the
+        config it is derived from, the same copy for every job of that source (no copy a job,
+        ~3 ms each): every value is a plain scalar assigned to a value node of the source, so
+        the assignment is accepted or refused as on a fresh copy, whatever the job before left
+        there.  A refusal, or any other job, goes through ``load_sweep_config``."""
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+        overrides = list(sweep_overrides)
+        if not self._keep:
+            try:
+                parsed = self._parser.parse_overrides(overrides=overrides)
+                source = self._source(master_config, parsed)
+            except Exception:  # noqa: BLE001  (the real composition reports it)
+                source = None
+            if source is not None and _scalar_changes(source[0], source[1]):
+                base, values = source
+                scratch = self._scratch.get(id(base))
+                if scratch is None:
+                    scratch = self._scratch[id(base)] = copy_config(base, pickled=self._pickled[id(base)])
+                try:
+                    ConfigLoaderImpl._apply_overrides_to_config(values, scratch)
+                    self.checked += 1
+                    return
+                except Exception:  # noqa: BLE001  (refused: Hydra's composition says how)
+                    del self._scratch[id(base)]  # left half-assigned
+        self.load_sweep_config(master_config, overrides)
 
     def _master_sweeps(self, master_config: DictConfig) -> tuple[list[str], set[str]] | None:
         """(the multirun's other overrides, as the sweeper writes them into each job; the keys it
@@ -187,13 +256,12 @@ class SweepConfigCache:
             self._masters[key] = (master_config, info)  # (holding the config keeps its id unique)
         return self._masters[key][1]
 
-    def _from_master(self, master_config: DictConfig, parsed: list) -> DictConfig | None:
-        """A job of the multirun's own sweeps, from the multirun's composition: Hydra composes
-        the master config with every override but the sweeps (their keys keep their defaults),
-        so the job is that config with its values of the swept keys, when the job's other
-        overrides are the multirun's own (as the sweeper makes every job)."""
-        from hydra._internal.config_loader_impl import ConfigLoaderImpl
-
+    def _master_values(self, master_config: DictConfig, parsed: list) -> list | None:
+        """The overrides that make a job of the multirun's own sweeps from the multirun's
+        composition, or None: Hydra composes the master config with every override but the
+        sweeps (their keys keep their defaults), so the job is that config with its values of
+        the swept keys, when the job's other overrides are the multirun's own (as the sweeper
+        makes every job)."""
         info = self._master_sweeps(master_config)
         if info is None:
             return None
@@ -207,13 +275,7 @@ class SweepConfigCache:
                 or any(o.is_sweep_override() or o.type != OverrideType.CHANGE or o.package is not None
                        for o in values)):
             return None
-        cfg = copy_config(master_config, pickled=self._pickled[id(master_config)])
-        try:
-            ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
-        except Exception:
-            return None  # a value Hydra rejects: let the real composition say so
-        self.from_master += 1
-        return self._finish(cfg, parsed, master_config)
+        return values
 
     @staticmethod
     def _finish(cfg: DictConfig, parsed: list, master_config: DictConfig) -> DictConfig:

@@ -7,7 +7,9 @@ The basic sweeper composes every job in the launching process before launching i
 for a parallel launcher (joblib, submitit) that serial pass is the part that does not scale
 (0.1-0.5 s a job).  Here jobs that differ only in values are checked by deriving their configs
 from one composition per shape, with Hydra's own override code, so a bad value is still
-refused before anything runs, with Hydra's message.  With Hydra's basic (serial, in-process)
+refused before anything runs, with Hydra's message; where the launcher composes the jobs again
+(basic, joblib), the check makes no config a job: it applies each job's values to one scratch
+copy (``SweepConfigCache.check``).  With Hydra's basic (serial, in-process)
 launcher, which composes each job once more before running it, the launcher's compositions
 go through the same cache.  Sweeping, batching and launching are the basic sweeper's,
 unchanged.
@@ -50,4 +52,4 @@ class CachedBasicSweeper(BasicSweeper):
         if not isinstance(cache, SweepConfigCache):  # launcher without the cache: check on our own
             cache = SweepConfigCache(loader, keep=False)
         for overrides in batch:
-            cache.load_sweep_config(self.config, list(overrides))
+            cache.check(self.config, list(overrides))
