@@ -366,10 +366,21 @@ def nodes(d):
     for v in d.values():
         yield from (nodes(v) if isinstance(v, dict) else [v])
 
+made_now = []
+structured = OmegaConf.structured
+def counted(*a, **k):
+    made_now.append(1)
+    return structured(*a, **k)
+OmegaConf.structured = counted
+
 with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
     for ov in {cases!r}:
         c = compose(config_name="config", overrides=ov, return_hydra_config=True)
         print(OmegaConf.to_yaml(c, resolve=False).replace(str(CONF_DIR), "CONF"))
+    first = len(made_now)
+    for ov in {cases!r}:  # composed again: every schema it loads was converted already
+        compose(config_name="config", overrides=ov, return_hydra_config=True)
+    print("conversions", first, len(made_now) - first, file=sys.stderr)
     try:
         compose(config_name="config", overrides=["controller.kc=abc"])
     except Exception as exc:
@@ -383,7 +394,7 @@ print("made", len(made), "of", len(all_))
 def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
     """cli.own_process defers the structured configs' conversion to their first load: every
     composed config (with its Hydra node) and a bad value's error are the same as with Hydra's
-    eager store, and a run converts only the schemas it loads."""
+    eager store, and a run converts only the schemas it loads, each once."""
     import os
     import subprocess
     import sys
@@ -400,6 +411,10 @@ def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
         p = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, env=env, cwd=tmp_path)
         assert p.returncode == 0, p.stderr[-3000:]
         out[mode] = p.stdout
+        conversions = [int(x) for x in p.stderr.split("conversions")[1].split()[:2]]
+        # deferred: each schema converted once in the process, not again at each composition
+        # (Hydra deep-copies the store at each one)
+        assert conversions[1] == 0, (mode, conversions)
     eager, deferred = (out[m].rsplit("made", 1) for m in ("0", "1"))
     assert deferred[0] == eager[0] and "ConfigCompositionException" in eager[0]
     made, total = map(int, deferred[1].split()[0::2])

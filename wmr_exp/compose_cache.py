@@ -417,6 +417,13 @@ def defer_structured_configs() -> None:
         def node(self, value):
             self._own = value
 
+        def __deepcopy__(self, memo):
+            # Hydra deep-copies the whole store at each composition (CachingConfigRepository
+            # copies its delegate, sources and all); a copy made there would convert its schema
+            # again, and keep the result to itself.  Nothing changes a stored node in place (a
+            # load sets ``node`` on a shallow copy), so the copy can be this node.
+            return self
+
     def store(self, name, node, group=None, package=None, provider=None):
         if not (isinstance(node, type) and dataclasses.is_dataclass(node)):
             return eager(self, name=name, node=node, group=group, package=package, provider=provider)
