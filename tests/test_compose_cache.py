@@ -353,10 +353,14 @@ def test_copy_config_is_a_node_for_node_copy_also_where_pickle_refuses():
 
 _DEFERRED = """
 import sys
-deferred = sys.argv[1] == "1"
+deferred = sys.argv[1] in ("1", "2")
 if deferred:
     from wmr_exp.compose_cache import defer_structured_configs
     defer_structured_configs()
+memo = None
+if sys.argv[1] == "2":  # and each YAML file parsed once, as on the command line
+    from wmr_exp.compose_cache import ConfigFileMemo
+    memo = ConfigFileMemo().install()
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
@@ -377,10 +381,12 @@ with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
     for ov in {cases!r}:
         c = compose(config_name="config", overrides=ov, return_hydra_config=True)
         print(OmegaConf.to_yaml(c, resolve=False).replace(str(CONF_DIR), "CONF"))
-    first = len(made_now)
+    first, parsed = len(made_now), memo.parsed if memo else 0
     for ov in {cases!r}:  # composed again: every schema it loads was converted already
-        compose(config_name="config", overrides=ov, return_hydra_config=True)
+        again = compose(config_name="config", overrides=ov, return_hydra_config=True)
+        print(OmegaConf.to_yaml(again, resolve=False).replace(str(CONF_DIR), "CONF"))
     print("conversions", first, len(made_now) - first, file=sys.stderr)
+    print("parsed", parsed, (memo.parsed if memo else 0) - parsed, file=sys.stderr)
     try:
         compose(config_name="config", overrides=["controller.kc=abc"])
     except Exception as exc:
@@ -394,7 +400,8 @@ print("made", len(made), "of", len(all_))
 def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
     """cli.own_process defers the structured configs' conversion to their first load: every
     composed config (with its Hydra node) and a bad value's error are the same as with Hydra's
-    eager store, and a run converts only the schemas it loads, each once."""
+    eager store, and a run converts only the schemas it loads, each once.  With the command
+    line's ConfigFileMemo too, each YAML file is parsed once, with the same configs."""
     import os
     import subprocess
     import sys
@@ -407,7 +414,7 @@ def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
     code = _DEFERRED.format(cases=cases)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = {}
-    for mode in ("0", "1"):
+    for mode in ("0", "1", "2"):
         p = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, env=env, cwd=tmp_path)
         assert p.returncode == 0, p.stderr[-3000:]
         out[mode] = p.stdout
@@ -415,8 +422,44 @@ def test_deferred_schemas_compose_the_same_configs_and_errors(tmp_path):
         # deferred: each schema converted once in the process, not again at each composition
         # (Hydra deep-copies the store at each one)
         assert conversions[1] == 0, (mode, conversions)
-    eager, deferred = (out[m].rsplit("made", 1) for m in ("0", "1"))
-    assert deferred[0] == eager[0] and "ConfigCompositionException" in eager[0]
+        parsed = [int(x) for x in p.stderr.split("parsed")[1].split()[:2]]
+        assert parsed == [0, 0] if mode != "2" else parsed[0] > 10 and parsed[1] == 0, (mode, parsed)
+    eager, deferred, memo = (out[m].rsplit("made", 1) for m in ("0", "1", "2"))
+    assert deferred[0] == eager[0] == memo[0] and "ConfigCompositionException" in eager[0]
     made, total = map(int, deferred[1].split()[0::2])
     assert int(eager[1].split()[0]) == int(eager[1].split()[2]) == total
     assert 0 < made < total
+
+
+def test_config_file_memo_reads_an_edited_file_again(tmp_path):
+    import os
+
+    from hydra import compose
+
+    from wmr_exp.compose_cache import ConfigFileMemo
+
+    (tmp_path / "g").mkdir()
+    (tmp_path / "config.yaml").write_text("defaults:\n  - g: a\n  - _self_\nx: 1\n")
+    (tmp_path / "g" / "a.yaml").write_text("y: 2\n")
+    from hydra._internal.config_repository import ConfigRepository
+
+    real = ConfigRepository.initialize_sources
+    memo = ConfigFileMemo().install()
+    try:
+        with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
+            assert OmegaConf.to_container(compose(config_name="config")) == {"g": {"y": 2}, "x": 1}
+            parsed = memo.parsed
+            assert OmegaConf.to_container(compose(config_name="config", overrides=["x=5"])) == {"g": {"y": 2}, "x": 5}
+            assert memo.parsed == parsed  # nothing read again
+            st = os.stat(tmp_path / "g" / "a.yaml")
+            (tmp_path / "g" / "a.yaml").write_text("y: 3\n")
+            os.utime(tmp_path / "g" / "a.yaml", ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+            assert OmegaConf.to_container(compose(config_name="config")) == {"g": {"y": 3}, "x": 1}
+            assert memo.parsed == parsed + 1
+            with pytest.raises(Exception, match="g/b"):
+                compose(config_name="config", overrides=["g=b"])  # Hydra's own error
+            sources = {type(s) for s in GlobalHydra.instance().config_loader().repository.get_sources()}
+    finally:
+        memo.uninstall()
+    assert ConfigRepository.initialize_sources is real  # uninstalled: Hydra's own again
+    assert not any("ConfigFileMemo" in c.load_config.__qualname__ for c in sources)

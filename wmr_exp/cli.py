@@ -194,15 +194,17 @@ def own_process() -> None:
     first generation and a frozen heap at exit (gc.freeze: the last collection skips it)
     measured 2.1 s instead of 3.4 s (median CPU 2.4 vs 3.7 s) for the paper run here.  Garbage
     cycles are still collected, in larger and rarer passes.  Structured-config schemas are
-    converted when Hydra loads them (:func:`compose_cache.defer_structured_configs`)."""
+    converted when Hydra loads them (:func:`compose_cache.defer_structured_configs`), and each
+    YAML file is parsed once (:class:`compose_cache.ConfigFileMemo`)."""
     import atexit
     import gc
 
-    from .compose_cache import defer_structured_configs
+    from .compose_cache import ConfigFileMemo, defer_structured_configs
 
     gc.set_threshold(GC_GEN0, 20, 20)
     atexit.register(gc.freeze)
     defer_structured_configs()  # before the project's and the plugins' schemas are stored
+    ConfigFileMemo().install()
 
 
 def run_cli(hydra_main, argv: list[str] | None = None) -> None:

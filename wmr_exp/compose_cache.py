@@ -437,3 +437,96 @@ def defer_structured_configs() -> None:
 
     store._deferred = True
     ConfigStore.store = store
+
+
+class ConfigFileMemo:
+    """Parse each YAML config file once per process instead of at every composition.
+
+    Hydra reads and parses every YAML file a composition loads (``OmegaConf.load``, ~1.2 ms a
+    file here; ~14 files a composition, Hydra's own and conf/'s) each time it composes, and a
+    sweep over config groups composes once per choice (``+experiment=robustness``: 48).  This
+    keeps each parse, keyed by the file's path, modification time and size (an edited file is
+    read again), and hands out a copy (``copy_config``, ~0.12 ms; Hydra changes the config it
+    gets).  Errors are Hydra's own: a missing file is never kept.
+
+    ``install()`` patches the file and package config sources (``file://``, ``pkg://``) of this
+    process; the command line installs it (``cli.own_process``), ``uninstall()`` restores them.
+    Hydra's plugin scan executes the source modules again, making new classes, so the classes
+    are patched as a config repository takes them up (``ConfigRepository.initialize_sources``)."""
+
+    SCHEMES = ("file", "pkg")
+
+    def __init__(self) -> None:
+        self._kept: dict[tuple, Any] = {}
+        self._real: dict[type, Any] = {}  # patched class -> its own load_config
+        self._init_sources: Any = None
+        self.parsed = 0  # files read and parsed (tests count them)
+
+    @staticmethod
+    def _stamp(source: Any, config_path: str) -> tuple | None:
+        """(the file the source would read, its mtime and size), or None (then no memo)."""
+        name = source._normalize_file_name(config_path)
+        try:
+            if source.scheme() == "file":
+                path = os.path.realpath(os.path.join(source.path, name))
+            else:  # a package's file: kept only where it is a plain file on disk
+                from importlib import resources
+                from pathlib import Path
+
+                res = resources.files(source.path).joinpath(name)
+                if not isinstance(res, Path):
+                    return None
+                path = str(res)
+            st = os.stat(path)
+        except Exception:  # noqa: BLE001  (missing or unreadable: Hydra's own load reports it)
+            return None
+        return (source.scheme(), source.path, source.provider, path, st.st_mtime_ns, st.st_size)
+
+    def _patch(self, cls: type) -> None:
+        import dataclasses
+
+        if cls in self._real or cls.scheme() not in self.SCHEMES:
+            return
+        real = self._real[cls] = cls.load_config
+        memo = self
+
+        def load_config(source, config_path):
+            key = memo._stamp(source, config_path)
+            kept = memo._kept.get(key) if key is not None else None
+            if kept is None:
+                ret = real(source, config_path)
+                memo.parsed += 1
+                if key is not None:
+                    memo._kept[key] = dataclasses.replace(ret, config=copy_config(ret.config), header=dict(ret.header))
+                return ret
+            return dataclasses.replace(kept, config=copy_config(kept.config), header=dict(kept.header))
+
+        cls.load_config = load_config
+
+    def install(self) -> "ConfigFileMemo":
+        from hydra._internal.config_repository import ConfigRepository
+        from hydra._internal.sources_registry import SourcesRegistry
+
+        if self._init_sources is None:
+            real = self._init_sources = ConfigRepository.initialize_sources
+            memo = self
+
+            def initialize_sources(repo, config_search_path):
+                real(repo, config_search_path)
+                for source in repo.sources:
+                    memo._patch(type(source))
+
+            ConfigRepository.initialize_sources = initialize_sources
+        for cls in list(SourcesRegistry.instance().types.values()):
+            self._patch(cls)
+        return self
+
+    def uninstall(self) -> None:
+        from hydra._internal.config_repository import ConfigRepository
+
+        for cls, real in self._real.items():
+            cls.load_config = real
+        self._real.clear()
+        if self._init_sources is not None:
+            ConfigRepository.initialize_sources = self._init_sources
+            self._init_sources = None
