@@ -157,6 +157,72 @@ def test_a_check_that_keeps_its_configs_makes_them(loader):
     assert int(cache.load_sweep_config(master, ["seed=2"]).seed) == 2
 
 
+CROSSES = [  # (a multirun's overrides, (composed, assembled) jobs)
+    (["controller=pd,lqr,actor_critic,pd_tuned", "disturbance=paper,step,random,sum", "seed=0,1"], (7, 9)),
+    (["controller=pd,lqr", "plant=paper,mismatch,lagrangian", "trajectory=circle,figure8",
+      "controller.observer=true"], (5, 7)),
+    (["+experiment=gains_observer", "sim.T=1"], (4, 2)),  # the preset writes into the controller
+    (["controller=actor_critic,actor_critic_plus", "+ablation=full,frozen"], (4, 0)),  # an added group: composed
+]
+
+
+def _check_sweep(loader, command) -> SweepConfigCache:
+    """Every job of a multirun through the cache equals Hydra's composition, node for node."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    master = loader.load_configuration("config", overrides=[*command, "hydra.mode=MULTIRUN"],
+                                       run_mode=RunMode.MULTIRUN)
+    params = [f"{k}={v}" for k, v in (OmegaConf.select(master, "hydra.sweeper.params") or {}).items()]
+    parser = OverridesParser.create(config_loader=loader)
+    jobs = BasicSweeper.split_arguments(parser.parse_overrides([*params, *command]), None)[0]
+    cache = SweepConfigCache(loader, keep=False)
+    for job in jobs:
+        try:
+            want = real(loader, master, job)
+        except ConfigCompositionException as exc:
+            with pytest.raises(ConfigCompositionException, match=str(exc)[:40]):
+                cache.load_sweep_config(master, job)
+            continue
+        got = cache.load_sweep_config(master, job)
+        assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want), job
+        same_nodes(got, want)
+    return cache
+
+
+@pytest.mark.parametrize("command,counts", CROSSES, ids=[" ".join(c) for c, _ in CROSSES])
+def test_crossed_group_choices_are_assembled_as_hydra_composes_them(command, counts):
+    """A sweep over several config groups composes each choice once, not each combination:
+    a combination is a composed job's config with the other choices' subtrees taken from the
+    composed jobs that have them, equal to Hydra's composition node for node."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cache = _check_sweep(GlobalHydra.instance().config_loader(), command)
+    assert (cache.composed, cache.assembled) == counts
+
+
+def test_options_that_reach_outside_their_group_are_composed(tmp_path):
+    """An option that writes outside its package (``@package _global_``) or overrides another
+    group's choice is never a donor or a background for another group: its combinations are
+    composed (and every job still equals Hydra's)."""
+    for g in ("a", "b"):
+        (tmp_path / g).mkdir()
+    (tmp_path / "config.yaml").write_text("defaults:\n  - a: x\n  - b: p\n  - _self_\ntop: 0\n")
+    (tmp_path / "a" / "x.yaml").write_text("u: 1\n")
+    (tmp_path / "a" / "y.yaml").write_text("# @package _global_\na:\n  u: 2\nb:\n  extra: 1\ntop: 3\n")
+    (tmp_path / "a" / "z.yaml").write_text("defaults:\n  - override /b@_global_.b: q\n  - _self_\nu: 4\n")
+    (tmp_path / "b" / "p.yaml").write_text("k: 5\n")
+    (tmp_path / "b" / "q.yaml").write_text("k: 6\n")
+    with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        for command in (["a=x,y,z", "b=p,q"], ["b=p,q", "a=x,y,z"]):
+            cache = _check_sweep(loader, command)
+            assert (cache.composed, cache.assembled) == (6, 0), command
+        # self-contained options cross: (w, q) is (w, p) with the b subtree of (x, q)
+        (tmp_path / "a" / "w.yaml").write_text("u: 7\n")
+        cache = _check_sweep(loader, ["a=x,w", "b=p,q"])
+        assert (cache.composed, cache.assembled) == (3, 1)
+
+
 def test_no_defaults_list_interpolates_a_choice():
     """The cache re-applies values and keeps the defaults tree (module docstring): no config's
     defaults list may pick an option from a value."""

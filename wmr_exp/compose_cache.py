@@ -80,6 +80,46 @@ def _scalar_changes(cfg: DictConfig, overrides: list) -> bool:
     return True
 
 
+def _parts(defaults: Any, repo: Any, cfg: DictConfig) -> tuple[tuple, frozenset] | None:
+    """(outside, groups) of a composition, from the defaults list Hydra merged it from.
+
+    ``groups``: the config groups whose chosen option is self-contained: it and everything it
+    brings in (its schema, other options it extends) are merged into the group's own package
+    only, and none of them overrides another group's choice.  ``outside``: every other entry of
+    the defaults list, in merge order.  Two compositions with the same ``outside`` merge the same
+    configs at the same places outside those groups, so a group's subtree in one is the subtree
+    the other would have with that choice: Hydra merges the list in order, and the entries
+    outside write into the group only at their own places (``_self_`` of the primary config or
+    a preset), which are the same in both."""
+    if not defaults or repo is None:
+        return None
+    parent = {}
+    for d in defaults:
+        if d.config_path in parent:
+            return None  # a config merged twice: not worked out here
+        parent[d.config_path] = d.parent
+    choices = cfg.hydra.runtime.choices
+    roots = {f"{g}/{c}": g for g, c in choices.items() if c is not None and not g.startswith("hydra/")}
+    owner, contained = {}, {g: True for g in roots.values()}
+    for d in defaults:
+        path, seen = d.config_path, set()
+        while path is not None and path not in roots and path not in seen:
+            seen.add(path)
+            path = parent.get(path)
+        group = roots.get(path)
+        owner[d.config_path] = group
+        if group is None:
+            continue
+        if not (d.package == group or (d.package or "").startswith(group + ".")):
+            contained[group] = False
+        loaded = repo.load_config(d.config_path)
+        if loaded is None or any(getattr(x, "override", False) for x in (loaded.defaults_list or [])):
+            contained[group] = False
+    outside = tuple((d.config_path, d.package, d.is_self) for d in defaults
+                    if owner[d.config_path] is None or not contained[owner[d.config_path]])
+    return outside, frozenset(g for g, ok in contained.items() if ok)
+
+
 class SweepConfigCache:
     """Drop-in ``load_sweep_config`` for one master config (see the module docstring)."""
 
@@ -89,7 +129,9 @@ class SweepConfigCache:
         self._loader = loader
         self._compose = loader.load_sweep_config  # the real composition
         self._parser = OverridesParser.create()
-        self._bases: dict[tuple, tuple[DictConfig, list]] = {}  # shape -> (config, overrides)
+        # (id of the master, shape) -> {fixed overrides: (config, its group choices as a dict,
+        # what `_parts` made of its composition)}
+        self._bases: dict[tuple, dict[tuple, tuple[DictConfig, dict, Any]]] = {}
         self._pickled: dict[int, bool] = {}  # id of a base -> whether pickle copies it
         # keep=True: a config made for the sweeper's legality check is kept for the launcher's
         # request of the same job (the check and the launch share this loader)
@@ -99,6 +141,9 @@ class SweepConfigCache:
         self.derived = 0
         self.from_master = 0  # of the derived: from the multirun's own composition
         self.checked = 0  # jobs the legality check passed on a scratch copy (``check``)
+        self.assembled = 0  # jobs assembled from the subtrees of composed ones (``_assemble``)
+        self._parsed: dict[tuple, list] = {}  # the last few jobs' parsed overrides
+        self._assembled_parts = None
         self._scratch: dict[int, DictConfig] = {}  # id of a source -> its scratch copy
         self._masters: dict[int, tuple] = {}  # id -> (master config, _master_sweeps' answer)
 
@@ -107,6 +152,16 @@ class SweepConfigCache:
         launcher share the loader, so the sweeper's legality check uses it too)."""
         self._loader.load_sweep_config = self.load_sweep_config
         return self
+
+    def _parse(self, overrides: list) -> list:
+        """Hydra's parse of a job's overrides; the check, the derivation and the remembering of
+        one job parse it once (~1 ms a job; Hydra only reads the parsed overrides)."""
+        key = tuple(overrides)
+        if key not in self._parsed:
+            if len(self._parsed) >= 8:
+                self._parsed.pop(next(iter(self._parsed)))
+            self._parsed[key] = self._parser.parse_overrides(overrides=list(overrides))
+        return self._parsed[key]
 
     @staticmethod
     def _shape(parsed: list) -> tuple | None:
@@ -130,33 +185,119 @@ class SweepConfigCache:
         if key in self._pending:  # composed for the legality check: hand the same config over once
             return self._pending.pop(key)
         cfg = self._derive(master_config, overrides)
-        if cfg is None:
-            cfg = self._compose(master_config, overrides)
-            self.composed += 1
-            self._remember(master_config, overrides, cfg)
-        else:
+        if cfg is not None:
             self.derived += 1
+        else:
+            cfg = self._assemble(master_config, overrides)
+            if cfg is not None:
+                self.assembled += 1
+                parts = self._assembled_parts
+            else:
+                cfg, parts = self._composed(master_config, overrides)
+                self.composed += 1
+            self._remember(master_config, overrides, cfg, parts=parts)
         if self._keep:
             self._pending[key] = cfg
         return cfg
 
-    def _remember(self, master_config: DictConfig, overrides: list, cfg: DictConfig) -> None:
-        parsed = self._parser.parse_overrides(overrides=overrides)
+    def _remember(self, master_config: DictConfig, overrides: list, cfg: DictConfig, *, parts=None) -> None:
+        parsed = self._parse(overrides)
         shape = self._shape(parsed)
         if shape is None:
             return
         # group choices (controller=pd, +experiment=x) change the defaults tree: equal in every
         # job derived from this one
-        fixed = self._fixed(parsed, cfg.hydra.runtime.choices)
+        choices = OmegaConf.to_container(cfg.hydra.runtime.choices)  # plain: looked up per job
+        fixed = self._fixed(parsed, choices)
         base = copy_config(cfg)
-        self._bases[(id(master_config), shape, fixed)] = (base, parsed)
+        self._bases.setdefault((id(master_config), shape), {})[fixed] = (base, choices, parts)
         self._pickled[id(base)] = _picklable(base)  # asked once per base, not once per job
+
+    def _composed(self, master_config: DictConfig, overrides: list) -> tuple[DictConfig, Any]:
+        """Hydra's composition of a job, and what `_parts` makes of the defaults list Hydra
+        composed it from (None if nothing)."""
+        loader, seen = self._loader, {}
+        own = loader.__dict__.get("_compose_config_from_defaults_list")
+        real = loader._compose_config_from_defaults_list
+
+        def recording(*args, **kwargs):
+            seen.update(defaults=kwargs.get("defaults", args[0] if args else None),
+                        repo=kwargs.get("repo", args[1] if len(args) > 1 else None))
+            return real(*args, **kwargs)
+
+        loader._compose_config_from_defaults_list = recording  # this composition's only
+        try:
+            cfg = self._compose(master_config, overrides)
+        finally:
+            if own is None:
+                del loader._compose_config_from_defaults_list
+            else:
+                loader._compose_config_from_defaults_list = own
+        try:
+            parts = _parts(seen.get("defaults"), seen.get("repo"), cfg)
+        except Exception:  # noqa: BLE001  (then this base is only derived from, as before)
+            parts = None
+        return cfg, parts
+
+    def _assemble(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
+        """A job whose group choices were each composed in some job, though not together
+        (``controller=lqr disturbance=step`` after ``controller=lqr disturbance=paper`` and
+        ``controller=pd disturbance=step``): a composed job's config with the subtree of each
+        other choice taken from a composed job that has it (see `_parts` for when that is
+        Hydra's composition), then its values; None if there is none such."""
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+        from hydra.core.override_parser.types import OverrideType
+
+        self._assembled_parts = None
+        try:
+            parsed = self._parse(overrides)
+        except Exception:  # noqa: BLE001  (Hydra reports it)
+            return None
+        shape = self._shape(parsed)
+        if shape is None:
+            return None
+        bases = [(fixed, base, choices, parts) for fixed, (base, choices, parts)
+                 in self._bases.get((id(master_config), shape), {}).items() if parts is not None]
+        if not bases:
+            return None
+        for fixed, base, choices, parts in bases:
+            want = self._fixed(parsed, choices)
+            outside, groups = parts
+            diff = [i for i, (a, b) in enumerate(zip(fixed, want)) if a != b]
+            if not diff or any(not (parsed[i].type == OverrideType.CHANGE and parsed[i].package is None
+                                    and parsed[i].key_or_group in groups) for i in diff):
+                continue
+            swapped = {parsed[i].key_or_group for i in diff}
+            others = {k: v for k, v in choices.items() if k not in swapped}
+            donors = {}
+            for i in diff:
+                # a donor merged the same configs outside its groups, and has the same choices
+                # elsewhere (a nested group's choice would otherwise come from the wrong job)
+                donor = next((b for f, b, bc, pp in bases if f[i] == want[i] and pp[0] == outside
+                              and parsed[i].key_or_group in pp[1]
+                              and {k: v for k, v in bc.items() if k not in swapped} == others), None)
+                if donor is None:
+                    break
+                donors[parsed[i].key_or_group] = donor
+            else:
+                cfg = copy_config(base, pickled=self._pickled[id(base)])
+                try:
+                    for group, donor in donors.items():
+                        cfg[group] = donor[group]  # OmegaConf sets a copy of the node
+                        cfg.hydra.runtime.choices[group] = donor.hydra.runtime.choices[group]
+                    ConfigLoaderImpl._apply_overrides_to_config(
+                        [o for o, f in zip(parsed, want) if f is None], cfg)
+                except Exception:  # noqa: BLE001  (a value Hydra rejects: its composition says so)
+                    return None
+                self._assembled_parts = parts
+                return self._finish(cfg, parsed, master_config)
+        return None
 
     def _derive(self, master_config: DictConfig, overrides: list) -> DictConfig | None:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
         try:
-            parsed = self._parser.parse_overrides(overrides=overrides)
+            parsed = self._parse(overrides)
         except Exception:
             return None  # Hydra reports it
         source = self._source(master_config, parsed)
@@ -181,12 +322,9 @@ class SweepConfigCache:
         values = self._master_values(master_config, parsed)
         if values is not None:
             return master_config, values
-        for (mid, bshape, fixed), (base, _) in self._bases.items():
-            if mid != id(master_config) or bshape != shape:
-                continue
-            if self._fixed(parsed, base.hydra.runtime.choices) != fixed:
-                continue
-            return base, [o for o, f in zip(parsed, fixed) if f is None]
+        for fixed, (base, choices, _) in self._bases.get((id(master_config), shape), {}).items():
+            if self._fixed(parsed, choices) == fixed:
+                return base, [o for o, f in zip(parsed, fixed) if f is None]
         return None
 
     def check(self, master_config: DictConfig, sweep_overrides: Sequence[str]) -> None:
@@ -204,7 +342,7 @@ class SweepConfigCache:
         overrides = list(sweep_overrides)
         if not self._keep:
             try:
-                parsed = self._parser.parse_overrides(overrides=overrides)
+                parsed = self._parse(overrides)
                 source = self._source(master_config, parsed)
             except Exception:  # noqa: BLE001  (the real composition reports it)
                 source = None
