@@ -47,10 +47,10 @@ JOBS = [
 ]
 
 
-def test_derived_configs_equal_hydras_own_composition(loader):
-    loader, master = loader
-    cache = SweepConfigCache(loader)
-    for job in JOBS:
+def _same_as_hydra(cache, loader, master, jobs) -> None:
+    """Each job through the cache equals Hydra's composition node for node, or is refused with
+    Hydra's error."""
+    for job in jobs:
         try:
             want = real(loader, master, job)
         except ConfigCompositionException as exc:
@@ -60,6 +60,12 @@ def test_derived_configs_equal_hydras_own_composition(loader):
         got = cache.load_sweep_config(master, job)
         assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want), job
         same_nodes(got, want)
+
+
+def test_derived_configs_equal_hydras_own_composition(loader):
+    loader, master = loader
+    cache = SweepConfigCache(loader)
+    _same_as_hydra(cache, loader, master, JOBS)
     # one composition per shape and group choice; the rest derived
     assert (cache.composed, cache.derived) == (8, 7)
 
@@ -177,16 +183,7 @@ def _check_sweep(loader, command) -> SweepConfigCache:
     parser = OverridesParser.create(config_loader=loader)
     jobs = BasicSweeper.split_arguments(parser.parse_overrides([*params, *command]), None)[0]
     cache = SweepConfigCache(loader, keep=False)
-    for job in jobs:
-        try:
-            want = real(loader, master, job)
-        except ConfigCompositionException as exc:
-            with pytest.raises(ConfigCompositionException, match=str(exc)[:40]):
-                cache.load_sweep_config(master, job)
-            continue
-        got = cache.load_sweep_config(master, job)
-        assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want), job
-        same_nodes(got, want)
+    _same_as_hydra(cache, loader, master, jobs)
     return cache
 
 
