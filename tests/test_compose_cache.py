@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
@@ -268,25 +270,20 @@ def test_multiruns_check_their_jobs_through_the_cache():
 COUNT_COMPOSITIONS = """
 import sys
 from hydra._internal.config_loader_impl import ConfigLoaderImpl
-real, n = ConfigLoaderImpl.load_sweep_config, []
+real, tally = ConfigLoaderImpl.load_sweep_config, sys.argv[1] + ".compositions"
 def counted(self, *a, **k):
-    n.append(1)
+    with open(tally, "a") as f:  # a line per composition, from any (forked) process
+        f.write("1\\n")
     return real(self, *a, **k)
 ConfigLoaderImpl.load_sweep_config = counted
 from wmr_exp import app
-sys.argv = ["wmr_exp", "-m", "seed=0,1,2,3", "sim.T=0.05", "logging.timeseries=false", "logging.mcap=false",
-            "hydra.sweep.dir=" + sys.argv[1]]
-try:
-    app.main()
-finally:
-    print("compositions", len(n))
+sys.argv = ["wmr_exp", "-m", *(sys.argv[2:] or ["seed=0,1,2,3"]), "sim.T=0.05", "logging.timeseries=false",
+            "logging.mcap=false", "hydra.sweep.dir=" + sys.argv[1]]
+app.main()
 """
 
 
-def test_basic_launcher_sweep_of_values_composes_no_job(tmp_path):
-    """Hydra's serial launcher composes every job again before running it, and the sweeper's
-    check once before; with the cache, a 4-seed sweep composes none (each job is the multirun's
-    own composition with its seed), with the same run directories as always."""
+def _count_compositions(sweep_dir, *sweep) -> int:
     import os
     import subprocess
     import sys
@@ -294,13 +291,38 @@ def test_basic_launcher_sweep_of_values_composes_no_job(tmp_path):
     from conftest import ROOT
 
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    p = subprocess.run([sys.executable, "-c", COUNT_COMPOSITIONS, str(tmp_path)], capture_output=True, text=True,
-                       cwd=ROOT, env=env, timeout=300)
-    assert p.returncode == 0, p.stderr
-    assert "compositions 0" in p.stdout, p.stdout
-    seeds = sorted(int(OmegaConf.load(f).seed) for f in tmp_path.glob("*/.hydra/config.yaml"))
+    p = subprocess.run([sys.executable, "-c", COUNT_COMPOSITIONS, str(sweep_dir), *sweep], capture_output=True,
+                       text=True, cwd=ROOT, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    tally = Path(f"{sweep_dir}.compositions")
+    return len(tally.read_text().split()) if tally.exists() else 0
+
+
+def test_basic_launcher_sweep_of_values_composes_no_job(tmp_path):
+    """Hydra's serial launcher composes every job again before running it, and the sweeper's
+    check once before; with the cache, a 4-seed sweep composes none (each job is the multirun's
+    own composition with its seed), with the same run directories as always."""
+    assert _count_compositions(tmp_path / "sweep") == 0
+    seeds = sorted(int(OmegaConf.load(f).seed) for f in (tmp_path / "sweep").glob("*/.hydra/config.yaml"))
     assert seeds == [0, 1, 2, 3]
-    assert len(list(tmp_path.glob("*/summary.json"))) == 4
+    assert len(list((tmp_path / "sweep").glob("*/summary.json"))) == 4
+
+
+def test_a_joblib_sweep_across_groups_composes_each_choice_once(tmp_path):
+    """2 controllers x 3 disturbances on forked joblib workers: the sweeper's check composes
+    the 4 jobs that bring a new choice and assembles the other 2; the workers compose nothing
+    (they inherit the check's configs), and each run's config is the one Hydra composes."""
+    from hydra import compose
+
+    n = _count_compositions(tmp_path / "sweep", "controller=pd,lqr", "disturbance=paper,step,none",
+                            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    assert n == 4
+    runs = sorted((tmp_path / "sweep").glob("*/.hydra/config.yaml"))
+    assert len(runs) == 6 and len(list((tmp_path / "sweep").glob("*/summary.json"))) == 6
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        for f in runs:
+            want = compose(config_name="config", overrides=list(OmegaConf.load(f.parent / "overrides.yaml")))
+            assert f.read_text() == OmegaConf.to_yaml(want), f
 
 
 # ---- Hydra's mode check and the run share one composition (ModeComposition) ----------------
