@@ -119,3 +119,62 @@ def test_fork_map_workers_are_never_signalled_to_end(tmp_path):
     finally:
         signal.signal(signal.SIGTERM, previous)
     assert list(marks.iterdir()) == []
+
+
+# ---- run_parts: the first part here, each other one in a forked child ------------------------------
+
+
+def test_run_parts_runs_the_first_part_here_and_each_other_in_a_child_of_its_own():
+    from wmr_exp.parallel import run_parts
+
+    here = os.getpid()
+    # part 0 the longest: the children run meanwhile, and their results wait in the pipes
+    out = run_parts([lambda: (time.sleep(0.3), os.getpid())[1]]
+                    + [lambda i=i: (i, os.getpid(), bytes(200_000)) for i in range(1, 4)])
+    assert out[0] == here
+    assert [r[0] for r in out[1:]] == [1, 2, 3] and all(len(r[2]) == 200_000 for r in out[1:])
+    pids = {r[1] for r in out[1:]}
+    assert len(pids) == 3 and here not in pids
+    assert run_parts([lambda: os.getpid()]) == [here] and run_parts([]) == []
+
+
+def test_run_parts_raises_failures_once_every_part_has_ended(tmp_path):
+    from wmr_exp.interrupts import Interrupted
+    from wmr_exp.parallel import PartFailed, run_parts
+
+    def bad():
+        raise ValueError("part 2 failed")
+
+    with pytest.raises(PartFailed, match=r"part 2 failed: ValueError: part 2 failed") as info:
+        run_parts([lambda: 1, lambda: 2, bad])
+    assert info.value.part == 2 and isinstance(info.value.error, ValueError)
+
+    class Unpicklable(Exception):
+        def __reduce__(self):
+            raise TypeError("no")
+
+    def odd():
+        raise Unpicklable("odd")
+
+    with pytest.raises(PartFailed, match="RuntimeError: Unpicklable: odd"):
+        run_parts([lambda: 1, odd])
+    with pytest.raises(PartFailed, match="part 1 failed: RuntimeError: the process ended without its result"):
+        run_parts([lambda: 1, lambda: os._exit(3)])
+
+    def interrupted():
+        raise Interrupted(signal.SIGINT, 1.0)
+
+    # a child's interrupt is raised as one; this process's own failure comes first, after the
+    # children have ended (the child's mark is written before the failure here is raised)
+    with pytest.raises(Interrupted):
+        run_parts([lambda: 1, interrupted])
+    mark = tmp_path / "child_ended"
+
+    def slow_child():
+        time.sleep(0.3)
+        mark.touch()
+        raise ValueError("child")
+
+    with pytest.raises(KeyError, match="own"):
+        run_parts([lambda: {}["own"], slow_child])
+    assert mark.exists()

@@ -8,7 +8,8 @@ machine's cores (threads over the compiled, GIL-free solo kernel: `MemberPool`, 
 each run as soon as it is handed over), and one member diverging leaves the others untouched.
 Runs of an external controller (the MLP learner) go through :func:`wmr_exp.external.run_external`:
 one lockstep tick loop whose controller call is batched across members (the same code a solo
-run takes, as its batch of one), one such loop per part of the members in forked processes.
+run takes, as its batch of one), one such loop per part of the members: the first part in this
+process, each other in a forked child.
 """
 
 from __future__ import annotations
@@ -34,27 +35,13 @@ def structure_key(sc: Scenario) -> tuple:
             external, sc.controller.batch_key() if external else ())
 
 
-def _external_part(scenarios: list[Scenario], on_chunk=None) -> list[SimResult]:
-    """One part of an external controller's batch, in a forked process."""
-    import sys
-
-    from .external import run_external
-
-    if "torch" in sys.modules:
-        # before any torch operation: an OpenMP thread team inherited from the parent is unusable
-        # in a forked child (libgomp hangs at its first parallel region); one thread never starts
-        # one (the learner's own calls are single-threaded anyway)
-        sys.modules["torch"].set_num_threads(1)
-    return run_external(scenarios, on_chunk=on_chunk, workers=1)
-
-
 def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
                    progress: float = 0.0) -> list[SimResult]:
     """Run scenarios of one structure as one batch; results in the same order.
 
     ``processes``: for an external controller (the MLP learner), the members are split into this
-    many parts simulated in forked processes (default: the cores this process may use; 1: this
-    process); results do not depend on it.  ``progress > 0``: a progress line every that many
+    many parts simulated at the same time, the first in this process and each other in a forked
+    child (default: the cores this process may use; 1: all here); results do not depend on it.  ``progress > 0``: a progress line every that many
     seconds (:mod:`wmr_exp.progress`): the simulated time of each part of an external batch
     (its members run in lockstep), the members done of a compiled one."""
     from .progress import RunProgress
@@ -68,7 +55,7 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
         # external (Python) controllers: one lockstep tick loop with one batched controller call
         # per tick (the MLP learner's networks batched across members)
         from .external import run_external
-        from .parallel import default_jobs, run_all
+        from .parallel import PartFailed, default_jobs, run_parts
 
         # The batched call is bound by fp64 arithmetic and holds the GIL between torch's kernels:
         # split over threads it measured slower (12.9 vs 9.2 ms a 32-member tick on 2 cores).
@@ -84,10 +71,13 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
             bar = RunProgress(f"of {len(scenarios)}{where}", scenarios[0].T, progress, what="batch")
             return [bar] * len(p)
 
-        if k == 1:
-            return run_external(scenarios, on_chunk=watch(1, parts[0]), workers=1)
-        done = run_all([lambda j=j, p=p: _external_part([scenarios[i] for i in p], watch(j, p))
-                        for j, p in enumerate(parts, 1)], k)
+        # the first part here, each other in a forked child of its own (one per core)
+        tasks = [lambda j=j, p=p: run_external([scenarios[i] for i in p], on_chunk=watch(j, p), workers=1)
+                 for j, p in enumerate(parts, 1)]
+        try:
+            done = run_parts(tasks)
+        except PartFailed as exc:  # the member's own error, as from a batch run here
+            raise exc.error from None
         return [r for part in done for r in part]
     with MemberPool(total=len(scenarios), progress=progress) as pool:
         futures = [pool.submit(s) for s in scenarios]

@@ -1,6 +1,6 @@
-"""Independent tasks in forked processes: the report's runs and figures, the MLP learner's
-batch split over the cores (:func:`wmr_exp.batch.simulate_batch`), the joblib launcher's chunks
-of jobs (:func:`fork_map`).
+"""Independent tasks in forked processes: the report's runs and figures (:func:`run_all`), the
+MLP learner's batch and the batch launcher's run directories split over the cores
+(:func:`run_parts`), the joblib launcher's jobs (:func:`fork_map`).
 
 Fork (Linux): the workers see the tasks as closures over the parent's data, which would not
 pickle; only each task's result travels back.  Elsewhere, and with jobs=1, the tasks run in this
@@ -51,6 +51,84 @@ def run_all(tasks: list, jobs: int) -> list:
             return out
     finally:
         _TASKS = None
+
+
+class PartFailed(RuntimeError):
+    """A part of :func:`run_parts` run in a forked child raised ``error`` (the exception itself
+    if it pickles; else a RuntimeError with its text) or ended without its result."""
+
+    def __init__(self, part: int, error: BaseException):
+        super().__init__(f"part {part} failed: {type(error).__name__}: {error}")
+        self.part, self.error = part, error
+
+    def __reduce__(self):
+        return (type(self), (self.part, self.error))
+
+
+def run_parts(tasks: list) -> list:
+    """[task() for task in tasks] at the same time: the first in this process, each other one in
+    a forked child of its own (Linux); results in order.  For a few long parts, one per core:
+    this process works instead of waiting, and its own part's result is never pickled (a pool
+    forks a worker for it and sends its result back: ~40 ms a part of 16 MLP members).
+
+    Failures are raised once every part has ended, this process's own first.  A child's
+    KeyboardInterrupt (an interrupt reaches every process of the group: each part stops where
+    its task stops) is raised as it is; any other failure of a child as :class:`PartFailed`,
+    which names the part.  A child starts with torch (if loaded) on one intra-op thread: a
+    thread pool inherited mid-state is unusable in a forked process.  Elsewhere than on Linux
+    the parts run here, one after another."""
+    if len(tasks) <= 1 or sys.platform != "linux" or not hasattr(os, "fork"):
+        return [t() for t in tasks]
+    children = []
+    for j, task in enumerate(tasks[1:], 1):
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # child: its part, the result (or failure) down the pipe, no cleanup handlers
+            os.close(r)
+            for _, other, _ in children:
+                os.close(other)
+            code = 0
+            try:
+                if "torch" in sys.modules:
+                    sys.modules["torch"].set_num_threads(1)
+                payload = pickle.dumps(("ok", task()), protocol=pickle.HIGHEST_PROTOCOL)
+            except BaseException as exc:  # noqa: BLE001  (raised in the parent)
+                code = 1
+                try:
+                    payload = pickle.dumps(("error", exc), protocol=pickle.HIGHEST_PROTOCOL)
+                except Exception:  # noqa: BLE001
+                    payload = pickle.dumps(("error", RuntimeError(f"{type(exc).__name__}: {exc}")))
+            try:
+                with os.fdopen(w, "wb") as f:
+                    f.write(payload)
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(code)
+        os.close(w)
+        children.append((pid, r, j))
+    own = None
+    out: list = [None] * len(tasks)
+    try:
+        out[0] = tasks[0]()
+    except BaseException as exc:  # raised once the children have ended
+        own = exc
+    failure = None
+    for pid, r, j in children:
+        with os.fdopen(r, "rb") as f:
+            data = f.read()
+        os.waitpid(pid, 0)
+        kind, value = pickle.loads(data) if data else (
+            "error", RuntimeError("the process ended without its result"))
+        if kind == "ok":
+            out[j] = value
+        elif failure is None:
+            failure = value if isinstance(value, KeyboardInterrupt) else PartFailed(j, value)
+    if own is not None:
+        raise own
+    if failure is not None:
+        raise failure
+    return out
 
 
 def fork_map(tasks: list, workers: int, *, init=None) -> list:

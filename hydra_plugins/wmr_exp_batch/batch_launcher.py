@@ -169,55 +169,22 @@ class BatchLauncher(Launcher):
 
 def _write_all(write, n_jobs: int, n_writers: int) -> List[JobReturn]:
     """``write(i)`` for i in range(n_jobs), in ``n_writers`` processes (contiguous parts; part 0
-    in this one); the returns in job order.  An interrupt (Ctrl-C reaches every process of the
-    group) stops each process after the job it is writing, as in a single process, and is
-    raised here once all writers have ended; a writer's own failure names its jobs."""
+    in this one, :func:`wmr_exp.parallel.run_parts`); the returns in job order.  An interrupt
+    (Ctrl-C reaches every process of the group) stops each process after the job it is writing,
+    as in a single process, and is raised here once all writers have ended; a writer's own
+    failure names its jobs."""
+    from wmr_exp.parallel import PartFailed, run_parts
+
     parts = [p.tolist() for p in _split(n_jobs, n_writers)]
-    children = []
-    for part in parts[1:]:
-        r, w = os.pipe()
-        pid = os.fork()
-        if pid == 0:  # child: write its part, send the returns, leave without cleanup handlers
-            os.close(r)
-            code = 0
-            try:
-                if "torch" in sys.modules:  # no intra-op thread pool inherited mid-state
-                    sys.modules["torch"].set_num_threads(1)
-                payload = pickle.dumps(("ok", [_portable(write(i)) for i in part]))
-            except KeyboardInterrupt as exc:  # Interrupted (picklable): the parent re-raises it
-                payload, code = pickle.dumps(("interrupted", exc)), 1
-            except BaseException as exc:  # noqa: BLE001  (reported by the parent for these jobs)
-                payload, code = pickle.dumps(("error", f"{type(exc).__name__}: {exc}")), 1
-            with os.fdopen(w, "wb") as f:
-                f.write(payload)
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-        os.close(w)
-        children.append((pid, r, part))
-    runs, own, problem = {}, None, None
+    # the forked writers' returns are pickled on the way back: made portable there
+    tasks = [lambda p=p, j=j: [write(i) if j == 0 else _portable(write(i)) for i in p] for j, p in enumerate(parts)]
     try:
-        for i in parts[0]:
-            runs[i] = write(i)
-    except BaseException as exc:  # raised once the other writers have ended
-        own = exc
-    for pid, r, part in children:
-        with os.fdopen(r, "rb") as f:
-            data = f.read()
-        os.waitpid(pid, 0)
-        kind, value = pickle.loads(data) if data else ("error", "the writer process ended without its results")
-        if kind == "ok":
-            runs.update(zip(part, value))
-        elif problem is None:
-            problem = (kind, value, part)
-    if own is not None:
-        raise own
-    if problem is not None:
-        kind, value, part = problem
-        if kind == "interrupted":
-            raise value
-        raise RuntimeError(f"batch launcher: writing jobs {part[0]}..{part[-1]} failed: {value}")
-    return [runs[i] for i in range(n_jobs)]
+        done = run_parts(tasks)
+    except PartFailed as exc:
+        part = parts[exc.part]
+        raise RuntimeError(f"batch launcher: writing jobs {part[0]}..{part[-1]} failed: "
+                           f"{type(exc.error).__name__}: {exc.error}") from None
+    return [ret for rets in done for ret in rets]
 
 
 def _split(n: int, k: int):
