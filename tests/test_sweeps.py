@@ -225,8 +225,9 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
-def test_resume_skips_complete_runs(tmp_path):
-    args = ["controller=pd", "seed=0,1,2", *TINY]
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
+def test_resume_skips_complete_runs(tmp_path, launcher):
+    args = ["controller=pd", "seed=0,1,2", *TINY, *launcher]
     assert multirun(tmp_path, *args).returncode == 0
     before = summaries(tmp_path)
     assert len(before) == 3
@@ -235,7 +236,9 @@ def test_resume_skips_complete_runs(tmp_path):
     assert p.returncode == 0, p.stderr
     after = summaries(tmp_path)
     assert after == before
-    assert (p.stderr + p.stdout).count("skipped") >= 3
+    log = p.stderr + p.stdout
+    assert log.count("skipped") >= 3 and "3/3 runs done" in log
+    assert "simulations started" not in log  # the batch launcher simulates none of them
 
     victim = sorted(before)[1]
     (tmp_path / victim / "metrics.csv").unlink()  # incomplete now
@@ -405,6 +408,13 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     t = table(d)
     assert t["run"].nunique() == 3
     assert math.isclose(results["best_value"], t["J"].min(), rel_tol=1e-12)
+    # the batch launcher's jobs return the objective too (trials of a batch simulated together)
+    b = tmp_path / "tune_batch"
+    p = multirun(b, "+experiment=tune_pd", *TINY, "hydra.sweeper.n_trials=4", "hydra.sweeper.n_jobs=2",
+                 "hydra.sweeper.sampler.n_startup_trials=2", "hydra/launcher=batch")
+    assert p.returncode == 0, p.stderr
+    rb = yaml.safe_load((b / "optimization_results.yaml").read_text())
+    assert math.isclose(rb["best_value"], table(b)["J"].min(), rel_tol=1e-12) and table(b)["run"].nunique() == 4
     from wmr_exp.tuned import export
 
     (tmp_path / "conf" / "controller").mkdir(parents=True)

@@ -320,14 +320,15 @@ def log_failure(run_dir: Path, exc: BaseException) -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def hydra_main(cfg: DictConfig) -> float | None:
-    """One job.  Returns the run's objective (sweep.objective) for sweepers such as Optuna.
+def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) -> float | None:
+    """One job of the command line (in Hydra's job directory).  Returns the run's objective
+    (sweep.objective) for sweepers such as Optuna.
 
     ``resume=true`` skips a complete run directory.  In a multirun a run that raises is logged
     and recorded (summary.json, status failed) and the job returns None, so the other jobs go on
     and the end-of-sweep callback (sweep.SweepCallback) counts it and exits non-zero; a single
-    run that raises ends the program as before (cli.run_cli)."""
+    run that raises ends the program as before (cli.run_cli).  ``precomputed``, ``checked``: as
+    for :func:`run` (the batch launcher's jobs, simulated beforehand, go through here too)."""
     from . import sweep
     from .cli import refusals
 
@@ -338,7 +339,7 @@ def hydra_main(cfg: DictConfig) -> float | None:
                 log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
                 return sweep.objective(done)
         try:
-            summary = run(cfg)
+            summary = run(cfg, precomputed=precomputed, checked=checked)
         except Exception as exc:
             if not sweep.in_multirun():
                 raise
@@ -346,6 +347,12 @@ def hydra_main(cfg: DictConfig) -> float | None:
             log_failure(output_dir(), exc)
             return None
         return sweep.objective(summary)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def hydra_main(cfg: DictConfig) -> float | None:
+    """Hydra's entry point: :func:`job`."""
+    return job(cfg)
 
 
 def main() -> None:

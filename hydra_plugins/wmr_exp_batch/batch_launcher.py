@@ -39,7 +39,7 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
-from .job import run_job, task_config
+from .job import job_dir, run_job, task_config
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ class BatchLauncher(Launcher):
         self.cache = SweepConfigCache(hydra_context.config_loader).install()
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from wmr_exp import app, validate
+        from wmr_exp import app, sweep, validate
         from wmr_exp.batch import MemberPool, simulate_batch, structure_key
         from wmr_exp.engine import Scenario
 
@@ -110,6 +110,9 @@ class BatchLauncher(Launcher):
                 # what the job itself gets (the config without Hydra's node), validated here
                 job_cfg = task_config(cfg)
                 task_cfgs.append(job_cfg)
+                if job_cfg.get("resume") and sweep.completed(job_dir(cfg), job_cfg) is not None:
+                    scenarios.append(None)  # skipped by the job itself (app.job), never simulated
+                    continue
                 built: list = []  # the scenario the validation builds, simulated as it is
                 found = validate.problems(job_cfg, built=built)
                 if any(p.error for p in found):  # refused by the job itself, never simulated
@@ -150,8 +153,9 @@ class BatchLauncher(Launcher):
         def write(i: int) -> JobReturn:
             log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(job_overrides[i]))}")
             pre = results.get(i)
+            # the precomputed run through the command line's job (resume, failures, objective)
             task = (self.task_function if pre is None else
-                    (lambda c, pre=pre, w=checked[i]: app.run(c, precomputed=pre, checked=w)))
+                    (lambda c, pre=pre, w=checked[i]: app.job(c, precomputed=pre, checked=w)))
             ret = run_job(hydra_context=self.hydra_context, task_function=task, config=configs[i],
                           task_cfg=task_cfgs[i], job_dir_key="hydra.sweep.dir",
                           job_subdir_key="hydra.sweep.subdir")

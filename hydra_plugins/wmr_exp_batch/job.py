@@ -42,6 +42,12 @@ def task_config(config: DictConfig) -> DictConfig:
     return task_cfg
 
 
+def job_dir(config: DictConfig) -> Path:
+    """A multirun job's directory (hydra.sweep.dir / hydra.sweep.subdir) from its config, with
+    ``hydra.job.id`` and ``num`` set as the launcher sets them."""
+    return Path(str(OmegaConf.select(config, "hydra.sweep.dir"))) / str(OmegaConf.select(config, "hydra.sweep.subdir"))
+
+
 class YamlCache:
     """``OmegaConf.to_yaml`` of many similar configs: the same bytes, with each section (a
     top-level entry, or an entry one level down under a top-level mapping) emitted once per

@@ -53,7 +53,7 @@ from hydra.plugins.search_path_plugin import SearchPathPlugin
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
-from hydra_plugins.wmr_exp_batch.job import run_job, task_config
+from hydra_plugins.wmr_exp_batch.job import job_dir, run_job, task_config
 
 log = logging.getLogger(__name__)
 
@@ -193,8 +193,6 @@ def first_to_run(loader, config: DictConfig, jobs: Sequence[tuple]) -> Optional[
     job whose directory cannot be worked out here counts as one that runs.  Only the first
     ``RESUME_SCAN`` jobs are looked at (a large resumed sweep would otherwise check every run
     directory here before the workers check them again): beyond them, the next job is taken."""
-    from omegaconf import OmegaConf
-
     from wmr_exp import sweep
 
     if len(jobs) > RESUME_SCAN:
@@ -207,8 +205,7 @@ def first_to_run(loader, config: DictConfig, jobs: Sequence[tuple]) -> Optional[
         try:
             with open_dict(cfg):  # as the job runner sets them: the directory may use them
                 cfg.hydra.job.id = cfg.hydra.job.num = idx
-            run_dir = Path(str(OmegaConf.select(cfg, "hydra.sweep.dir"))) / str(OmegaConf.select(cfg, "hydra.sweep.subdir"))
-            if sweep.completed(run_dir, task_config(cfg)) is None:
+            if sweep.completed(job_dir(cfg), task_config(cfg)) is None:
                 return cfg
         except Exception:  # noqa: BLE001  (the job itself finds out)
             return cfg
