@@ -500,8 +500,10 @@ def test_a_forked_joblib_worker_between_runs_notes_signals_and_never_raises(monk
             signal.signal(s, h)
 
 
-def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch):
-    """The in-process path: a signal during the simulation gives status interrupted and raises."""
+@pytest.mark.parametrize("controller", ["pd", "mlp_actor_critic"])
+def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch, controller):
+    """The in-process path: a signal during the simulation gives status interrupted and raises;
+    a torch learner's networks, as they were when it stopped, are saved (learner.pt)."""
     from wmr_exp import engine
 
     real = engine.simulate
@@ -520,10 +522,27 @@ def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch
 
     monkeypatch.setattr(engine, "simulate", simulate)
     with pytest.raises(Interrupted):
-        app.run(make_cfg("controller=pd", "sim.T=2"), tmp_path)
+        app.run(make_cfg(f"controller={controller}", "sim.T=2"), tmp_path)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["t_end"] == pytest.approx(3 * app.CHUNK)
     assert len(pd.read_parquet(tmp_path / "timeseries.parquet")) == round(3 * app.CHUNK / 0.005) + 1
+    if controller == "pd":
+        assert not (tmp_path / "learner.pt").exists()
+        return
+    import torch
+
+    # the networks as they were at t_end: those of the same run with the horizon t_end
+    monkeypatch.undo()
+    app.run(make_cfg(f"controller={controller}", f"sim.T={s['t_end']}"), tmp_path / "short")
+    got, want = torch.load(tmp_path / "learner.pt"), torch.load(tmp_path / "short" / "learner.pt")
+    assert set(got) == {"critic", "actor"} == set(want)
+    for net in got:
+        assert got[net].keys() == want[net].keys()
+        assert all(torch.equal(got[net][k], want[net][k]) for k in got[net])
+    first = app.run(make_cfg(f"controller={controller}", "sim.T=0.01"), tmp_path / "first")
+    assert first["status"] == "ok"
+    early = torch.load(tmp_path / "first" / "learner.pt")
+    assert not all(torch.equal(got["actor"][k], early["actor"][k]) for k in got["actor"])  # it learned
 
 
 def test_signal_after_the_run_completed_keeps_its_status_and_says_so(tmp_path, capsys, monkeypatch):

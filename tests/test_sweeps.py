@@ -433,6 +433,24 @@ def test_committed_pd_tuned_composes():
     assert list(cfg.controller.kp) != [5.0, 5.0]
 
 
+def test_run_progress_eta_leaves_out_the_set_up(caplog, monkeypatch):
+    """The ETA is the simulation's rate since its first chunk: 10 s of set-up (an MLP learner's
+    prior fit, torch's import) before 0.1 of 2 simulated seconds must not predict 190 s more."""
+    from wmr_exp import progress
+
+    clock = iter([0.0, 10.0, 10.5, 11.0])
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: next(clock))
+    caplog.set_level(logging.INFO, logger="wmr_exp.progress")
+    p = RunProgress("r", T=2.0, period=0.1)  # constructed at 0 s
+    p(np.array([[0.1]]))  # 10 s: the first chunk, after the set-up
+    p(np.array([[0.2]]))  # 10.5 s: 0.1 simulated s in 0.5 s, 1.8 s to go
+    p(np.array([[2.0]]))
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines[0].endswith("10 s elapsed, ETA -")
+    assert lines[1].endswith("10 s elapsed, ETA 9 s")  # 10.5 s elapsed, shown rounded
+    assert lines[2].endswith("ETA 0 s") and "(100%)" in lines[2]
+
+
 def test_progress_lines(caplog, tmp_path):
     caplog.set_level(logging.INFO, logger="wmr_exp.progress")
     p = RunProgress("r", T=2.0, period=1e-9)

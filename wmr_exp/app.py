@@ -148,6 +148,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             except Interrupted as exc:
                 with guard.deferred():
                     interrupted = exc
+                    learner = exc.learner  # an external controller's, as it was (learner.pt)
                     if feed is not None:
                         feed.flush()
                     frame = _frame(blocks)

@@ -19,6 +19,7 @@ import numpy as np
 from . import closedloop as cl
 from .engine import SimResult, _record
 from .integrator import OK, STATUS_TEXT, advance, make_work
+from .interrupts import Interrupted
 
 
 class _Member:
@@ -127,7 +128,11 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             row[cl.S_VHAT] = cols[j, i_vhat]
             m.k = k
             if m.on_chunk is not None and (k - m.done >= per_chunk + (1 if m.done == 0 else 0) or k == n):
-                m.on_chunk(m.out[m.done:k])
+                try:
+                    m.on_chunk(m.out[m.done:k])
+                except Interrupted as exc:  # the run stops here: its learner as it is goes with it
+                    exc.learner = policy.member(j)
+                    raise
                 m.done = k
             if k == n:
                 continue
@@ -153,7 +158,11 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     results = []
     for m in members:
         if m.on_chunk is not None and m.k > m.done:
-            m.on_chunk(m.out[m.done:m.k])
+            try:
+                m.on_chunk(m.out[m.done:m.k])
+            except Interrupted as exc:
+                exc.learner = m.learner
+                raise
         extras = {name: m.extra[:m.k, i].copy() for i, name in enumerate(names)}
         if m.status == OK:
             results.append(SimResult(m.out, "ok", "", m.sc.T, m.steps, m.rejected, wall, m.x, extras, m.learner))

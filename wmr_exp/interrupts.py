@@ -45,12 +45,15 @@ def between_runs(signum, frame) -> None:
 class Interrupted(KeyboardInterrupt):
     """The run was stopped by a signal; ``t`` is the simulated time reached (if known) and
     ``status`` what the run directory records: ``interrupted``, or the run's own status when
-    the signal came after the run was complete (its files are then written as usual)."""
+    the signal came after the run was complete (its files are then written as usual).
+    ``learner``: an external controller's learner as it was when the run stopped (set by
+    :func:`wmr_exp.external.run_external`; the run directory saves it as for a finished run)."""
 
     def __init__(self, signum: int, t: float | None = None, status: str = "interrupted"):
         self.signum = int(signum)
         self.t = t
         self.status = status
+        self.learner = None
         super().__init__(self.describe())
 
     def __reduce__(self):  # picklable, so that a worker process (joblib) can report it

@@ -38,26 +38,39 @@ def duration(seconds: float) -> str:
 
 class RunProgress:
     """``simulate(..., on_chunk=RunProgress(...))``: a line every ``period`` s of wall time with
-    the simulated time reached and an ETA from the rate so far (period 0: silent).  ``what``
-    names the thing that runs ("run", or "batch" for lockstep members sharing one instance)."""
+    the simulated time reached and an ETA (period 0: silent).  ``what`` names the thing that
+    runs ("run", or "batch" for lockstep members sharing one instance).
+
+    The ETA is the rate since the first chunk arrived: what comes before it (building the
+    scenario, an MLP learner's construction and prior fit, loading torch) is not simulation and
+    would make the ETA of a short learner run many times too long.  A line before a second
+    chunk has no rate yet (``ETA -``)."""
 
     def __init__(self, name: str, T: float, period: float, *, what: str = "run"):
         self.name, self.T, self.period, self.what = name, float(T), float(period), what
         self.t0 = self.last = time.perf_counter()
+        self.first: tuple[float, float] | None = None  # (wall, simulated) time of the first chunk
 
     def __call__(self, rows) -> None:
         if self.period <= 0 or len(rows) == 0:
             return
         now = time.perf_counter()
+        t_sim = float(rows[-1, 0])
+        if self.first is None:
+            self.first = (now, t_sim)
         if now - self.last < self.period:
             return
         self.last = now
-        t_sim = float(rows[-1, 0])
         frac = t_sim / self.T if self.T > 0 else 1.0
-        elapsed = now - self.t0
-        eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
+        wall0, sim0 = self.first
+        if frac >= 1.0:
+            eta = "0 s"
+        elif t_sim > sim0:
+            eta = duration((now - wall0) * (self.T - t_sim) / (t_sim - sim0))
+        else:
+            eta = "-"
         log.info("%s %s: t = %.4g of %.4g s (%.0f%%), %s elapsed, ETA %s",
-                 self.what, self.name, t_sim, self.T, 100 * frac, duration(elapsed), duration(eta))
+                 self.what, self.name, t_sim, self.T, 100 * frac, duration(now - self.t0), eta)
 
 
 class BatchProgress:
