@@ -34,6 +34,18 @@ def test_run_writes_the_run_directory(controller, tmp_path):
     assert len(ts) == 201 and {"t", "e_x", "tau_1", "d_hat_1", "Wc_0"} <= set(ts.columns)
 
 
+def test_a_run_into_an_earlier_runs_directory_leaves_none_of_its_files(tmp_path):
+    """A run that writes fewer files than the run before it in the same directory (no signal
+    files, no torch learner) removes the earlier run's copies: a reader (the report prefers
+    timeseries.parquet) would take them for this run's.  Other files stay."""
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1"), tmp_path)
+    assert {p.name for p in tmp_path.iterdir()} >= {"timeseries.parquet", "signals.mcap", "learner.pt"}
+    (tmp_path / "notes.txt").write_text("mine")
+    s = run(make_cfg("controller=pd", "sim.T=0.2", "logging.timeseries=false", "logging.mcap=false"), tmp_path)
+    assert s["status"] == "ok"
+    assert {p.name for p in tmp_path.iterdir()} == {"summary.json", "metrics.csv", "notes.txt"}
+
+
 def test_cli_main_job(tmp_path):
     out = tmp_path / "run"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "controller=actor_critic", "disturbance=paper",

@@ -89,6 +89,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
         raise
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
+    rundir.clear_run_files(out)  # the directory describes this run only
     t_start = time.perf_counter()
     summary: dict = {
         "schema_version": rundir.SCHEMA_VERSION,

@@ -141,6 +141,21 @@ def _all_floats(frame) -> bool:
             and all(dt.kind == "f" for dt in frame.dtypes))
 
 
+#: the files a run writes into its directory (the run directory contract, README)
+RUN_FILES = ("summary.json", "metrics.csv", "timeseries.parquet", "signals.mcap", "learner.pt")
+
+
+def clear_run_files(path: Path) -> None:
+    """Remove an earlier run's files from ``path`` before a run writes there: a run that does not
+    write one of them (``logging.mcap=false``, no torch learner, a failure) must not leave the
+    earlier run's copy beside its own summary, where a reader would take it for this run's."""
+    for name in RUN_FILES:
+        try:
+            (Path(path) / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
 def is_bare(path: Path) -> bool:
     """Does the directory hold nothing but what Hydra writes before a job runs (.hydra/, *.log)?"""
     path = Path(path)
