@@ -130,6 +130,10 @@ BAD = [
     (["schema=pd"], "schema"),
     (["+schema=pd"], "Key 'schema' not in 'Config'"),
     (["controller.name=???"], "controller.name has no value"),  # a required value left unset
+    # a number for a group (Hydra raises a bare ValueError that names no key)
+    (["controller=5"], "controller=5: a config group takes an option's name, not a number; available "
+                       "options in 'controller': actor_critic,"),
+    (["disturbance=2.5"], "available options in 'disturbance': bias,"),
 ]
 
 
@@ -159,6 +163,22 @@ def test_bad_input_subprocess(args, key, tmp_path):
     lines = [line for line in p.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in p.stderr + p.stdout, p.stderr
     assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("args,key", [(["plant.m=abc,1"], "plant.m"), (["controller=1,pd"], "controller=1,pd")])
+def test_refused_multirun_leaves_no_sweep_directory(args, key, tmp_path):
+    """A sweep whose check refuses a job before any ran: one line, status 2, and the sweep
+    directory it made (Hydra's multirun.yaml only) is gone; an existing one stays."""
+    for sweep_dir in (tmp_path / "new", tmp_path / "old"):
+        if sweep_dir.name == "old":
+            sweep_dir.mkdir()
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", SHORT, *args, f"hydra.sweep.dir={sweep_dir}"],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert p.returncode == 2, p.stderr
+        errors = [line for line in p.stderr.splitlines() if "error" in line]
+        assert len(errors) == 1 and key in errors[0] and "Traceback" not in p.stderr, p.stderr
+        assert sweep_dir.exists() == (sweep_dir.name == "old")
 
 
 @pytest.mark.parametrize("how", [{"WMR_EXP_DEBUG": "1"}, "hydra.verbose=true"])

@@ -134,6 +134,47 @@ def one_line(exc: BaseException) -> str:
     return _first(str(exc)) or type(exc).__name__
 
 
+def group_choice_error(exc: BaseException, argv: list[str]) -> str | None:
+    """The one line for a config group given a value that is not an option name
+    (``controller=5``): Hydra raises a bare ValueError without the key; None for any other
+    error."""
+    if not (isinstance(exc, ValueError) and str(exc).startswith("Config group override must be a string")):
+        return None
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    bad = []
+    for arg in argv:
+        try:
+            (o,) = OverridesParser.create().parse_overrides([arg])
+        except Exception:  # noqa: BLE001  (not an override: a flag, or Hydra's own error elsewhere)
+            continue
+        options = _group_options(o.key_or_group)
+        if not options:
+            continue
+        values = list(o.sweep_iterator()) if o.is_sweep_override() else [o.value()]
+        if any(not isinstance(v, (str, list)) for v in values):
+            bad.append(f"{arg}: a config group takes an option's name, not a number; available options in "
+                       f"'{o.key_or_group}': {', '.join(options)}")
+    return "; ".join(bad) if bad else _first(str(exc))
+
+
+def _group_options(group: str) -> list[str]:
+    """The options of a config group: its YAML files under conf/ and its ConfigStore entries."""
+    from pathlib import Path
+
+    from hydra.core.config_store import ConfigStore
+
+    from .app import CONF_DIR
+
+    names = {p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml")} if group else set()
+    node = ConfigStore.instance().repo
+    for part in group.split("/"):
+        node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict):
+        names |= {k[:-len(".yaml")] for k, v in node.items() if k.endswith(".yaml")}
+    return sorted(names)
+
+
 def _usage_errors() -> tuple[type[BaseException], ...]:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
@@ -260,12 +301,19 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             traceback.print_exception(exc)
         _say("error", f"{exc} (the run directory could not be written)")
         code = EXIT_FAILED
-    except Exception as exc:  # a bug: the trace is what a report needs
-        traceback.print_exception(exc)
-        where = getattr(exc, "wmr_summary", None)
-        said = f"{where} records it" if where else "no run recorded it; the trace above has the details"
-        _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
-        code = EXIT_FAILED
+    except Exception as exc:
+        msg = group_choice_error(exc, argv)
+        if msg is not None:  # bad input that Hydra reports as a bare ValueError
+            if debug:
+                traceback.print_exception(exc)
+            _say("error", msg)
+            code = EXIT_USAGE
+        else:  # a bug: the trace is what a report needs
+            traceback.print_exception(exc)
+            where = getattr(exc, "wmr_summary", None)
+            said = f"{where} records it" if where else "no run recorded it; the trace above has the details"
+            _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
+            code = EXIT_FAILED
     finally:
         for s, h in previous_handlers.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)

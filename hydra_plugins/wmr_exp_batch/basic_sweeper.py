@@ -15,8 +15,10 @@ go through the same cache.  Sweeping, batching and launching are the basic sweep
 unchanged.
 """
 
+import shutil
 from dataclasses import dataclass
-from typing import Sequence
+from pathlib import Path
+from typing import Any, List, Sequence
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper, BasicSweeperConf
 from hydra.core.config_store import ConfigStore
@@ -42,6 +44,18 @@ class CachedBasicSweeper(BasicSweeper):
             # check derives every job before the launch, and holding all their configs until
             # then would grow with the sweep; a second derivation costs ~15 ms
             SweepConfigCache(hydra_context.config_loader, keep=False).install()
+
+    def sweep(self, arguments: List[str]) -> Any:
+        # a sweep refused before any job ran (a value its check refuses) leaves nothing behind:
+        # the sweep directory it made holds only Hydra's multirun.yaml then
+        sweep_dir = Path(str(self.config.hydra.sweep.dir)) if self.config is not None else None
+        fresh = sweep_dir is not None and not sweep_dir.exists()
+        try:
+            return super().sweep(arguments)
+        except BaseException:
+            if fresh and sweep_dir.is_dir() and {p.name for p in sweep_dir.iterdir()} <= {"multirun.yaml"}:
+                shutil.rmtree(sweep_dir, ignore_errors=True)
+            raise
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         from wmr_exp.compose_cache import SweepConfigCache
