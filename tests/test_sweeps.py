@@ -415,12 +415,17 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert p.returncode == 0, p.stderr
     rb = yaml.safe_load((b / "optimization_results.yaml").read_text())
     assert math.isclose(rb["best_value"], table(b)["J"].min(), rel_tol=1e-12) and table(b)["run"].nunique() == 4
-    from wmr_exp.tuned import export
+    from wmr_exp.tuned import main as tuned_main
 
-    (tmp_path / "conf" / "controller").mkdir(parents=True)
-    out = export(d, "pd_tuned", tmp_path / "conf")
+    conf = tmp_path / "conf"
+    assert tuned_main([str(d), "--conf-dir", str(conf)]) == 2  # no such directory: one line
+    assert tuned_main([str(d), "--conf-dir", str(tmp_path), "--name", "../pd"]) == 2
+    conf.mkdir()  # without controller/ yet: made
+    assert tuned_main([str(d), "--conf-dir", str(conf), "--name", "pd_mine"]) == 0
+    out = conf / "controller" / "pd_mine.yaml"
+    assert f"`python -m wmr_exp.tuned {d} --name pd_mine --conf-dir {conf}`" in out.read_text()
     tuned = yaml.safe_load(out.read_text())
-    assert tuned["defaults"] == ["pd", "_self_"] and tuned["name"] == "pd_tuned"
+    assert tuned["defaults"] == ["pd", "_self_"] and tuned["name"] == "pd_mine"
     best = results["best_params"]
     assert tuned["kp"] == [best["vars.kp_v"], best["vars.kp_w"]]
     assert tuned["kd"] == [best["vars.kd_v"], best["vars.kd_w"]]

@@ -16,6 +16,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -94,7 +95,7 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
         f"# trajectory={cfg['trajectory']['name']}, T = {cfg['sim']['T']:g} s, mode {cfg['sim']['mode']}, seed {cfg['seed']}.",
         f"# Obtained by `python -m wmr_exp -m {' '.join(untuned + hydra_args)}`"
         + (f" ({n_trials} trials, sampler seed {seed})" if n_trials else ""),
-        f"# and `python -m wmr_exp.tuned {sweep_dir}` from run {run_dir.name}",
+        f"# and `{_command(sweep_dir, name, conf_dir)}` from run {run_dir.name}",
         f"# on {dt.date.today().isoformat()}, code revision {str(git.get('revision'))[:12]}"
         + (" (dirty)" if git.get("dirty") else "") + ".",
         f"# J = {objective(summary):.6g}" + (f" (untuned `{source}`: J = {ref:.6g})." if ref is not None else "."),
@@ -109,8 +110,17 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
     out = conf_dir / "controller" / f"{name}.yaml"
     from .rundir import atomic_write_text
 
+    out.parent.mkdir(exist_ok=True)  # a config directory without controllers yet
     atomic_write_text(out, text)
     return out
+
+
+def _command(sweep_dir: Path, name: str, conf_dir: Path) -> str:
+    """The command that wrote the file (the options that differ from their defaults)."""
+    from .app import CONF_DIR
+
+    return " ".join(["python -m wmr_exp.tuned", str(sweep_dir)] + ([f"--name {name}"] if name != "pd_tuned" else [])
+                    + ([f"--conf-dir {conf_dir}"] if Path(conf_dir).resolve() != Path(CONF_DIR).resolve() else []))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,6 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.sweep_dir.is_dir():
         print(f"error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
+        return 2
+    if not args.conf_dir.is_dir():
+        print(f"error: --conf-dir {args.conf_dir} is not a directory", file=sys.stderr)
+        return 2
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
+        print(f"error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
+              f"controller={args.name}", file=sys.stderr)
         return 2
     out = export(args.sweep_dir, args.name, args.conf_dir)
     print(f"wrote {out}")
