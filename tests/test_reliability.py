@@ -130,6 +130,10 @@ BAD = [
     (["schema=pd"], "schema"),
     (["+schema=pd"], "Key 'schema' not in 'Config'"),
     (["controller.name=???"], "controller.name has no value"),  # a required value left unset
+    # a plant or controller named after another option of its group (the name labels tables)
+    (["plant.name=textbook"], "plant.name = textbook is not allowed; allowed: a name of this plant's own (it is "
+                              "plant=paper; 'textbook' is the option plant=textbook"),
+    (["controller=actor_critic", "controller.name=lqr"], "controller.name"),
     # a number for a group (Hydra raises a bare ValueError that names no key)
     (["controller=5"], "controller=5: a config group takes an option's name, not a number; available "
                        "options in 'controller': actor_critic,"),

@@ -226,6 +226,16 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
 
 
 @pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
+def test_a_job_named_after_another_option_is_refused_and_the_others_run(tmp_path, launcher):
+    p = multirun(tmp_path, "controller=pd", "controller.name=lqr,pd_mine,pd", *TINY, *launcher)
+    assert p.returncode == 1, p.stderr
+    status = {s["controller"]: s["status"] for _, s in summaries(tmp_path).values()}
+    assert status == {"lqr": "failed", "pd_mine": "ok", "pd": "ok"}
+    refused = [s for _, s in summaries(tmp_path).values() if s["status"] == "failed"][0]
+    assert "controller.name = lqr is not allowed" in refused["reason"]
+
+
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
 def test_resume_skips_complete_runs(tmp_path, launcher):
     args = ["controller=pd", "seed=0,1,2", *TINY, *launcher]
     assert multirun(tmp_path, *args).returncode == 0

@@ -52,12 +52,13 @@ def _kernels_backend(sc) -> str:
 
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
-        checked: list[str] | None = None) -> dict:
+        checked: list[str] | None = None, choices=None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary.
 
     ``precomputed`` = (scenario, SimResult) skips the simulation (the batch launcher simulates
     many runs at once and then writes each through this function); ``checked`` = the warnings
     of a validation already made of this very config (by the batch launcher) skips a second one.
+    ``choices``: Hydra's group choices of the job, for the validation (:func:`validate.problems`).
 
     The config is validated first (:func:`validate.validate`); a bad value raises
     :class:`validate.ConfigError` before anything is written (under Hydra, the job directory
@@ -77,7 +78,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
         if out_dir is None and interrupts.stopped() is not None and _multirun():
             raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
         if checked is None:
-            warnings = validate.validate(cfg)
+            warnings = validate.validate(cfg, choices=choices)
         else:
             warnings = list(checked)
             for w in warnings:
@@ -341,7 +342,7 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
                 log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
                 return sweep.objective(done)
         try:
-            summary = run(cfg, precomputed=precomputed, checked=checked)
+            summary = run(cfg, precomputed=precomputed, checked=checked, choices=_choices())
         except Exception as exc:
             if not sweep.in_multirun():
                 raise
@@ -349,6 +350,15 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
             log_failure(output_dir(), exc)
             return None
         return sweep.objective(summary)
+
+
+def _choices() -> dict | None:
+    """The job's group choices (Hydra sets them for the job it runs)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return None
+    return OmegaConf.to_container(HydraConfig.get().runtime.choices)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")

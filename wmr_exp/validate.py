@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 log = logging.getLogger("wmr_exp")
 
@@ -517,11 +517,36 @@ CONSISTENCY = (_sim_grid, _disturbance, _learner, _bound, _theorem2)
 _BUILT: contextvars.ContextVar = contextvars.ContextVar("built", default=None)
 
 
-def problems(cfg, *, built: list | None = None) -> list[Problem]:
+#: the groups whose ``name`` is a free label that every table shows
+LABELLED_GROUPS = ("plant", "controller")
+
+
+def _labels(choices, out: list[Problem]) -> None:
+    """A plant or controller may be given a name of its own (``controller.name=ac_fast``), but
+    not the name of another option of its group: ``controller=actor_critic
+    controller.name=lqr`` would be tabulated as the LQR controller.  Needs Hydra's group
+    choices (``hydra.runtime.choices``), which only the command line knows."""
+    if not choices:
+        return
+    leaves = _LEAVES.get()
+    for group in LABELLED_GROUPS:
+        choice = choices.get(group)
+        name = leaves[1].get(f"{group}.name") if leaves is not None else None
+        if choice is None or not isinstance(name, str) or name == choice:
+            continue
+        if name in _group_options(group):
+            out.append(Problem(f"{group}.name", name,
+                               f"a name of this {group}'s own (it is {group}={choice}; '{name}' is the option "
+                               f"{group}={name}, and the name labels every table)"))
+
+
+def problems(cfg, *, built: list | None = None, choices=None) -> list[Problem]:
     """Every problem of a composed config: errors first (in key order), then warnings.
 
     ``built``: a list that receives the run's Scenario if the check built one (the scenario is
-    built as the run builds it, the last check; the batch launcher simulates that one)."""
+    built as the run builds it, the last check; the batch launcher simulates that one).
+    ``choices``: Hydra's group choices of the job (``hydra.runtime.choices``), for the check
+    that a plant or controller is not named after another option (without them it is skipped)."""
     out: list[Problem] = []
     try:
         plain = OmegaConf.to_container(cfg, resolve=True)
@@ -532,7 +557,7 @@ def problems(cfg, *, built: list | None = None) -> list[Problem]:
     token = _LEAVES.set((cfg, _flat(plain, "", {})))
     sink = _BUILT.set(built)
     try:
-        return _problems(cfg, out)
+        return _problems(cfg, out, choices)
     finally:
         _BUILT.reset(sink)
         _LEAVES.reset(token)
@@ -562,7 +587,7 @@ def _missing(cfg) -> list[Problem]:
     return out
 
 
-def _problems(cfg, out: list[Problem]) -> list[Problem]:
+def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
     out.extend(_unknown_keys(cfg))
     if out:
         return out
@@ -585,14 +610,16 @@ def _problems(cfg, out: list[Problem]) -> list[Problem]:
     if not any(p.error for p in out):
         for rule in CONSISTENCY:
             rule(cfg, out)
+        _labels(choices, out)
     if not any(p.error for p in out):
         _compiled(cfg, out)
     return sorted(out, key=lambda p: not p.error)
 
 
-def validate(cfg) -> list[str]:
-    """Raise :class:`ConfigError` for the first error of ``cfg``; log and return the warnings."""
-    found = problems(cfg)
+def validate(cfg, *, choices=None) -> list[str]:
+    """Raise :class:`ConfigError` for the first error of ``cfg``; log and return the warnings.
+    ``choices``: as for :func:`problems`."""
+    found = problems(cfg, choices=choices)
     for p in found:
         if p.error:
             raise p.exception()
@@ -614,11 +641,14 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            cfg = compose(config_name="config", overrides=args)
+            cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
     except Exception as exc:
         print(f"wmr_exp: error: {cli.one_line(exc)}", file=sys.stderr)
         return 2
-    found = problems(cfg)
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    found = problems(cfg, choices=choices)
     for p in found:
         print(("wmr_exp: error: " if p.error else "wmr_exp: warning: ") + p.message, file=sys.stderr)
     if any(p.error for p in found):

@@ -37,7 +37,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from .job import job_dir, run_job, task_config
 
@@ -114,7 +114,7 @@ class BatchLauncher(Launcher):
                     scenarios.append(None)  # skipped by the job itself (app.job), never simulated
                     continue
                 built: list = []  # the scenario the validation builds, simulated as it is
-                found = validate.problems(job_cfg, built=built)
+                found = validate.problems(job_cfg, built=built, choices=OmegaConf.to_container(cfg.hydra.runtime.choices))
                 if any(p.error for p in found):  # refused by the job itself, never simulated
                     scenarios.append(None)
                     continue
