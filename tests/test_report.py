@@ -234,14 +234,22 @@ def test_index_claims_on_known_numbers():
 
 def test_report_rebuilds_into_the_same_folder(sweep, tmp_path):
     out = tmp_path / "r"
-    build_report([sweep / "0_actor_critic_s0", sweep / "2_pd_s0"], out, formats=("png",), log=io.StringIO())
-    (out / "figures" / "stale.png").write_bytes(b"")
-    first = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
-    build_report([sweep / "0_actor_critic_s0", sweep / "2_pd_s0"], out, formats=("png",), log=io.StringIO())
-    second = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
-    assert not (out / "figures" / "stale.png").exists()  # rebuilt, not layered on the old one
-    assert set(second) == set(first) - {Path("figures/stale.png")}
+    three = [sweep / "0_actor_critic_s0", sweep / "2_pd_s0", sweep / "3_pd_s1"]
+    build_report(three, out, formats=("png",), log=io.StringIO())
+    first = {p.relative_to(out) for p in out.rglob("*") if p.is_file()}
+    build_report(three[:2], out, formats=("png",), log=io.StringIO())
+    second = {p.relative_to(out) for p in out.rglob("*") if p.is_file()}
+    stale = {p for p in first - second if "3_pd_s1" in str(p)}
+    assert stale and not (first - second) - stale  # rebuilt, not layered on the old one
     assert not list(tmp_path.glob(".r.*"))  # no temporary folders left behind
+    # a file the report did not make is never deleted by a rebuild: refused, one line
+    (out / "notes.txt").write_text("keep")
+    (out / "figures" / "extra").mkdir()
+    (out / "figures" / "extra" / "mine.png").write_bytes(b"")
+    with pytest.raises(loading.ReportInputError, match=r"holds files the report did not make "
+                                                       r"\(figures/extra/mine.png, notes.txt\)"):
+        build_report(three[:2], out, formats=("png",), log=io.StringIO())
+    assert (out / "notes.txt").read_text() == "keep" and (out / "figures" / "extra" / "mine.png").exists()
     # a folder that is not a report is never overwritten
     other = tmp_path / "mine"
     other.mkdir()

@@ -2,8 +2,8 @@
 
 The report is built in a temporary folder next to ``out`` and swapped in at the end, so a
 rebuild into the same folder never leaves a half-written or stale mix of files.  ``out`` must be
-new, empty, or a folder this function made before (it holds ``MARKER``); anything else is
-refused rather than overwritten.
+new, empty, or a folder this function made before (it holds ``MARKER``, and no file that its
+``report.json`` does not list); anything else is refused rather than overwritten.
 
 Reading the runs and drawing the figures are most of a report's time (PDF font subsets are made
 once per glyph set: :mod:`.pdf_fonts`).  Each run is read, and each figure drawn, from its own
@@ -65,12 +65,28 @@ def representative(cond):
     return rs[int(np.argmin(dist))]
 
 
+def _files(root: Path) -> list[str]:
+    """Every file under ``root``, as sorted relative POSIX paths."""
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() or p.is_symlink())
+
+
 def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise loading.ReportInputError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
         raise loading.ReportInputError(f"--out {out}: folder exists, is not empty and is not a report; "
                                        "choose another --out")
+    # a rebuild replaces the folder whole: files the last build did not make (report.json lists
+    # what it made) would go with it
+    try:
+        made = json.loads((out / "report.json").read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # a new folder, or a report from before the list: nothing to compare with
+    extra = [f for f in _files(out) if f not in set(made) | {MARKER, "report.json"}]
+    if extra:
+        shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+        raise loading.ReportInputError(f"--out {out}: holds files the report did not make ({shown}), which a "
+                                       "rebuild would delete; move them, or choose another --out")
 
 
 def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto", log=None,
@@ -111,7 +127,8 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
         stats = {k: sum(r.status == k for r in runs) for k in ("ok", "diverged", "failed", "interrupted", "skipped")}
         meta = {"runs": len(runs), **stats, "conditions": [c.label for c in conds], "seconds": elapsed,
                 "inputs": [str(Path(p).resolve()) for p in paths], "formats": list(formats),
-                "run_pages": len(ctx.pages), "built": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+                "run_pages": len(ctx.pages), "built": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "files": _files(tmp)}
         atomic_write_text(tmp / "report.json", json.dumps(meta, indent=2) + "\n")
         _swap(tmp, out)
     except BaseException:
