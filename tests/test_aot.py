@@ -199,6 +199,16 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
         assert p.returncode == 0, p.stderr[-2000:]
         tables[mode] = [hashlib.sha1(f.read_bytes()).hexdigest() for f in sorted(sweep.glob("*/timeseries.parquet"))]
     assert len(tables["1"]) == 3 and tables["1"] == tables["0"]
+    # each run records the engine that simulated it, also when the launching process needed
+    # numba's JIT afterwards (the MLP learner's part of the batch, which replaces the entry points)
+    sweep = tmp_path / "mixed"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "controller=pd,mlp_actor_critic", "seed=0,1",
+                        "sim.T=0.2", "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True,
+                       text=True, env=env, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kernels = sorted((s["controller"], s["integrator"]["kernels"])
+                     for s in (json.loads(f.read_text()) for f in sweep.glob("*/summary.json")))
+    assert kernels == [("mlp_actor_critic", "jit")] * 2 + [("pd", "aot")] * 2
 
     # an edit to a kernel module changes the key: that module is not loaded
     p = _py("import sys\nfrom wmr_exp import _jit\n_jit.SOURCE_HASH = 'edited'\n"

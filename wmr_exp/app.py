@@ -43,14 +43,6 @@ def output_dir() -> Path:
 CHUNK = 0.1
 
 
-def _kernels_backend(sc) -> str:
-    """Which compiled engine simulated: "aot" (ahead of time) or "jit" (numba); an external
-    controller's tick loop always calls numba's kernels."""
-    from . import _jit, engine
-
-    return "jit" if getattr(sc.controller, "external", False) else _jit.backend(engine._run)
-
-
 def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
         checked: list[str] | None = None, choices=None) -> dict:
     """One run of the configured closed loop; writes the run directory and returns the summary.
@@ -146,7 +138,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 frame, status, reason, t_end = res.columns(), res.status, res.reason, res.t_end
                 learner = res.learner
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time,
-                         "kernels": _kernels_backend(sc)}
+                         "kernels": res.kernels}
             except Interrupted as exc:
                 with guard.deferred():
                     interrupted = exc

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import closedloop as cl
 from . import controllers, disturbance, plant, trajectory
+from . import _jit
 from ._jit import njit
 from .integrator import (BOUND, MAX_STEPS, NONFINITE, OK, STATUS_TEXT, STEP_UNDERFLOW, _jacobian,
                          _step, active_indices, advance, beyond, interpolate, make_work, next_step)
@@ -292,6 +293,10 @@ class SimResult:
     extra: dict = field(default_factory=dict)
     #: the external controller's learner after the run (None for compiled controllers)
     learner: object = None
+    #: the compiled engine that simulated it: "aot" (ahead of time) or "jit" (numba's; an
+    #: external controller's tick loop always), recorded at the time (a later call in the same
+    #: process may need the JIT, which then replaces the engine's entry points)
+    kernels: str = "jit"
 
     @property
     def ok(self) -> bool:
@@ -334,11 +339,12 @@ def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk
     t0 = time.perf_counter()
     done = 0
     status, t_fail = OK, 0.0
+    run = _run  # this call's entry point (the JIT may replace the module's name meanwhile)
     while done < n:
         k_end = min(n, done + per_chunk + (1 if done == 0 else 0))
-        status, t_fail = _run(x, rs, k_end, sc.p, sc.table, sc.dt, n, sc.sampled, sc.active,
-                              sc.breaks, sc.rtol, sc.atol, sc.h_min, fixed_h, sc.bound,
-                              sc.max_steps, sc.gamma0, sc.reset_below, out)
+        status, t_fail = run(x, rs, k_end, sc.p, sc.table, sc.dt, n, sc.sampled, sc.active,
+                             sc.breaks, sc.rtol, sc.atol, sc.h_min, fixed_h, sc.bound,
+                             sc.max_steps, sc.gamma0, sc.reset_below, out)
         valid = int(rs[R_K]) if status != OK else k_end
         if on_chunk is not None and valid > done:
             on_chunk(out[done:valid])
@@ -347,10 +353,11 @@ def simulate(sc: Scenario, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk
             break
     wall = time.perf_counter() - t0
     steps, rejected = int(rs[R_STEPS]), int(rs[R_REJ])
+    kernels = _jit.backend(run)
     if status == OK:
-        return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x)
+        return SimResult(out, "ok", "", sc.T, steps, rejected, wall, x, kernels=kernels)
     reason = f"{STATUS_TEXT[status]} at t = {t_fail:.6g} s"
-    return SimResult(out[:done], "diverged", reason, t_fail, steps, rejected, wall, x)
+    return SimResult(out[:done], "diverged", reason, t_fail, steps, rejected, wall, x, kernels=kernels)
 
 
 # ---- external controllers ---------------------------------------------------------------------
