@@ -15,6 +15,17 @@ from wmr_exp.parallel import run_all
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="forked workers are Linux-only")
 
 
+class Unpicklable(Exception):
+    """A task's exception that cannot travel back from a worker."""
+
+    def __reduce__(self):
+        raise TypeError("no")
+
+
+def _odd():
+    raise Unpicklable("odd")
+
+
 def test_results_come_back_in_task_order():
     tasks = [lambda i=i: (i, os.getpid()) for i in range(12)]
     out = run_all(tasks, 2)
@@ -89,15 +100,8 @@ def test_fork_map_raises_a_tasks_exception_here_and_reports_a_dead_worker():
     with pytest.raises(ValueError, match="task 2 failed"):
         fork_map([lambda: 1, lambda: 2, bad, lambda: 4], 2)
 
-    class Unpicklable(Exception):
-        def __reduce__(self):
-            raise TypeError("no")
-
-    def odd():
-        raise Unpicklable("odd")
-
     with pytest.raises(RuntimeError, match="Unpicklable: odd"):
-        fork_map([odd], 2)
+        fork_map([_odd], 2)
     with pytest.raises(RuntimeError, match="ended during task 1"):
         fork_map([lambda: 1, lambda: os._exit(3), lambda: 3], 1)
 
@@ -149,15 +153,8 @@ def test_run_parts_raises_failures_once_every_part_has_ended(tmp_path):
         run_parts([lambda: 1, lambda: 2, bad])
     assert info.value.part == 2 and isinstance(info.value.error, ValueError)
 
-    class Unpicklable(Exception):
-        def __reduce__(self):
-            raise TypeError("no")
-
-    def odd():
-        raise Unpicklable("odd")
-
     with pytest.raises(PartFailed, match="RuntimeError: Unpicklable: odd"):
-        run_parts([lambda: 1, odd])
+        run_parts([lambda: 1, _odd])
     with pytest.raises(PartFailed, match="part 1 failed: RuntimeError: the process ended without its result"):
         run_parts([lambda: 1, lambda: os._exit(3)])
 
