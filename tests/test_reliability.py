@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from unittest import mock
 
 import numpy as np
@@ -191,6 +192,30 @@ def test_verbosity_adds_the_traceback(how, tmp_path, capsys):
     with mock.patch.dict(os.environ, how if isinstance(how, dict) else {}):
         code, _, err = cli(capsys, args, tmp_path / "run")
     assert code == 2 and "Traceback" in err and err.strip().splitlines()[-1].startswith("wmr_exp: error: plant.m")
+
+
+def test_refused_run_with_the_default_directory_leaves_no_empty_date_folder(tmp_path):
+    """runs/<date>/<time>_.../ of a refused run goes, and so does runs/<date>/ if that leaves it
+    empty; the pattern's fixed part (runs/) stays, and so does a date folder holding runs."""
+    from wmr_exp.rundir import pattern_root
+
+    assert pattern_root("runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_x") == Path("runs")
+    assert pattern_root("out/exp_${seed}") == Path("out") and pattern_root("${oc.env:SCRATCH}/r") == Path(".")
+    assert pattern_root("/data/my_run") is None  # a directory the user named: only it is removed
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "plant.m=-1", SHORT], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path, env=env)
+    assert p.returncode == 2, p.stderr
+    assert [e.name for e in tmp_path.iterdir()] == ["runs"] and not any((tmp_path / "runs").iterdir())
+    day = tmp_path / "runs" / "2000-01-01"
+    (day / "kept_run").mkdir(parents=True)
+    user = tmp_path / "mine"
+    user.mkdir()
+    for args in (["hydra.run.dir=runs/2000-01-01/${now:%H-%M-%S}_refused"], [f"hydra.run.dir={user}/run"]):
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "plant.m=-1", SHORT, *args], capture_output=True,
+                           text=True, timeout=300, cwd=tmp_path, env=env)
+        assert p.returncode == 2, p.stderr
+    assert [e.name for e in day.iterdir()] == ["kept_run"] and user.is_dir() and not any(user.iterdir())
 
 
 def test_bad_value_leaves_existing_results_alone(tmp_path, capsys):

@@ -38,6 +38,19 @@ def output_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
+def _run_root() -> Path | None:
+    """The fixed part of the single-run directory pattern (hydra.run.dir; rundir.pattern_root)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        pattern = OmegaConf.to_container(HydraConfig.get().run, resolve=False)["dir"]
+    except Exception:  # noqa: BLE001  (no Hydra run: nothing above the run directory to tidy)
+        return None
+    from .rundir import pattern_root
+
+    return pattern_root(str(pattern))
+
+
 #: Simulated seconds per engine chunk: a signal takes effect at the next chunk boundary, so this
 #: bounds the delay of Ctrl-C (the paper run computes 0.1 s in under 0.1 s of wall time).
 CHUNK = 0.1
@@ -78,7 +91,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     except (validate.ConfigError, Interrupted) as exc:
         # a refused job of a multirun keeps its directory: the sweep records and counts it
         if out_dir is None and not (isinstance(exc, validate.ConfigError) and _multirun()):
-            rundir.discard_if_bare(output_dir())
+            rundir.discard_if_bare(output_dir(), below=_run_root())
         raise
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)

@@ -170,14 +170,34 @@ def is_bare(path: Path) -> bool:
     return True
 
 
-def discard_if_bare(path: Path) -> bool:
+def discard_if_bare(path: Path, *, below: Path | None = None) -> bool:
     """Remove a job directory that holds only Hydra's pre-run files (a run refused before it
-    started); a directory holding anything else is left untouched.  Returns whether removed."""
+    started); a directory holding anything else is left untouched.  Returns whether removed.
+    ``below``: also remove the parents left empty, strictly inside this directory (the fixed
+    part of the run-directory pattern: ``runs/<date>/`` of the default goes, ``runs/`` stays)."""
     path = Path(path)
     if not is_bare(path):
         return False
     shutil.rmtree(path, ignore_errors=True)
+    if below is not None:
+        root, parent = Path(below).resolve(), path.resolve().parent
+        while root in parent.parents:
+            try:
+                parent.rmdir()  # only if empty
+            except OSError:
+                break
+            parent = parent.parent
     return not path.exists()
+
+
+def pattern_root(pattern: str) -> Path | None:
+    """The fixed directory a run-directory pattern starts with (``runs`` for
+    ``runs/${now:%Y-%m-%d}/...``): the directories below it are made for each run.  None for a
+    pattern without interpolations (a directory the user named)."""
+    if "${" not in pattern:
+        return None
+    head = pattern.split("${", 1)[0]
+    return Path(head.rsplit("/", 1)[0]) if "/" in head else Path(".")
 
 
 def _normalized(name: str) -> str:
