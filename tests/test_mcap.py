@@ -238,6 +238,17 @@ def test_truncated_file_recovers_complete_chunks_and_corruption_raises(paper_run
             assert mcap_io.read_metadata(cut, recover=True)["config"]["sim"]["T"] == 2.0
         seen.add(len(back))
     assert 0 in seen and len(seen) >= 4
+    # a killed writer leaves whole records (a chunk and its indexes are written at once): cut at
+    # every record boundary, the file says it is unfinished, also where the byte at the
+    # footer's place happens to read as the footer's opcode (it did after message indexes)
+    starts = sorted(o for offsets in _record_offsets(data).values() for o in offsets)
+    for a, e in zip(starts, starts[1:-3]):  # each record of the data section, cut after it
+        whole = bytearray(data[:e])
+        if e - a > 9 + 37:  # and with the byte at the footer's place reading as its opcode
+            whole[e - 37] = mcap_log.OP_FOOTER
+        (tmp_path / "whole.mcap").write_bytes(bytes(whole))
+        with pytest.raises(mcap_io.McapReadError, match="was not finished"):
+            mcap_io.read_signals(tmp_path / "whole.mcap")
     # a flipped byte inside the first chunk: its CRC fails, in both modes
     first_chunk = _record_offsets(data)[mcap_log.OP_CHUNK][0]
     bad = bytearray(data)

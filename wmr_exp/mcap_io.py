@@ -89,7 +89,9 @@ def complete_prefix(data: bytes) -> int:
 def _check_summary(data: bytes, end: int, path) -> int | None:
     """A finished file: footer and closing magic, summary CRC; returns the statistics' count."""
     foot = len(data) - 8 - 29
-    if end != len(data) or foot < 8 or data[foot] != OP_FOOTER:
+    # a killed writer leaves whole records (each chunk is written at once): without the closing
+    # magic, a byte that happens to read as the footer's opcode says nothing
+    if end != len(data) or foot < 8 or data[foot] != OP_FOOTER or data[-8:] != MAGIC:
         raise McapReadError(f"{path}: the file was not finished (no footer: a killed run?); "
                             "read_topics(path, recover=True) reads what is there")
     summary_start, _, summary_crc = struct.unpack_from("<QQI", data, foot + 9)
