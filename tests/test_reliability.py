@@ -186,6 +186,17 @@ def test_refused_multirun_leaves_no_sweep_directory(args, key, tmp_path):
         assert sweep_dir.exists() == (sweep_dir.name == "old")
 
 
+def test_multirun_with_cfg_is_bad_input(tmp_path):
+    """Hydra refuses -m with --cfg (a bare ValueError): one line that says what to do, status 2."""
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "--cfg", "job", "controller=pd",
+                        f"hydra.sweep.dir={tmp_path / 'sweep'}"], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2, p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "drop -m" in lines[0] and "Traceback" not in p.stderr, p.stderr
+    assert not (tmp_path / "sweep").exists()
+
+
 @pytest.mark.parametrize("how", [{"WMR_EXP_DEBUG": "1"}, "hydra.verbose=true"])
 def test_verbosity_adds_the_traceback(how, tmp_path, capsys):
     args = ["plant.m=-1", SHORT] + ([how] if isinstance(how, str) else [])
@@ -240,6 +251,7 @@ def test_validate_module_cli(capsys):
     assert validate.main(["controller=pd"]) == 0
     assert validate.main(["plant.r=-1"]) == 2
     assert "plant.r = -1.0" in capsys.readouterr().err
+    assert validate.main(["--help"]) == 0 and capsys.readouterr().out.startswith("usage: python -m wmr_exp.validate")
 
 
 @pytest.mark.parametrize("group,option", [(g, p.stem) for g in ("plant", "disturbance", "trajectory", "controller",

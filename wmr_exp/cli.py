@@ -135,9 +135,12 @@ def one_line(exc: BaseException) -> str:
 
 
 def group_choice_error(exc: BaseException, argv: list[str]) -> str | None:
-    """The one line for a config group given a value that is not an option name
-    (``controller=5``): Hydra raises a bare ValueError without the key; None for any other
-    error."""
+    """The one line for bad input that Hydra raises as a bare ValueError: a config group given a
+    value that is not an option name (``controller=5``, no key named), or ``-m`` with ``--cfg``
+    or ``--info``; None for any other error."""
+    if isinstance(exc, ValueError) and str(exc).startswith("Only one of --run, --multirun"):
+        return (f"{_first(str(exc))}: --cfg and --info show one job's config; drop -m (the sweep's "
+                "settings, e.g. a launcher's, compose the same without it)")
     if not (isinstance(exc, ValueError) and str(exc).startswith("Config group override must be a string")):
         return None
     from hydra.core.override_parser.overrides_parser import OverridesParser

@@ -639,6 +639,11 @@ def main(argv: list[str] | None = None) -> int:
     from .app import CONF_DIR
 
     args = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in args):
+        print("usage: python -m wmr_exp.validate [OVERRIDE ...]\n\n"
+              "Compose the config with the command line's overrides (as python -m wmr_exp would) and print\n"
+              "every problem: errors (exit 2) and warnings; 'config ok' (exit 0) when there is none.")
+        return 0
     try:
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
