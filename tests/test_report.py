@@ -338,6 +338,37 @@ def test_conditions_and_swept_parameters():
     assert loading.swept_parameters(conds) == ["controller.xi"]
 
 
+def test_a_condition_is_the_mode_that_ran(tmp_path):
+    """The MLP learner runs sampled whatever sim.mode says: its runs with sim=continuous and
+    sim=sampled are one condition (the second a duplicate of its seed); PD's two modes are two."""
+    for ctrl in ("mlp_actor_critic", "pd"):
+        for mode in ("continuous", "sampled"):
+            run(make_cfg(f"controller={ctrl}", f"sim={mode}", "sim.T=0.1", "logging.mcap=false"),
+                tmp_path / f"{ctrl}_{mode}")
+    runs, conds = loading.load([tmp_path], log=io.StringIO())
+    assert sorted(c.label for c in conds) == ["mlp_actor_critic", "pd · sim.mode=continuous", "pd · sim.mode=sampled"]
+    mlp = next(c for c in conds if c.controller == "mlp_actor_critic")
+    assert len(mlp.runs) == 2 and sum(r.included for r in mlp.runs) == 1
+
+
+def test_an_mlp_run_without_its_learner_signals_says_why_fig9_is_missing(tmp_path):
+    """logging.timeseries=false: the report reads signals.mcap, which lacks the learner's mlp_*
+    columns; the run page and the index say so instead of dropping Fig. 9 silently."""
+    runs = tmp_path / "runs"
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "logging.timeseries=false"), runs / "no_parquet")
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "seed=1"), runs / "parquet")
+    out = tmp_path / "rep"
+    build_report([runs], out, formats=("png",), log=io.StringIO())
+    pages = {p.stem: p.read_text() for p in (out / "runs").glob("*.html")}
+    without = next(t for k, t in pages.items() if "no_parquet" in k)
+    with_parquet = next(t for k, t in pages.items() if "no_parquet" not in k)
+    assert "written with logging.timeseries=false: no Fig. 9" in without and "fig9_learning" not in without
+    assert "logging.timeseries=false" not in with_parquet and "fig9_learning" in with_parquet
+    index = (out / "index.html").read_text()
+    assert "1 MLP run without the learner&#x27;s own signals" in index
+    assert "1 MLP run without the learner's own signals" in (out / "report.md").read_text()
+
+
 def test_the_steady_state_table_names_the_worst_seed(report, sweep):
     """Median and worst seed of rms_ss per condition and error, from each run's metrics.csv; a
     condition whose seeds agree shows its value alone, one that has a bad seed names it."""

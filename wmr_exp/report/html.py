@@ -104,15 +104,26 @@ VALUE_CAPTION = ("MLP learners: relative error of the value V̂ against the Ricc
                  "learner's box, median over seeds, band min–max.")
 
 
+LEARNER_SIGNALS_NOTE = ("the MLP learner's own signals (mlp_*) are in timeseries.parquet only, and this run was "
+                        "written with logging.timeseries=false: no Fig. 9 (learning)")
+
+
 def overlay_note(ctx) -> str:
-    """Why overlays are missing ("" if none is): too many conditions for one figure."""
-    if ctx.cross["overlay_errors"]:
-        return ""
-    n = sum(c.n > 0 for c in ctx.conds)
-    what = "error curves" if ctx.cross.get("overlay_weights") else "error and weight curves"
-    return (f"No overlaid {what}: {n} conditions, more than the {figures.MANY_CONDITIONS} one figure can "
-            "tell apart. The index tables and Fig. 12 compare them all; the run pages show each "
-            "condition's curves.")
+    """Why overlays are missing or incomplete ("" if none is): too many conditions for one
+    figure; MLP runs without their learner's signals (read from signals.mcap)."""
+    notes = []
+    if not ctx.cross["overlay_errors"]:
+        n = sum(c.n > 0 for c in ctx.conds)
+        what = "error curves" if ctx.cross.get("overlay_weights") else "error and weight curves"
+        notes.append(f"No overlaid {what}: {n} conditions, more than the {figures.MANY_CONDITIONS} one figure "
+                     "can tell apart. The index tables and Fig. 12 compare them all; the run pages show each "
+                     "condition's curves.")
+    lost = sum(r.learner_signals_missing for c in ctx.conds for r in c.included)
+    if lost:
+        notes.append(f"{lost} MLP run{'s' if lost > 1 else ''} without the learner's own signals (mlp_*, in "
+                     "timeseries.parquet only; written with logging.timeseries=false): not in the value overlay, "
+                     "and no Fig. 9 on their pages.")
+    return " ".join(notes)
 
 
 def index_page(ctx) -> str:
@@ -199,7 +210,10 @@ def run_page(ctx, run) -> str:
         b.append(f"<p>Ŵc(T) = {esc(_vec(s.get('Wc')))}, Ŵa(T) = {esc(_vec(s.get('Wa')))}, "
                  f"W* = {esc(_vec(s.get('W_star')))}</p>")
     figs = ctx.run_figs.get(run.run_id, {})
-    b.append('<h2>Figures</h2><div class="grid">')
+    b.append('<h2>Figures</h2>')
+    if run.learner_signals_missing:
+        b.append(f'<p class="note">{esc(LEARNER_SIGNALS_NOTE[0].upper() + LEARNER_SIGNALS_NOTE[1:])}.</p>')
+    b.append('<div class="grid">')
     b += [fig_html(files, f"figures/runs/{run.run_id}", here, _plain(CAPTIONS[k])) for k, files in figs.items()]
     b.append("</div>")
     return page(f"{run.run_id} — {ctx.title}", "\n".join(b))

@@ -86,6 +86,12 @@ class Run:
         return self.status in ("ok", "diverged") and self.signals is not None
 
     @property
+    def learner_signals_missing(self) -> bool:
+        """An MLP run read from signals.mcap: its learner's own signals (mlp_*), which Fig. 9 and
+        the value overlay draw, are in timeseries.parquet only (logging.timeseries=false)."""
+        return self.flat.get("controller.kind") == "mlp" and self.signal_source == "mcap"
+
+    @property
     def is_learner(self) -> bool:
         """A polynomial actor-critic: three critic/actor weights comparable with W*."""
         wc, ws = self.summary.get("Wc"), self.summary.get("W_star")
@@ -254,6 +260,10 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         run.reason = "summary.json lacks a config or a status"
         return run
     run.flat = flatten(cfg)
+    if summary.get("mode") in ("continuous", "sampled") and "sim.mode" in run.flat:
+        # the mode that ran: an external controller (the MLP learner) runs sampled whatever
+        # sim.mode says, and two such runs differing only there are one condition
+        run.flat["sim.mode"] = summary["mode"]
     run.controller = str(summary.get("controller") or run.flat.get("controller.name", "?"))
     seed = summary.get("seed", run.flat.get("seed"))
     run.seed = int(seed) if seed is not None else None
