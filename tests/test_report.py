@@ -346,7 +346,7 @@ def test_a_condition_is_the_mode_that_ran(tmp_path):
             run(make_cfg(f"controller={ctrl}", f"sim={mode}", "sim.T=0.1", "logging.mcap=false"),
                 tmp_path / f"{ctrl}_{mode}")
     runs, conds = loading.load([tmp_path], log=io.StringIO())
-    assert sorted(c.label for c in conds) == ["mlp_actor_critic", "pd · sim.mode=continuous", "pd · sim.mode=sampled"]
+    assert sorted(c.label for c in conds) == ["mlp_actor_critic", "pd · sim=continuous", "pd · sim=sampled"]
     mlp = next(c for c in conds if c.controller == "mlp_actor_critic")
     assert len(mlp.runs) == 2 and sum(r.included for r in mlp.runs) == 1
 

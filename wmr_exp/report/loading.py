@@ -403,6 +403,8 @@ def label_key(k: str) -> str:
     (``disturbance.name``) as the group, as on the command line (``disturbance=random``)."""
     if k.startswith("controller."):
         return k.split(".", 1)[1]
+    if k == "sim.mode":  # the sim group's options are its modes: sim=sampled, as on the command line
+        return "sim"
     return k[:-len(".name")] if k.endswith(".name") and k.count(".") == 1 else k
 
 
