@@ -474,3 +474,30 @@ def test_format_version_1_files_with_json_signal_topics_read_back():
                 want = np.array([np.nan if r[f] is None else r[f] for r in recs], dtype=float)
                 np.testing.assert_array_equal(back[f].to_numpy(), want, err_msg=f)
     assert np.isnan(back.iloc[3, 5]) and np.isfinite(back.iloc[2, 5])
+
+
+@pytest.mark.parametrize("decimation", [1, 3])
+def test_mlp_learner_signals_are_in_the_file(tmp_path, decimation):
+    """The MLP learner's own signals (mlp_*, SimResult.extra) go into /learner/mlp once the run
+    ends: read_signals gives the very frame of timeseries.parquet (decimated alike), and the
+    mcap and mcap_ros2 packages read the topic."""
+    cfg = make_cfg("controller=mlp_actor_critic", "sim.T=0.5", f"logging.decimation={decimation}")
+    summary = run(cfg, tmp_path)
+    path = tmp_path / mcap_log.FILE_NAME
+    back = mcap_io.read_signals(path)
+    pq = pd.read_parquet(tmp_path / "timeseries.parquet").iloc[::decimation].reset_index(drop=True)
+    assert list(back.columns) == list(pq.columns) and "mlp_V_err" in back.columns
+    for c in pq.columns:
+        assert np.array_equal(back[c].to_numpy(), pq[c].to_numpy(), equal_nan=True), c
+    fields = json.loads(mcap_io.read_metadata(path)["wmr_exp.mcap.columns"]["fields"])
+    assert [c for c in pq.columns if c.startswith("mlp_")] == fields
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        stats = reader.get_summary().statistics
+        msgs = list(reader.iter_decoded_messages(topics=["/learner/mlp"]))
+    assert len(msgs) == len(pq) and stats.message_count == summary["signals_mcap"]["messages"]
+    last = msgs[-1][3]
+    assert last.t == pq["t"].iloc[-1] and last.mlp_norm_critic == pq["mlp_norm_critic"].iloc[-1]
+    # a compiled controller has no such topic
+    run(make_cfg("controller=pd", "sim.T=0.5"), tmp_path / "pd")
+    assert "/learner/mlp" not in mcap_io.read_topics(tmp_path / "pd" / mcap_log.FILE_NAME)

@@ -351,21 +351,26 @@ def test_a_condition_is_the_mode_that_ran(tmp_path):
     assert len(mlp.runs) == 2 and sum(r.included for r in mlp.runs) == 1
 
 
-def test_an_mlp_run_without_its_learner_signals_says_why_fig9_is_missing(tmp_path):
-    """logging.timeseries=false: the report reads signals.mcap, which lacks the learner's mlp_*
-    columns; the run page and the index say so instead of dropping Fig. 9 silently."""
+def test_an_mlp_run_without_its_learner_signals_says_why_fig9_is_missing(tmp_path, monkeypatch):
+    """With logging.timeseries=false the report reads signals.mcap, whose /learner/mlp topic has
+    the learner's mlp_* signals: Fig. 9 is drawn.  A file written before that topic existed
+    (made here by leaving it out) has none: the run page and the index say so."""
+    from wmr_exp import mcap_log
+
     runs = tmp_path / "runs"
-    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "logging.timeseries=false"), runs / "no_parquet")
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "logging.timeseries=false"), runs / "mcap_only")
     run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "seed=1"), runs / "parquet")
+    monkeypatch.setattr(mcap_log.SignalLog, "write_columns", lambda self, *a, **k: None)
+    run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "seed=2", "logging.timeseries=false"), runs / "old_mcap")
+    monkeypatch.undo()
     out = tmp_path / "rep"
     build_report([runs], out, formats=("png",), log=io.StringIO())
     pages = {p.stem: p.read_text() for p in (out / "runs").glob("*.html")}
-    without = next(t for k, t in pages.items() if "no_parquet" in k)
-    with_parquet = next(t for k, t in pages.items() if "no_parquet" not in k)
-    assert "written with logging.timeseries=false: no Fig. 9" in without and "fig9_learning" not in without
-    assert "logging.timeseries=false" not in with_parquet and "fig9_learning" in with_parquet
-    index = (out / "index.html").read_text()
-    assert "1 MLP run without the learner&#x27;s own signals" in index
+    page = {name: next(t for k, t in pages.items() if name in k) for name in ("mcap_only", "parquet", "old_mcap")}
+    for name in ("mcap_only", "parquet"):
+        assert "fig9_learning" in page[name] and "no Fig. 9" not in page[name]
+    assert "no Fig. 9 (learning)" in page["old_mcap"] and "fig9_learning" not in page["old_mcap"]
+    assert "1 MLP run without the learner&#x27;s own signals" in (out / "index.html").read_text()
     assert "1 MLP run without the learner's own signals" in (out / "report.md").read_text()
 
 

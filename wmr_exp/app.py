@@ -143,6 +143,10 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     res = simulate(sc, chunk=min(CHUNK, float(cfg.logging.chunk)), on_chunk=on_chunk)
                 if feed is not None:
                     feed.flush()
+                if mlog is not None and res.extra:  # an external controller's own signals
+                    from .mcap_log import learner_topic
+
+                    mlog.write_columns(learner_topic(res.extra), res.column("t"), res.extra)
                 # from the signals, whatever is logged (signals.mcap, if on, is still being
                 # written: its last blocks go on while the tables below are made)
                 bad = int(np.count_nonzero(~np.isfinite(res.signals)))

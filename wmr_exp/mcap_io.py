@@ -366,10 +366,16 @@ def _layout(metadata) -> tuple[dict[str, list[str]], list[str]]:
     return {tp.name: list(tp.fields) for tp in signal_topics()}, list(cl.SIGNALS)
 
 
+def _extra_topics(metadata) -> dict[str, list[str]]:
+    """Topics of a controller's own signals (``SignalLog.write_columns``) -> their signal names."""
+    return {data["topic"]: json.loads(data["fields"]) for name, data in metadata
+            if name == "wmr_exp.mcap.columns" and "topic" in data and "fields" in data}
+
+
 def _read(path, topics, recover, *, signal_topics_only=False):
     channels, messages, metadata = _scan(path, recover)
     if signal_topics_only:
-        topics = list(_layout(metadata)[0])
+        topics = list(_layout(metadata)[0]) + list(_extra_topics(metadata))
     by_channel: dict[int, list[tuple[int, bytes]]] = defaultdict(list)
     for cid, lt, data in messages:
         if cid not in channels:
@@ -400,9 +406,11 @@ def _nullable_floats(col: pd.Series) -> pd.Series:
 
 
 def read_signals(path: str | Path, *, recover: bool = False) -> pd.DataFrame:
-    """The logged samples as one wide frame with columns ``closedloop.SIGNALS`` (the same frame as
-    ``SimResult.frame()`` for the logged rows).  The topic layout and the signal list are the ones
-    the file records (its "wmr_exp.mcap" metadata), so files of other versions read back too."""
+    """The logged samples as one wide frame with columns ``closedloop.SIGNALS``, then an external
+    controller's own signals if the file has them (the MLP learner's ``mlp_*``): the same frame
+    as ``SimResult.frame()`` for the logged rows.  The topic layout and the signal list are the
+    ones the file records (its "wmr_exp.mcap" metadata), so files of other versions read back
+    too.  A recovered file of a killed run has no controller signals (they are written last)."""
     frames, metadata = _read(path, None, recover, signal_topics_only=True)
     layout, signals = _layout(metadata)
     missing = [n for n in layout if n not in frames]
@@ -424,7 +432,16 @@ def read_signals(path: str | Path, *, recover: bool = False) -> pd.DataFrame:
     absent = [s for s in signals if s not in cols]
     if absent:
         raise McapReadError(f"{path}: signals {absent} are in no topic")
-    return pd.DataFrame({s: np.asarray(cols[s], dtype=float) for s in signals})
+    out = {s: np.asarray(cols[s], dtype=float) for s in signals}
+    for topic, fields in _extra_topics(metadata).items():
+        fr = frames.get(topic)
+        if fr is None or len(fr) < n:  # cut before its chunks were written (recover=True)
+            continue
+        fr = fr.iloc[:n]
+        if not np.array_equal(out["t"], fr["t"].to_numpy(float)):
+            raise McapReadError(f"{path}: {topic} is not sampled at the same times as the signals")
+        out.update((f, fr[msg_field(f)].to_numpy(float)) for f in fields if f not in out)
+    return pd.DataFrame(out)
 
 
 def read_metadata(path: str | Path, *, recover: bool = False) -> dict[str, dict]:

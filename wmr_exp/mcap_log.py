@@ -125,6 +125,13 @@ TOPICS: tuple[Topic, ...] = (
 OTHER_TOPIC = "/signals/other"  # any signal no topic above names (none today) lands here
 
 
+def learner_topic(fields) -> Topic:
+    """The topic of an external controller's own signals (the MLP learner's ``mlp_*`` columns,
+    :attr:`engine.SimResult.extra`), written once its run ends (``SignalLog.write_columns``)."""
+    return Topic("/learner/mlp", "wmr_exp.MlpLearner", tuple(fields),
+                 "the MLP learner's own signals: losses, parameter norms, HJB residual, value and its error")
+
+
 def signal_topics() -> tuple[Topic, ...]:
     """The signal topics, with a catch-all for SIGNALS names no topic lists (so none is lost)."""
     named = {f for tp in TOPICS for f in tp.fields}
@@ -647,6 +654,32 @@ class SignalLog:
             end = start + per + (1 if start == 0 else 0)
             self._guarded(np.asarray(signals[start:end], dtype=float))
             start = end
+
+    def write_columns(self, topic: Topic, t: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        """Log a finished run's controller-specific signals (an external controller's, e.g. the
+        MLP learner's ``mlp_*``: known only once its run ends) as one more per-sample topic of
+        float64 fields on the run's grid ``t``, decimated as the signal topics, in chunks after
+        theirs (readers order messages by log time).  The "wmr_exp.mcap.columns" metadata record
+        names the topic's fields as the signals they are."""
+        self.drain()
+        _check_fields(topic)
+        sid = self._file.add_schema(msg_type(topic), _signal_msg(topic))
+        cid = self._file.add_channel(topic.name, sid, "cdr")
+        self._seq[cid] = 0
+        self._file.add_metadata("wmr_exp.mcap.columns", {"topic": topic.name, "fields": json.dumps(list(topic.fields))})
+        plan = RowPlan([(cid, _signal_layout(topic))])
+        keep = np.flatnonzero(np.arange(len(t)) % self.decimation == 0)
+        for start in range(0, len(keep), _MAX_CHUNK_ROWS):
+            sel = keep[start:start + _MAX_CHUNK_ROWS]
+            n = len(sel)
+            ns = np.rint(np.asarray(t, dtype=float)[sel] * 1e9).astype(np.int64)
+            cols = {name: np.asarray(columns[name], dtype=float)[sel] for name in topic.fields}
+            cols.update(t=np.asarray(t, dtype=float)[sel], ns=ns, seq=(self._seq[cid] + np.arange(n)) % 2**32)
+            self._seq[cid] += n
+            rows = plan.fill(cols, n)
+            self._file.add_chunk(memoryview(rows.reshape(-1)), np.full(n, cid, dtype=np.uint16),
+                                 ns.astype(np.uint64), np.arange(n, dtype=np.int64) * plan.sizes[0])
+        self._file.flush()
 
     def drain(self) -> dict:
         """Wait until every block handed to ``write`` is written; re-raises a writing error."""

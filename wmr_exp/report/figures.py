@@ -495,7 +495,8 @@ def fig_overlay_weights(stem, conds, colors, formats):
 def fig_overlay_value(stem, conds, colors, formats):
     """The MLP learners' value error ‖V̂ − eᵀPe‖/‖eᵀPe‖ on their boxes over time, one curve per
     condition (median over seeds, band min..max): their counterpart of the weight overlay."""
-    shown = [c for c in conds if c.n > 0 and "mlp_V_err" in c.included[0].signals]
+    # runs without the learner's signals (an older signals.mcap) are left out (the index says so)
+    shown = [c for c in conds if any("mlp_V_err" in r.signals for r in c.included)]
     if not shown or len(shown) > MANY_CONDITIONS:
         return []
     colors = _drawn_colors(shown, conds, colors)
@@ -503,7 +504,7 @@ def fig_overlay_value(stem, conds, colors, formats):
     fig, axes = style.figure(1.9)
     ax = axes[0, 0]
     for c in conds:
-        rows = [r.signals[["t", "mlp_V_err"]].dropna().to_numpy() for r in c.included]
+        rows = [r.signals[["t", "mlp_V_err"]].dropna().to_numpy() for r in c.included if "mlp_V_err" in r.signals]
         t = rows[0][:, 0]  # evaluated every few ticks, the same ticks in every run of a condition
         ys = np.array([np.interp(t, x[:, 0], x[:, 1]) for x in rows])
         if len(ys) > 1:

@@ -104,8 +104,8 @@ VALUE_CAPTION = ("MLP learners: relative error of the value V̂ against the Ricc
                  "learner's box, median over seeds, band min–max.")
 
 
-LEARNER_SIGNALS_NOTE = ("the MLP learner's own signals (mlp_*) are in timeseries.parquet only, and this run was "
-                        "written with logging.timeseries=false: no Fig. 9 (learning)")
+LEARNER_SIGNALS_NOTE = ("this run has no timeseries.parquet, and its signals.mcap was written before the MLP "
+                        "learner's own signals (mlp_*) went into it: no Fig. 9 (learning)")
 
 
 def overlay_note(ctx) -> str:
@@ -120,9 +120,9 @@ def overlay_note(ctx) -> str:
                      "condition's curves.")
     lost = sum(r.learner_signals_missing for c in ctx.conds for r in c.included)
     if lost:
-        notes.append(f"{lost} MLP run{'s' if lost > 1 else ''} without the learner's own signals (mlp_*, in "
-                     "timeseries.parquet only; written with logging.timeseries=false): not in the value overlay, "
-                     "and no Fig. 9 on their pages.")
+        notes.append(f"{lost} MLP run{'s' if lost > 1 else ''} without the learner's own signals (mlp_*: no "
+                     "timeseries.parquet, and a signals.mcap older than the /learner/mlp topic): not in the value "
+                     "overlay, and no Fig. 9 on their pages.")
     return " ".join(notes)
 
 

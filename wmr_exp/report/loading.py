@@ -87,9 +87,11 @@ class Run:
 
     @property
     def learner_signals_missing(self) -> bool:
-        """An MLP run read from signals.mcap: its learner's own signals (mlp_*), which Fig. 9 and
-        the value overlay draw, are in timeseries.parquet only (logging.timeseries=false)."""
-        return self.flat.get("controller.kind") == "mlp" and self.signal_source == "mcap"
+        """An MLP run without its learner's own signals (mlp_*), which Fig. 9 and the value
+        overlay draw: read from a signals.mcap written before they went into it (with
+        logging.timeseries=false)."""
+        return (self.flat.get("controller.kind") == "mlp" and self.signals is not None
+                and "mlp_V_err" not in self.signals.columns)
 
     @property
     def is_learner(self) -> bool:
