@@ -5,6 +5,7 @@ of solo runs."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -214,6 +215,11 @@ def test_batch_launcher_batches_mlp_runs_into_the_run_directories_of_solo_runs(t
         np.testing.assert_array_equal(a.select_dtypes("number").to_numpy(), b.select_dtypes("number").to_numpy())
         ta, tb = pd.read_parquet(job / "timeseries.parquet"), pd.read_parquet(solo / "timeseries.parquet")
         assert "mlp_loss_critic" in ta and ta.equals(tb)
+        # the summary says what ran (an MLP run with sim=continuous runs sampled), as alone
+        sa, sb = (json.loads((d / "summary.json").read_text()) for d in (job, solo))
+        assert sa["mode"] == sb["mode"] == "sampled"
+        volatile = {"wall_time", "integrator", "invocation", "environment", "signals_mcap"}
+        assert {k: v for k, v in sa.items() if k not in volatile} == {k: v for k, v in sb.items() if k not in volatile}
         import torch
 
         from wmr_exp.mlp import _net

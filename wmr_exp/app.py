@@ -124,11 +124,11 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
 
         try:
             sc = None
-            if precomputed is not None:
-                sc = precomputed[0]
-            else:
-                sc = Scenario.from_config(cfg)
-                summary["mode"] = "sampled" if sc.sampled else "continuous"  # external controllers: sampled
+            sc = precomputed[0] if precomputed is not None else Scenario.from_config(cfg)
+            # the mode that runs (an external controller always runs sampled), also for a
+            # precomputed (batched) run
+            summary["mode"] = "sampled" if sc.sampled else "continuous"
+            if precomputed is None:
                 log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
             mlog = _open_log(out, cfg, sc)
             if mlog is not None:
