@@ -105,6 +105,9 @@ BAD = [
     (["sim.bound=100"], "sim.bound"),  # below Γ(0) = 2000 I
     (["sim.max_steps=0"], "sim.max_steps"),
     (["sim.q0=[1.0,1.0]"], "sim.q0"),
+    (["sim.q0_spread=[0.5,-0.1,0.0]"], "sim.q0_spread"),
+    (["sim.q0_spread=[0.5,0.1]"], "sim.q0_spread"),
+    (["sim.bound=2500", "sim.q0_spread=[3000.0,0.0,0.0]"], "sim.bound"),  # the farthest pose drawn
     (["sim.mode=fast"], "sim.mode"),
     (["seed=-1"], "seed"),
     (["seed=1.5"], "seed"),

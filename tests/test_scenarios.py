@@ -217,6 +217,35 @@ def test_random_profile_is_reproducible_for_a_seed_and_differs_across_seeds():
     np.testing.assert_allclose(np.sqrt((a[:, 1:3] ** 2).sum(axis=0) / 2), cfg.random.amplitude, rtol=1e-12)
 
 
+def test_initial_pose_perturbation_is_seeded_uniform_and_a_stream_of_its_own(tmp_path):
+    from wmr_exp.engine import initial_pose
+
+    q0, half = [1.0, 1.0, math.pi / 6], [0.5, 0.2, 0.1]
+    assert initial_pose(q0, [0.0, 0.0, 0.0], 3).tolist() == q0  # off: sim.q0 exactly
+    draws = np.array([initial_pose(q0, half, s) for s in range(400)])
+    assert initial_pose(q0, half, 7).tolist() == draws[7].tolist()
+    assert len({tuple(d) for d in draws}) == 400
+    off = draws - q0
+    assert np.all(np.abs(off) <= half) and np.all(np.abs(off).max(axis=0) > 0.95 * np.array(half))
+    np.testing.assert_allclose(off.std(axis=0), np.array(half) / math.sqrt(3), rtol=0.1)  # uniform
+    assert np.all(np.abs(off.mean(axis=0)) < 0.1 * np.array(half))
+    # an entry without spread stays where sim.q0 puts it
+    assert {initial_pose(q0, [0.5, 0.0, 0.1], s)[1] for s in range(20)} == {1.0}
+    # the run starts there, and turning it on changes no other seeded draw or initial state
+    ov = ("disturbance=random", "seed=5", "sim.T=0.5")
+    a = Scenario.from_config(make_cfg(*ov))
+    b = Scenario.from_config(make_cfg(*ov, "sim.q0_spread=[0.5,0.2,0.1]"))
+    pose = slice(cl.X_X, cl.X_X + 3)
+    assert b.table.tobytes() == a.table.tobytes()
+    assert b.x0[pose].tolist() == initial_pose(q0, half, 5).tolist() != a.x0[pose].tolist()
+    rest = np.ones(cl.N_X, dtype=bool)
+    rest[pose] = False
+    assert b.x0[rest].tobytes() == a.x0[rest].tobytes()
+    s = run(make_cfg(*ov, "sim.q0_spread=[0.5,0.2,0.1]"), tmp_path)
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    assert s["q0"] == ts[["x", "y", "theta"]].iloc[0].tolist() == b.x0[pose].tolist()
+
+
 def test_repeated_random_profiles_are_independent_draws():
     cfg = make_cfg("disturbance=sum", "disturbance.profiles=[random,random]").disturbance
     tab = disturbance.build_table(cfg, 0)
@@ -434,6 +463,7 @@ def test_scenario_variants_batch_bitwise_like_solo_runs():
 
     scs = [Scenario.from_config(make_cfg(*ov, "sim.T=1")) for ov in
            (("plant=lagrangian",), ("disturbance=sum", "disturbance.profiles=[paper,random,step]"),
-            ("plant=saturated", "trajectory=figure8"), ("plant=payload", "trajectory=varying"))]
+            ("plant=saturated", "trajectory=figure8"), ("plant=payload", "trajectory=varying"),
+            ("seed=3", "sim.q0_spread=[0.5,0.5,0.2]"))]
     for sc, rb in zip(scs, simulate_batch(scs)):
         assert rb.signals.tobytes() == simulate(sc).signals.tobytes()

@@ -74,6 +74,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     """
     import numpy as np
 
+    from . import closedloop as cl
     from . import convergence, interrupts, metrics, rundir, validate
     from .engine import Scenario, simulate
     from .interrupts import Guard, Interrupted
@@ -128,6 +129,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             # the mode that runs (an external controller always runs sampled), also for a
             # precomputed (batched) run
             summary["mode"] = "sampled" if sc.sampled else "continuous"
+            summary["q0"] = sc.x0[cl.X_X:cl.X_X + 3].tolist()  # the pose it starts from (sim.q0_spread)
             if precomputed is None:
                 log.info("simulating %g s (%s mode) into %s", sc.T, summary["mode"], out)
             mlog = _open_log(out, cfg, sc)

@@ -77,7 +77,7 @@ class Scenario:
         table = disturbance.build_table(cfg.disturbance, int(cfg.seed))
 
         x0 = np.zeros(cl.N_X)
-        x0[cl.X_X:cl.X_X + 3] = [float(v) for v in sim.q0]
+        x0[cl.X_X:cl.X_X + 3] = initial_pose(sim.q0, sim.q0_spread, int(cfg.seed))
         x0[cl.X_VEL:cl.X_VEL + 3] = true.velocity_state(x0[cl.X_TH], *(float(v) for v in sim.eta0))
         x0[cl.X_XD:cl.X_XD + 3] = traj.q0
         sig0 = signals_at(0.0, x0, p, table)
@@ -99,6 +99,22 @@ class Scenario:
     @property
     def n_samples(self) -> int:
         return int(round(self.T / self.dt)) + 1
+
+
+#: Tag of the initial-pose perturbation's generator stream (with the seed): a stream of its own,
+#: so turning the perturbation on changes no other seeded draw.
+Q0_TAG = 0x905E
+
+
+def initial_pose(q0, spread, seed: int) -> np.ndarray:
+    """The robot's initial pose: ``sim.q0``, moved by a seeded uniform draw in ±``sim.q0_spread``
+    (per entry, [m, m, rad]) where a spread is > 0; exactly ``q0`` where it is 0."""
+    q = np.array([float(v) for v in q0], dtype=float)
+    half = np.array([float(v) for v in spread], dtype=float)
+    if np.any(half > 0.0):
+        u = np.random.default_rng([int(seed), Q0_TAG]).uniform(-1.0, 1.0, 3)
+        q = np.where(half > 0.0, q + u * half, q)
+    return q
 
 
 def _breakpoints(ctrl, table, T) -> np.ndarray:

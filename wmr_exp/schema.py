@@ -318,6 +318,8 @@ class SimConf:
     max_steps: int = 20_000_000
     bound: float = 1.0e6  # any |state| above this is divergence
     q0: List[float] = field(default_factory=lambda: [1.0, 1.0, math.pi / 6])
+    # seeded uniform perturbation of q0 in ±q0_spread per entry [m, m, rad]; 0: q0 exactly
+    q0_spread: List[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     eta0: List[float] = field(default_factory=lambda: [0.0, 0.0])
 
 

@@ -212,7 +212,7 @@ RULES: dict[str, Check] = {
     "sim.T": gt(0), "sim.dt": gt(0),
     "sim.rtol": Check(lambda v: _num(v) and 1e-13 <= v < 1, "a number in [1e-13, 1)"),
     "sim.atol": gt(0), "sim.h_min": gt(0), "sim.max_steps": int_ge(1), "sim.bound": gt(0),
-    "sim.q0": vec(3), "sim.eta0": vec(2),
+    "sim.q0": vec(3), "sim.q0_spread": vec(3, ge(0)), "sim.eta0": vec(2),
     # logging (signals.mcap)
     "logging.decimation": int_ge(1),
     "logging.progress": ge(0),
@@ -243,6 +243,7 @@ MEANING = {
     "sim.T": "horizon [s]", "sim.dt": "output and control period [s]", "sim.rtol": "Rodas4 relative tolerance",
     "sim.atol": "Rodas4 absolute tolerance", "sim.h_min": "smallest integrator step [s]",
     "sim.bound": "divergence bound on |state|", "sim.q0": "initial pose [x, y, θ]",
+    "sim.q0_spread": "half-widths [m, m, rad] of the seeded initial-pose perturbation",
     "sim.eta0": "initial velocity [v, w]", "trajectory.q_d0": "initial reference pose [x, y, θ]",
     "seed": "seeds every random choice", "logging.decimation": "log every n-th sample",
     "logging.chunk": "simulated seconds per MCAP chunk [s]", "logging.scene_period": "3D scene update period [s]",
@@ -403,6 +404,10 @@ def _bound(cfg, out: list[Problem]) -> None:
         v = _get(cfg, key)
         if v is not _MISSING and v is not None and vec(len(v)).ok(v):
             initial[key] = max(abs(float(x)) for x in v)
+    spread = _get(cfg, "sim.q0_spread")
+    if "sim.q0" in initial and spread is not _MISSING and vec(3, ge(0)).ok(spread):
+        q0 = _get(cfg, "sim.q0")  # the farthest pose the perturbation may draw
+        initial["sim.q0"] = max(abs(float(x)) + float(d) for x, d in zip(q0, spread))
     kappa = _get(cfg, "controller.kappa")
     if _num(kappa):
         initial["controller.kappa"] = abs(kappa)
