@@ -51,7 +51,8 @@ def test_entry_points_have_signatures_and_distinct_export_names():
 
     entries = aot.entry_points()
     names = [_jit.export_name(k) for k in entries]
-    assert sorted(names) == ["engine___run", "engine___signals", "plant__input_gain"]
+    assert sorted(names) == ["engine___record", "engine___run", "engine___signals", "integrator__advance",
+                             "integrator__make_work", "plant__input_gain"]
     assert len(set(names)) == len(names) and all(k.aot for k in entries)
 
 
@@ -178,7 +179,9 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
     assert subprocess.run([sys.executable, "-m", "wmr_exp.aot", "--check"], env=env, cwd=tmp_path,
                           capture_output=True).returncode == 0
 
-    code = _DIGESTS.format(scenarios=list(_SCENARIOS))
+    # the MLP learner's tick loop calls the engine's entry points too (record, advance)
+    code = _DIGESTS.format(scenarios=[*_SCENARIOS, ["controller=mlp_actor_critic", "sim.T=0.3",
+                                                    "controller.prior_steps=20"]])
     aot, jit = _py(code, env, tmp_path), _py(code, _env(tmp_path, "0"), tmp_path)
     assert aot.returncode == 0 and jit.returncode == 0, aot.stderr + jit.stderr
     assert aot.stdout.split("\n")[-2:] == ["False", ""] and jit.stdout.split("\n")[-2:] == ["True", ""]
@@ -199,8 +202,7 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
         assert p.returncode == 0, p.stderr[-2000:]
         tables[mode] = [hashlib.sha1(f.read_bytes()).hexdigest() for f in sorted(sweep.glob("*/timeseries.parquet"))]
     assert len(tables["1"]) == 3 and tables["1"] == tables["0"]
-    # each run records the engine that simulated it, also when the launching process needed
-    # numba's JIT afterwards (the MLP learner's part of the batch, which replaces the entry points)
+    # a sweep of compiled and MLP runs never needs numba's JIT: every run says aot
     sweep = tmp_path / "mixed"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "controller=pd,mlp_actor_critic", "seed=0,1",
                         "sim.T=0.2", "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True,
@@ -208,7 +210,17 @@ def test_the_ahead_of_time_engine_gives_the_jits_results_bit_for_bit_without_num
     assert p.returncode == 0, p.stderr[-2000:]
     kernels = sorted((s["controller"], s["integrator"]["kernels"])
                      for s in (json.loads(f.read_text()) for f in sweep.glob("*/summary.json")))
-    assert kernels == [("mlp_actor_critic", "jit")] * 2 + [("pd", "aot")] * 2
+    assert kernels == [("mlp_actor_critic", "aot")] * 2 + [("pd", "aot")] * 2
+    # each result records the engine that simulated it, also when the process switched to
+    # numba's JIT afterwards (which replaces the entry points)
+    p = _py("from hydra import compose, initialize_config_dir\nfrom wmr_exp import _jit\n"
+            "from wmr_exp.app import CONF_DIR\nfrom wmr_exp.engine import Scenario, simulate\n"
+            "with initialize_config_dir(config_dir=CONF_DIR, version_base='1.3'):\n"
+            "    sc = Scenario.from_config(compose(config_name='config', overrides=['sim.T=0.5']))\n"
+            "a = simulate(sc)\n_jit.dispatchers()\nb = simulate(sc)\n"
+            "print(a.kernels, b.kernels, a.signals.tobytes() == b.signals.tobytes())", env, tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == ["aot", "jit", "True"]
 
     # an edit to a kernel module changes the key: that module is not loaded
     p = _py("import sys\nfrom wmr_exp import _jit\n_jit.SOURCE_HASH = 'edited'\n"

@@ -86,8 +86,11 @@ class _PlainRefcounts:
     the call (numba's ``NRT_adapt_ndarray_from_python`` wraps the array anew at every call),
     and every other meminfo a call touches is one the call allocated, so no meminfo is touched
     by two threads at once while kernels run side by side (the batch launcher's threads, the
-    signal writer's).  An array a call returns is released later by Python under the GIL
-    through numba's C runtime, which stays atomic.  numba's own (process-wide) runtime, which the
+    signal writer's).  An array a call returns keeps its meminfo when it is passed back (the
+    work arrays of ``integrator.make_work``, which an external controller's tick loop hands to
+    ``advance`` at every tick): it is one member's, used by the one thread that runs the loop.
+    Such an array is released later by Python under the GIL through numba's C runtime, which
+    stays atomic.  numba's own (process-wide) runtime, which the
     JIT uses, is not changed: the swap lasts the one call that makes the module's copy."""
 
     def __init__(self, nrtdynmod):

@@ -150,7 +150,7 @@ def signals_at(t: float, x: np.ndarray, p: np.ndarray, table: np.ndarray) -> np.
     return sig
 
 
-@njit
+@njit(aot="i8(f8, f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8)")
 def _record(t, x, p, table, hold, row, dx, bound):
     """Signals at (t, x) into `row`; returns a divergence status (OK if none)."""
     hold[cl.H_USE] = 0.0
@@ -309,9 +309,9 @@ class SimResult:
     extra: dict = field(default_factory=dict)
     #: the external controller's learner after the run (None for compiled controllers)
     learner: object = None
-    #: the compiled engine that simulated it: "aot" (ahead of time) or "jit" (numba's; an
-    #: external controller's tick loop always), recorded at the time (a later call in the same
-    #: process may need the JIT, which then replaces the engine's entry points)
+    #: the compiled engine that simulated it: "aot" (ahead of time) or "jit" (numba's),
+    #: recorded at the time (a later call in the same process may need the JIT, which then
+    #: replaces the engine's entry points)
     kernels: str = "jit"
 
     @property

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from . import _jit
 from . import closedloop as cl
 from .engine import SimResult, _record
 from .integrator import OK, STATUS_TEXT, advance, make_work
@@ -155,6 +156,8 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     if hasattr(policy, "close"):
         policy.close()
     wall = (time.perf_counter() - t0) / len(members)
+    # what ran the loop's compiled parts (the run record's integrator.kernels)
+    kernels = "aot" if all(_jit.backend(f) == "aot" for f in (_record, advance, make_work)) else "jit"
     results = []
     for m in members:
         if m.on_chunk is not None and m.k > m.done:
@@ -165,9 +168,10 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
                 raise
         extras = {name: m.extra[:m.k, i].copy() for i, name in enumerate(names)}
         if m.status == OK:
-            results.append(SimResult(m.out, "ok", "", m.sc.T, m.steps, m.rejected, wall, m.x, extras, m.learner))
+            results.append(SimResult(m.out, "ok", "", m.sc.T, m.steps, m.rejected, wall, m.x, extras, m.learner,
+                                     kernels=kernels))
         else:
             reason = f"{STATUS_TEXT[m.status]} at t = {m.t_fail:.6g} s"
             results.append(SimResult(m.out[:m.k], "diverged", reason, m.t_fail, m.steps, m.rejected, wall,
-                                     m.x, extras, m.learner))
+                                     m.x, extras, m.learner, kernels=kernels))
     return results

@@ -198,7 +198,13 @@ def _time_derivative(t, x, p, table, hold, sig, ft, f1, f2):
         ft[i] = (f1[i] - f2[i]) / (2.0 * dt)
 
 
-@njit
+#: The work arrays of `make_work`, in numba's notation: the ahead-of-time signatures of the
+#: kernels an external controller's tick loop (wmr_exp/external.py) calls from Python.
+WORK_TYPE = ("Tuple((f8[::1], f8[:, ::1], f8[:, ::1], i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+             "f8[:, ::1], f8[::1], f8[:, ::1], UniTuple(f8[:, ::1], 3), i8[::1], i8[::1]))")
+
+
+@njit(aot=f"{WORK_TYPE}(i8)")
 def make_work(n):
     return (np.empty(128), np.empty((n, n)), np.empty((n, n)), np.empty(n, dtype=np.int64),
             np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
@@ -334,7 +340,8 @@ def beyond(x, bound):
     return False
 
 
-@njit
+@njit(aot=f"Tuple((i8, f8, i8, i8, f8))(f8[::1], f8, f8, f8, f8[::1], f8[:, ::1], f8[::1], b1[::1], f8, f8, f8, "
+          f"f8, i8, {WORK_TYPE}, f8)")
 def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk, bound=math.inf):
     """Integrate x from t0 to t1 in place, landing exactly on t1.
 
