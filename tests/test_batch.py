@@ -56,6 +56,9 @@ def test_batch_launcher_writes_the_same_run_directories(tmp_path):
         run(make_cfg(f"seed={seed}", "disturbance=random", "sim.T=1"), solo)
         a, b = pd.read_csv(job / "metrics.csv"), pd.read_csv(solo / "metrics.csv")
         np.testing.assert_array_equal(a.select_dtypes("number").to_numpy(), b.select_dtypes("number").to_numpy())
+        # its wall time counts its simulation (done before its files, in the batch) as alone
+        s = json.loads((job / "summary.json").read_text())
+        assert s["wall_time"] > s["integrator"]["sim_wall_time"] > 0
 
 
 def test_batch_launcher_keeps_each_jobs_warnings(tmp_path):

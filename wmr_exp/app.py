@@ -98,6 +98,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     out.mkdir(parents=True, exist_ok=True)
     rundir.clear_run_files(out)  # the directory describes this run only
     t_start = time.perf_counter()
+    if precomputed is not None:  # simulated beforehand (a batch): its wall time counts too
+        t_start -= float(precomputed[1].wall_time)
     summary: dict = {
         "schema_version": rundir.SCHEMA_VERSION,
         **labels(cfg),
