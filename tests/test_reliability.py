@@ -8,6 +8,7 @@ import json
 import os
 import pickle
 import signal
+import shlex
 import subprocess
 import sys
 import time
@@ -688,6 +689,30 @@ def test_summary_records_how_to_reproduce(tmp_path, capsys):
     from omegaconf import OmegaConf
 
     assert rundir.config_digest(OmegaConf.to_container(again, resolve=True, enum_to_str=True)) == s["config_sha256"]
+
+
+@pytest.mark.parametrize("how", ["--config-dir", "hydra.searchpath"])
+def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, capsys):
+    """A run of an option from the user's own config directory records a command that finds it
+    again (and reruns the same config); the validator takes the same directory."""
+    own = tmp_path / "myconf" / "controller"
+    own.mkdir(parents=True)
+    (own / "lqr_cheap.yaml").write_text("defaults:\n  - lqr\n  - _self_\nname: lqr_cheap\n"
+                                        "R: [[0.2, 0.0], [0.0, 0.2]]\n")
+    where = (["--config-dir", str(tmp_path / "myconf")] if how == "--config-dir"
+             else [f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"])
+    code, _, err = cli(capsys, [*where, "controller=lqr_cheap", SHORT], tmp_path / "run")
+    assert code == 0, err
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    command = shlex.split(s["invocation"]["command"])
+    assert command[:3] == ["python", "-m", "wmr_exp"] and all(w in command for w in where)
+    code, _, err = cli(capsys, command[3:], tmp_path / "again")
+    assert code == 0, err
+    assert json.loads((tmp_path / "again" / "summary.json").read_text())["config_sha256"] == s["config_sha256"]
+    assert validate.main(["--config-dir", str(tmp_path / "myconf"), "controller=lqr_cheap"]) == 0
+    assert validate.main([f"--config-dir={tmp_path / 'myconf'}", "controller=lqr_cheap", "controller.R=[[1,0],[0,-1]]"]) == 2
+    assert validate.main(["-cd", str(tmp_path / "nope"), "controller=lqr_cheap"]) == 2
+    assert "--config-dir: " in capsys.readouterr().err
 
 
 @pytest.mark.slow

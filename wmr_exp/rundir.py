@@ -302,11 +302,17 @@ def invocation() -> dict[str, object] | None:
         overrides = [str(o) for o in hc.overrides.task]
         mode = str(getattr(hc.mode, "name", hc.mode))
         num = hc.job.get("num", None) if mode == "MULTIRUN" else None
+        # where the configs came from beyond the package's: the job is rerun with them
+        where = [a for src in hc.runtime.config_sources if src.provider == "command-line"
+                 for a in ("--config-dir", str(src.path))]
+        where += [str(o) for o in hc.overrides.hydra if str(o).startswith("hydra.searchpath=")]
+        if hc.job.config_name not in (None, "config"):
+            where += ["--config-name", str(hc.job.config_name)]
     except Exception:  # outside a Hydra job: nothing to record
         return None
     return {
         "overrides": overrides,
-        "command": " ".join(["python", "-m", "wmr_exp", *(shlex.quote(o) for o in overrides)]),
+        "command": " ".join(["python", "-m", "wmr_exp", *(shlex.quote(o) for o in (*where, *overrides))]),
         "mode": mode,
         "job_num": num,
         "argv": list(sys.argv) if mode == "RUN" else None,

@@ -634,8 +634,35 @@ def validate(cfg, *, choices=None) -> list[str]:
     return messages
 
 
+def _config_dirs(args: list[str]) -> list[str]:
+    """The command line's ``--config-dir DIR`` (``-cd``, ``--config-dir=DIR``) as the searchpath
+    entries the compose API takes; the other arguments as they are."""
+    import os
+
+    dirs, rest, i = [], [], 0
+    while i < len(args):
+        a = args[i]
+        if a in ("--config-dir", "-cd"):
+            if i + 1 == len(args):
+                raise ValueError(f"{a} needs a directory")
+            dirs.append(args[i + 1])
+            i += 2
+            continue
+        if a.startswith("--config-dir="):
+            dirs.append(a.split("=", 1)[1])
+        else:
+            rest.append(a)
+        i += 1
+    for d in dirs:
+        if not os.path.isdir(d):
+            raise ValueError(f"--config-dir: {d!r} is not a directory")
+    if dirs:
+        rest.append("hydra.searchpath=[" + ",".join(f"file://{os.path.abspath(d)}" for d in dirs) + "]")
+    return rest
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m wmr_exp.validate [overrides]``: compose, print every problem, exit 2 on errors."""
+    """``python -m wmr_exp.validate [--config-dir DIR] [overrides]``: compose, print every problem, exit 2 on errors."""
     import sys
 
     from hydra import compose, initialize_config_dir
@@ -645,11 +672,13 @@ def main(argv: list[str] | None = None) -> int:
 
     args = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in args):
-        print("usage: python -m wmr_exp.validate [OVERRIDE ...]\n\n"
+        print("usage: python -m wmr_exp.validate [--config-dir DIR] [OVERRIDE ...]\n\n"
               "Compose the config with the command line's overrides (as python -m wmr_exp would) and print\n"
-              "every problem: errors (exit 2) and warnings; 'config ok' (exit 0) when there is none.")
+              "every problem: errors (exit 2) and warnings; 'config ok' (exit 0) when there is none.\n"
+              "--config-dir (-cd): a directory of further config options, as for python -m wmr_exp.")
         return 0
     try:
+        args = _config_dirs(args)
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
     except Exception as exc:
