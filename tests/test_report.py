@@ -799,3 +799,20 @@ def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
     assert not (out / "figures" / "overlay_weights.png").exists()
     index = (out / "index.html").read_text()
     assert "overlay_value.png" in index and "MLP learners: relative error of the value" in index
+
+
+def test_run_level_table_says_when_conditions_differ_in_the_cost_weights():
+    def runs(ctrl, R):
+        out = []
+        for seed in (0, 1):
+            r = loading.Run(path=Path(f"/x/{ctrl}{R}{seed}"), status="ok", controller=ctrl, seed=seed)
+            r.flat = {"controller.name": ctrl, "controller.Q": ((5.0, 0.0), (0.0, 5.0)),
+                      "controller.R": ((R, 0.0), (0.0, R))}
+            r.run_indices = {"J": 10.0 * R + seed}
+            out.append(r)
+        return out
+
+    same = tables.run_level_table(loading.group(runs("lqr", 1.0) + runs("pd", 1.0)))
+    assert "the run's own Q, R" in same.note and "different cost weights" not in same.note
+    mixed = tables.run_level_table(loading.group(runs("lqr", 1.0) + runs("lqr", 0.2) + runs("pd", 1)))
+    assert "2 different cost weights (Q, R): J compares only between conditions with the same Q, R" in mixed.note

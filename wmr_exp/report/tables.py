@@ -229,10 +229,22 @@ def run_level_table(conds) -> Table | None:
             data.append({"condition": c.label, "controller": c.controller, "index": k, **d})
             row.append(pm(d))
         rows.append(row)
+    note = ("J: the paper's cost (27) accumulated over the run, with the run's own Q, R; effort and "
+            "chattering of the applied torques; from metrics.csv.")
+    weights = {(_weights(c.flat.get("controller.Q")), _weights(c.flat.get("controller.R"))) for c in conds if c.n}
+    if len(weights) > 1:  # e.g. a sweep over Q, R: a lower J may only be a cheaper cost
+        note += (f" These conditions use {len(weights)} different cost weights (Q, R): J compares only between "
+                 "conditions with the same Q, R.")
     return Table("run_indices", "Run-level indices, mean ± std over seeds", ["condition", "n",
                  *[RUN_LEVEL_COLUMNS[k] for k in keys]], rows, pd.DataFrame(data), align="lr" + "r" * len(keys),
-                 note="J: the paper's cost (27) accumulated over the run; effort and chattering of the applied "
-                      "torques; from metrics.csv.")
+                 note=note)
+
+
+def _weights(v) -> str:
+    """A cost weight (flattened config: nested tuples) as one comparable text."""
+    if isinstance(v, (tuple, list)):
+        return "[" + ",".join(_weights(x) for x in v) + "]"
+    return f"{float(v):.12g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
 
 
 # ---- learner convergence -----------------------------------------------------------------------
