@@ -134,6 +134,20 @@ def test_every_channel_has_a_schema_and_every_message_decodes(paper_run):
     assert {m.frame_id for m in ref} == {"world"}
 
 
+def test_every_field_of_every_signal_topic_is_described():
+    """The schemas describe themselves: each field's comment says what it is (and its unit),
+    not only its name, also for the MLP learner's own topic."""
+    from wmr_exp.mlp import RobotMLP
+
+    topics = [*mcap_log.signal_topics(), mcap_log.learner_topic(RobotMLP.COLUMNS)]
+    for tp in topics:
+        for f in tp.fields:
+            text = mcap_log.DESCRIPTIONS.get(f, "")
+            assert text and text != f, f"{tp.name}: field {f} has no description"
+        schema = mcap_log._signal_msg(tp)  # the channel's ROS 2 message definition
+        assert all(f"{mcap_log.msg_field(f)}  # {mcap_log.DESCRIPTIONS[f]}" in schema for f in tp.fields)
+
+
 def test_message_count_is_samples_times_topics_and_time_is_monotone(paper_run):
     path, cfg, res, summary = paper_run
     n = res.signals.shape[0]

@@ -38,7 +38,7 @@ import zstandard
 from . import closedloop as cl
 
 FILE_NAME = "signals.mcap"
-PROFILE = ""  # no ROS profile: JSON with JSON schemas
+PROFILE = ""  # no profile: the ros2 profile needs every channel in ROS 2 encoding, and /viz/scene is JSON
 LIBRARY = "wmr_exp.mcap_log"
 FORMAT_VERSION = 2  # of the topic layout below (1: JSON signal topics); stored in the "wmr_exp.mcap" metadata record
 
@@ -73,14 +73,20 @@ DESCRIPTIONS = {
     "Wa_0": "actor weight Ŵa[0]", "Wa_1": "actor weight Ŵa[1]", "Wa_2": "actor weight Ŵa[2]",
     **{f"Gamma_{i}{j}": f"gain matrix Γ[{i},{j}] of the critic's least-squares law" for i in range(3) for j in range(3)},
     "Gamma_norm": "Frobenius norm ‖Γ‖_F",
-    "delta": "HJB (Bellman) residual δ", "V_hat": "critic value V̂ = Ŵcᵀ Φ(e_η)",
+    "delta": "HJB (Bellman) residual δ (units of the running cost)", "V_hat": "critic value V̂ = Ŵcᵀ Φ(e_η)",
     "cost_rate": "running cost e_ηᵀ Q e_η + τ_oᵀ R τ_o (integrand of (27))",
     "V1": "kinematic Lyapunov function V1 of (16)",
     "x_m": "measured x (with sensor noise) [m]", "y_m": "measured y [m]", "theta_m": "measured heading [rad]",
     "v_m": "measured linear velocity [m/s]", "w_m": "measured angular velocity [rad/s]",
     "e_v_m": "velocity error from the measurements [m/s]", "e_w_m": "angular velocity error from the measurements [rad/s]",
     "constraint_drift": "non-holonomic constraint drift ẋ sin θ − ẏ cos θ of the integrated state [m/s]",
-    "lambda": "constraint force λ (Lagrangian plant model)",
+    "lambda": "constraint force λ (Lagrangian plant model) [N]",
+    # the MLP learner's own signals (/learner/mlp; wmr_exp/mlp.py, RobotMLP.COLUMNS)
+    "mlp_loss_critic": "critic loss of the tick's step", "mlp_loss_actor": "actor loss of the tick's step",
+    "mlp_delta": "HJB residual δ at the live error (units of the running cost)",
+    "mlp_V_hat": "critic value V̂ at the live error", "mlp_norm_critic": "L2 norm of the critic's parameters",
+    "mlp_norm_actor": "L2 norm of the actor's parameters",
+    "mlp_V_err": "value error ‖V̂ − eᵀPe‖/‖eᵀPe‖ on an 11×11 grid of the box, every 20 ticks (NaN between)",
 }
 
 # Fields computed here from the signals (not columns of closedloop.SIGNALS).
@@ -98,7 +104,7 @@ class Topic:
 
 _GAMMA = tuple(f"Gamma_{i}{j}" for i in range(3) for j in range(3))
 TOPICS: tuple[Topic, ...] = (
-    Topic("/robot/pose", "wmr_exp.RobotPose", ("x", "y", "theta"), "measured pose q"),
+    Topic("/robot/pose", "wmr_exp.RobotPose", ("x", "y", "theta"), "true pose q (measured: /robot/measured)"),
     Topic("/robot/reference", "wmr_exp.Reference", ("x_d", "y_d", "theta_d", "v_r", "w_r"),
           "reference pose q_d and reference velocities"),
     Topic("/robot/errors", "wmr_exp.PoseErrors", ("e_x", "e_y", "e_theta"), "kinematic errors"),
