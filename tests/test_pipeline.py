@@ -149,3 +149,26 @@ def test_package_versions_are_importlib_metadatas():
     assert len(checked) > 20
     for n in checked:
         assert scanned[n] == metadata.version(n), n
+
+
+def test_run_from_python_needs_a_directory_and_takes_a_config_with_hydras_node(tmp_path):
+    """The notebook use of the README: outside the command line a run needs its directory (one
+    line saying so, nothing written); a config composed with Hydra's node runs as the job's
+    config and its group choices check the labels."""
+    from hydra import compose, initialize_config_dir
+
+    from wmr_exp.app import CONF_DIR
+    from wmr_exp.validate import ConfigError
+
+    with pytest.raises(ValueError, match=r"^run\(cfg\): out_dir is needed outside the command line"):
+        run(make_cfg("controller=pd", "sim.T=0.5"))
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        full = compose(config_name="config", overrides=["controller=pd", "sim.T=0.5"], return_hydra_config=True)
+        mislabelled = compose(config_name="config", overrides=["controller=pd", "controller.name=lqr", "sim.T=0.5"],
+                              return_hydra_config=True)
+    a, b = run(full, tmp_path / "a"), run(make_cfg("controller=pd", "sim.T=0.5"), tmp_path / "b")
+    assert a["status"] == "ok" and "hydra" not in a["config"] and a["config_sha256"] == b["config_sha256"]
+    assert "hydra" in full  # the caller's config is left as it was
+    with pytest.raises(ConfigError, match=r"^controller\.name = lqr is not allowed"):
+        run(mislabelled, tmp_path / "c")
+    assert not (tmp_path / "c").exists()

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from . import schema  # noqa: F401  (registers the structured configs)
 
@@ -30,6 +30,12 @@ def labels(cfg) -> dict[str, object]:
         "controller": _name(cfg.controller.name),
         "seed": int(cfg.seed),
     }
+
+
+def _in_hydra_job() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+
+    return HydraConfig.initialized()
 
 
 def output_dir() -> Path:
@@ -80,6 +86,15 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     from .interrupts import Guard, Interrupted
     from .progress import RunProgress
 
+    if out_dir is None and not _in_hydra_job():
+        raise ValueError("run(cfg): out_dir is needed outside the command line (there Hydra makes the run "
+                         "directory), e.g. run(cfg, 'runs/mine')")
+    if "hydra" in cfg:  # composed with return_hydra_config=True: the job's config is the rest
+        if choices is None:
+            choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+        cfg = cfg.copy()
+        with open_dict(cfg):
+            del cfg["hydra"]
     try:
         if out_dir is None and interrupts.stopped() is not None and _multirun():
             raise Interrupted(interrupts.stopped())  # a queued job of a worker after an interrupt
