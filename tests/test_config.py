@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -85,3 +86,55 @@ def test_cli_bad_override_exits_nonzero(override, needle, tmp_path):
     assert p.returncode != 0
     assert needle in p.stderr
     assert not (Path(tmp_path) / "r" / "summary.json").exists()
+
+
+def test_every_config_directory_goes_with_a_wheel():
+    """pyproject's data-files list every folder of conf/ that holds options (a regular install
+    has no clone to read them from: wmr_exp.app.CONF_DIR looks under <prefix>/share)."""
+    import tomllib
+
+    listed = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["data-files"]
+    folders = {p.parent.relative_to(ROOT).as_posix() for p in (ROOT / "conf").rglob("*.yaml")}
+    want = {("share/wmr_exp/" + f): [f"{f}/*.yaml"] for f in folders}
+    assert listed == want
+
+
+@pytest.mark.slow
+def test_a_wheel_install_finds_its_configs(tmp_path):
+    """Build the wheel, install it into a fresh environment (its dependencies from this one) and
+    compose and validate there."""
+    import shutil
+    import sysconfig
+
+    src = tmp_path / "src"  # a copy: the build writes build/ beside its sources
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md", "LICENSE", "conf", "wmr_exp", "hydra_plugins"):
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        elif (ROOT / name).exists():
+            shutil.copy2(ROOT / name, src / name)
+    p = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+                        "-w", str(tmp_path / "dist"), str(src)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    env_dir = tmp_path / "env"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(env_dir)], check=True, timeout=300)
+    py = env_dir / "bin" / "python"
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    # this environment's packages are importable there, but not its editable wmr_exp (a .pth
+    # file's directory is added without running the .pth files inside it)
+    (Path(purelib) / "zz_outer.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    wheel = next((tmp_path / "dist").glob("wmr_exp-*.whl"))
+    p = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(wheel)],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    p = subprocess.run([str(py), "-c", "import wmr_exp.app as a; print(a.__file__); print(a.CONF_DIR)"],
+                       capture_output=True, text=True, cwd=tmp_path, env=clean)
+    where, conf = p.stdout.split()
+    assert where.startswith(str(env_dir)) and conf == str(env_dir / "share" / "wmr_exp" / "conf"), p.stdout + p.stderr
+    p = subprocess.run([str(py), "-m", "wmr_exp.validate", "controller=mlp_actor_critic", "disturbance=random"],
+                       capture_output=True, text=True, cwd=tmp_path, env=clean)
+    assert p.returncode == 0 and p.stdout.strip() == "config ok", p.stdout + p.stderr
+    assert sorted(q.name for q in (Path(conf) / "experiment").glob("*.yaml")) == sorted(
+        q.name for q in (ROOT / "conf" / "experiment").glob("*.yaml"))

@@ -5,6 +5,7 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from pathlib import Path
 
@@ -13,7 +14,22 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from . import schema  # noqa: F401  (registers the structured configs)
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+def _conf_dir() -> str:
+    """conf/ beside the package (a clone, an editable install), else where a wheel put it
+    (pyproject's data-files: <prefix>/share/wmr_exp/conf; for a user install, under its base)."""
+    here = Path(__file__).resolve().parent.parent / "conf"
+    if (here / "config.yaml").is_file():
+        return str(here)
+    import site
+    import sysconfig
+
+    for base in (sysconfig.get_path("data"), sys.prefix, getattr(site, "USER_BASE", None)):
+        if base and (Path(base) / "share" / "wmr_exp" / "conf" / "config.yaml").is_file():
+            return str(Path(base) / "share" / "wmr_exp" / "conf")
+    return str(here)  # found nowhere: Hydra's message names this path
+
+
+CONF_DIR = _conf_dir()
 log = logging.getLogger("wmr_exp")
 
 

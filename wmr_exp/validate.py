@@ -570,7 +570,9 @@ def problems(cfg, *, built: list | None = None, choices=None) -> list[Problem]:
 
 def _group_options(group: str) -> list[str]:
     """The options of a config group (conf/GROUP/*.yaml)."""
-    conf = Path(__file__).resolve().parent.parent / "conf" / group
+    from .app import CONF_DIR
+
+    conf = Path(CONF_DIR) / group
     return sorted(p.stem for p in conf.glob("*.yaml")) if conf.is_dir() else []
 
 
