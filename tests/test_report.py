@@ -95,6 +95,9 @@ def test_every_file_the_pages_reference_exists(report):
     assert len(imgs) >= 2 * 8 + 2  # Figs. 4-11 of the representatives and the cross-run figures
     missing = [str(r) for r in refs if not r.exists()]
     assert not missing, missing
+    # runs without a page of their own link to their directory, relative (the report moves with them)
+    assert "file:" not in (out / "index.html").read_text()
+    assert any(r.is_dir() and (r / "summary.json").is_file() for r in refs)
     md = (out / "report.md").read_text()
     md_refs = re.findall(r"\]\(([^)]+)\)", md)
     assert md_refs and all((out / r).exists() for r in md_refs if not re.match(r"^[a-z]+:", r))

@@ -228,7 +228,7 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     if conv is not None:
         ctx.tables["convergence"] = conv
     ctx.tables["claims"] = claims_table(conds)
-    ctx.tables["runs"] = tables.run_table(runs, ctx.pages)
+    ctx.tables["runs"] = tables.run_table(runs, ctx.pages, root)
     for t in ctx.tables.values():
         t.write(root / "tables")
 

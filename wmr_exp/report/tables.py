@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import html as _html
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -332,7 +333,9 @@ def convergence_table(conds) -> Table | None:
 
 
 # ---- the run table -------------------------------------------------------------------------------
-def run_table(runs, pages: dict[str, str]) -> Table:
+def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
+    """Every run, linked to its page or (without one) to its directory: relative to the report's
+    folder ``root`` (where the table is shown), so the report and its runs can move together."""
     rows, data, links = [], [], {}
     for i, r in enumerate(runs):
         included = "yes" if r.included else "no"
@@ -349,7 +352,9 @@ def run_table(runs, pages: dict[str, str]) -> Table:
         if r.run_id in pages:
             links[(i, 0)] = pages[r.run_id]
         else:
-            links[(i, 0)] = Path(r.path).resolve().as_uri()
+            target = Path(r.path).resolve()
+            links[(i, 0)] = (Path(os.path.relpath(target, Path(root).resolve())).as_posix() + "/" if root is not None
+                             else target.as_uri())
     return Table("runs", "Every run found, with its status",
                  ["run", "condition", "seed", "status", "in means", "t_end [s]", "wall [s]", "signals", "reason / note"],
                  rows, pd.DataFrame(data), align="llrllrrll", links=links,
