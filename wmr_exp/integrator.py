@@ -1,9 +1,11 @@
 """Stiff integrator for the closed loop: Rodas4, the 6-stage, order-4(3), L-stable, stiffly
 accurate Rosenbrock method of Hairer & Wanner (Solving ODEs II, §IV.7; coefficients of their
-code RODAS), with embedded error control and a central-difference Jacobian.
+code RODAS), with embedded error control and the loop's own chain-rule Jacobian
+(:mod:`jacobian`; central differences where it has none: the Euler-Lagrange plant, sensor noise).
 
-Why Rosenbrock: the paper's loop is stiff (actor contraction rates ~1e5 1/s at the start,
-ERRATA.md), so explicit methods fail; a linearly implicit method needs one LU factorization per
+Why Rosenbrock: the paper's loop is stiff (ERRATA: the actor law contracts at rates of 1e5 1/s
+and more; the loop's stiffest eigenvalues reach ~1e7 1/s and beyond at the start), so explicit
+methods fail; a linearly implicit method needs one LU factorization per
 step and no Newton iteration, which keeps each step cheap in compiled code.  Checked against
 scipy's Radau in tests (including the ERRATA value at t = 0.3 s) and for its order (4).
 

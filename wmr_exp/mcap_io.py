@@ -3,9 +3,11 @@
     read_topics(path)    -> {topic: DataFrame}   one frame per topic: column "t" [s] and the
                                                  message fields flattened ("pose.position.x")
     read_signals(path)   -> DataFrame            one row per logged sample, columns exactly
-                                                 closedloop.SIGNALS (as SimResult.frame())
-    read_metadata(path)  -> {name: dict}         "config" and "summary" (decoded JSON) and the
-                                                 writer's "wmr_exp.mcap" record
+                                                 closedloop.SIGNALS, then an MLP run's mlp_*
+                                                 (as SimResult.frame())
+    read_metadata(path)  -> {name: dict}         "config" and "summary" (decoded JSON), the
+                                                 writer's "wmr_exp.mcap" record and, for an MLP
+                                                 run, "wmr_exp.mcap.columns" (its own fields)
 
 By default the file must be finished (footer, summary, statistics) and every CRC is checked
 (summary, data section, each chunk).  ``recover=True`` reads it as a stream instead and returns

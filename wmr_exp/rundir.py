@@ -1,7 +1,8 @@
 """The run-directory contract (documented in the README) and atomic writes.
 
 A run directory holds Hydra's ``.hydra/``, ``metrics.csv``, ``summary.json``,
-``timeseries.parquet`` (every signal on the output grid) and ``signals.mcap``.  Files are
+``timeseries.parquet`` (every signal on the output grid), ``signals.mcap`` and, for a torch
+learner, ``learner.pt``.  Files are
 written to a temporary name and renamed, so a reader never sees a half-written file.
 """
 

@@ -676,7 +676,8 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in args):
         print("usage: python -m wmr_exp.validate [--config-dir DIR] [OVERRIDE ...]\n\n"
               "Compose the config with the command line's overrides (as python -m wmr_exp would) and print\n"
-              "every problem: errors (exit 2) and warnings; 'config ok' (exit 0) when there is none.\n"
+              "every problem: errors (exit 2) and warnings; 'config ok' (exit 0) when there is no error\n"
+              "(warnings are printed before it).\n"
               "--config-dir (-cd): a directory of further config options, as for python -m wmr_exp.")
         return 0
     try:

@@ -234,8 +234,8 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
 
     ctx.footer = (f"Built {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by python -m wmr_exp.report. "
                   "Figures: PNG on the page, vector copies beside them (links under each figure). "
-                  "Signals read from signals.mcap when wmr_exp.mcap_io is available, else timeseries.parquet "
-                  "(run table, column 'signals').")
+                  "Signals read from timeseries.parquet, or from signals.mcap where a run has no parquet "
+                  "file (run table, column 'signals').")
     for r in paged:
         atomic_write_text(root / "runs" / f"{r.run_id}.html", html.run_page(ctx, r))
     atomic_write_text(root / "index.html", html.index_page(ctx))

@@ -114,8 +114,9 @@ def _mcap_reader():
 
 def load_signals(run_dir: str | Path, *, columns=None) -> tuple[pd.DataFrame, str]:
     """Every signal of a run as a wide frame (columns named like ``closedloop.SIGNALS``) and
-    where it came from: ``timeseries.parquet`` when it exists (every sample; columnar, read ~50x
-    faster than the MCAP file's JSON messages, which matters for reports of hundreds of runs),
+    where it came from: ``timeseries.parquet`` when it exists (every sample; columnar: a paper
+    run's file read in ~6 ms against ~130 ms for its signals.mcap, best of 5, which matters for
+    reports of hundreds of runs),
     else ``signals.mcap`` through ``wmr_exp.mcap_io.read_signals`` (runs with
     ``logging.timeseries=false``).  ``columns`` selects a subset.
     """
