@@ -122,9 +122,21 @@ def test_uncovered_plants_fall_back_to_differences():
     assert not covered
 
 
-def test_runs_agree_with_the_whole_loop_differenced():
-    """Same steps to within round-off: the final weights agree to the integration tolerance."""
+def test_the_steps_use_the_chain_rule_jacobian_and_the_run_matches_the_errata_value():
+    """What the integrator's step factors (``integrator._jacobian``, as Rodas4 calls it) is the
+    whole loop differenced, ∂f/∂x and ∂f/∂t, along states of the paper run; and the run with it
+    gives the independently computed weights at t = 0.3 s."""
     sc = Scenario.from_config(make_cfg("sim.T=2"))
+    n, hold = sc.x0.shape[0], np.zeros(cl.N_HOLD)
+    for x, t in zip(random_states(sc, np.random.default_rng(3), 4), (0.02, 0.3, 1.1, 1.9)):
+        sig, f0 = np.zeros(cl.N_SIG), np.zeros(n)
+        cl.closed_loop(t, x, sc.p, sc.table, hold, sig, f0)
+        jac, ft = np.zeros((n, n)), np.zeros(n)
+        integrator._jacobian(t, x, f0, sc.p, sc.table, hold, sc.active, sig, jac, ft, np.zeros(n), np.zeros(n),
+                             np.zeros(n), jacobian.make_work(n))
+        _, _, jf, _, _, ftf = jacobians(sc, x, t, hold, with_t=True)
+        assert (np.abs(jac - jf) / (np.abs(jf).max(axis=1, keepdims=True) + 1.0)).max() < 1e-6
+        assert (np.abs(ft - ftf) / (np.abs(ftf).max() + 1.0)).max() < 1e-6
     res = simulate(sc)
     last = res.signals[-1]
     errata = np.array([10.1359, 0.5926, 20.2208, 0.4592, -1.9055, 20.1549])  # ERRATA, t = 0.3 s

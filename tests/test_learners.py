@@ -188,11 +188,43 @@ def test_covariance_resetting_resets():
     G = res.signals[:, cl.S_GAM:cl.S_GAM + 9].reshape(-1, 3, 3)
     lam = np.linalg.eigvalsh(G).min(axis=1)
     # without resetting λ_min collapses far below 1 in the first second; with it, Γ jumps
-    # back to Γ(0) = 2000 I
+    # back to Γ(0) = κ I = 2000 I: at the sample of each jump Γ is (nearly, one output period
+    # of the law after the reset) that matrix again
     assert (np.diff(lam) > 100).any()
+    kappa = float(sc.gamma0[0])
+    assert kappa == 2000.0 and np.array_equal(sc.gamma0.reshape(3, 3), kappa * np.eye(3))
+    # the reset happens between output samples and Γ contracts again at once, but a sample soon
+    # after a reset sees most of κ (a reset to less would stay far below)
+    assert lam[len(lam) // 2:].max() > 0.5 * kappa
+    # the reset itself (engine._maybe_reset, called after every step): Γ ← Γ(0) exactly when
+    # λ_min(Γ) < reset_below, untouched otherwise
+    from wmr_exp.engine import _maybe_reset
+
+    x = sc.x0.copy()
+    low = np.diag([0.5, 30.0, 900.0])
+    x[cl.X_GAM:cl.X_GAM + 9] = low.ravel()
+    _maybe_reset(x, sc.gamma0, 1.0)
+    assert np.array_equal(x[cl.X_GAM:cl.X_GAM + 9], sc.gamma0)
+    x[cl.X_GAM:cl.X_GAM + 9] = low.ravel()
+    _maybe_reset(x, sc.gamma0, 0.4)
+    assert np.array_equal(x[cl.X_GAM:cl.X_GAM + 9], low.ravel())
 
 
 # ---- the MLP learner ---------------------------------------------------------------------------
+def test_mlp_value_and_policy_vanish_at_zero_error_and_the_value_is_never_negative():
+    """V̂(0) = 0, V̂ ≥ 0 and τ̂_o(0) = 0 by construction (README): exactly, for the trained networks
+    of any seed, while elsewhere they are not zero."""
+    rng = np.random.default_rng(0)
+    E = rng.uniform(-2.0, 2.0, size=(200, 2))
+    for seed in (0, 5):
+        _, res = run_sc("controller=mlp_actor_critic", "sim.T=0.1", "controller.prior_steps=20", f"seed={seed}")
+        lr = res.learner
+        assert lr.value(np.zeros((1, 2))).tolist() == [0.0]
+        assert lr.policy(np.zeros((1, 2))).tolist() == [[0.0, 0.0]]
+        V, U = lr.value(E), lr.policy(E)
+        assert V.min() >= 0.0 and V.max() > 0.0 and np.abs(U).max() > 0.0
+
+
 def test_mlp_is_deterministic_for_a_seed_and_differs_across_seeds():
     _, a = run_sc("controller=mlp_actor_critic", "sim.T=0.25", "controller.prior_steps=50")
     _, b = run_sc("controller=mlp_actor_critic", "sim.T=0.25", "controller.prior_steps=50")

@@ -458,16 +458,26 @@ def test_interrupt_finalizes_the_run(sig, code, tmp_path):
     assert latency < 60  # generous: the machine may be loaded; the chunk itself is ~0.1 s of work
 
 
-def test_sigkill_leaves_no_half_written_file(tmp_path):
-    run_dir = tmp_path / "run"
-    p = _start_long_run(run_dir)
-    p.kill()
-    p.communicate(timeout=60)
-    assert p.returncode == -signal.SIGKILL
-    for name, load in (("summary.json", lambda f: json.loads(f.read_text())), ("metrics.csv", pd.read_csv)):
-        f = run_dir / name
-        if f.exists():  # absent (the run never finished) or complete
-            load(f)
+@pytest.mark.parametrize("controller", ["pd", "mlp_actor_critic"])
+def test_every_run_file_is_written_atomically(controller, tmp_path, monkeypatch):
+    """A killed run leaves each of its files whole or absent: every file of the run directory
+    arrives by a rename of a finished temporary file (test_atomic_write_survives_sigkill kills
+    such a write), but signals.mcap, which is streamed and recovers on its own (test_mcap)."""
+    renamed = []
+    real = os.replace
+
+    def replace(src, dst, *a, **kw):
+        renamed.append(Path(dst).name)
+        return real(src, dst, *a, **kw)
+
+    monkeypatch.setattr(os, "replace", replace)
+    out = tmp_path / "run"
+    app.run(make_cfg(f"controller={controller}", "sim.T=0.1", "controller.prior_steps=5"
+                     if controller != "pd" else "seed=0"), out)
+    files = {f.name for f in out.iterdir() if f.is_file()} - {"signals.mcap"}
+    assert {"summary.json", "metrics.csv", "timeseries.parquet"} <= files
+    assert ("learner.pt" in files) == (controller == "mlp_actor_critic")
+    assert files <= set(renamed), files - set(renamed)
 
 
 def test_atomic_write_survives_sigkill(tmp_path):
@@ -779,7 +789,7 @@ def test_a_failed_runs_error_line_says_which_summary_records_it(tmp_path, capsys
 
     monkeypatch.setattr(engine, "simulate", boom)
     code, _, err = cli(capsys, ["controller=pd", SHORT], tmp_path / "a")
-    assert code != 0
+    assert code == 1  # an internal failure, not bad input (2)
     assert err.strip().splitlines()[-1] == (
         f"wmr_exp: error: run failed: RuntimeError: boom ({tmp_path / 'a' / 'summary.json'} records it)")
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
@@ -791,7 +801,7 @@ def test_a_failed_runs_error_line_says_which_summary_records_it(tmp_path, capsys
 
     monkeypatch.setattr(compose_cache.ModeComposition, "__enter__", early)
     code, _, err = cli(capsys, ["controller=pd", SHORT], tmp_path / "b")
-    assert code != 0 and not (tmp_path / "b").exists()
+    assert code == 1 and not (tmp_path / "b").exists()
     assert err.strip().splitlines()[-1] == (
         "wmr_exp: error: run failed: RuntimeError: before any run (no run recorded it; the trace above has the details)")
 

@@ -819,3 +819,45 @@ def test_run_level_table_says_when_conditions_differ_in_the_cost_weights():
     assert "the run's own Q, R" in same.note and "different cost weights" not in same.note
     mixed = tables.run_level_table(loading.group(runs("lqr", 1.0) + runs("lqr", 0.2) + runs("pd", 1)))
     assert "2 different cost weights (Q, R): J compares only between conditions with the same Q, R" in mixed.note
+
+
+def _synthetic_run(T=20.0, w=(1.0, 0.0, 1.0), wa=None, w_star=(1.0, 0.0, 1.0), d_hat_gain=1.0, err=0.0,
+                   observer=True):
+    """A run whose signals are given in closed form: the weights constant, the errors `err`
+    after 5 s, d = (sin t, cos t) and d̂ = d_hat_gain · d."""
+    t = np.linspace(0.0, T, int(T / 0.01) + 1)
+    late = np.where(t >= 5.0, err, 1.0)
+    frame = {"t": t, "e_x": late, "e_y": 0.0 * t, "e_theta": 0.0 * t, "d_1": np.sin(t), "d_2": np.cos(t),
+             "d_hat_1": d_hat_gain * np.sin(t), "d_hat_2": d_hat_gain * np.cos(t)}
+    for k, vals in (("Wc", w), ("Wa", w if wa is None else wa)):
+        frame.update({f"{k}_{i}": 0.0 * t + v for i, v in enumerate(vals)})
+    r = loading.Run(path=Path("/x/run"), status="ok", controller="actor_critic", seed=0)
+    r.signals, r.summary, r.flat = pd.DataFrame(frame), {"W_star": list(w_star), "t_end": T}, {
+        "controller.observer": observer}
+    return r
+
+
+PAPER_W = claims.W_PAPER
+CLAIM_CASES = [  # (claim, a run where it holds, one where it does not)
+    ("weights_settle", dict(), dict(wa=(1.1, 0.0, 1.0))),
+    ("weights_value", dict(w=PAPER_W), dict(w=tuple(1.1 * v for v in PAPER_W))),
+    ("weights_optimal", dict(), dict(w=(1.1, 0.0, 1.0))),
+    ("observer", dict(d_hat_gain=0.95), dict(d_hat_gain=0.5)),
+    ("tracking_5s", dict(err=0.01), dict(err=0.1)),
+    ("errors_to_zero", dict(err=0.005), dict(err=0.02)),
+    ("pd_no_convergence", dict(err=0.02), dict(err=0.005)),
+]
+
+
+@pytest.mark.parametrize("key,holds,fails", CLAIM_CASES, ids=[c[0] for c in CLAIM_CASES])
+def test_each_per_run_claim_separates_runs_where_it_holds_from_runs_where_it_does_not(key, holds, fails):
+    """The criterion of every per-run claim of the paper, on runs with closed-form signals: true
+    where the numbers meet it, false where they miss it, and not covered on a short horizon."""
+    check = next(c for c in claims.CLAIMS if c.key == key).check
+    assert check(_synthetic_run(**holds)).holds is True
+    assert check(_synthetic_run(**fails)).holds is False
+    with pytest.raises(claims.NotCovered):
+        check(_synthetic_run(T=1.0, **holds))
+    if key == "observer":
+        with pytest.raises(claims.NotCovered, match="no observer"):
+            check(_synthetic_run(observer=False))

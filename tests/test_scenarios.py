@@ -423,6 +423,18 @@ def test_frozen_actor_critic_keeps_its_weights():
 def test_indices_on_analytic_signals():
     t = np.linspace(0, 10, 100001)
     e = np.exp(-t)
+    # Eqs. (38)-(41) in closed form for e = ∓exp(−t) on [0, 10] (the sign must not matter)
+    for sign in (1.0, -1.0):
+        ix = metrics.indices(t, sign * e)
+        assert ix["ISE"] == pytest.approx((1 - math.exp(-20)) / 2, rel=1e-8)
+        assert ix["ITSE"] == pytest.approx(0.25 - 5.25 * math.exp(-20), rel=1e-8)
+        assert ix["IAE"] == pytest.approx(1 - math.exp(-10), rel=1e-8)
+        assert ix["ITAE"] == pytest.approx(1 - 11 * math.exp(-10), rel=1e-8)
+    # a sign-changing error: |sin| has three whole humps (2 each) and part of a fourth on [0, 10]
+    ix = metrics.indices(t, np.sin(t))
+    assert ix["IAE"] == pytest.approx(7 + math.cos(10.0), rel=1e-6)
+    assert ix["ISE"] == pytest.approx(5 - math.sin(20.0) / 4, rel=1e-8)
+    assert ix["ITSE"] == pytest.approx(25 - 2.5 * math.sin(20.0) - (math.cos(20.0) - 1) / 8, rel=1e-8)
     assert metrics.settling_time(t, e) == pytest.approx(math.log(50), abs=1e-3)
     assert math.isnan(metrics.settling_time(t, np.cos(t)))  # still moving at the end: not settled
     assert metrics.rms_steady(t, np.full_like(t, 0.3)) == pytest.approx(0.3)

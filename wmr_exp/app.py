@@ -4,6 +4,7 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
+import io
 import logging
 import sys
 import time
@@ -242,7 +243,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 if learner is not None and hasattr(learner, "state_dict"):
                     import torch  # only reached by torch learners
 
-                    torch.save(learner.state_dict(), out / "learner.pt")
+                    buf = io.BytesIO()
+                    torch.save(learner.state_dict(), buf)
+                    rundir.atomic_write_bytes(out / "learner.pt", buf.getvalue())  # as every run file
                 rundir.write_csv(out / "metrics.csv", table)
                 if cfg.logging.timeseries:
                     rundir.write_parquet(out / "timeseries.parquet", frame)
