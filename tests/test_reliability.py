@@ -143,6 +143,20 @@ BAD = [
     (["controller=5"], "controller=5: a config group takes an option's name, not a number; available "
                        "options in 'controller': actor_critic,"),
     (["disturbance=2.5"], "available options in 'disturbance': bias,"),
+    # sizes and counts beyond one machine (they crashed the run or hung it), and integers that
+    # overflowed the engine's
+    (["controller=actor_critic_plus", "controller.extrapolation.n=1000000"], "controller.extrapolation.n"),
+    (["controller=mlp_actor_critic", "controller.critic.width=1000000"], "controller.critic.width"),
+    (["controller=mlp_actor_critic", "controller.actor.depth=1000000"], "controller.actor.depth"),
+    (["controller=mlp_actor_critic", "controller.updates=1000000"], "controller.updates"),
+    (["controller=mlp_actor_critic", "controller.prior_steps=100000000"], "controller.prior_steps"),
+    (["sim.max_steps=100000000000000000000"], "sim.max_steps"),
+    (["logging.decimation=100000000000000000000"], "logging.decimation"),
+    (["logging.scene_period=1e300"], "logging.scene_period"),
+    # another law under this option's name (ran LQR labelled actor_critic, or failed on a key)
+    (["controller=actor_critic", "controller.kind=lqr"], "controller.kind = lqr is not allowed; allowed: actor_critic"),
+    (["controller=actor_critic", "controller.kind=pd"], "controller.kind"),
+    (["disturbance=sum", "disturbance.profiles=[]"], "disturbance.profiles"),
 ]
 
 
@@ -160,6 +174,14 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     assert lines[0].startswith("wmr_exp: error: ") and key in lines[0], lines[0]
     assert "Traceback" not in err + out
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
+
+
+@pytest.mark.parametrize("args,key", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_the_validator_refuses_what_the_command_line_refuses(args, key, capsys):
+    assert validate.main([SHORT, *args]) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines and all(line.startswith("wmr_exp: ") for line in lines) and key in err, err
 
 
 @pytest.mark.parametrize("args,key", [(["plant.m=-1"], "plant.m"), (["controller.kc2=1"], "controller.kc2"),
@@ -821,3 +843,12 @@ def test_validation_hands_over_the_scenario_it_built():
     assert any(p.error for p in validate.problems(make_cfg("plant.m=-1"), built=refused))
     assert refused == []
     assert validate.problems(cfg) == validate.problems(cfg, built=[])  # the same problems either way
+
+
+def test_torques_that_overflow_their_integrals_mark_the_run_diverged(tmp_path):
+    """A plant absurd enough that the torques' integrals overflow while the state stays within
+    sim.bound: the run says it blew up (it was 'ok' with effort null)."""
+    s = app.run(make_cfg("plant.m=1e300", "sim.T=0.2"), tmp_path)
+    assert s["status"] == "diverged" and "effort" in s["reason"] and "overflow" in s["reason"]
+    assert (pd.read_csv(tmp_path / "metrics.csv")["status"] == "diverged").all()
+    assert app.run(make_cfg("plant.m=9", "sim.T=0.2"), tmp_path / "fine")["status"] == "ok"

@@ -233,6 +233,14 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     integrator=integ,
                 )
                 summary["indices"] = metrics.run_indices(frame)
+                # torques so large that their integrals overflow: the run blew up, though its
+                # state stayed within sim.bound (e.g. plant.m=1e300)
+                blown = [k for k in ("J", "effort", "chattering", "peak_tau")
+                         if k in summary["indices"] and not np.isfinite(summary["indices"][k])]
+                if blown and status == "ok":
+                    status = "diverged"
+                    reason = f"non-finite run index ({', '.join(blown)}): the torques overflowed"
+                    summary.update(status=status, reason=reason)
                 # rows of plain values, written as pandas would write them (without its import)
                 table = metrics.rows(frame, {**labels(cfg), "status": status}, run=summary["indices"])
                 conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None

@@ -121,12 +121,12 @@ class ActorCritic(Hierarchical):
         p[o + learners.LP_GMAX] = c.gamma_max
         p[o + learners.LP_FREEZE] = float(bool(c.freeze))
         p[o + learners.LP_RESET] = c.reset_below
-        pts = learners.extrapolation_grid(c.extrapolation.n, c.extrapolation.extent)
-        if len(pts) > learners.MAX_PTS:
+        if int(c.extrapolation.n) ** 2 > learners.MAX_PTS:  # before the grid is made: n may be huge
             raise ValueError(
                 f"controller.extrapolation.n: {c.extrapolation.n}² points exceed the "
                 f"maximum of {learners.MAX_PTS}; allowed: n ≤ {int(learners.MAX_PTS ** 0.5)}"
             )
+        pts = learners.extrapolation_grid(c.extrapolation.n, c.extrapolation.extent)
         p[o + learners.LP_KCE] = c.extrapolation.gain
         p[o + learners.LP_NPTS] = len(pts)
         p[o + learners.LP_PTS:o + learners.LP_PTS + 2 * len(pts)] = pts.ravel()

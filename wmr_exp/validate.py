@@ -110,6 +110,11 @@ def int_ge(lo: int) -> Check:
     return Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"an integer ≥ {lo}")
 
 
+def int_in(lo: int, hi: int) -> Check:
+    return Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
+                 f"an integer in [{lo}, {hi}]")
+
+
 def interval(lo: float, hi: float) -> Check:
     """lo < v < hi."""
     return Check(lambda v: _num(v) and lo < v < hi, f"a number in ({lo:g}, {hi:g})")
@@ -194,32 +199,33 @@ RULES: dict[str, Check] = {
     "controller.sigma": gt(0), "controller.kappa": gt(0),
     "controller.Wc0": vec(3), "controller.Wa0": optional(vec(3), "Ŵa(0) = Ŵc(0)"),
     "controller.forgetting": ge(0), "controller.gamma_max": gt(0), "controller.reset_below": ge(0),
-    "controller.extrapolation.n": int_ge(0),
+    "controller.extrapolation.n": int_in(0, 4096),  # the polynomial learner's grid: n ≤ 11 (controllers.py)
     # a half-width (polynomial grid) or one per error (MLP sampling box)
     "controller.extrapolation.extent": Check(lambda v: gt(0).ok(v) or vec(2, gt(0)).ok(v),
                                              "a finite number > 0 or a list of 2 such numbers"),
     "controller.extrapolation.gain": ge(0), "controller.extrapolation.follow": ge(0),
-    # MLP actor-critic (mlp.py)
-    "controller.critic.depth": int_ge(1), "controller.critic.width": int_ge(1),
-    "controller.critic.features": int_ge(1), "controller.actor.depth": int_ge(1),
-    "controller.actor.width": int_ge(1), "controller.lr_critic": gt(0), "controller.lr_actor": gt(0),
-    "controller.lr_halving": ge(0), "controller.lr_warmup": ge(0), "controller.updates": int_ge(1),
+    # MLP actor-critic (mlp.py); the upper bounds keep a run within one machine's memory and
+    # time (16 layers of 1024 with 4096 states: ~0.5 GB of activations a step)
+    "controller.critic.depth": int_in(1, 16), "controller.critic.width": int_in(1, 1024),
+    "controller.critic.features": int_in(1, 1024), "controller.actor.depth": int_in(1, 16),
+    "controller.actor.width": int_in(1, 1024), "controller.lr_critic": gt(0), "controller.lr_actor": gt(0),
+    "controller.lr_halving": ge(0), "controller.lr_warmup": ge(0), "controller.updates": int_in(1, 100),
     "controller.prior": optional(vec(3), "seeded random initial weights"),
-    "controller.prior_steps": int_ge(0),
+    "controller.prior_steps": int_in(0, 100_000),
     # PD baseline
     "controller.kp": vec(2, ge(0)), "controller.kd": vec(2, ge(0)), "controller.t_filter": gt(0),
     # simulation
     "sim.T": gt(0), "sim.dt": gt(0),
     "sim.rtol": Check(lambda v: _num(v) and 1e-13 <= v < 1, "a number in [1e-13, 1)"),
-    "sim.atol": gt(0), "sim.h_min": gt(0), "sim.max_steps": int_ge(1), "sim.bound": gt(0),
+    "sim.atol": gt(0), "sim.h_min": gt(0), "sim.max_steps": int_in(1, 2**62), "sim.bound": gt(0),
     "sim.q0": vec(3), "sim.q0_spread": vec(3, ge(0)), "sim.eta0": vec(2),
     # logging (signals.mcap)
-    "logging.decimation": int_ge(1),
+    "logging.decimation": int_in(1, 2**31),
     "logging.progress": ge(0),
     "resume": Check(lambda v: isinstance(v, bool), "true or false"),
     "logging.chunk": gt(0),
-    "logging.scene_period": gt(0),
-    "logging.path_points": int_ge(2),
+    "logging.scene_period": Check(lambda v: _num(v) and 0 < v <= 1e9, "a number in (0, 1e9]"),
+    "logging.path_points": int_in(2, 10**6),
     "logging.zstd_level": Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and -7 <= v <= 22,
                                 "an integer in [-7, 22]"),
 }
@@ -385,6 +391,24 @@ def _disturbance(cfg, out: list[Problem]) -> None:
     if name in Profile.__members__ and profiles != [name]:
         out.append(Problem("disturbance.profiles", profiles,
                            f"[{name}] for disturbance={name} (use disturbance=sum to combine profiles)"))
+    elif not profiles:
+        out.append(Problem("disturbance.profiles", profiles, "at least one profile (disturbance=none for none)"))
+
+
+def _kind(cfg, out: list[Problem]) -> None:
+    """The law is the controller option's (its schema's kind): another kind would run a different
+    law under this option's name, with keys that law does not have."""
+    node = cfg.get("controller") if hasattr(cfg, "get") else None
+    kind = _get(cfg, "controller.kind")
+    schema = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    if kind is _MISSING or schema is None or not dataclasses.is_dataclass(schema):
+        return
+    own = {f.name: f.default for f in dataclasses.fields(schema)}.get("kind")
+    if own is None or own is dataclasses.MISSING or _plain(own) == "???" or _plain(kind) == _plain(own):
+        return
+    out.append(Problem("controller.kind", _plain(kind),
+                       f"{_plain(own)}, the law of this controller's schema ({schema.__name__}); another law is "
+                       f"another option (controller=...)"))
 
 
 def _learner(cfg, out: list[Problem]) -> None:
@@ -515,7 +539,7 @@ def _compiled(cfg, out: list[Problem]) -> None:
         _scenario(cfg, out)
 
 
-CONSISTENCY = (_sim_grid, _disturbance, _learner, _bound, _theorem2)
+CONSISTENCY = (_kind, _sim_grid, _disturbance, _learner, _bound, _theorem2)
 
 
 #: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway
@@ -685,7 +709,7 @@ def main(argv: list[str] | None = None) -> int:
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
     except Exception as exc:
-        print(f"wmr_exp: error: {cli.one_line(exc)}", file=sys.stderr)
+        print(f"wmr_exp: error: {cli.group_choice_error(exc, args) or cli.one_line(exc)}", file=sys.stderr)
         return 2
     choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
     with open_dict(cfg):
