@@ -218,7 +218,9 @@ def test_batch_launcher_batches_mlp_runs_into_the_run_directories_of_solo_runs(t
         # the summary says what ran (an MLP run with sim=continuous runs sampled), as alone
         sa, sb = (json.loads((d / "summary.json").read_text()) for d in (job, solo))
         assert sa["mode"] == sb["mode"] == "sampled"
-        assert sa["wall_time"] > sa["integrator"]["sim_wall_time"] > 0  # the batch's time counts
+        # the batch's time counts: its share of the tick loop and of the learners' warm start
+        ia = sa["integrator"]
+        assert ia["setup_wall_time"] > 0 and sa["wall_time"] > ia["sim_wall_time"] + ia["setup_wall_time"]
         volatile = {"wall_time", "integrator", "invocation", "environment", "signals_mcap"}
         assert {k: v for k, v in sa.items() if k not in volatile} == {k: v for k, v in sb.items() if k not in volatile}
         import torch

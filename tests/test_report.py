@@ -861,3 +861,25 @@ def test_each_per_run_claim_separates_runs_where_it_holds_from_runs_where_it_doe
     if key == "observer":
         with pytest.raises(claims.NotCovered, match="no observer"):
             check(_synthetic_run(observer=False))
+
+
+def test_the_paper_scenario_names_every_key_that_changes_the_scenario():
+    """A run with a perturbed start, another plant or reference is not the paper's scenario: its
+    claims are 'not covered'.  Every plant, trajectory and initial-condition key of the config is
+    either compared with the paper's value or listed here as one that leaves the scenario as it is."""
+    flat = loading.flatten(_resolved(make_cfg()))
+    same_scenario = {"plant.name", "plant.model", "plant.baumgarte", "plant.payload.known",  # the same physics
+                     "trajectory.q_d0"}  # the paper leaves q_d(0) open (ERRATA); ours is the default
+    shape_of_other_references = {k for k in flat if k.startswith("trajectory.")} - {
+        "trajectory.name", "trajectory.v_r", "trajectory.w_r", "trajectory.q_d0"}
+    keys = {k for k in flat if k.startswith(("plant.", "trajectory.", "sim.q0", "sim.eta0"))}
+    missing = keys - set(claims.PAPER_SCENARIO) - same_scenario - shape_of_other_references
+    assert not missing, missing
+    assert claims.differences({"sim.q0_spread": (0.5, 0.0, 0.0)}, claims.PAPER_SCENARIO) == ["q0_spread=[0.5, 0.0, 0.0]"]
+    assert claims.differences({"sim.q0_spread": (0.0, 0.0, 0.0)}, claims.PAPER_SCENARIO) == []
+
+
+def _resolved(cfg):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

@@ -131,7 +131,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
     rundir.clear_run_files(out)  # the directory describes this run only
     t_start = time.perf_counter()
     if precomputed is not None:  # simulated beforehand (a batch): its wall time counts too
-        t_start -= float(precomputed[1].wall_time)
+        t_start -= float(precomputed[1].wall_time) + float(getattr(precomputed[1], "setup_time", 0.0))
     summary: dict = {
         "schema_version": rundir.SCHEMA_VERSION,
         **labels(cfg),
@@ -191,7 +191,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 frame, status, reason, t_end = res.columns(), res.status, res.reason, res.t_end
                 learner = res.learner
                 integ = {"steps": res.steps, "rejected": res.rejected, "sim_wall_time": res.wall_time,
-                         "kernels": res.kernels}
+                         "setup_wall_time": res.setup_time, "kernels": res.kernels}
             except Interrupted as exc:
                 with guard.deferred():
                     interrupted = exc

@@ -313,6 +313,9 @@ class SimResult:
     #: recorded at the time (a later call in the same process may need the JIT, which then
     #: replaces the engine's entry points)
     kernels: str = "jit"
+    #: an external controller's construction and warm start (its share of a batch's), which
+    #: ``wall_time`` leaves out: a batched run's summary counts both, as a solo run's does
+    setup_time: float = 0.0
 
     @property
     def ok(self) -> bool:

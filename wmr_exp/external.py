@@ -74,7 +74,9 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     if any(s.n_samples != n or s.dt != dt for s in scenarios):
         raise ValueError("run_external: scenarios differ in horizon or dt; group them by structure first")
     members = [_Member(s, cb) for s, cb in zip(scenarios, callbacks)]
-    # the learner's construction and warm start are not simulation time (as for a solo run)
+    # the learner's construction and warm start are not simulation time (as for a solo run),
+    # but they are the runs' time: each member's share goes with its result (setup_time)
+    t_setup = time.perf_counter()
     policy = type(s0.controller).start_batch([s.controller for s in scenarios], [s.seed for s in scenarios],
                                              workers=min(len(scenarios), max(1, int(workers))))
     t0 = time.perf_counter()
@@ -156,6 +158,7 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     if hasattr(policy, "close"):
         policy.close()
     wall = (time.perf_counter() - t0) / len(members)
+    setup = (t0 - t_setup) / len(members)
     # what ran the loop's compiled parts (the run record's integrator.kernels)
     kernels = "aot" if all(_jit.backend(f) == "aot" for f in (_record, advance, make_work)) else "jit"
     results = []
@@ -169,9 +172,9 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
         extras = {name: m.extra[:m.k, i].copy() for i, name in enumerate(names)}
         if m.status == OK:
             results.append(SimResult(m.out, "ok", "", m.sc.T, m.steps, m.rejected, wall, m.x, extras, m.learner,
-                                     kernels=kernels))
+                                     kernels=kernels, setup_time=setup))
         else:
             reason = f"{STATUS_TEXT[m.status]} at t = {m.t_fail:.6g} s"
             results.append(SimResult(m.out[:m.k], "diverged", reason, m.t_fail, m.steps, m.rejected, wall,
-                                     m.x, extras, m.learner, kernels=kernels))
+                                     m.x, extras, m.learner, kernels=kernels, setup_time=setup))
     return results

@@ -29,7 +29,7 @@ PAPER_SCENARIO = {
     "disturbance.profiles": ("paper",), "disturbance.paper.scale": 1.0, "disturbance.paper.carrier": 1.0,
     "disturbance.paper.envelope": 0.2, "disturbance.paper.t_on": 0.0, "disturbance.paper.t_off": None,
     "trajectory.name": "circle", "trajectory.v_r": 0.5, "trajectory.w_r": 0.4,
-    "sim.q0": (1.0, 1.0, math.pi / 6), "sim.eta0": (0.0, 0.0),
+    "sim.q0": (1.0, 1.0, math.pi / 6), "sim.q0_spread": (0.0, 0.0, 0.0), "sim.eta0": (0.0, 0.0),
 }
 # The proposed controller as printed: Table 3, Ŵc(0), Ŵa(0), exploration (37) for 2 s, no remedies.
 PAPER_LEARNER = {
