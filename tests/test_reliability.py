@@ -108,6 +108,7 @@ BAD = [
     (["sim.q0=[1.0,1.0]"], "sim.q0"),
     (["sim.q0_spread=[0.5,-0.1,0.0]"], "sim.q0_spread"),
     (["sim.q0_spread=[0.5,0.1]"], "sim.q0_spread"),
+    (["sim.q0_spread=[0.0,0.0,1000.0]"], "sim.q0_spread"),  # a heading beyond ±π is the same heading
     (["sim.bound=2500", "sim.q0_spread=[3000.0,0.0,0.0]"], "sim.bound"),  # the farthest pose drawn
     (["sim.mode=fast"], "sim.mode"),
     (["seed=-1"], "seed"),
@@ -723,21 +724,26 @@ def test_summary_records_how_to_reproduce(tmp_path, capsys):
     assert rundir.config_digest(OmegaConf.to_container(again, resolve=True, enum_to_str=True)) == s["config_sha256"]
 
 
-@pytest.mark.parametrize("how", ["--config-dir", "hydra.searchpath"])
-def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, capsys):
+@pytest.mark.parametrize("how", ["--config-dir", "hydra.searchpath", "relative hydra.searchpath"])
+def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, capsys, monkeypatch):
     """A run of an option from the user's own config directory records a command that finds it
     again (and reruns the same config); the validator takes the same directory."""
     own = tmp_path / "myconf" / "controller"
     own.mkdir(parents=True)
     (own / "lqr_cheap.yaml").write_text("defaults:\n  - lqr\n  - _self_\nname: lqr_cheap\n"
                                         "R: [[0.2, 0.0], [0.0, 0.2]]\n")
-    where = (["--config-dir", str(tmp_path / "myconf")] if how == "--config-dir"
-             else [f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"])
+    where = {"--config-dir": ["--config-dir", str(tmp_path / "myconf")],
+             "hydra.searchpath": [f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"],
+             "relative hydra.searchpath": ["hydra.searchpath=[file://myconf]"]}[how]
+    monkeypatch.chdir(tmp_path)
     code, _, err = cli(capsys, [*where, "controller=lqr_cheap", SHORT], tmp_path / "run")
     assert code == 0, err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     command = shlex.split(s["invocation"]["command"])
-    assert command[:3] == ["python", "-m", "wmr_exp"] and all(w in command for w in where)
+    absolute = [w.replace("file://myconf", f"file://{tmp_path / 'myconf'}") for w in where]
+    assert command[:3] == ["python", "-m", "wmr_exp"] and all(w in command for w in absolute)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")  # the command runs from anywhere
     code, _, err = cli(capsys, command[3:], tmp_path / "again")
     assert code == 0, err
     assert json.loads((tmp_path / "again" / "summary.json").read_text())["config_sha256"] == s["config_sha256"]
@@ -745,6 +751,12 @@ def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, ca
     assert validate.main([f"--config-dir={tmp_path / 'myconf'}", "controller=lqr_cheap", "controller.R=[[1,0],[0,-1]]"]) == 2
     assert validate.main(["-cd", str(tmp_path / "nope"), "controller=lqr_cheap"]) == 2
     assert "--config-dir: " in capsys.readouterr().err
+    # an option of the user's directory is an option: another controller may not take its name
+    clash = ["controller=lqr", "controller.name=lqr_cheap", SHORT]
+    assert validate.main(["--config-dir", str(tmp_path / "myconf"), *clash]) == 2
+    assert "'lqr_cheap' is the option controller=lqr_cheap" in capsys.readouterr().err
+    code, _, err = cli(capsys, [*absolute, *clash], tmp_path / "clash")
+    assert code == 2 and "'lqr_cheap' is the option controller=lqr_cheap" in err, err
 
 
 @pytest.mark.slow
@@ -852,3 +864,12 @@ def test_torques_that_overflow_their_integrals_mark_the_run_diverged(tmp_path):
     assert s["status"] == "diverged" and "effort" in s["reason"] and "overflow" in s["reason"]
     assert (pd.read_csv(tmp_path / "metrics.csv")["status"] == "diverged").all()
     assert app.run(make_cfg("plant.m=9", "sim.T=0.2"), tmp_path / "fine")["status"] == "ok"
+
+
+def test_a_closed_stdout_is_not_reported_as_an_unwritable_run_directory(tmp_path):
+    """python -m wmr_exp --help | head: the reader goes away; the program ends quietly."""
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    p.stdout.close()  # before the program writes its help
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 1 and err == "", err

@@ -883,3 +883,15 @@ def _resolved(cfg):
     from omegaconf import OmegaConf
 
     return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def test_a_run_directory_link_is_percent_encoded(tmp_path):
+    from urllib.parse import unquote
+
+    run_dir = tmp_path / "runs" / "run #1 %20?"
+    run_dir.mkdir(parents=True)
+    r = loading.Run(path=run_dir, status="ok", controller="pd", seed=0, run_id="run-1")
+    t = tables.run_table([r], {}, tmp_path / "report")
+    href = t.links[(0, 0)]
+    assert "#" not in href and "?" not in href and " " not in href
+    assert (tmp_path / "report" / unquote(href)).resolve() == run_dir.resolve()

@@ -299,6 +299,11 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             traceback.print_exception(exc)
         _say("error", one_line(exc))
         code = EXIT_USAGE
+    except BrokenPipeError:
+        # the reader of stdout went away (python -m wmr_exp --help | head): nothing to say to
+        # it; stdout goes to /dev/null so the interpreter's own flush at exit fails no more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_FAILED
     except OSError as exc:
         if debug:
             traceback.print_exception(exc)

@@ -306,7 +306,8 @@ def invocation() -> dict[str, object] | None:
         # where the configs came from beyond the package's: the job is rerun with them
         where = [a for src in hc.runtime.config_sources if src.provider == "command-line"
                  for a in ("--config-dir", str(src.path))]
-        where += [str(o) for o in hc.overrides.hydra if str(o).startswith("hydra.searchpath=")]
+        where += [_absolute_searchpath(str(o), str(hc.runtime.cwd)) for o in hc.overrides.hydra
+                  if str(o).startswith("hydra.searchpath=")]
         if hc.job.config_name not in (None, "config"):
             where += ["--config-name", str(hc.job.config_name)]
     except Exception:  # outside a Hydra job: nothing to record
@@ -318,6 +319,16 @@ def invocation() -> dict[str, object] | None:
         "job_num": num,
         "argv": list(sys.argv) if mode == "RUN" else None,
     }
+
+
+def _absolute_searchpath(override: str, cwd: str) -> str:
+    """``hydra.searchpath=[file://rel, pkg://x]`` with each relative ``file://`` entry made
+    absolute (against the directory the job was started in), so the command runs from anywhere."""
+    def fix(m):
+        path = m.group(1)
+        return "file://" + (path if os.path.isabs(path) else os.path.normpath(os.path.join(cwd, path)))
+
+    return re.sub(r"file://([^,\]\s'\"]+)", fix, override)
 
 
 def config_digest(config: dict) -> str:

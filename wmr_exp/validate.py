@@ -218,7 +218,9 @@ RULES: dict[str, Check] = {
     "sim.T": gt(0), "sim.dt": gt(0),
     "sim.rtol": Check(lambda v: _num(v) and 1e-13 <= v < 1, "a number in [1e-13, 1)"),
     "sim.atol": gt(0), "sim.h_min": gt(0), "sim.max_steps": int_in(1, 2**62), "sim.bound": gt(0),
-    "sim.q0": vec(3), "sim.q0_spread": vec(3, ge(0)), "sim.eta0": vec(2),
+    "sim.q0": vec(3), "sim.q0_spread": Check(lambda v: vec(3, ge(0)).ok(v) and float(v[2]) <= math.pi,
+                                                  "a list of 3 entries, each a finite number ≥ 0, the heading's "
+                                                  "(the third, rad) at most π"), "sim.eta0": vec(2),
     # logging (signals.mcap)
     "logging.decimation": int_in(1, 2**31),
     "logging.progress": ge(0),
@@ -431,7 +433,9 @@ def _bound(cfg, out: list[Problem]) -> None:
     spread = _get(cfg, "sim.q0_spread")
     if "sim.q0" in initial and spread is not _MISSING and vec(3, ge(0)).ok(spread):
         q0 = _get(cfg, "sim.q0")  # the farthest pose the perturbation may draw
-        initial["sim.q0"] = max(abs(float(x)) + float(d) for x, d in zip(q0, spread))
+        if any(float(d) > 0 for d in spread):
+            del initial["sim.q0"]
+            initial["sim.q0 + sim.q0_spread"] = max(abs(float(x)) + float(d) for x, d in zip(q0, spread))
     kappa = _get(cfg, "controller.kappa")
     if _num(kappa):
         initial["controller.kappa"] = abs(kappa)
@@ -569,13 +573,21 @@ def _labels(choices, out: list[Problem]) -> None:
                                f"{group}={name}, and the name labels every table)"))
 
 
-def problems(cfg, *, built: list | None = None, choices=None) -> list[Problem]:
+def problems(cfg, *, built: list | None = None, choices=None, sources=None) -> list[Problem]:
     """Every problem of a composed config: errors first (in key order), then warnings.
 
     ``built``: a list that receives the run's Scenario if the check built one (the scenario is
     built as the run builds it, the last check; the batch launcher simulates that one).
     ``choices``: Hydra's group choices of the job (``hydra.runtime.choices``), for the check
-    that a plant or controller is not named after another option (without them it is skipped)."""
+    that a plant or controller is not named after another option (without them it is skipped).
+    ``sources``: the job's config sources (``hydra.runtime.config_sources``) where no Hydra job
+    is running, so that options of the user's config directories count as options."""
+    if sources is not None:
+        token = _SOURCES.set(list(sources))
+        try:
+            return problems(cfg, built=built, choices=choices)
+        finally:
+            _SOURCES.reset(token)
     out: list[Problem] = []
     try:
         plain = OmegaConf.to_container(cfg, resolve=True)
@@ -592,12 +604,26 @@ def problems(cfg, *, built: list | None = None, choices=None) -> list[Problem]:
         _LEAVES.reset(token)
 
 
+#: The job's config sources (Hydra's ``runtime.config_sources``) where no Hydra job is running
+#: (``python -m wmr_exp.validate``); in a job they are read from HydraConfig.
+_SOURCES: contextvars.ContextVar = contextvars.ContextVar("sources", default=None)
+
+
 def _group_options(group: str) -> list[str]:
-    """The options of a config group (conf/GROUP/*.yaml)."""
+    """The options of a config group: conf/GROUP/*.yaml, and the same folder of every directory
+    of configs the job was given (--config-dir, hydra.searchpath)."""
     from .app import CONF_DIR
 
-    conf = Path(CONF_DIR) / group
-    return sorted(p.stem for p in conf.glob("*.yaml")) if conf.is_dir() else []
+    dirs, sources = [Path(CONF_DIR)], _SOURCES.get()
+    if sources is None:
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            sources = HydraConfig.get().runtime.config_sources if HydraConfig.initialized() else []
+        except Exception:  # noqa: BLE001  (no job config: the package's options only)
+            sources = []
+    dirs += [Path(str(src.path)) for src in sources if str(src.schema) == "file"]
+    return sorted({p.stem for d in dirs if (d / group).is_dir() for p in (d / group).glob("*.yaml")})
 
 
 def _missing(cfg) -> list[Problem]:
@@ -712,9 +738,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wmr_exp: error: {cli.group_choice_error(exc, args) or cli.one_line(exc)}", file=sys.stderr)
         return 2
     choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    sources = list(cfg.hydra.runtime.config_sources)
     with open_dict(cfg):
         del cfg["hydra"]
-    found = problems(cfg, choices=choices)
+    found = problems(cfg, choices=choices, sources=sources)
     for p in found:
         print(("wmr_exp: error: " if p.error else "wmr_exp: warning: ") + p.message, file=sys.stderr)
     if any(p.error for p in found):

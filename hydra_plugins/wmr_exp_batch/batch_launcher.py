@@ -114,7 +114,8 @@ class BatchLauncher(Launcher):
                     scenarios.append(None)  # skipped by the job itself (app.job), never simulated
                     continue
                 built: list = []  # the scenario the validation builds, simulated as it is
-                found = validate.problems(job_cfg, built=built, choices=OmegaConf.to_container(cfg.hydra.runtime.choices))
+                found = validate.problems(job_cfg, built=built, choices=OmegaConf.to_container(cfg.hydra.runtime.choices),
+                                          sources=cfg.hydra.runtime.config_sources)
                 if any(p.error for p in found):  # refused by the job itself, never simulated
                     scenarios.append(None)
                     continue

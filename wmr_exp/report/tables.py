@@ -12,6 +12,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import pandas as pd
@@ -350,11 +351,12 @@ def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
                      "signals": r.signal_source, "reason": why,
                      "overrides": " ".join(r.overrides)})
         if r.run_id in pages:
-            links[(i, 0)] = pages[r.run_id]
+            links[(i, 0)] = quote(pages[r.run_id])
         else:
             target = Path(r.path).resolve()
-            links[(i, 0)] = (Path(os.path.relpath(target, Path(root).resolve())).as_posix() + "/" if root is not None
-                             else target.as_uri())
+            # percent-encoded: a directory name may hold '#', '?' or '%'
+            links[(i, 0)] = (quote(Path(os.path.relpath(target, Path(root).resolve())).as_posix() + "/")
+                             if root is not None else target.as_uri())
     return Table("runs", "Every run found, with its status",
                  ["run", "condition", "seed", "status", "in means", "t_end [s]", "wall [s]", "signals", "reason / note"],
                  rows, pd.DataFrame(data), align="llrllrrll", links=links,
