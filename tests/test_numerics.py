@@ -215,8 +215,10 @@ def test_w_star_in_summary_uses_the_run_plant(tmp_path):
 
 
 def test_chunking_never_changes_results():
-    for mode in ("continuous", "sampled"):
-        sc = Scenario.from_config(make_cfg(f"sim={mode}", "sim.T=2"))
+    # sensor noise too: a sample is a pure function of (seed, tick, channel), whatever the chunks
+    for ov in (("sim=continuous",), ("sim=sampled",),
+               ("sim=sampled", "plant.noise.pose=0.01", "plant.noise.velocity=0.02", "disturbance=random")):
+        sc = Scenario.from_config(make_cfg(*ov, "sim.T=2"))
         seen = []
         a = simulate(sc, chunk=0.37, on_chunk=lambda rows: seen.append(rows.copy()))
         b = simulate(sc, chunk=100.0)

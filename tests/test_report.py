@@ -819,6 +819,9 @@ def test_run_level_table_says_when_conditions_differ_in_the_cost_weights():
     assert "the run's own Q, R" in same.note and "different cost weights" not in same.note
     mixed = tables.run_level_table(loading.group(runs("lqr", 1.0) + runs("lqr", 0.2) + runs("pd", 1)))
     assert "2 different cost weights (Q, R): J compares only between conditions with the same Q, R" in mixed.note
+    assert "R = [[0.2,0],[0,0.2]]: lqr · R=[[0.2,0],[0,0.2]]" in mixed.note and "R = [[1,0],[0,1]]: lqr" in mixed.note
+    # the note goes with the table's files (a table copied into a paper keeps it)
+    assert mixed.markdown().rstrip().endswith(mixed.note) and f"% {mixed.note}" in mixed.latex()
 
 
 def _synthetic_run(T=20.0, w=(1.0, 0.0, 1.0), wa=None, w_star=(1.0, 0.0, 1.0), d_hat_gain=1.0, err=0.0,

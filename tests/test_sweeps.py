@@ -442,10 +442,21 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert "untuned `pd`: J = " in out.read_text()
 
 
-def test_committed_pd_tuned_composes():
+def test_committed_pd_tuned_composes_and_achieves_what_its_header_says(tmp_path):
+    """The tuned gains give the J their file's header (and the README) quote, on the scenario
+    the header names, and the untuned pd the J quoted for it."""
+    import re
+
+    from wmr_exp.app import run
+
     cfg = make_cfg("controller=pd_tuned")
     assert cfg.controller.name == "pd_tuned" and str(cfg.controller.kind.value) == "pd"
     assert list(cfg.controller.kp) != [5.0, 5.0]
+    header = (ROOT / "conf" / "controller" / "pd_tuned.yaml").read_text()
+    tuned, untuned = (float(v) for v in re.search(r"# J = ([0-9.]+) \(untuned `pd`: J = ([0-9.]+)\)", header).groups())
+    for name, quoted in (("pd_tuned", tuned), ("pd", untuned)):
+        s = run(make_cfg(f"controller={name}", "disturbance=paper", "sim.T=20", "seed=0"), tmp_path / name)
+        assert s["indices"]["J"] == pytest.approx(quoted, rel=1e-5), name
 
 
 def test_run_progress_eta_leaves_out_the_set_up(caplog, monkeypatch):

@@ -50,10 +50,12 @@ class Table:
         out = ["| " + " | ".join(cell(c) for c in self.columns) + " |",
                "|" + "|".join("---:" if a == "r" else ":---" for a in self.align) + "|"]
         out += ["| " + " | ".join(cell(c) for c in row) + " |" for row in self.rows]
-        return "\n".join(out) + "\n"
+        # the note travels with the table (a copied table keeps its caveats)
+        return "\n".join(out) + "\n" + (f"\n{self.note}\n" if self.note else "")
 
     def latex(self) -> str:
-        lines = [f"% {self.title}", "% requires \\usepackage{booktabs}",
+        lines = [f"% {self.title}", *([f"% {' '.join(self.note.split())}"] if self.note else []),
+                 "% requires \\usepackage{booktabs}",
                  f"\\begin{{tabular}}{{{self.latex_spec or self.align}}}", "\\toprule",
                  " & ".join(latex_escape(c) for c in self.columns) + " \\\\", "\\midrule"]
         lines += [" & ".join(latex_escape(c) for c in row) + " \\\\" for row in self.rows]
@@ -233,10 +235,16 @@ def run_level_table(conds) -> Table | None:
         rows.append(row)
     note = ("J: the paper's cost (27) accumulated over the run, with the run's own Q, R; effort and "
             "chattering of the applied torques; from metrics.csv.")
-    weights = {(_weights(c.flat.get("controller.Q")), _weights(c.flat.get("controller.R"))) for c in conds if c.n}
+    weights: dict = {}
+    for c in conds:
+        if c.n:
+            weights.setdefault((_weights(c.flat.get("controller.Q")), _weights(c.flat.get("controller.R"))),
+                               []).append(c.label)
     if len(weights) > 1:  # e.g. a sweep over Q, R: a lower J may only be a cheaper cost
         note += (f" These conditions use {len(weights)} different cost weights (Q, R): J compares only between "
                  "conditions with the same Q, R.")
+        if len(weights) <= 4:
+            note += " " + "; ".join(f"Q = {q}, R = {r}: {', '.join(labels)}" for (q, r), labels in weights.items()) + "."
     return Table("run_indices", "Run-level indices, mean ± std over seeds", ["condition", "n",
                  *[RUN_LEVEL_COLUMNS[k] for k in keys]], rows, pd.DataFrame(data), align="lr" + "r" * len(keys),
                  note=note)
