@@ -138,3 +138,26 @@ def test_a_wheel_install_finds_its_configs(tmp_path):
     assert p.returncode == 0 and p.stdout.strip() == "config ok", p.stdout + p.stderr
     assert sorted(q.name for q in (Path(conf) / "experiment").glob("*.yaml")) == sorted(
         q.name for q in (ROOT / "conf" / "experiment").glob("*.yaml"))
+
+
+def test_every_readme_table_row_is_whole():
+    """Each row of every README table has its header's cells and no row runs on to a line of
+    its own (a wrapped row renders as broken text)."""
+    import re
+
+    lines = (ROOT / "README.md").read_text().split("\n")
+    cells = lambda line: len(re.split(r"(?<!\\)\|", line.strip())) - 2  # noqa: E731
+    bad, i = [], 0
+    while i < len(lines) - 1:
+        if lines[i].startswith("|") and re.fullmatch(r"\|(\s*:?-{3,}:?\s*\|)+", lines[i + 1].strip()):
+            n, j = cells(lines[i]), i + 2
+            while j < len(lines) and lines[j].startswith("|"):
+                if cells(lines[j]) != n:
+                    bad.append((j + 1, lines[j][:40]))
+                j += 1
+            if j < len(lines) and lines[j].strip():
+                bad.append((j + 1, lines[j][:40]))
+            i = j
+        else:
+            i += 1
+    assert not bad, bad
