@@ -356,6 +356,23 @@ def test_aggregate_reports_runs_without_summary(tmp_path):
     assert (k["controller"] == "pd").all() and (k["seed"] == 1).all()
     _same_files_as_pandas(tmp_path)
     assert (tmp_path / "sweep_metrics.parquet").is_file()
+    assert k[list(aggregate.Q0_COLUMNS)].isna().all().all()  # no summary: no initial pose
+
+
+def test_the_table_has_each_runs_initial_pose(tmp_path):
+    """q0_x, q0_y, q0_theta: the pose each run started from (summary.json's q0), drawn per seed
+    in ±sim.q0_spread around sim.q0."""
+    p = multirun(tmp_path, "controller=pd", "seed=0,1,2", "sim.q0=[0.5,-0.5,0.2]", "sim.q0_spread=[0.3,0.2,0.0]", *TINY)
+    assert p.returncode == 0, p.stderr
+    t = table(tmp_path)
+    runs = t.drop_duplicates("run").set_index("run")
+    for run_name, row in runs.iterrows():
+        q0 = json.loads((tmp_path / run_name / "summary.json").read_text())["q0"]
+        assert [row["q0_x"], row["q0_y"], row["q0_theta"]] == q0
+    assert (abs(runs["q0_x"] - 0.5) <= 0.3).all() and (abs(runs["q0_y"] + 0.5) <= 0.2).all()
+    assert (runs["q0_theta"] == 0.2).all()  # no spread: exactly sim.q0
+    assert runs["q0_x"].nunique() == 3 and runs["q0_y"].nunique() == 3  # one draw per seed
+    assert list(t.columns[-7:]) == ["q0_x", "q0_y", "q0_theta", "status", "reason", "t_end", "wall_time"]
 
 
 # ---- presets -------------------------------------------------------------------------------------

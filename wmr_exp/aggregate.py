@@ -11,6 +11,9 @@ error signal, with
 * the run labels ``plant, disturbance, trajectory, controller, seed``;
 * ``error`` and every index column of metrics.csv (per error: ``ISE, ITSE, IAE, ITAE,
   settling_time, rms_ss``; per run: ``J`` (the cost (27), ∫ cost_rate dt), ``effort``, ...);
+* ``q0_x, q0_y, q0_theta``: the pose the run started from (summary.json's ``q0``: ``sim.q0``, moved
+  by the seeded draw of ``sim.q0_spread``), so a study of initial conditions can be read off the
+  table;
 * ``status`` (ok / diverged / failed), ``reason``, ``t_end``, ``wall_time`` from summary.json.
 
 A run that failed before writing metrics still has its rows (indices empty, status failed and
@@ -38,6 +41,7 @@ from .sweep import NEUTRAL
 TABLE_NAME = "sweep_metrics"
 LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")
 SUMMARY_COLUMNS = ("status", "reason", "t_end", "wall_time")
+Q0_COLUMNS = ("q0_x", "q0_y", "q0_theta")  # summary.json's q0, the initial pose
 INDEX_COLUMNS = (*ERROR_INDICES, *RUN_INDICES)
 
 
@@ -119,7 +123,9 @@ def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], 
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         summary = {"status": "failed", "reason": "no summary.json: the run did not finish (killed or still running)"}
-    tail = {k: summary.get(k) for k in SUMMARY_COLUMNS}
+    q0 = summary.get("q0")
+    q0 = q0 if isinstance(q0, list) and len(q0) == len(Q0_COLUMNS) else [math.nan] * len(Q0_COLUMNS)
+    tail = {**dict(zip(Q0_COLUMNS, (float(v) for v in q0))), **{k: summary.get(k) for k in SUMMARY_COLUMNS}}
     labels = {k: summary[k] for k in LABELS if k in summary} or _labels_from_config(run_dir)
     overrides = {k: v for k, v in _overrides(run_dir, parser).items() if k not in LABELS}
     base = {**head, **overrides, **labels}
@@ -182,7 +188,8 @@ def table(sweep_dir: str | Path) -> SweepTable:
     if not rows:
         return SweepTable([], [])
     head = ["run", "job", *params, *LABELS, "error"]
-    columns = [*head, *(c for c in seen if c not in head and c not in SUMMARY_COLUMNS), *SUMMARY_COLUMNS]
+    tail = (*Q0_COLUMNS, *SUMMARY_COLUMNS)
+    columns = [*head, *(c for c in seen if c not in head and c not in tail), *tail]
     values = {c: [r.get(c) for r in rows] for c in columns}
     for c in params:  # a parameter column is numeric only if every value is a number
         if not all(_number(v) for v in values[c] if not _missing(v)):
