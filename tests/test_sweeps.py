@@ -32,8 +32,8 @@ SWEEP = ["controller=pd,lqr", "seed=0,1"]
 PRESETS = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
 
 
-def multirun(sweep_dir: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+def multirun(sweep_dir: Path, *args: str, timeout: float = 600, env: dict | None = None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **(env or {})}
     return subprocess.run([sys.executable, "-m", "wmr_exp", "-m", *args, f"hydra.sweep.dir={sweep_dir}"],
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
 
@@ -223,6 +223,30 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
         a = t[t["seed"] == seed][ALL].to_numpy()
         b = ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][ALL].to_numpy()
         np.testing.assert_array_equal(a, b)
+
+
+def test_submitit_slurm_runs_the_sweep_as_an_array_job(basic_sweep, tmp_path):
+    """hydra/launcher=slurm_cpu (the README's example) end to end, on a stand-in for SLURM's
+    commands (tests/fake_slurm.py): one array job whose script carries the launcher's settings and
+    setup lines, each task a run of its own, the sweep table written by the launching process."""
+    from fake_slurm import environment, scripts
+
+    slurm = tmp_path / "slurm"
+    p = multirun(tmp_path / "sweep", "controller=pd", "seed=0,1", *TINY, "hydra/launcher=slurm_cpu",
+                 "hydra.launcher.setup=['export WMR_EXP_SLURM_SETUP=ran']", env=environment(slurm), timeout=300)
+    assert p.returncode == 0, p.stderr
+    (script,) = scripts(slurm)  # the sweep is one array job
+    for line in ("#SBATCH --job-name=wmr_exp", "#SBATCH --partition=cpu", "#SBATCH --cpus-per-task=1", "#SBATCH --mem=2GB",
+                 "#SBATCH --time=30", "#SBATCH --array=0-1%2", "export WMR_EXP_SLURM_SETUP=ran"):
+        assert line in script.splitlines(), line
+    t = table(tmp_path / "sweep")
+    assert len(t) == 2 * len(ERRORS) and (t["status"] == "ok").all()
+    ref = table(basic_sweep[0])
+    for seed in (0, 1):
+        np.testing.assert_array_equal(t[t["seed"] == seed][ALL].to_numpy(),
+                                      ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][ALL].to_numpy())
+    for _, s in summaries(tmp_path / "sweep").values():  # each run in the job's environment
+        assert s["environment"]["env"].get("WMR_EXP_SLURM_SETUP") == "ran", s["environment"]
 
 
 @pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])

@@ -5,6 +5,7 @@
 defaults:
   - submitit_slurm
 
+name: wmr_exp           # sbatch --job-name, what squeue shows (Hydra's job name would be 'app')
 partition: cpu          # sbatch --partition
 account: null           # sbatch --account, if your cluster charges one
 timeout_min: 30         # per job (one run); a 20 s run takes seconds
