@@ -898,3 +898,43 @@ def test_a_run_directory_link_is_percent_encoded(tmp_path):
     href = t.links[(0, 0)]
     assert "#" not in href and "?" not in href and " " not in href
     assert (tmp_path / "report" / unquote(href)).resolve() == run_dir.resolve()
+
+
+def test_the_paths_figure_draws_every_seed_from_the_pose_it_started_at(report, tmp_path, monkeypatch):
+    """overlay_paths: one panel per condition; in it the reference, and each seed's path from its
+    own start (summary.json's q0, drawn in ±sim.q0_spread), on axes that hold every path."""
+    from wmr_exp.report import figures, style
+
+    out, _, _ = report
+    assert "figures/overlay_paths.png" in (out / "index.html").read_text()
+    assert "figures/overlay_paths.png" in (out / "report.md").read_text()
+    for s in (0, 1, 2):
+        run(make_cfg("controller=pd", f"seed={s}", "sim.T=1", "sim.q0_spread=[0.4,0.4,0.3]",
+                     "logging.mcap=false"), tmp_path / f"{s}_pd")
+    run(make_cfg("controller=lqr", "sim.T=1", "logging.mcap=false"), tmp_path / "3_lqr")
+    _, conds = loading.load([tmp_path], log=io.StringIO())
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(fig) or [])
+    figures.fig_overlay_paths(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    (fig,) = drawn
+    panels = [ax for ax in fig.axes if ax.get_visible() and ax.get_title()]
+    assert [ax.get_title() for ax in panels] == [f"{c.label} (n={c.n})" for c in conds if c.n] == ["lqr (n=1)",
+                                                                                                 "pd (n=3)"]
+    for ax, c in zip(panels, [c for c in conds if c.n]):
+        lines = ax.get_lines()
+        assert len(lines) == 1 + 2 * c.n + 1  # reference, a path and a start per seed, reference start
+        ref = c.included[0].signals
+        np.testing.assert_array_equal(lines[0].get_xdata(), ref["x_d"])
+        for k, r in enumerate(c.included):
+            path, start = lines[1 + 2 * k], lines[2 + 2 * k]
+            q0 = r.summary["q0"]
+            assert path.get_xdata()[0] == start.get_xdata()[0] == q0[0]
+            assert path.get_ydata()[0] == start.get_ydata()[0] == q0[1]
+            x0, x1 = ax.get_xlim()
+            y0, y1 = ax.get_ylim()
+            assert x0 < np.min(path.get_xdata()) and np.max(path.get_xdata()) < x1
+            assert y0 < np.min(path.get_ydata()) and np.max(path.get_ydata()) < y1
+    pd_starts = {tuple(r.summary["q0"][:2]) for c in conds if c.controller == "pd" for r in c.included}
+    assert len(pd_starts) == 3  # one draw per seed
+    assert figures._wrap_label("lqr · disturbance=paper · trajectory=circle (n=6)", 34) == \
+        "lqr · disturbance=paper\ntrajectory=circle (n=6)"

@@ -195,11 +195,12 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     if usable:
         fig_dir = root / "figures"
         cross += [("fig12_indices", None), ("overlay_errors", None), ("overlay_weights", None),
-                  ("overlay_value", None)]
+                  ("overlay_value", None), ("overlay_paths", None)]
         tasks += [lambda: figures.fig_indices(fig_dir / "fig12_indices", conds, colors, formats),
                   lambda: figures.fig_overlay_errors(fig_dir / "overlay_errors", conds, colors, formats),
                   lambda: figures.fig_overlay_weights(fig_dir / "overlay_weights", conds, colors, formats),
-                  lambda: figures.fig_overlay_value(fig_dir / "overlay_value", conds, colors, formats)]
+                  lambda: figures.fig_overlay_value(fig_dir / "overlay_value", conds, colors, formats),
+                  lambda: figures.fig_overlay_paths(fig_dir / "overlay_paths", conds, colors, formats)]
         for p in loading.swept_parameters(usable):
             cross.append(("sweeps", p))
             tasks.append(lambda p=p: figures.fig_sweep(fig_dir / f"sweep_{p.replace('.', '_')}", usable, colors, p,

@@ -432,6 +432,79 @@ def fig_overlay_errors(stem, conds, colors, formats):
     return style.save(fig, stem, formats)
 
 
+def _wrap_label(label: str, width: int) -> str:
+    """A condition label on lines of at most ``width`` characters, broken between its factors
+    (" · "); a single factor longer than that keeps its line."""
+    lines: list[str] = []
+    for part in label.split(" · "):
+        if lines and len(lines[-1]) + 3 + len(part) <= width:
+            lines[-1] += " · " + part
+        else:
+            lines.append(part)
+    return "\n".join(lines)
+
+
+def _finite_span(series) -> tuple[float, float]:
+    """(min, max) of the finite values of several series ((0, 1) if there are none)."""
+    v = np.concatenate([np.asarray(x, dtype=float) for x in series])
+    v = v[np.isfinite(v)]
+    return (float(v.min()), float(v.max())) if v.size else (0.0, 1.0)
+
+
+@style.styled
+def fig_overlay_paths(stem, conds, colors, formats):
+    """The paths in the plane, one panel per condition (up to MANY_CONDITIONS): every seed's path
+    (thin), its start (dot) and the condition's reference (dashed), on shared axes, so a spread
+    of initial poses (sim.q0_spread) and how the paths from each converge to the reference can
+    be compared across conditions."""
+    shown = [c for c in conds if c.n > 0]
+    if not shown or len(shown) > MANY_CONDITIONS:
+        return []
+    ncols = min(len(shown), 3)
+    nrows = -(-len(shown) // ncols)
+    width = style.COLUMN if ncols == 1 else style.PAGE * ncols / 3
+    # shared axes: one equal-aspect box around every panel's data (datalim would need unshared
+    # axes), and a figure as tall as that box needs (the layout does not resize for the aspect)
+    xs = [v for c in shown for r in c.included for v in (r.signals["x"], r.signals["x_d"])]
+    ys = [v for c in shown for r in c.included for v in (r.signals["y"], r.signals["y_d"])]
+    (x0, x1), (y0, y1) = (_finite_span(xs), _finite_span(ys))
+    pad = 0.05 * max(x1 - x0, y1 - y0, 1e-9)
+    x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
+    aspect = min(3.0, max(0.3, (y1 - y0) / (x1 - x0)))
+    panel = width / ncols - 0.2  # in: a panel's axes box (the layout leaves its tick labels room)
+    fig, axes = style.figure(0.8 + nrows * (panel * aspect + 0.3), width=width, nrows=nrows, ncols=ncols,
+                             sharex=True, sharey=True)
+    for k, ax in enumerate(axes.flat):
+        if k >= len(shown):
+            ax.set_visible(False)
+            continue
+        c = shown[k]
+        color = colors[c.label]
+        ref = c.included[0].signals
+        ax.plot(ref["x_d"], ref["y_d"], **style.REFERENCE)
+        alpha = 0.9 if c.n == 1 else max(0.25, 0.9 / c.n ** 0.5)
+        for r in c.included:
+            sig = r.signals
+            ax.plot(sig["x"], sig["y"], color=color, linewidth=0.6, alpha=alpha)
+            ax.plot(sig["x"].iloc[0], sig["y"].iloc[0], "o", color=color, markersize=2.5)
+        ax.plot(ref["x_d"].iloc[0], ref["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=3.5)
+        ax.set_title(_wrap_label(f"{c.label} (n={c.n})", 34 if ncols > 1 else 60), fontsize=7, color=color)
+    axes[0, 0].set_xlim(x0, x1)
+    axes[0, 0].set_ylim(y0, y1)
+    for ax in axes.flat:
+        ax.set_aspect("equal", adjustable="box")
+    for ax in axes[-1, :]:
+        ax.set_xlabel("x [m]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y [m]")
+    _legend_top(fig, [Line2D([], [], **style.REFERENCE, label="reference"),
+                      Line2D([], [], color="0.3", linewidth=0.6, label="robot, one line per seed"),
+                      Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=2.5, label="start"),
+                      Line2D([], [], marker="o", mfc="white", mec="0.15", linestyle="none", markersize=3.5,
+                             label="reference start")], ncol=2)
+    return style.save(fig, stem, formats)
+
+
 def _log(ax, axis="y"):
     (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
     # minor-tick labels (2×10⁻¹, 3×10⁻¹, ...) clutter a column-wide panel; majors suffice

@@ -104,6 +104,10 @@ VALUE_CAPTION = ("MLP learners: relative error of the value V̂ against the Ricc
                  "learner's box, median over seeds, band min–max.")
 
 
+PATHS_CAPTION = ("Paths in the plane, one panel per condition: every seed's path and start, the reference "
+                 "dashed (cf. paper Fig. 11).")
+
+
 LEARNER_SIGNALS_NOTE = ("this run has no timeseries.parquet, and its signals.mcap was written before the MLP "
                         "learner's own signals (mlp_*) went into it: no Fig. 9 (learning)")
 
@@ -157,6 +161,8 @@ def index_page(ctx) -> str:
     if ctx.cross.get("overlay_value"):
         b.append(fig_html(ctx.cross["overlay_value"], "figures", "", VALUE_CAPTION))
     b.append("</div>")
+    if ctx.cross.get("overlay_paths"):
+        b.append('<div class="wide">' + fig_html(ctx.cross["overlay_paths"], "figures", "", PATHS_CAPTION) + "</div>")
     if "convergence" in ctx.tables:
         b.append("<h3>Learner convergence</h3>" + table_html(ctx.tables["convergence"], ""))
     for param, files in ctx.cross.get("sweeps", {}).items():
@@ -251,6 +257,8 @@ def markdown(ctx) -> str:
         out.append(fig(ctx.cross["overlay_weights"], "figures", "Relative weight error to W*"))
     if ctx.cross.get("overlay_value"):
         out.append(fig(ctx.cross["overlay_value"], "figures", VALUE_CAPTION))
+    if ctx.cross.get("overlay_paths"):
+        out.append(fig(ctx.cross["overlay_paths"], "figures", PATHS_CAPTION))
     if "convergence" in ctx.tables:
         out += ["### Learner convergence\n", tab(ctx.tables["convergence"])]
     for param, files in ctx.cross.get("sweeps", {}).items():

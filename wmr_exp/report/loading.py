@@ -53,7 +53,7 @@ NEEDED_SIGNALS = (
     "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
 )
 # What is kept in memory per run for the cross-run curves (the rest is re-read per figure).
-KEPT_SIGNALS = ("t", *ERRORS, "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
+KEPT_SIGNALS = ("t", *ERRORS, "x", "y", "x_d", "y_d", "Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2",
                 "Gamma_00", "Gamma_11", "Gamma_22", "d_1", "d_2", "d_hat_1", "d_hat_2", "mlp_V_err")
 
 
