@@ -36,6 +36,32 @@ def test_reference_generator_matches_the_analytic_circle():
     np.testing.assert_allclose(r.column("theta_d"), w * t, atol=1e-8)
 
 
+@pytest.mark.parametrize("option", ["figure8", "varying", "sinusoid", "circle"])
+def test_reference_accelerations_match_differences_of_the_rates(option):
+    """(v̈_r, ẅ_r), which ∂f/∂t of the loop uses, against a Richardson-extrapolated central
+    difference of the rates (v̇_r, ẇ_r) (error O(h⁴)), early and late in a run (a relative step
+    grows with t: a difference taken that way was off by 1e-6 at t = 34 s)."""
+    from wmr_exp import trajectory
+
+    sc = Scenario.from_config(make_cfg(f"trajectory={option}"))
+    p, o = sc.p, cl.P_TRAJ
+
+    def rates(t):
+        return np.array(trajectory.velocity(p, t, o)[2:])
+
+    def difference(t, h):
+        return (rates(t + h) - rates(t - h)) / (2 * h)
+
+    for t in (0.0, 0.7, 5.3, 34.35, 1000.0):
+        h = 1e-3
+        ref = (4 * difference(t, h / 2) - difference(t, h)) / 3
+        got = np.array(trajectory.acceleration(p, t, o))
+        scale = max(1.0, float(np.abs(ref).max()))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * scale, err_msg=f"t = {t}")
+    if option == "figure8":  # not constant: the check above compares something
+        assert np.abs(trajectory.acceleration(p, 5.3, o)).max() > 1e-3
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 11, 25, 28])
 def test_lu_solve_matches_numpy(n):
     """The integrator's LU with partial pivoting and its four-rows-at-a-time substitution

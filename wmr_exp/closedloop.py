@@ -229,7 +229,9 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     else:
         dx[X_Z] = dx[X_Z + 1] = 0.0
 
-    # true matched disturbance d = −g_true τ_d (what d̂ estimates)
+    # true matched disturbance d = −g_true τ_d.  d̂ estimates the lumped disturbance
+    # η̇ − g_nom τ_applied, which is d only when the controller's model is exact: under
+    # plant mismatch it also holds (g_true − g_nom) τ_applied (README, signals.mcap)
     gt = plant.gain(p, P_TRUE)
     d1, d2 = -(gt[0] * td1 + gt[1] * td2), -(gt[2] * td1 + gt[3] * td2)
 

@@ -68,7 +68,8 @@ DESCRIPTIONS = {
     "d_1": "matched disturbance d = −g τ_d, linear channel [m/s²]",
     "d_2": "matched disturbance d, angular channel [rad/s²]",
     "d_hat_1": "observer estimate d̂, linear channel [m/s²]", "d_hat_2": "observer estimate d̂, angular channel [rad/s²]",
-    "d_err_1": "estimation error d̂ − d, linear channel [m/s²]", "d_err_2": "estimation error d̂ − d, angular channel [rad/s²]",
+    "d_err_1": "d̂ − d, linear channel [m/s²]: the observer's error when the model is exact (under plant "
+               "mismatch d̂ estimates d + (g_true − g_nom) τ_applied)", "d_err_2": "estimation error d̂ − d, angular channel [rad/s²]",
     "Wc_0": "critic weight Ŵc[0] (e_v²)", "Wc_1": "critic weight Ŵc[1] (e_v e_ω)", "Wc_2": "critic weight Ŵc[2] (e_ω²)",
     "Wa_0": "actor weight Ŵa[0]", "Wa_1": "actor weight Ŵa[1]", "Wa_2": "actor weight Ŵa[2]",
     **{f"Gamma_{i}{j}": f"gain matrix Γ[{i},{j}] of the critic's least-squares law" for i in range(3) for j in range(3)},

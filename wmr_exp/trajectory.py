@@ -59,17 +59,32 @@ def velocity(tp, t, o=0):
 @njit
 def acceleration(tp, t, o=0):
     """(v̈_r, ẅ_r) at time t: what ∂f/∂t of the loop needs beyond :func:`velocity`, through the
-    feedforward's η̇_d.  Exact for HARMONIC; for the lemniscate a central difference of
-    :func:`velocity`'s rates (smooth in t; error ~1e-10 relative, below the integrator's
-    tolerances by orders of magnitude)."""
+    feedforward's η̇_d.  Exact for both shapes: the lemniscate's by differentiating
+    :func:`velocity`'s expressions once more (its path's derivatives are closed-form)."""
     if tp[o + TR_KIND] == HARMONIC:
         av, omv, phv = tp[o + TR_AV], tp[o + TR_OMV], tp[o + TR_PHV]
         aw, omw, phw = tp[o + TR_AW], tp[o + TR_OMW], tp[o + TR_PHW]
         return -av * omv * omv * math.sin(omv * t + phv), -aw * omw * omw * math.sin(omw * t + phw)
-    h = 1e-4 * max(1.0, abs(t))
-    _, _, vp, wp = velocity(tp, t + h, o)
-    _, _, vm, wm = velocity(tp, t - h, o)
-    return (vp - vm) / (2.0 * h), (wp - wm) / (2.0 * h)
+    a, om = tp[o + TR_A], tp[o + TR_OM]
+    s1, c1 = math.sin(om * t), math.cos(om * t)
+    s2, c2 = math.sin(2 * om * t), math.cos(2 * om * t)
+    xd1, yd1 = a * om * c1, a * om * c2
+    xd2, yd2 = -a * om * om * s1, -2 * a * om * om * s2
+    xd3, yd3 = -a * om**3 * c1, -4 * a * om**3 * c2
+    xd4, yd4 = a * om**4 * s1, 8 * a * om**4 * s2
+    v2 = xd1 * xd1 + yd1 * yd1
+    vr = math.sqrt(v2)
+    s = xd1 * xd2 + yd1 * yd2  # ½ d(v²)/dt
+    s_dot = xd2 * xd2 + xd1 * xd3 + yd2 * yd2 + yd1 * yd3
+    vr_dot = s / vr
+    vr_ddot = (s_dot - vr_dot * vr_dot) / vr
+    num = xd1 * yd2 - yd1 * xd2  # w_r = num / v²
+    num_dot = xd1 * yd3 - yd1 * xd3
+    num_ddot = xd2 * yd3 + xd1 * yd4 - yd2 * xd3 - yd1 * xd4
+    v2_dot, v2_ddot = 2 * s, 2 * s_dot
+    wr_ddot = (num_ddot / v2 - (2 * num_dot * v2_dot + num * v2_ddot) / (v2 * v2)
+               + 2 * num * v2_dot * v2_dot / (v2 * v2 * v2))
+    return vr_ddot, wr_ddot
 
 
 def validate(cfg) -> None:

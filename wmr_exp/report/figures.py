@@ -263,7 +263,8 @@ CAPTIONS = {
     "fig5_velocity": "Velocities $v, \\omega$ against the desired velocities of (15) (cf. Fig. 5).",
     "fig6_pose_errors": "Pose tracking errors (13) (cf. Fig. 6).",
     "fig7_velocity_errors": "Velocity tracking errors (cf. Fig. 7).",
-    "fig8_disturbance": "Matched disturbance $d$ and its estimate (cf. Fig. 8).",
+    "fig8_disturbance": "Matched disturbance $d$ and its estimate (cf. Fig. 8); under plant mismatch the "
+                        "estimate also holds the model error $(g - \\hat g)\\tau$.",
     "fig9_weights": "Critic and actor weights; dotted: Riccati optimum W*; dash-dot: the paper's reported "
                     "final weights (cf. Fig. 9).",
     "fig9_learning": "The MLP learner: relative error ‖V̂ − eᵀPe‖/‖eᵀPe‖ of its value against the Riccati "
