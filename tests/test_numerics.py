@@ -62,6 +62,27 @@ def test_reference_accelerations_match_differences_of_the_rates(option):
         assert np.abs(trajectory.acceleration(p, 5.3, o)).max() > 1e-3
 
 
+def test_heading_error_is_reported_in_minus_pi_to_pi():
+    """A start heading 3 rad off: the PD run's robot turns the long way and ends a whole turn from
+    the reference heading (θ_d − θ → −2π), tracking it (the law sees e_θ only through sin and
+    cos).  e_θ is reported wrapped, so it goes to 0 and its indices do not count the turn."""
+    a = np.linspace(-20.0, 20.0, 4001)
+    w = np.array([kinematics.wrap(v) for v in a])
+    assert (w >= -math.pi).all() and (w < math.pi).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    sc, r = sim("controller=pd", "sim.q0=[1,1,3.0]", "sim.T=40")
+    assert r.ok
+    raw = r.column("theta_d") - r.column("theta")
+    assert raw[-1] < -6.0  # a whole turn off, unwrapped
+    e = r.column("e_theta")
+    np.testing.assert_allclose(e, np.angle(np.exp(1j * raw)), atol=1e-9)
+    assert (e >= -math.pi).all() and (e < math.pi).all() and abs(e[-1]) < 0.05
+    # the run that does not wind is unchanged: e_θ is θ_d − θ itself
+    _, r0 = sim("controller=pd", "sim.T=5")
+    np.testing.assert_array_equal(r0.column("e_theta"), r0.column("theta_d") - r0.column("theta"))
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 11, 25, 28])
 def test_lu_solve_matches_numpy(n):
     """The integrator's LU with partial pivoting and its four-rows-at-a-time substitution

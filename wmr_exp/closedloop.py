@@ -242,7 +242,7 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     sig[S_T] = t
     sig[S_X], sig[S_Y], sig[S_TH] = x[X_X], x[X_Y], th
     sig[S_XD], sig[S_YD], sig[S_THD] = x[X_XD], x[X_YD], thd
-    sig[S_EX], sig[S_EY], sig[S_ETH] = ex_t, ey_t, eth_t
+    sig[S_EX], sig[S_EY], sig[S_ETH] = ex_t, ey_t, kinematics.wrap(eth_t)  # e_θ in [−π, π)
     sig[S_V], sig[S_W], sig[S_VD], sig[S_WD] = v_true, w_true, vd, wd
     sig[S_VDD], sig[S_WDD], sig[S_EV], sig[S_EW] = vdd, wdd, ev_t, ew_t
     sig[S_VR], sig[S_WR] = vr, wr

@@ -12,6 +12,14 @@ from ._jit import njit
 
 
 @njit
+def wrap(a):
+    """An angle in [−π, π): how e_θ is reported.  The loop uses e_θ only through sin and cos, so
+    a robot that ends a whole turn away from the reference heading tracks it; unwrapped, its
+    e_θ would sit at ±2π and its e_θ indices would count that turn as error."""
+    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+
+
+@njit
 def pose_error(x, y, th, xd, yd, thd):
     """(e_x, e_y, e_θ) of Eq. (13), the reference expressed in the robot frame."""
     c, s = math.cos(th), math.sin(th)

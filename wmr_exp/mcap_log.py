@@ -50,7 +50,7 @@ DESCRIPTIONS = {
     "x_d": "reference x_d [m]", "y_d": "reference y_d [m]", "theta_d": "reference heading θ_d [rad]",
     "v_r": "reference linear velocity v_r [m/s]", "w_r": "reference angular velocity ω_r [rad/s]",
     "e_x": "pose error e_x in the robot frame [m]", "e_y": "pose error e_y in the robot frame [m]",
-    "e_theta": "heading error e_θ [rad]",
+    "e_theta": "heading error e_θ = θ_d − θ, in [−π, π) [rad]",
     "v": "linear velocity v [m/s]", "w": "angular velocity ω [rad/s]",
     "v_d": "desired linear velocity v_d of the kinematic law (15) [m/s]",
     "w_d": "desired angular velocity ω_d of (15) [rad/s]",
