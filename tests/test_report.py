@@ -178,6 +178,7 @@ def test_markdown_and_latex_tables_parse(report, name):
     assert re.fullmatch(r"\|(:?-{3}:?\|)+", md[1]) and md[1].count("|") == n + 1
     tex = (out / "tables" / f"{name}.tex").read_text().splitlines()
     body = [ln for ln in tex if not ln.startswith("%")]
+    assert all(ln.isascii() for ln in body), [ln for ln in body if not ln.isascii()]  # every symbol escaped
     spec = re.fullmatch(r"\\begin\{tabular\}\{(.*)\}", body[0]).group(1)
     ncols = len(re.findall(r"[lrc]|p\{[^}]*\}", spec))
     assert ncols == n
@@ -273,6 +274,12 @@ def test_cli(sweep, tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
+    # runs that all failed or diverged: the report is built (it lists them) and says it compares none
+    none_ok = subprocess.run([sys.executable, "-m", "wmr_exp.report", str(sweep / "4_pd_s2"), str(sweep / "9_failed"),
+                              "--out", str(tmp_path / "none_ok"), "--formats", "png"],
+                             capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert none_ok.returncode == 1, none_ok.stderr
+    assert "no run ended ok" in none_ok.stderr and (tmp_path / "none_ok" / "index.html").exists()
 
 
 def test_parallel_figures_make_the_same_report(sweep, tmp_path):
@@ -411,8 +418,24 @@ def test_the_steady_state_table_names_the_worst_seed(report, sweep):
     assert tables.steady_state_table([cond("old", [0.1], columns=("ISE",))]) is None
 
 
+def test_report_md_states_each_table_note_once(report):
+    out, _, _ = report
+    md = (out / "report.md").read_text()
+    notes = []
+    for f in (out / "tables").glob("*.md"):  # a table's file ends with its note, if it has one
+        text = f.read_text().strip().splitlines()
+        note = text[-1] if text and not text[-1].startswith("|") else ""
+        if note:
+            notes.append(note)
+    assert notes
+    for note in set(notes):
+        assert md.count(note) == 1, note
+
+
 def test_latex_escaping():
-    assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W$c"
+    assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W_c$"
+    assert tables.latex_escape("effort ∫τᵀτ dt, Σ|Δτ|, Ŵa−Ŵ") == \
+        r"effort $\int$$\tau$$^\top$$\tau$ dt, $\Sigma$|$\Delta$$\tau$|, $\hat W_a$-$\hat W$".replace("$$", "")
     assert tables.latex_escape("e_θ") == r"$e_\theta$"
     assert tables.fmt(0.000123) == "1.23e-04" and tables.fmt(12.345) == "12.3" and tables.fmt(None) == "—"
 

@@ -40,6 +40,10 @@ def main(argv=None) -> int:
     interrupted = f"{meta['interrupted']} interrupted, " if meta["interrupted"] else ""
     print(f"report: {meta['runs']} runs ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
           f"{interrupted}{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
+    if not meta["ok"]:  # a report of failures only: built (it lists them), but it compares nothing
+        print("wmr-exp-report: error: no run ended ok, so the report compares none (see its runs table)",
+              file=sys.stderr)
+        return 1
     return 0
 
 

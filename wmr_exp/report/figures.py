@@ -270,7 +270,7 @@ CAPTIONS = {
     "fig9_learning": "The MLP learner: relative error ‖V̂ − eᵀPe‖/‖eᵀPe‖ of its value against the Riccati "
                      "value on its box (every 20 ticks), its critic loss mean (δ/ρ)², and the HJB residual |δ| "
                      "at the live state (cf. Fig. 9).",
-    "fig10_torques": "Wheel torques; shaded: exploration window (cf. Fig. 10).",
+    "fig10_torques": "Wheel torques (cf. Fig. 10); shaded, where the run probes: the exploration window (37).",
     "fig11_path": "Path in the plane (cf. Fig. 11).",
 }
 

@@ -242,7 +242,8 @@ def markdown(ctx) -> str:
         return f"![{caption}]({folder}/{png})\n\n*{caption}*\n" if png else ""
 
     def tab(t):
-        return (f"{t.markdown() if t.rows else ''}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
+        # the note once, under the caption
+        return (f"{t.markdown(note=False) if t.rows else ''}\n*{t.title}* — [CSV](tables/{t.name}.csv) · [MD](tables/{t.name}.md) · "
                 f"[TeX](tables/{t.name}.tex)\n\n" + (f"{t.note}\n" if t.note else ""))
 
     out = [f"# {ctx.title}\n", f"{ctx.subtitle}\n", "## Paper vs reproduction\n", f"**{verdict_counts(ctx.tables['claims'])}**\n", tab(claims_on_page(ctx.tables["claims"])),

@@ -43,7 +43,9 @@ class Table:
             self.align = "l" * len(self.columns)
 
     # ---- writers -------------------------------------------------------------------------
-    def markdown(self) -> str:
+    def markdown(self, *, note: bool = True) -> str:
+        """The table in Markdown, followed by its note (``note=False``: without it, for a page
+        that places the note itself)."""
         def cell(s):
             return str(s).replace("|", "\\|").replace("\n", " ")
 
@@ -51,7 +53,7 @@ class Table:
                "|" + "|".join("---:" if a == "r" else ":---" for a in self.align) + "|"]
         out += ["| " + " | ".join(cell(c) for c in row) + " |" for row in self.rows]
         # the note travels with the table (a copied table keeps its caveats)
-        return "\n".join(out) + "\n" + (f"\n{self.note}\n" if self.note else "")
+        return "\n".join(out) + "\n" + (f"\n{self.note}\n" if self.note and note else "")
 
     def latex(self) -> str:
         lines = [f"% {self.title}", *([f"% {' '.join(self.note.split())}"] if self.note else []),
@@ -96,14 +98,16 @@ _LATEX_UNICODE = {"±": r"$\pm$", "·": r"$\cdot$", "≤": r"$\le$", "≥": r"$\
                   "*": r"$^*$", "…": r"\ldots{}", "²": r"$^2$", "√": r"$\surd$", "≈": r"$\approx$",
                   "×": r"$\times$", "∞": r"$\infty$", "d̂": r"$\hat d$", "π": r"$\pi$", "—": "---",
                   "δ": r"$\delta$", "σ": r"$\sigma$", "κ": r"$\kappa$", "β": r"$\beta$", "Φ": r"$\Phi$",
-                  "∈": r"$\in$", "≠": r"$\ne$", "μ": r"$\mu$", "³": r"$^3$"}
+                  "∈": r"$\in$", "≠": r"$\ne$", "μ": r"$\mu$", "³": r"$^3$", "∫": r"$\int$", "ᵀ": r"$^\top$",
+                  "Σ": r"$\Sigma$", "Δ": r"$\Delta$", "Ŵc": r"$\hat W_c$", "Ŵa": r"$\hat W_a$"}
+_LATEX_TOKENS = ("d̂", "Ŵc", "Ŵa")  # several characters, one symbol
 
 
 def latex_escape(s) -> str:
     s = str(s)
     if s in ERROR_TEX:
         return ERROR_TEX[s]
-    for k in ("d̂",):
+    for k in _LATEX_TOKENS:
         s = s.replace(k, "\x00" + k + "\x00")
     out = []
     for part in s.split("\x00"):
