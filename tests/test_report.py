@@ -146,6 +146,36 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert len(stopped) == 1 and stopped.iloc[0]["seed"] == 8 and not stopped.iloc[0]["included"]
     page = (out / "index.html").read_text()
     assert "diverged" in page and "failed" in page
+    # the count says what it leaves out, wherever a count is shown
+    md = (out / "tables" / "indices.md").read_text()
+    assert "| e_x | pd | 2 (+1 diverged, 1 failed, 1 interrupted) |" in md
+    _, conds = loading.load([sweep], log=io.StringIO())
+    (pd_cond,) = [c for c in conds if c.label == "pd"]
+    assert pd_cond.counted == "n=2; 1 diverged, 1 failed, 1 interrupted"
+
+
+def test_a_condition_whose_runs_all_diverged_stays_in_the_comparison(sweep, tmp_path):
+    """Every pd run diverged: pd keeps its rows in the index table (no values, the count says
+    why) and the Fig. 12 caption names it, instead of the comparison showing actor_critic alone."""
+    out = tmp_path / "alldiv"
+    build_report([sweep / "0_actor_critic_s0", sweep / "4_pd_s2"], out, formats=("png",), log=io.StringIO(), jobs=1)
+    md = (out / "tables" / "indices.md").read_text()
+    pd_rows = [ln for ln in md.splitlines() if ln.startswith("| ") and " | pd | " in ln]
+    assert len(pd_rows) == len(ERRORS)
+    assert all(ln.split(" | ")[2] == "0 (+1 diverged)" and ln.count("—") == len(INDICES) for ln in pd_rows)
+    page = (out / "index.html").read_text()
+    assert "Not drawn, no run counted: pd (1 diverged)." in page
+    assert "Not drawn, no run counted: pd (1 diverged)." in (out / "report.md").read_text()
+
+
+def test_a_run_that_diverged_at_the_start_is_counted_as_diverged(tmp_path):
+    """No samples to read (diverged at t = 0): the run is diverged, as its summary says and the
+    sweep table counts it, not skipped as unreadable."""
+    s = run(make_cfg("controller=pd", "sim.T=1", "sim.bound=2.0", "logging.mcap=false"), tmp_path / "0_pd")
+    assert s["status"] == "diverged" and s["t_end"] == 0.0, s
+    r = loading.read_run(tmp_path / "0_pd")
+    assert r.status == "diverged" and "0 sample" in r.reason and r.reason.startswith(s["reason"])
+    assert not r.readable and not r.included
 
 
 def test_broken_run_dirs_are_skipped_with_one_line_each(report):
@@ -730,7 +760,7 @@ def test_a_learner_overlay_of_one_controller_gets_distinct_colours(monkeypatch):
     def cond(ctrl, label, learner=True):
         frame = pd.DataFrame({"t": t, **{f"{p}_{i}": 1.0 + t * (i + 1) for p in ("Wc", "Wa") for i in range(3)}})
         run = types.SimpleNamespace(is_learner=learner, signals=frame, summary={"W_star": [1.0, 2.0, 3.0]})
-        return types.SimpleNamespace(controller=ctrl, label=label, n=1, included=[run])
+        return types.SimpleNamespace(controller=ctrl, label=label, n=1, included=[run], counted="n=1", left_out="")
 
     grid = [cond("actor_critic", f"ac q={q}") for q in (1, 5, 25)]
     conds = grid + [cond("lqr", "lqr", learner=False)]
@@ -769,7 +799,7 @@ def test_shaded_conditions_get_dash_patterns(monkeypatch):
 
     metrics = pd.DataFrame(1.0, index=list(figures.ERRORS), columns=list(figures.INDICES))
     runs = [types.SimpleNamespace(metrics=metrics)]
-    grid = [types.SimpleNamespace(controller=k, label=f"{k} q={q} r={r}", n=1, included=runs,
+    grid = [types.SimpleNamespace(controller=k, label=f"{k} q={q} r={r}", n=1, included=runs, counted="n=1", left_out="",
                                   factors={"vars.q": q, "vars.r": r})
             for k in ("actor_critic", "lqr") for r in (0.2, 1.0) for q in (1.0, 5.0)]
     drawn = []

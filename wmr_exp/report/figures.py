@@ -288,7 +288,7 @@ def many(conds) -> bool:
 
 
 def _cond_handles(conds, colors, n=True):
-    return [Patch(facecolor=colors[c.label], label=f"{c.label} (n={c.n})" if n else c.label) for c in conds]
+    return [Patch(facecolor=colors[c.label], label=f"{c.label} ({c.counted})" if n else c.label) for c in conds]
 
 
 @style.styled
@@ -362,7 +362,8 @@ def _indices_grid(stem, conds, colors, formats):
     key.imshow(np.array([[mcolors.to_rgb(colors[c.label])] for c in conds]), aspect="auto",
                interpolation="nearest")
     key.set_xticks([])
-    key.set_yticks(range(k), [c.label + (f" (n={c.n})" if c.n > 1 else "") for c in conds], fontsize=5.5)
+    key.set_yticks(range(k), [c.label + (f" ({c.counted})" if c.n > 1 or c.left_out else "") for c in conds],
+                   fontsize=5.5)
     # the colour scale spans what the data span (up to GRID_DECADES): conditions within a few
     # per cent of each other would all look "best" on a fixed 1-1000x scale
     worst = float(np.nanmax(rel)) if np.isfinite(rel).any() else 0.0
@@ -428,7 +429,7 @@ def fig_overlay_errors(stem, conds, colors, formats):
     t_end = max(c.included[0].signals["t"].iloc[-1] for c in conds)
     axes[0, 0].set_xlim(0, t_end)
     axes[-1, 0].set_xlabel("t [s]")
-    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})")
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} ({c.counted})")
                       for c in conds], ncol=min(len(conds), 2))
     return style.save(fig, stem, formats)
 
@@ -489,7 +490,7 @@ def fig_overlay_paths(stem, conds, colors, formats):
             ax.plot(sig["x"], sig["y"], color=color, linewidth=0.6, alpha=alpha)
             ax.plot(sig["x"].iloc[0], sig["y"].iloc[0], "o", color=color, markersize=2.5)
         ax.plot(ref["x_d"].iloc[0], ref["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=3.5)
-        ax.set_title(_wrap_label(f"{c.label} (n={c.n})", 34 if ncols > 1 else 60), fontsize=7, color=color)
+        ax.set_title(_wrap_label(f"{c.label} ({c.counted})", 34 if ncols > 1 else 60), fontsize=7, color=color)
     axes[0, 0].set_xlim(x0, x1)
     axes[0, 0].set_ylim(y0, y1)
     for ax in axes.flat:
@@ -558,7 +559,7 @@ def fig_overlay_weights(stem, conds, colors, formats):
         ax.set_ylabel(rf"{name}" "\n" rf"$\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$")
     axes[0, 0].set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     axes[-1, 0].set_xlabel("t [s]")
-    h = [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})") for c in conds]
+    h = [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} ({c.counted})") for c in conds]
     if one_optimum:
         h.append(Line2D([], [], **style.PAPER, label="paper's final weights"))
     _legend_top(fig, h, ncol=2)
@@ -588,7 +589,7 @@ def fig_overlay_value(stem, conds, colors, formats):
     ax.set_ylabel(r"$\|\hat V - e^\top P e\| / \|e^\top P e\|$")
     ax.set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     ax.set_xlabel("t [s]")
-    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} (n={c.n})")
+    _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} ({c.counted})")
                       for c in conds], ncol=min(len(conds), 2))
     return style.save(fig, stem, formats)
 

@@ -92,12 +92,15 @@ def _plain(s: str) -> str:
 
 
 def fig12_caption(ctx) -> str:
+    # conditions none of whose runs counts are in no figure: the caption names them
+    gone = [f"{c.label} ({c.left_out})" for c in ctx.conds if c.runs and c.n == 0]
+    tail = f" Not drawn, no run counted: {'; '.join(gone)}." if gone else ""
     if figures.many(ctx.conds):
         return ("ISE, ITSE, IAE, ITAE per error, one row per condition: the condition's mean over seeds "
                 "divided by the best condition's mean in the same column (log colour scale; "
-                f"{sum(c.n > 0 for c in ctx.conds)} conditions are too many for the paper's grouped bars).")
+                f"{sum(c.n > 0 for c in ctx.conds)} conditions are too many for the paper's grouped bars)." + tail)
     return ("ISE, ITSE, IAE, ITAE per error; bars: mean over seeds, whiskers ±1 std, "
-            "dots: seeds (cf. paper Fig. 12).")
+            "dots: seeds (cf. paper Fig. 12); n counts the seeds, and names the runs not counted." + tail)
 
 
 VALUE_CAPTION = ("MLP learners: relative error of the value V̂ against the Riccati value eᵀPe on the "

@@ -280,18 +280,26 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
     if status not in ("ok", "diverged"):  # failed, interrupted, ...: listed, never read further
         run.status = status
         return run
+    def unusable(why: str) -> Run:
+        # a diverged run stays diverged (one that diverged at t = 0 has no samples to read); an
+        # ok run whose files cannot be read is skipped
+        if status == "diverged":
+            run.status = "diverged"
+            run.reason = f"{run.reason}; {why}" if run.reason else why
+        else:
+            run.reason = why
+        return run
+
     try:
         run.metrics, run.run_indices = _read_metrics(run.path / "metrics.csv")
     except (OSError, ValueError, pd.errors.ParserError) as exc:
-        run.reason = f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
-        return run
+        return unusable(f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})")
     try:
         frame, run.signal_source = load_signals(run.path)
         _check_signals(frame)
     except Exception as exc:  # any reader error means the signals are unusable
         msg = str(exc).splitlines()[0][:100] if str(exc) else ""
-        run.reason = f"unreadable signals ({type(exc).__name__}: {msg})"
-        return run
+        return unusable(f"unreadable signals ({type(exc).__name__}: {msg})")
     run.signals = frame[[c for c in KEPT_SIGNALS if c in frame.columns]].copy()
     run.frame = frame if keep_frame else None
     run.status = status
@@ -345,6 +353,21 @@ class Condition:
     @property
     def excluded(self) -> list[Run]:
         return [r for r in self.runs if not r.included]
+
+    @property
+    def left_out(self) -> str:
+        """The condition's runs that are not counted, by why: "1 diverged, 1 duplicate" ("" if
+        none), so a count of seeds never hides the runs that did not make it."""
+        counts: dict[str, int] = {}
+        for r in self.excluded:
+            why = r.status if r.status != "ok" else "duplicate"
+            counts[why] = counts.get(why, 0) + 1
+        return ", ".join(f"{n} {why}" for why, n in counts.items())
+
+    @property
+    def counted(self) -> str:
+        """"n=3", or "n=3; 1 diverged" when some of the condition's runs are not counted."""
+        return f"n={self.n}" + (f"; {self.left_out}" if self.left_out else "")
 
 
 CONTROLLER_ORDER = ("actor_critic", "actor_critic_plus", "mlp_actor_critic", "lqr", "pd")

@@ -157,11 +157,14 @@ def index_table(conds) -> Table:
     """Performance indices (38)-(41): per condition and error, mean ± std over the included seeds."""
     data, rows = [], []
     for c in conds:
-        if c.n == 0:
+        if not c.runs:
             continue
         excl = len(c.runs) - c.n
+        # a condition none of whose runs counts keeps its rows (no values): a comparison must
+        # not lose a controller because every run of it diverged
+        count = f"{c.n} (+{c.left_out})" if c.left_out else str(c.n)
         for e in ERRORS:
-            row = [ERROR_NAME[e], c.label, str(c.n)]
+            row = [ERROR_NAME[e], c.label, count]
             for idx in INDICES:
                 d = mean_spread([r.metrics.loc[e, idx] for r in c.included])
                 data.append({"condition": c.label, "controller": c.controller, "error": e, "index": idx,
@@ -178,7 +181,9 @@ def index_table(conds) -> Table:
     return Table("indices", "Performance indices (38)-(41), mean ± std over seeds (n = seeds counted)",
                  ["error", "condition", "n", *INDICES], rows, pd.DataFrame(data), align="llr" + "r" * len(INDICES),
                  note="Mean ± sample standard deviation over the seeds of each condition; diverged, failed, "
-                      "interrupted and skipped runs are not counted (see the run table). tables/indices.csv adds the 95 % "
+                      "interrupted and duplicate runs are not counted, and n says how many there were, e.g. "
+                      "'3 (+1 diverged)'; a condition none of whose runs counts has its rows without values "
+                      "(see the run table). tables/indices.csv adds the 95 % "
                       "t-interval, min and max." + extra)
 
 
