@@ -168,6 +168,21 @@ def test_a_condition_whose_runs_all_diverged_stays_in_the_comparison(sweep, tmp_
     assert "Not drawn, no run counted: pd (1 diverged)." in (out / "report.md").read_text()
 
 
+def test_a_failed_runs_setting_does_not_rename_the_conditions_that_ran(sweep, tmp_path):
+    """A pd job refused for its sim.rtol: its condition is named by that setting, and the pd
+    runs that ran keep the plain name (they were "pd · sim.rtol=1e-07")."""
+    for name in ("2_pd_s0", "3_pd_s1"):
+        shutil.copytree(sweep / name, tmp_path / name)
+    shutil.copytree(sweep / "2_pd_s0", tmp_path / "9_refused")
+    s = json.loads((tmp_path / "9_refused" / "summary.json").read_text())
+    s.update(status="failed", reason="sim.rtol: must be in (0, 1)", seed=5)
+    s["config"]["sim"]["rtol"] = 2.0
+    (tmp_path / "9_refused" / "summary.json").write_text(json.dumps(s))
+    (tmp_path / "9_refused" / "metrics.csv").unlink()
+    _, conds = loading.load([tmp_path], log=io.StringIO())
+    assert [(c.label, c.n, c.left_out) for c in conds] == [("pd", 2, ""), ("pd · sim.rtol=2", 0, "1 failed")]
+
+
 def test_a_run_that_diverged_at_the_start_is_counted_as_diverged(tmp_path):
     """No samples to read (diverged at t = 0): the run is diverged, as its summary says and the
     sweep table counts it, not skipped as unreadable."""

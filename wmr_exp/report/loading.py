@@ -498,7 +498,11 @@ def group(runs: list[Run]) -> list[Condition]:
         all_keys = set().union(*dicts)
         varying = sorted(k for k in all_keys if len({_fmt_value(d.get(k)) for d in dicts}) > 1)
         named = label_keys(varying, dicts)
-        usual = _usual_values(named, dicts)
+        # the usual values from the conditions with an ok run: a failed job's setting must not
+        # rename the conditions that ran (one pd run refused for sim.rtol=2 made every other
+        # pd condition "pd · sim.rtol=1e-07")
+        ran = [d for k, d in zip(keys, dicts) if any(r.status == "ok" for r in by_key[k])]
+        usual = _usual_values(named, ran or dicts)
         for key, d in zip(keys, dicts):
             factors = {k: d.get(k) for k in varying}
             label = ctrl + "".join(f" · {label_key(k)}={_fmt_value(factors[k])}" for k in named
