@@ -559,6 +559,24 @@ def test_a_preset_variable_and_the_key_it_sets_are_one_swept_parameter():
                      "lqr · disturbance=paper", "lqr · disturbance=fast"}
 
 
+def test_a_horizon_is_never_named_after_a_gain_nor_its_points_joined():
+    """A c2 sweep at T = 5 s beside the paper's c2 = 4 at T = 10 s: the runs pair c2 = 4 with
+    T = 10, yet the gain does not set the horizon, so the names say both, the sweep's lines are
+    one per horizon, and the tables say the integrals are over different horizons."""
+    runs = [_run("actor_critic", 0, **{"controller.c2": c2, "sim.T": T}) for c2, T in ((2.0, 5.0), (8.0, 5.0),
+                                                                                      (4.0, 10.0))]
+    for r in runs:
+        r.metrics = pd.DataFrame(1.0, index=list(ERRORS), columns=list(INDICES))
+    conds = loading.group(runs)
+    assert sorted(c.label for c in conds) == ["actor_critic · c2=2", "actor_critic · c2=4 · sim.T=10",
+                                              "actor_critic · c2=8"]
+    assert {loading.series_label(c, "controller.c2", conds) for c in conds} == {
+        "actor_critic · sim.T=5", "actor_critic · sim.T=10"}
+    note = tables.index_table(conds).note
+    assert "2 different horizons sim.T (T = 5 s: actor_critic · c2=2, actor_critic · c2=8; T = 10 s: " in note
+    assert tables.horizon_note([c for c in conds if c.flat["sim.T"] == 5.0], "J") == ""
+
+
 def test_a_matrix_set_by_a_preset_variable_is_named_by_the_variable():
     """gains_cost sweeps vars.q and vars.r, which set the matrices controller.Q and R."""
     runs = [_run("lqr", 0, **{"vars.q": q, "vars.r": r, "controller.Q": ((q, 0.0), (0.0, q)),

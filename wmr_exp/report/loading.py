@@ -446,9 +446,17 @@ def label_keys(varying: list[str], dicts: list[dict]) -> list[str]:
     cols = {k: [_fmt_value(d.get(k)) for d in dicts] for k in varying}
     kept: list[str] = []
     for k in sorted(varying, key=rank):
-        if not determined(cols[k], [cols[j] for j in kept]):
+        if not determined(cols[k], [cols[j] for j in kept if _linked(j, k)]):
             kept.append(k)
     return [k for k in varying if k in kept]
+
+
+def _linked(a: str, b: str) -> bool:
+    """Can one of two factors set the other?  A group option sets its keys and a preset's
+    variable (``vars.*``) the key it is written into; two other keys are independent even when
+    the runs at hand pair their values (a gain sweep at T = 5 s beside the paper's gain at
+    T = 10 s must not name the horizon after the gain, nor join its points in one line)."""
+    return _is_option(a) or _is_option(b) or a.startswith("vars.") or b.startswith("vars.")
 
 
 def _usual_values(keys: list[str], dicts: list[dict]) -> dict[str, str]:
@@ -573,7 +581,8 @@ def swept_parameters(conds: list[Condition]) -> list[str]:
         vals = {numeric(c.factors.get(k)) for c in conds if k in c.factors}
         if None in vals or len(vals) < 2 or _is_option(k):
             continue
-        if not (options and determined(col[k], options)) and not any(determined(col[k], [col[j]]) for j in out):
+        if not (options and determined(col[k], options)) and not any(
+                _linked(j, k) and determined(col[k], [col[j]]) for j in out):
             out.append(k)
     return out
 
@@ -583,7 +592,7 @@ def series_label(cond: Condition, param: str, conds: list[Condition]) -> str:
     line in a sweep figure."""
     keys = sorted({k for c in conds for k in c.factors} - {param})
     p = [_fmt_value(c.factors.get(param)) for c in conds]
-    keys = [k for k in keys if not determined([_fmt_value(c.factors.get(k)) for c in conds], [p])]
+    keys = [k for k in keys if not (_linked(k, param) and determined([_fmt_value(c.factors.get(k)) for c in conds], [p]))]
     keys = label_keys(keys, [c.factors for c in conds])
     return cond.controller + "".join(f" · {label_key(k)}={_fmt_value(cond.factors.get(k))}"
                                      for k in keys if k in cond.factors)

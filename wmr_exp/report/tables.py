@@ -184,7 +184,7 @@ def index_table(conds) -> Table:
                       "interrupted and duplicate runs are not counted, and n says how many there were, e.g. "
                       "'3 (+1 diverged)'; a condition none of whose runs counts has its rows without values "
                       "(see the run table). tables/indices.csv adds the 95 % "
-                      "t-interval, min and max." + extra)
+                      "t-interval, min and max." + extra + horizon_note(conds, "ISE, ITSE, IAE and ITAE"))
 
 
 # ---- steady state -------------------------------------------------------------------------------
@@ -254,9 +254,26 @@ def run_level_table(conds) -> Table | None:
                  "conditions with the same Q, R.")
         if len(weights) <= 4:
             note += " " + "; ".join(f"Q = {q}, R = {r}: {', '.join(labels)}" for (q, r), labels in weights.items()) + "."
+    note += horizon_note(conds, "J, effort and chattering")
     return Table("run_indices", "Run-level indices, mean ± std over seeds", ["condition", "n",
                  *[RUN_LEVEL_COLUMNS[k] for k in keys]], rows, pd.DataFrame(data), align="lr" + "r" * len(keys),
                  note=note)
+
+
+def horizon_note(conds, what: str) -> str:
+    """A caveat when the counted conditions ran for different horizons (sim.T): integrals over
+    the run grow with it ("" when they share one)."""
+    horizons: dict[str, list[str]] = {}
+    for c in conds:
+        if c.n:
+            T = c.flat.get("sim.T")
+            horizons.setdefault(f"{float(T):g}" if isinstance(T, (int, float)) else str(T), []).append(c.label)
+    if len(horizons) < 2:
+        return ""
+    listed = "; ".join(f"T = {t} s: {', '.join(labels)}" for t, labels in horizons.items()) if len(conds) <= 6 else \
+        ", ".join(f"{t} s" for t in horizons)
+    return (f" The conditions ran for {len(horizons)} different horizons sim.T ({listed}): {what} integrate over "
+            "the run, so compare them only between conditions of one horizon.")
 
 
 def _weights(v) -> str:
