@@ -106,6 +106,17 @@ def test_every_file_the_pages_reference_exists(report):
         assert png.with_suffix(".svg").exists()
 
 
+def test_the_page_says_what_every_condition_shares(report):
+    out, _, _ = report
+    line = "Shared by every condition: plant=paper, trajectory=circle, disturbance=paper, T = 1 s, continuous mode."
+    assert line in (out / "index.html").read_text() and line in (out / "report.md").read_text()
+    from wmr_exp.report import build
+
+    runs = [_run("pd", 0, **{"plant.name": "paper", "sim.T": 5.0}), _run("lqr", 0, **{"plant.name": "mismatch",
+                                                                                   "sim.T": 5.0})]
+    assert build.shared_settings(loading.group(runs)) == " Shared by every condition: T = 5 s."
+
+
 def test_index_table_has_each_controller_with_its_seed_count(report, sweep):
     out, _, _ = report
     idx = pd.read_csv(out / "tables" / "indices.csv")

@@ -148,6 +148,23 @@ def _swap(tmp: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+SHARED = (("plant.name", "plant={}"), ("trajectory.name", "trajectory={}"), ("disturbance.name", "disturbance={}"),
+          ("sim.T", "T = {:g} s"), ("sim.mode", "{} mode"))
+
+
+def shared_settings(conds) -> str:
+    """The scenario settings every counted condition shares (names leave them out, so without
+    this line a report of one scenario never said which): " Shared by every condition: ..."."""
+    usable = [c for c in conds if c.n]
+    parts = []
+    for key, form in SHARED:
+        vals = {repr(c.flat.get(key)) for c in usable}
+        v = usable[0].flat.get(key) if usable else None
+        if len(vals) == 1 and v is not None:
+            parts.append(form.format(float(v) if key == "sim.T" else v))
+    return f" Shared by every condition: {', '.join(parts)}." if parts else ""
+
+
 def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: int = 1) -> Context:
     colors = figures.condition_colors(conds)
     n_ok = sum(r.included for r in runs)
@@ -160,7 +177,7 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
                   f"{stats['failed']} failed, "
                   + (f"{stats['interrupted']} interrupted, " if stats["interrupted"] else "")
                   + f"{stats['skipped']} skipped; {n_ok} counted in means over "
-                  f"{sum(c.n > 0 for c in conds)} condition(s)."),
+                  f"{sum(c.n > 0 for c in conds)} condition(s)." + shared_settings(conds)),
         runs=runs, conds=conds, colors=colors)
     usable = [c for c in conds if c.n > 0]
     ctx.rep = {c.label: representative(c) for c in usable}

@@ -556,7 +556,9 @@ def fig_overlay_weights(stem, conds, colors, formats):
         if one_optimum:
             ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
         _log_if_wide(ax)
-        ax.set_ylabel(rf"{name}" "\n" rf"$\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$")
+        # the formula as the panel's title: as a two-line y label it ran into the next panel's
+        ax.set_title(rf"{name}: $\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$", loc="left", fontsize=7, pad=2)
+        ax.set_ylabel("relative error")
     axes[0, 0].set_xlim(0, max(c.included[0].signals["t"].iloc[-1] for c in conds))
     axes[-1, 0].set_xlabel("t [s]")
     h = [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} ({c.counted})") for c in conds]
