@@ -1035,3 +1035,18 @@ def test_the_paths_figure_draws_every_seed_from_the_pose_it_started_at(report, t
     assert len(pd_starts) == 3  # one draw per seed
     assert figures._wrap_label("lqr · disturbance=paper · trajectory=circle (n=6)", 34) == \
         "lqr · disturbance=paper\ntrajectory=circle (n=6)"
+
+
+def test_the_weights_claim_says_why_the_weights_have_not_settled():
+    """Ŵc and Ŵa each constant after 2 s but 40 % apart: the claim fails on the gap and says so
+    (it said "not settled by the end", while both weights were within 2 % of their final values)."""
+    import pandas as pd
+
+    t = np.linspace(0.0, 6.0, 61)
+    frame = pd.DataFrame({"t": t, **{f"Wc_{i}": np.full_like(t, 10.0) for i in range(3)},
+                          **{f"Wa_{i}": np.full_like(t, 6.0) for i in range(3)}})
+    run = types.SimpleNamespace(signals=frame, summary={"t_end": 6.0}, flat={"sim.T": 6.0})
+    check = claims.weights_settle(run)
+    assert not check.holds
+    assert "Ŵc within 0.0% of its final value, Ŵa within 0.0%" in check.text
+    assert check.text.endswith("not settled by the end: Ŵa and Ŵc still differ by more than 2 %")

@@ -117,11 +117,15 @@ def weights_settle(run) -> Check:
     # when both have settled: the last time either leaves its 2 % band or the two differ by > 2 %
     full = run.signals
     Wc, Wa, t = _w(full, "Wc"), _w(full, "Wa"), full["t"].to_numpy()
+    apart = nrm(Wa - Wc, axis=1) > 0.02 * np.maximum(nrm(Wc, axis=1), 1e-12)
     bad = ((nrm(Wc - Wc[-1], axis=1) > 0.02 * nrm(Wc[-1])) | (nrm(Wa - Wa[-1], axis=1) > 0.02 * nrm(Wa[-1]))
-           | (nrm(Wa - Wc, axis=1) > 0.02 * np.maximum(nrm(Wc, axis=1), 1e-12)))
+           | apart)
     idx = np.flatnonzero(bad)
+    # at the last sample only the gap can be out of its band (each weight is at its final value)
     settled = (f"settled by t = {t[idx[-1] + 1]:.3g} s" if idx.size and idx[-1] + 1 < len(t)
-               else ("settled from the start" if not idx.size else "not settled by the end"))
+               else ("settled from the start" if not idx.size else
+                     "not settled by the end: Ŵa and Ŵc still differ by more than 2 %"
+                     if apart[-1] else "not settled by the end"))
     return Check(worst <= 0.02, worst,
                  f"for t ≥ 2 s: Ŵc within {dev_c:.1%} of its final value, Ŵa within {dev_a:.1%}, "
                  f"max ‖Ŵa−Ŵc‖/‖Ŵc‖ = {gap:.1%}; {settled}")
