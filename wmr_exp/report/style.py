@@ -54,8 +54,10 @@ FIXED = {
     "lqr": "#009E73",
     "actor_critic_plus": "#CC79A7",
     "mlp_actor_critic": "#E69F00",
+    "pd_tuned": "#882255",  # wine: apart from pd's vermilion and from actor_critic's light shades
 }
-SPARE = ("#56B4E9", "#F0E442", "#000000", "#999999", "#882255", "#44AA99")
+# yellow last: on white it is the hardest to see
+SPARE = ("#56B4E9", "#44AA99", "#999999", "#000000", "#F0E442")
 
 REFERENCE = dict(color="0.15", linestyle=(0, (4, 2)), linewidth=0.9)  # reference / desired signals
 OPTIMUM = dict(color="0.15", linestyle=(0, (1, 1.5)), linewidth=1.0)  # W*

@@ -184,7 +184,8 @@ def index_table(conds) -> Table:
                       "interrupted and duplicate runs are not counted, and n says how many there were, e.g. "
                       "'3 (+1 diverged)'; a condition none of whose runs counts has its rows without values "
                       "(see the run table). tables/indices.csv adds the 95 % "
-                      "t-interval, min and max." + extra + horizon_note(conds, "ISE, ITSE, IAE and ITAE"))
+                      "t-interval, min and max. Units, with u the error's (e_x, e_y: m; e_θ: rad; e_v: m/s; "
+                      "e_ω: rad/s): ISE u² s, ITSE u² s², IAE u s, ITAE u s²." + extra + horizon_note(conds, "ISE, ITSE, IAE and ITAE"))
 
 
 # ---- steady state -------------------------------------------------------------------------------
