@@ -108,13 +108,16 @@ def test_every_file_the_pages_reference_exists(report):
 
 def test_the_page_says_what_every_condition_shares(report):
     out, _, _ = report
-    line = "Shared by every condition: plant=paper, trajectory=circle, disturbance=paper, T = 1 s, continuous mode."
+    line = ("Shared by every condition: plant=paper, trajectory=circle, disturbance=paper, T = 1 s, continuous mode, "
+            "start q0 = [1,1,0.523599].")
     assert line in (out / "index.html").read_text() and line in (out / "report.md").read_text()
     from wmr_exp.report import build
 
     runs = [_run("pd", 0, **{"plant.name": "paper", "sim.T": 5.0}), _run("lqr", 0, **{"plant.name": "mismatch",
                                                                                    "sim.T": 5.0})]
     assert build.shared_settings(loading.group(runs)) == " Shared by every condition: T = 5 s."
+    runs = [_run(c, 0, **{"sim.q0_spread": (0.5, 0.5, 3.0)}) for c in ("pd", "lqr")]
+    assert build.shared_settings(loading.group(runs)) == " Shared by every condition: T = 20 s, q0_spread = [0.5,0.5,3]."
 
 
 def test_index_table_has_each_controller_with_its_seed_count(report, sweep):
@@ -160,6 +163,8 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     # the count says what it leaves out, wherever a count is shown
     md = (out / "tables" / "indices.md").read_text()
     assert "| e_x | pd | 2 (+1 diverged, 1 failed, 1 interrupted) |" in md
+    for name in ("run_indices", "steady_state"):
+        assert "| pd | 2 (+1 diverged, 1 failed, 1 interrupted) |" in (out / "tables" / f"{name}.md").read_text()
     _, conds = loading.load([sweep], log=io.StringIO())
     (pd_cond,) = [c for c in conds if c.label == "pd"]
     assert pd_cond.counted == "n=2; 1 diverged, 1 failed, 1 interrupted"
@@ -466,7 +471,7 @@ def test_the_steady_state_table_names_the_worst_seed(report, sweep):
     def cond(label, values, columns=("ISE", "rms_ss")):
         included = [types.SimpleNamespace(seed=i, run_id=f"{label}{i}", metrics=pd.DataFrame(
             {"ISE": 1.0, "rms_ss": v}, index=list(ERRORS))[list(columns)]) for i, v in enumerate(values)]
-        return types.SimpleNamespace(label=label, controller=label, n=len(values), included=included)
+        return types.SimpleNamespace(label=label, controller=label, n=len(values), included=included, left_out="")
 
     t = tables.steady_state_table([cond("good", [0.01, 0.01, 0.01]), cond("mlp", [0.01, 2.0, 0.02])])
     assert t.rows[0][2] == "0.0100" and t.rows[1][2] == "0.0200 (max 2.00, seed 1)"
@@ -491,8 +496,9 @@ def test_report_md_states_each_table_note_once(report):
 def test_latex_escaping():
     assert tables.latex_escape("a_b & 5 % ± Ŵc") == r"a\_b \& 5 \% $\pm$ $\hat W_c$"
     assert tables.latex_escape("effort ∫τᵀτ dt, Σ|Δτ|, Ŵa−Ŵ") == \
-        r"effort $\int$$\tau$$^\top$$\tau$ dt, $\Sigma$|$\Delta$$\tau$|, $\hat W_a$-$\hat W$".replace("$$", "")
+        r"effort $\int\tau^\top\tau$ dt, $\Sigma|\Delta\tau|$, $\hat W_a$-$\hat W$"
     assert tables.latex_escape("e_θ") == r"$e_\theta$"
+    assert tables.latex_escape("peak |τ| < 5, ξ ½ “q”") == r"peak $|\tau|$ $<$ 5, $\xi$ $\frac{1}{2}$ ``q''"
     assert tables.fmt(0.000123) == "1.23e-04" and tables.fmt(12.345) == "12.3" and tables.fmt(None) == "—"
 
 
@@ -625,8 +631,8 @@ def test_a_report_of_many_conditions_draws_a_grid_and_no_overlays(sweep, tmp_pat
     to 1 so that the fixture's two controllers count as many."""
     from wmr_exp.report import figures
 
-    for limit, left, note in ((1, ["overlay_weights.png"], "No overlaid error curves: 2 conditions"),
-                              (0, [], "No overlaid error and weight curves: 2 conditions")):
+    for limit, left, note in ((1, ["overlay_weights.png"], "No overlaid error curves and paths: 2 conditions"),
+                              (0, [], "No overlaid error and weight curves and paths: 2 conditions")):
         # (one learner condition: its weights overlay stays up to a limit of 1)
         monkeypatch.setattr(figures, "MANY_CONDITIONS", limit)
         out = tmp_path / f"many{limit}"

@@ -149,7 +149,8 @@ def _swap(tmp: Path, out: Path) -> None:
 
 
 SHARED = (("plant.name", "plant={}"), ("trajectory.name", "trajectory={}"), ("disturbance.name", "disturbance={}"),
-          ("sim.T", "T = {:g} s"), ("sim.mode", "{} mode"))
+          ("sim.T", "T = {:g} s"), ("sim.mode", "{} mode"), ("sim.q0", "start q0 = {}"),
+          ("sim.q0_spread", "q0_spread = {}"))
 
 
 def shared_settings(conds) -> str:
@@ -160,8 +161,12 @@ def shared_settings(conds) -> str:
     for key, form in SHARED:
         vals = {repr(c.flat.get(key)) for c in usable}
         v = usable[0].flat.get(key) if usable else None
-        if len(vals) == 1 and v is not None:
-            parts.append(form.format(float(v) if key == "sim.T" else v))
+        if len(vals) != 1 or v is None:
+            continue
+        if key == "sim.q0_spread" and not any(float(x) for x in v):
+            continue  # no perturbation: nothing to say
+        parts.append(form.format(float(v) if key == "sim.T" else
+                                 loading._fmt_value(v) if key.startswith("sim.q0") else v))
     return f" Shared by every condition: {', '.join(parts)}." if parts else ""
 
 

@@ -121,7 +121,8 @@ def overlay_note(ctx) -> str:
     notes = []
     if not ctx.cross["overlay_errors"]:
         n = sum(c.n > 0 for c in ctx.conds)
-        what = "error curves" if ctx.cross.get("overlay_weights") else "error and weight curves"
+        what = ("error curves and paths" if ctx.cross.get("overlay_weights")
+                else "error and weight curves and paths")
         notes.append(f"No overlaid {what}: {n} conditions, more than the {figures.MANY_CONDITIONS} one figure "
                      "can tell apart. The index tables and Fig. 12 compare them all; the run pages show each "
                      "condition's curves.")

@@ -99,8 +99,12 @@ _LATEX_UNICODE = {"±": r"$\pm$", "·": r"$\cdot$", "≤": r"$\le$", "≥": r"$\
                   "×": r"$\times$", "∞": r"$\infty$", "d̂": r"$\hat d$", "π": r"$\pi$", "—": "---",
                   "δ": r"$\delta$", "σ": r"$\sigma$", "κ": r"$\kappa$", "β": r"$\beta$", "Φ": r"$\Phi$",
                   "∈": r"$\in$", "≠": r"$\ne$", "μ": r"$\mu$", "³": r"$^3$", "∫": r"$\int$", "ᵀ": r"$^\top$",
-                  "Σ": r"$\Sigma$", "Δ": r"$\Delta$", "Ŵc": r"$\hat W_c$", "Ŵa": r"$\hat W_a$"}
-_LATEX_TOKENS = ("d̂", "Ŵc", "Ŵa")  # several characters, one symbol
+                  "Σ": r"$\Sigma$", "Δ": r"$\Delta$", "Ŵc": r"$\hat W_c$", "Ŵa": r"$\hat W_a$",
+                  # text-mode | < > print as other glyphs in LaTeX's default font encoding
+                  "|": r"$|$", "<": r"$<$", ">": r"$>$", "ξ": r"$\xi$", "½": r"$\frac{1}{2}$", "η̇": r"$\dot\eta$",
+                  "’": "'", "‘": "`", "“": "``", "”": "''", "ρ": r"$\rho$", "ψ": r"$\psi$", "φ": r"$\varphi$",
+                  "ζ": r"$\zeta$", "α": r"$\alpha$", "ε": r"$\varepsilon$", "∂": r"$\partial$", "∇": r"$\nabla$"}
+_LATEX_TOKENS = ("d̂", "Ŵc", "Ŵa", "η̇")  # several characters, one symbol
 
 
 def latex_escape(s) -> str:
@@ -152,6 +156,11 @@ def pm(d: dict) -> str:
     return f"{fmt(d['mean'])} ± {fmt(d['std'], 2)}"
 
 
+def count_cell(c) -> str:
+    """A table's n: the seeds counted, and the runs of the condition that are not ("3 (+1 diverged)")."""
+    return f"{c.n} (+{c.left_out})" if c.left_out else str(c.n)
+
+
 # ---- the index table -------------------------------------------------------------------------
 def index_table(conds) -> Table:
     """Performance indices (38)-(41): per condition and error, mean ± std over the included seeds."""
@@ -162,7 +171,7 @@ def index_table(conds) -> Table:
         excl = len(c.runs) - c.n
         # a condition none of whose runs counts keeps its rows (no values): a comparison must
         # not lose a controller because every run of it diverged
-        count = f"{c.n} (+{c.left_out})" if c.left_out else str(c.n)
+        count = count_cell(c)
         for e in ERRORS:
             row = [ERROR_NAME[e], c.label, count]
             for idx in INDICES:
@@ -201,7 +210,7 @@ def steady_state_table(conds) -> Table | None:
     for c in conds:
         if c.n == 0 or not all("rms_ss" in r.metrics.columns for r in c.included):
             continue
-        row = [c.label, str(c.n)]
+        row = [c.label, count_cell(c)]
         for e in ERRORS:
             v = np.array([r.metrics.loc[e, "rms_ss"] for r in c.included], float)
             k = int(np.nanargmax(v)) if np.isfinite(v).any() else 0
@@ -219,7 +228,7 @@ def steady_state_table(conds) -> Table | None:
                  rows, pd.DataFrame(data), align="lr" + "r" * len(ERRORS),
                  note="rms_ss of metrics.csv, √(∫ e² dt / (T/4)) over [3T/4, T], runs with status ok. A run "
                       "ends ok when its numerics do not diverge, also when it does not track: the worst seed "
-                      "shows such runs (e_θ is not wrapped, so a robot that spins has a large e_θ). "
+                      "shows such runs (e_θ is wrapped to [−π, π): a robot that spins shows in e_x, e_y and e_v). "
                       "tables/steady_state.csv adds the mean, std, min and the worst run's directory.")
 
 
@@ -237,7 +246,7 @@ def run_level_table(conds) -> Table | None:
     for c in conds:
         if c.n == 0:
             continue
-        row = [c.label, str(c.n)]
+        row = [c.label, count_cell(c)]
         for k in keys:
             d = mean_spread([r.run_indices[k] for r in c.included if k in r.run_indices])
             data.append({"condition": c.label, "controller": c.controller, "index": k, **d})
@@ -349,7 +358,8 @@ def convergence_table(conds) -> Table | None:
             return base + (f" ({never} never)" if 0 < never < len(v) else "")
 
         wc_mean = np.mean(np.array(sub["Wc_T"].tolist()), axis=0)
-        rows.append([c.label, str(len(sub)), _vec(wc_mean), _vec(sub["W_star"].iloc[0]),
+        count = count_cell(c) if len(sub) == c.n else str(len(sub))
+        rows.append([c.label, count, _vec(wc_mean), _vec(sub["W_star"].iloc[0]),
                      col("rel_err_critic"), col("rel_err_actor"), col("actor_critic_gap"),
                      col("rel_err_critic_vs_paper"), times("t_settle_critic"), times("t_within_5pct_of_W_star"),
                      col("min_diag_Gamma_T")])
