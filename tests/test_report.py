@@ -199,6 +199,18 @@ def test_a_failed_runs_setting_does_not_rename_the_conditions_that_ran(sweep, tm
     assert [(c.label, c.n, c.left_out) for c in conds] == [("pd", 2, ""), ("pd · sim.rtol=2", 0, "1 failed")]
 
 
+def test_sweep_lines_are_named_as_the_conditions_are():
+    """A failed pd job's sim.rtol is a factor of every pd condition: the lines of a c2 sweep, like
+    the conditions, leave it out (they read "pd · c2=2 · sim.rtol=1e-07")."""
+    runs = [_run("pd", 0, **{"controller.c2": c2, "sim.rtol": 1e-7}) for c2 in (2.0, 8.0)]
+    bad = _run("pd", 0, **{"controller.c2": 4.0, "sim.rtol": 2.0})
+    bad.status = "failed"
+    others = [_run("lqr", 0, **{"controller.c2": c2}) for c2 in (2.0, 8.0)]  # no sim.rtol factor
+    conds = loading.group(runs + [bad] + others)
+    drawn = [c for c in conds if c.n]
+    assert {loading.series_label(c, "controller.c2", drawn) for c in drawn} == {"pd", "lqr"}
+
+
 def test_a_run_that_diverged_at_the_start_is_counted_as_diverged(tmp_path):
     """No samples to read (diverged at t = 0): the run is diverged, as its summary says and the
     sweep table counts it, not skipped as unreadable."""
@@ -587,8 +599,8 @@ def test_a_horizon_is_never_named_after_a_gain_nor_its_points_joined():
     conds = loading.group(runs)
     assert sorted(c.label for c in conds) == ["actor_critic · c2=2", "actor_critic · c2=4 · sim.T=10",
                                               "actor_critic · c2=8"]
-    assert {loading.series_label(c, "controller.c2", conds) for c in conds} == {
-        "actor_critic · sim.T=5", "actor_critic · sim.T=10"}
+    assert {loading.series_label(c, "controller.c2", conds) for c in conds} == {  # named as the conditions
+        "actor_critic", "actor_critic · sim.T=10"}
     note = tables.index_table(conds).note
     assert "2 different horizons sim.T (T = 5 s: actor_critic · c2=2, actor_critic · c2=8; T = 10 s: " in note
     assert tables.horizon_note([c for c in conds if c.flat["sim.T"] == 5.0], "J") == ""
@@ -1056,3 +1068,12 @@ def test_the_weights_claim_says_why_the_weights_have_not_settled():
     assert not check.holds
     assert "Ŵc within 0.0% of its final value, Ŵa within 0.0%" in check.text
     assert check.text.endswith("not settled by the end: Ŵa and Ŵc still differ by more than 2 %")
+
+
+def test_a_wrap_of_e_theta_is_a_gap_in_its_curve():
+    from wmr_exp.report import figures
+
+    y = np.array([3.0, 3.1, -3.1, -3.0, -2.0])
+    got = figures._broken("e_theta", y)
+    assert np.isnan(got[2]) and np.array_equal(np.delete(got, 2), np.delete(y, 2))
+    assert np.array_equal(figures._broken("e_x", y), y)  # only the angle wraps

@@ -98,12 +98,23 @@ def fig_velocity(stem, frame, color, formats):
                      labels=("robot", "desired (15)"))
 
 
+def _broken(name, y):
+    """e_θ (wrapped to [−π, π)) with a gap where it wraps, so the wrap is not drawn as a stroke
+    across the panel; other signals as they are."""
+    y = np.asarray(y, dtype=float)
+    if name != "e_theta" or len(y) < 2:
+        return y
+    y = y.copy()
+    y[1:][np.abs(np.diff(y)) > np.pi] = np.nan
+    return y
+
+
 def _errors(stem, frame, color, names, formats, height):
     t = frame["t"].to_numpy()
     fig, axes = style.figure(height, nrows=len(names))
     for ax, n in zip(axes[:, 0], names):
         ax.axhline(0.0, color="0.5", linewidth=0.6)
-        ax.plot(t, frame[n], color=color)
+        ax.plot(t, _broken(n, frame[n]), color=color)
         ax.set_ylabel(ylabel(n))
     _t_axis(axes, t)
     return style.save(fig, stem, formats)
@@ -424,7 +435,7 @@ def fig_overlay_errors(stem, conds, colors, formats):
             t, ys = _stack(c, e)
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
-            ax.plot(t, np.median(ys, 0), color=colors[c.label], linestyle=dash[c.label])
+            ax.plot(t, _broken(e, np.median(ys, 0)), color=colors[c.label], linestyle=dash[c.label])
         ax.set_ylabel(ylabel(e))
     t_end = max(c.included[0].signals["t"].iloc[-1] for c in conds)
     axes[0, 0].set_xlim(0, t_end)

@@ -590,12 +590,20 @@ def swept_parameters(conds: list[Condition]) -> list[str]:
 def series_label(cond: Condition, param: str, conds: list[Condition]) -> str:
     """A condition's name without the swept ``param`` and the factors it fixes: the name of its
     line in a sweep figure."""
-    keys = sorted({k for c in conds for k in c.factors} - {param})
-    p = [_fmt_value(c.factors.get(param)) for c in conds]
-    keys = [k for k in keys if not (_linked(k, param) and determined([_fmt_value(c.factors.get(k)) for c in conds], [p]))]
-    keys = label_keys(keys, [c.factors for c in conds])
+    # named as the conditions are, among the drawn conditions of its controller (lines of other
+    # controllers differ by name): only keys that vary among them (a factor another condition
+    # gave the controller, e.g. a failed job's sim.rtol, may not), not those the parameter sets,
+    # and without the value most of them share
+    mine = [c for c in conds if c.controller == cond.controller] or [cond]
+    keys = sorted({k for c in mine for k in c.factors} - {param})
+    p = [_fmt_value(c.factors.get(param)) for c in mine]
+    keys = [k for k in keys if len({_fmt_value(c.factors.get(k)) for c in mine}) > 1
+            and not (_linked(k, param) and determined([_fmt_value(c.factors.get(k)) for c in mine], [p]))]
+    keys = label_keys(keys, [c.factors for c in mine])
+    usual = _usual_values(keys, [c.factors for c in mine])
     return cond.controller + "".join(f" · {label_key(k)}={_fmt_value(cond.factors.get(k))}"
-                                     for k in keys if k in cond.factors)
+                                     for k in keys if k in cond.factors
+                                     and _fmt_value(cond.factors.get(k)) != usual.get(k))
 
 
 __all__ = ["Run", "Condition", "ReportInputError", "load", "load_signals", "discover", "read_run",
