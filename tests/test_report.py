@@ -1077,3 +1077,29 @@ def test_a_wrap_of_e_theta_is_a_gap_in_its_curve():
     got = figures._broken("e_theta", y)
     assert np.isnan(got[2]) and np.array_equal(np.delete(got, 2), np.delete(y, 2))
     assert np.array_equal(figures._broken("e_x", y), y)  # only the angle wraps
+
+
+def test_paths_of_very_different_extents_get_axes_per_panel(monkeypatch):
+    """Paths 2 m and 4 km across: each panel its own square box (shared axes flattened the small
+    one to a dot); of similar extents: shared axes."""
+    import pandas as pd
+
+    from wmr_exp.report import figures, style
+
+    def cond(label, scale):
+        t = np.linspace(0.0, 1.0, 21)
+        sig = pd.DataFrame({"t": t, "x": scale * t, "y": 0.1 * scale * t ** 2, "x_d": scale * t, "y_d": 0 * t})
+        run = types.SimpleNamespace(signals=sig)
+        return types.SimpleNamespace(label=label, controller="pd", n=1, included=[run], counted="n=1")
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(fig) or [])
+    for scales, shared in (((2.0, 4000.0), False), ((2.0, 3.0), True)):
+        conds = [cond(f"c{s}", s) for s in scales]
+        figures.fig_overlay_paths(Path("unused"), conds, {c.label: "#333333" for c in conds}, ("png",))
+        a, b = [ax for ax in drawn[-1].axes if ax.get_visible() and ax.get_title()]
+        assert (a.get_xlim() == b.get_xlim()) is shared
+        if not shared:
+            for ax, s in ((a, 2.0), (b, 4000.0)):
+                (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+                assert x0 < 0 < s < x1 and x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(1.1 * s)

@@ -476,17 +476,24 @@ def fig_overlay_paths(stem, conds, colors, formats):
     ncols = min(len(shown), 3)
     nrows = -(-len(shown) // ncols)
     width = style.COLUMN if ncols == 1 else style.PAGE * ncols / 3
+    def box(cs):
+        xs = [v for c in cs for r in c.included for v in (r.signals["x"], r.signals["x_d"])]
+        ys = [v for c in cs for r in c.included for v in (r.signals["y"], r.signals["y_d"])]
+        return (*_finite_span(xs), *_finite_span(ys))
+
     # shared axes: one equal-aspect box around every panel's data (datalim would need unshared
-    # axes), and a figure as tall as that box needs (the layout does not resize for the aspect)
-    xs = [v for c in shown for r in c.included for v in (r.signals["x"], r.signals["x_d"])]
-    ys = [v for c in shown for r in c.included for v in (r.signals["y"], r.signals["y_d"])]
-    (x0, x1), (y0, y1) = (_finite_span(xs), _finite_span(ys))
+    # axes), and a figure as tall as that box needs (the layout does not resize for the aspect);
+    # each panel its own square box when the paths' extents are more than 10x apart (a 4 km line
+    # beside a 2 m figure eight flattened the eight to a dot)
+    sizes = [max(b[1] - b[0], b[3] - b[2], 1e-9) for b in (box([c]) for c in shown)]
+    shared = max(sizes) <= 10.0 * min(sizes)
+    x0, x1, y0, y1 = box(shown)
     pad = 0.05 * max(x1 - x0, y1 - y0, 1e-9)
     x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
-    aspect = min(3.0, max(0.3, (y1 - y0) / (x1 - x0)))
-    panel = width / ncols - 0.2  # in: a panel's axes box (the layout leaves its tick labels room)
+    aspect = min(3.0, max(0.3, (y1 - y0) / (x1 - x0))) if shared else 1.0
+    panel = width / ncols - (0.2 if shared else 0.45)  # in: a panel's axes box, beside its tick labels
     fig, axes = style.figure(0.8 + nrows * (panel * aspect + 0.3), width=width, nrows=nrows, ncols=ncols,
-                             sharex=True, sharey=True)
+                             sharex=shared, sharey=shared)
     for k, ax in enumerate(axes.flat):
         if k >= len(shown):
             ax.set_visible(False)
@@ -502,19 +509,28 @@ def fig_overlay_paths(stem, conds, colors, formats):
             ax.plot(sig["x"].iloc[0], sig["y"].iloc[0], "o", color=color, markersize=2.5)
         ax.plot(ref["x_d"].iloc[0], ref["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=3.5)
         ax.set_title(_wrap_label(f"{c.label} ({c.counted})", 34 if ncols > 1 else 60), fontsize=7, color=color)
-    axes[0, 0].set_xlim(x0, x1)
-    axes[0, 0].set_ylim(y0, y1)
+        if not shared:
+            b = box([c])
+            cx, cy, half = (b[0] + b[1]) / 2, (b[2] + b[3]) / 2, 0.55 * sizes[k]
+            ax.set_xlim(cx - half, cx + half)
+            ax.set_ylim(cy - half, cy + half)
+    if shared:
+        axes[0, 0].set_xlim(x0, x1)
+        axes[0, 0].set_ylim(y0, y1)
     for ax in axes.flat:
         ax.set_aspect("equal", adjustable="box")
-    for ax in axes[-1, :]:
+    for ax in (axes[-1, :] if shared else axes.flat):  # unshared: each panel its own scale
         ax.set_xlabel("x [m]")
     for ax in axes[:, 0]:
         ax.set_ylabel("y [m]")
-    _legend_top(fig, [Line2D([], [], **style.REFERENCE, label="reference"),
-                      Line2D([], [], color="0.3", linewidth=0.6, label="robot, one line per seed"),
-                      Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=2.5, label="start"),
-                      Line2D([], [], marker="o", mfc="white", mec="0.15", linestyle="none", markersize=3.5,
-                             label="reference start")], ncol=2)
+    handles = [Line2D([], [], **style.REFERENCE, label="reference"),
+               Line2D([], [], color="0.3", linewidth=0.6, label="robot, one line per seed"),
+               Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=2.5, label="start"),
+               Line2D([], [], marker="o", mfc="white", mec="0.15", linestyle="none", markersize=3.5,
+                      label="reference start")]
+    if not shared:
+        handles.append(Line2D([], [], linestyle="none", label="axes per panel: extents over 10× apart"))
+    _legend_top(fig, handles, ncol=2)
     return style.save(fig, stem, formats)
 
 
