@@ -1103,3 +1103,15 @@ def test_paths_of_very_different_extents_get_axes_per_panel(monkeypatch):
             for ax, s in ((a, 2.0), (b, 4000.0)):
                 (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
                 assert x0 < 0 < s < x1 and x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(1.1 * s)
+
+
+def test_runs_that_differ_only_in_an_unset_preset_variable_are_one_condition():
+    """A preset's vars.q=5 (which sets Q = 5 I) beside plain runs with that Q: one condition,
+    named by the variable; a variable set to two values keeps two conditions."""
+    Q = ((5.0, 0.0), (0.0, 5.0))
+    runs = [_run("lqr", 0, **{"vars.q": 5.0, "controller.Q": Q}), _run("lqr", 1, **{"vars.q": None, "controller.Q": Q}),
+            _run("lqr", 0, **{"vars.q": 1.0, "controller.Q": ((1.0, 0.0), (0.0, 1.0))})]
+    conds = loading.group(runs)
+    assert [(c.label, c.n) for c in conds] == [("lqr · vars.q=1", 1), ("lqr · vars.q=5", 2)]
+    two = [_run("lqr", 0, **{"vars.q": 5.0, "vars.x": 1.0}), _run("lqr", 1, **{"vars.q": 5.0, "vars.x": 2.0})]
+    assert len(loading.group(two)) == 2

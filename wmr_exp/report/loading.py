@@ -486,6 +486,35 @@ def determined(col: list, by: list[list]) -> bool:
     return True
 
 
+def _merge_unset_variables(by_key: dict[tuple, list]) -> dict[tuple, list]:
+    """Join conditions whose configs differ only in preset variables (``vars.*``) that some of
+    them leave unset: a variable acts only through the keys it is written into, so runs of a
+    preset with ``vars.q=5`` and plain runs with the Q that sets are one experiment (they were
+    two conditions, ``lqr · vars.q=5`` and ``lqr · vars.q=None``, with identical results).  The
+    joined condition keeps the value that is set.  Conditions that set a variable to different
+    values stay apart."""
+    groups: dict[tuple, list[tuple]] = {}
+    for key in by_key:
+        groups.setdefault(tuple(kv for kv in key if not kv[0].startswith("vars.")), []).append(key)
+    out: dict[tuple, list] = {}
+    for real, keys in groups.items():
+        merged: dict[str, object] = {}
+        ok = len(keys) > 1
+        for key in keys:
+            for k, v in key:
+                if k.startswith("vars.") and v is not None:
+                    if merged.setdefault(k, v) != v:
+                        ok = False
+        if not ok:
+            for key in keys:
+                out[key] = by_key[key]
+            continue
+        joined = tuple(sorted((*real, *((k, merged.get(k)) for k in
+                                        {k for key in keys for k, _ in key if k.startswith("vars.")}))))
+        out[joined] = [r for key in keys for r in by_key[key]]
+    return out
+
+
 def group(runs: list[Run]) -> list[Condition]:
     """Conditions of the readable (ok or diverged) runs, labelled and ordered; marks which
     runs are included in means (status ok, first of its seed in its condition)."""
@@ -496,6 +525,7 @@ def group(runs: list[Run]) -> list[Condition]:
             continue
         key = tuple(sorted((k, v) for k, v in r.flat.items() if is_factor(k)))
         by_key.setdefault(key, []).append(r)
+    by_key = _merge_unset_variables(by_key)
     per_ctrl: dict[str, list[tuple]] = {}
     for key, rs in by_key.items():
         per_ctrl.setdefault(rs[0].controller, []).append(key)
