@@ -32,6 +32,16 @@ DESCRIPTIONS = {
 
 
 @njit
+def _lemniscate(tp, t, o=0):
+    """The first four time derivatives of the figure eight's path, (ẋ, ẏ, ẍ, ÿ, x⃛, y⃛, x⁗, y⁗)."""
+    a, om = tp[o + TR_A], tp[o + TR_OM]
+    s1, c1 = math.sin(om * t), math.cos(om * t)
+    s2, c2 = math.sin(2 * om * t), math.cos(2 * om * t)
+    return (a * om * c1, a * om * c2, -a * om * om * s1, -2 * a * om * om * s2,
+            -a * om**3 * c1, -4 * a * om**3 * c2, a * om**4 * s1, 8 * a * om**4 * s2)
+
+
+@njit
 def velocity(tp, t, o=0):
     """(v_r, w_r, v̇_r, ẇ_r) at time t (the parameters at tp[o:o + N_TRAJ], see plant.gain)."""
     if tp[o + TR_KIND] == HARMONIC:
@@ -40,12 +50,7 @@ def velocity(tp, t, o=0):
         vr = tp[o + TR_V0] + av * math.sin(omv * t + phv)
         wr = tp[o + TR_W0] + aw * math.sin(omw * t + phw)
         return vr, wr, av * omv * math.cos(omv * t + phv), aw * omw * math.cos(omw * t + phw)
-    a, om = tp[o + TR_A], tp[o + TR_OM]
-    s1, c1 = math.sin(om * t), math.cos(om * t)
-    s2, c2 = math.sin(2 * om * t), math.cos(2 * om * t)
-    xd1, yd1 = a * om * c1, a * om * c2
-    xd2, yd2 = -a * om * om * s1, -2 * a * om * om * s2
-    xd3, yd3 = -a * om**3 * c1, -4 * a * om**3 * c2
+    xd1, yd1, xd2, yd2, xd3, yd3, _, _ = _lemniscate(tp, t, o)
     v2 = xd1 * xd1 + yd1 * yd1
     vr = math.sqrt(v2)
     num = xd1 * yd2 - yd1 * xd2
@@ -65,13 +70,7 @@ def acceleration(tp, t, o=0):
         av, omv, phv = tp[o + TR_AV], tp[o + TR_OMV], tp[o + TR_PHV]
         aw, omw, phw = tp[o + TR_AW], tp[o + TR_OMW], tp[o + TR_PHW]
         return -av * omv * omv * math.sin(omv * t + phv), -aw * omw * omw * math.sin(omw * t + phw)
-    a, om = tp[o + TR_A], tp[o + TR_OM]
-    s1, c1 = math.sin(om * t), math.cos(om * t)
-    s2, c2 = math.sin(2 * om * t), math.cos(2 * om * t)
-    xd1, yd1 = a * om * c1, a * om * c2
-    xd2, yd2 = -a * om * om * s1, -2 * a * om * om * s2
-    xd3, yd3 = -a * om**3 * c1, -4 * a * om**3 * c2
-    xd4, yd4 = a * om**4 * s1, 8 * a * om**4 * s2
+    xd1, yd1, xd2, yd2, xd3, yd3, xd4, yd4 = _lemniscate(tp, t, o)
     v2 = xd1 * xd1 + yd1 * yd1
     vr = math.sqrt(v2)
     s = xd1 * xd2 + yd1 * yd2  # ½ d(v²)/dt
