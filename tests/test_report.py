@@ -1115,3 +1115,23 @@ def test_runs_that_differ_only_in_an_unset_preset_variable_are_one_condition():
     assert [(c.label, c.n) for c in conds] == [("lqr · vars.q=1", 1), ("lqr · vars.q=5", 2)]
     two = [_run("lqr", 0, **{"vars.q": 5.0, "vars.x": 1.0}), _run("lqr", 1, **{"vars.q": 5.0, "vars.x": 2.0})]
     assert len(loading.group(two)) == 2
+
+
+def test_the_paths_figure_draws_a_diverged_run_up_to_where_it_stopped(sweep, monkeypatch):
+    from wmr_exp.report import figures, style
+
+    _, conds = loading.load([sweep / "2_pd_s0", sweep / "3_pd_s1", sweep / "4_pd_s2"], log=io.StringIO())
+    (c,) = conds
+    (div,) = [r for r in c.runs if r.status == "diverged"]
+    assert c.n == 2 and div.signals is not None and len(div.signals) > 1
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(fig) or [])
+    figures.fig_overlay_paths(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    ax = [a for a in drawn[0].axes if a.get_title()][0]
+    lines = ax.get_lines()
+    assert len(lines) == 1 + 2 * c.n + 3 + 1  # reference, the counted runs, the diverged one, reference start
+    path, start, stop = lines[1 + 2 * c.n: 4 + 2 * c.n]
+    np.testing.assert_array_equal(path.get_xdata(), div.signals["x"].to_numpy())
+    assert path.get_linestyle() != "-" and stop.get_marker() == "x"
+    assert stop.get_xdata()[0] == div.signals["x"].iloc[-1] and start.get_xdata()[0] == div.signals["x"].iloc[0]
+    assert "diverged run" in [t.get_text() for t in drawn[0].legends[0].get_texts()][-1]

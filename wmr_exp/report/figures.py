@@ -457,6 +457,12 @@ def _wrap_label(label: str, width: int) -> str:
     return "\n".join(lines)
 
 
+def _diverged(c) -> list:
+    """A condition's diverged runs that have signals to draw."""
+    return [r for r in getattr(c, "runs", []) if r.status == "diverged" and r.signals is not None
+            and len(r.signals)]
+
+
 def _finite_span(series) -> tuple[float, float]:
     """(min, max) of the finite values of several series ((0, 1) if there are none)."""
     v = np.concatenate([np.asarray(x, dtype=float) for x in series])
@@ -507,6 +513,14 @@ def fig_overlay_paths(stem, conds, colors, formats):
             sig = r.signals
             ax.plot(sig["x"], sig["y"], color=color, linewidth=0.6, alpha=alpha)
             ax.plot(sig["x"].iloc[0], sig["y"].iloc[0], "o", color=color, markersize=2.5)
+        # the condition's diverged runs, up to where they stopped (a study of initial poses asks
+        # which starts diverge); not in the axes' box, which they may leave
+        for r in _diverged(c):
+            x, y = r.signals["x"].to_numpy(float), r.signals["y"].to_numpy(float)
+            ok = np.isfinite(x) & np.isfinite(y)
+            ax.plot(x[ok], y[ok], color="0.35", linewidth=0.6, linestyle=(0, (2, 1.5)))
+            ax.plot(x[ok][:1], y[ok][:1], "o", color="0.35", markersize=2.5)
+            ax.plot(x[ok][-1:], y[ok][-1:], "x", color="0.35", markersize=4)
         ax.plot(ref["x_d"].iloc[0], ref["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=3.5)
         ax.set_title(_wrap_label(f"{c.label} ({c.counted})", 34 if ncols > 1 else 60), fontsize=7, color=color)
         if not shared:
@@ -528,6 +542,9 @@ def fig_overlay_paths(stem, conds, colors, formats):
                Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=2.5, label="start"),
                Line2D([], [], marker="o", mfc="white", mec="0.15", linestyle="none", markersize=3.5,
                       label="reference start")]
+    if any(_diverged(c) for c in shown):
+        handles.append(Line2D([], [], color="0.35", linewidth=0.6, linestyle=(0, (2, 1.5)),
+                              label="diverged run (× where it stopped)"))
     if not shared:
         handles.append(Line2D([], [], linestyle="none", label="axes per panel: extents over 10× apart"))
     _legend_top(fig, handles, ncol=2)
