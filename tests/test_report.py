@@ -1135,3 +1135,9 @@ def test_the_paths_figure_draws_a_diverged_run_up_to_where_it_stopped(sweep, mon
     assert path.get_linestyle() != "-" and stop.get_marker() == "x"
     assert stop.get_xdata()[0] == div.signals["x"].iloc[-1] and start.get_xdata()[0] == div.signals["x"].iloc[0]
     assert "diverged run" in [t.get_text() for t in drawn[0].legends[0].get_texts()][-1]
+
+
+def test_vector_factors_order_conditions_by_value():
+    runs = [_run("pd", 0, **{"sim.q0": q}) for q in ((1.0, 1.0, 10.0), (1.0, 1.0, 9.0), (1.0, 1.0, -3.1))]
+    assert [c.label for c in loading.group(runs)] == ["pd · sim.q0=[1,1,-3.1]", "pd · sim.q0=[1,1,9]",
+                                                      "pd · sim.q0=[1,1,10]"]  # as text, 10 came before 9

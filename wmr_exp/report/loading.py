@@ -378,11 +378,12 @@ def _controller_rank(name: str):
 
 
 def _sortable(v):
+    # numbers as numbers, vectors entry by entry (as text, [1,1,-3.1] came before [1,1,-3])
     if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return (0, float(v), "")
-    if isinstance(v, tuple) and v and all(isinstance(x, (int, float)) for x in v):
-        return (0, float(v[0]), _fmt_value(v))
-    return (1, 0.0, _fmt_value(v))
+        return (0, float(v), (), "")
+    if isinstance(v, tuple) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        return (0, float(v[0]), tuple(float(x) for x in v), "")
+    return (1, 0.0, (), _fmt_value(v))
 
 
 def _current_defaults(controller: str) -> dict | None:
