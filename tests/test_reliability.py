@@ -98,6 +98,7 @@ BAD = [
     (["sim.T=-5"], "sim.T"),
     (["sim.T=1.0001"], "sim.T"),  # not a whole number of output periods
     (["sim.T=1e12"], "sim.T"),  # the signals would not fit in memory
+    (["sim.T=1e300"], "sim.T"),  # and the numbers in the message stay readable
     (["sim.dt=0"], "sim.dt"),
     (["sim.dt=2", "sim.T=1"], "sim.dt"),
     (["sim.rtol=0"], "sim.rtol"),
@@ -173,6 +174,7 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, err
     assert lines[0].startswith("wmr_exp: error: ") and key in lines[0], lines[0]
+    assert len(lines[0]) < 400, lines[0]  # one readable line (no 300-digit numbers)
     assert "Traceback" not in err + out
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
 

@@ -465,7 +465,7 @@ def _memory(cfg, out: list[Problem]) -> None:
     if n * per_sample > limit:
         n_max = int(limit // per_sample) - 1
         out.append(Problem("sim.T", T, f"at most {n_max * dt:.6g} s at sim.dt = {dt:g} ({n_max} output periods; "
-                                       f"{n - 1} would need {n * per_sample / 2**30:.1f} GiB, over "
+                                       f"{n - 1:.6g} would need {n * per_sample / 2**30:.6g} GiB, over "
                                        f"{MEMORY_SHARE:.0%} of this machine's memory)"))
 
 
