@@ -175,6 +175,39 @@ def test_observer_converges_at_the_rate_xi_for_a_constant_disturbance():
         np.testing.assert_allclose(dh, d * (1 - np.exp(-xi * t)), atol=1e-7)
 
 
+@pytest.mark.parametrize("plant", ["paper", "lagrangian", "saturated", "mismatch", "payload"])
+def test_lumped_disturbance_is_d_plus_the_model_error(plant):
+    """d_lumped = η̇ − g_nom τ_applied (from the integrated plant's own rates) against
+    d + (g_true − g_nom) τ_applied from the run's plant parameters: equal to d when the model is
+    exact (the Lagrangian model through its constraint, to the integrated drift)."""
+    sc, r = sim(f"plant={plant}", "sim.T=3")
+    g_true, g_nom = sc.true_plant.g(), sc.nominal_plant.g()
+    ta = np.stack([r.column("tau_applied_1"), r.column("tau_applied_2")], 1)
+    d = np.stack([r.column("d_1"), r.column("d_2")], 1)
+    got = np.stack([r.column("d_lumped_1"), r.column("d_lumped_2")], 1)
+    np.testing.assert_allclose(got, d + ta @ (g_true - g_nom).T, rtol=0, atol=1e-8)
+    apart = np.abs(got - d).max() / np.abs(d).max()
+    assert (apart > 0.5) if plant in ("mismatch", "payload") else (apart < 1e-8), apart
+
+
+@pytest.mark.parametrize("plant", ["mismatch", "payload", "lagrangian", "saturated"])
+def test_observer_estimate_relaxes_to_the_lumped_disturbance_at_rate_xi(plant):
+    """(18), d̂ = ζ + Ξη with ζ̇ = −Ξ(ζ + Ξη + g_nom τ_applied), gives d(d̂)/dt = Ξ(d_lumped − d̂)
+    on any plant: the rate of the logged d̂ (a fourth-order central difference) against Ξ times
+    the logged difference.  Under a mismatch, Ξ(d − d̂) misses it by the order of the signal."""
+    _, r = sim(f"plant={plant}", "disturbance=random", "controller.xi=[10.0,3.0]", "sim.T=2",
+               "sim.rtol=1e-10", "sim.atol=1e-12")
+    h = r.column("t")[1] - r.column("t")[0]
+    for i, xi in ((1, 10.0), (2, 3.0)):
+        dh, lumped, d = r.column(f"d_hat_{i}"), r.column(f"d_lumped_{i}"), r.column(f"d_{i}")
+        rate = (-dh[4:] + 8 * dh[3:-1] - 8 * dh[1:-3] + dh[:-4]) / (12 * h)
+        want = xi * (lumped - dh)[2:-2]
+        scale = np.abs(want).max()
+        np.testing.assert_allclose(rate, want, rtol=0, atol=5e-4 * scale)
+        if plant in ("mismatch", "payload"):
+            assert np.abs(rate - xi * (d - dh)[2:-2]).max() > 0.1 * scale
+
+
 def test_lyapunov_v1_never_increases_under_perfect_velocity_tracking():
     c1, c2, c3, vr, wr = 2.0, 4.0, 5.0, 0.5, 0.4
 

@@ -742,6 +742,22 @@ def test_the_torque_figure_shows_the_applied_torque_where_a_limit_clips_it(tmp_p
     assert drawn == [[["-"], ["-"]], [["-", "--"], ["-", "--"]]]
 
 
+def test_the_disturbance_figure_adds_the_lumped_disturbance_only_where_it_differs_from_d(tmp_path, monkeypatch):
+    from wmr_exp.report import figures, style
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        [len(ax.get_lines()) for ax in fig.axes]) or [])
+    t = np.linspace(0.0, 1.0, 50)
+    d = 0.3 * np.sin(3.0 * t)
+    exact = pd.DataFrame({"t": t, "d_1": d, "d_2": -d, "d_hat_1": d, "d_hat_2": -d, "d_lumped_1": d, "d_lumped_2": -d})
+    figures.fig_disturbance(tmp_path / "a", exact, "#000000", ("png",), observer=True)
+    figures.fig_disturbance(tmp_path / "b", exact.assign(d_lumped_1=d + 0.1), "#000000", ("png",), observer=True)
+    older = exact.drop(columns=["d_lumped_1", "d_lumped_2"])  # a run written before the signal
+    figures.fig_disturbance(tmp_path / "c", older, "#000000", ("png",), observer=True)
+    assert drawn == [[2, 2], [3, 3], [2, 2]]
+
+
 def test_the_grid_colour_scale_spans_the_conditions_spread(sweep, monkeypatch):
     """Conditions within a few per cent of each other get a scale up to their largest ratio, not
     a fixed 1-1000x one on which every cell would look best; the scale ends at 10^GRID_DECADES."""

@@ -70,6 +70,7 @@ SIGNALS = (
     "delta", "V_hat", "cost_rate", "V1",
     # appended (indices above never move): plant constraint and measurements
     "constraint_drift", "lambda", "x_m", "y_m", "theta_m", "v_m", "w_m", "e_v_m", "e_w_m",
+    "d_lumped_1", "d_lumped_2",
 )
 (S_T, S_X, S_Y, S_TH, S_XD, S_YD, S_THD, S_EX, S_EY, S_ETH,
  S_V, S_W, S_VD, S_WD, S_VDD, S_WDD, S_EV, S_EW, S_VR, S_WR,
@@ -79,6 +80,7 @@ SIGNALS = (
 S_WC, S_WA, S_GAM = 38, 41, 44
 S_DELTA, S_VHAT, S_COST, S_V1 = 53, 54, 55, 56
 S_DRIFT, S_LAMBDA, S_XM, S_YM, S_THM, S_VM, S_WM, S_EVM, S_EWM = range(57, 66)
+S_DLUMP = 66
 N_SIG = len(SIGNALS)
 
 
@@ -212,12 +214,16 @@ def closed_loop(t, x, p, table, hold, sig, dx):
             dx[i] = dl[i]
         lam = dl[6]
         drift = x[X_VEL] * sth - x[X_VEL + 1] * cth  # constraint (2) on the integrated state
+        # η̇ of v = ẋ cθ + ẏ sθ, ω = θ̇
+        eta1 = dl[3] * cth + dl[4] * sth + x[X_VEL + 2] * (x[X_VEL + 1] * cth - x[X_VEL] * sth)
+        eta2 = dl[5]
     else:
         dq = plant.reduced_rhs(p, th, v_true, w_true, ta1, ta2, td1, td2, P_TRUE)
         dx[X_X], dx[X_Y], dx[X_TH], dx[X_V], dx[X_W] = dq[0], dq[1], dq[2], dq[3], dq[4]
         dx[5] = 0.0
         lam = plant.constraint_force(p, th, dq[0], dq[1], dq[2], P_TRUE)
         drift = dq[0] * sth - dq[1] * cth  # zero by construction (rounding only)
+        eta1, eta2 = dq[3], dq[4]
     dx[X_XD], dx[X_YD], dx[X_THD] = vr * math.cos(thd), vr * math.sin(thd), wr
 
     # observer internal state (18): driven by the applied torque through the nominal g (with a
@@ -234,6 +240,8 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     # plant mismatch it also holds (g_true − g_nom) τ_applied (README, signals.mcap)
     gt = plant.gain(p, P_TRUE)
     d1, d2 = -(gt[0] * td1 + gt[1] * td2), -(gt[2] * td1 + gt[3] * td2)
+    # ... and that lumped disturbance itself, for the observer's own error d̂ − d_lumped
+    dl1, dl2 = eta1 - (g[0] * ta1 + g[1] * ta2), eta2 - (g[2] * ta1 + g[3] * ta2)
 
     q, r = P_CTRL + C_Q, P_CTRL + C_R
     cost = ev_t * (p[q] * ev_t + p[q + 1] * ew_t) + ew_t * (p[q + 2] * ev_t + p[q + 3] * ew_t)
@@ -265,3 +273,4 @@ def closed_loop(t, x, p, table, hold, sig, dx):
     sig[S_DRIFT], sig[S_LAMBDA] = drift, lam
     sig[S_XM], sig[S_YM], sig[S_THM], sig[S_VM], sig[S_WM] = xm, ym, thm, v, w
     sig[S_EVM], sig[S_EWM] = ev, ew
+    sig[S_DLUMP], sig[S_DLUMP + 1] = dl1, dl2

@@ -69,7 +69,10 @@ DESCRIPTIONS = {
     "d_2": "matched disturbance d, angular channel [rad/s²]",
     "d_hat_1": "observer estimate d̂, linear channel [m/s²]", "d_hat_2": "observer estimate d̂, angular channel [rad/s²]",
     "d_err_1": "d̂ − d, linear channel [m/s²]: the observer's error when the model is exact (under plant "
-               "mismatch d̂ estimates d + (g_true − g_nom) τ_applied)", "d_err_2": "estimation error d̂ − d, angular channel [rad/s²]",
+               "mismatch d̂ estimates d_lumped)", "d_err_2": "estimation error d̂ − d, angular channel [rad/s²]",
+    "d_lumped_1": "lumped disturbance η̇ − g_nom τ_applied that d̂ estimates, linear channel [m/s²] "
+                  "(= d when the controller's model is exact)",
+    "d_lumped_2": "lumped disturbance η̇ − g_nom τ_applied, angular channel [rad/s²]",
     "Wc_0": "critic weight Ŵc[0] (e_v²)", "Wc_1": "critic weight Ŵc[1] (e_v e_ω)", "Wc_2": "critic weight Ŵc[2] (e_ω²)",
     "Wa_0": "actor weight Ŵa[0]", "Wa_1": "actor weight Ŵa[1]", "Wa_2": "actor weight Ŵa[2]",
     **{f"Gamma_{i}{j}": f"gain matrix Γ[{i},{j}] of the critic's least-squares law" for i in range(3) for j in range(3)},
@@ -117,8 +120,9 @@ TOPICS: tuple[Topic, ...] = (
            "tau_pe_1", "tau_pe_2", "tau_applied_1", "tau_applied_2", "saturated_1", "saturated_2"),
           "torque command τ = τ_c + τ_f + τ_o + probing, applied torque and saturation"),
     Topic("/observer/disturbance", "wmr_exp.Disturbance",
-          ("tau_d_1", "tau_d_2", "d_1", "d_2", "d_hat_1", "d_hat_2", "d_err_1", "d_err_2"),
-          "disturbance τ_d, matched d and the observer estimate d̂"),
+          ("tau_d_1", "tau_d_2", "d_1", "d_2", "d_hat_1", "d_hat_2", "d_err_1", "d_err_2",
+           "d_lumped_1", "d_lumped_2"),
+          "disturbance τ_d, matched d, the observer estimate d̂ and the lumped disturbance it estimates"),
     Topic("/learner/critic", "wmr_exp.Learner",
           ("Wc_0", "Wc_1", "Wc_2", "Wa_0", "Wa_1", "Wa_2", *_GAMMA, "Gamma_norm",
            "delta", "V_hat", "cost_rate"),

@@ -134,16 +134,25 @@ def fig_velocity_errors(stem, frame, color, formats):
 
 @style.styled
 def fig_disturbance(stem, frame, color, formats, *, observer: bool):
-    """Fig. 8: the matched disturbance d = M̄⁻¹τ̄_d and the observer's estimate d̂."""
+    """Fig. 8: the matched disturbance d = M̄⁻¹τ̄_d and the observer's estimate d̂; under a model
+    mismatch also the lumped disturbance η̇ − ḡ τ that d̂ estimates (it holds the model error)."""
     t = frame["t"].to_numpy()
     fig, axes = style.figure(2.4, nrows=2)
+    # runs written before the signal existed have no d_lumped; an exact model makes it d
+    lumped = all(f"d_lumped_{i}" in frame for i in (1, 2)) and observer and max(
+        float(np.nanmax(np.abs(frame[f"d_lumped_{i}"] - frame[f"d_{i}"]), initial=0.0))
+        - 0.01 * float(np.nanmax(np.abs(frame[f"d_{i}"]), initial=0.0)) for i in (1, 2)) > 0.0
     for ax, i, unit in zip(axes[:, 0], (1, 2), ("m/s²", "rad/s²")):
         ax.plot(t, frame[f"d_{i}"], **style.REFERENCE)
+        if lumped:
+            ax.plot(t, frame[f"d_lumped_{i}"], **style.PAPER)
         if observer:
             ax.plot(t, frame[f"d_hat_{i}"], color=color)
         ax.set_ylabel(f"$d_{i}$ [{unit}]")
     _t_axis(axes, t)
     h = [Line2D([], [], **style.REFERENCE, label="true $d$")]
+    if lumped:
+        h.append(Line2D([], [], **style.PAPER, label=r"lumped $\dot\eta - \bar g\,\tau$ (what $\hat d$ estimates)"))
     if observer:
         h.append(Line2D([], [], color=color, label=r"estimate $\hat d$ (18)"))
     else:
