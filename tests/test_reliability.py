@@ -126,6 +126,10 @@ BAD = [
     (["disturbance.fast.frequency=-5"], "disturbance.fast.frequency"),
     (["disturbance.step.amplitude=[0.3]"], "disturbance.step.amplitude"),
     (["logging.decimation=0"], "logging.decimation"),
+    # numbers of keys with no rule of their own (a user's) are finite too, in lists as well
+    (["+vars.k=nan"], "vars.k = nan"),
+    (["+vars.k=[1.0,nan]"], "vars.k = [1.0, nan]"),
+    (["+vars.k=[[1.0,2.0],[inf,1.0]]"], "vars.k = [[1.0, 2.0], [inf, 1.0]]"),
     # the model modules' own checks, run by the validator through the scenario build
     (["controller.kind=mlp"], "controller.kind"),
     (["plant.noise.pose=0.01"], "plant.noise"),  # needs sim=sampled
@@ -759,6 +763,24 @@ def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, ca
     assert "'lqr_cheap' is the option controller=lqr_cheap" in capsys.readouterr().err
     code, _, err = cli(capsys, [*absolute, *clash], tmp_path / "clash")
     assert code == 2 and "'lqr_cheap' is the option controller=lqr_cheap" in err, err
+
+
+def test_a_controller_option_without_a_schema_is_refused_in_one_line(tmp_path, capsys):
+    """An option of the user's that forgets its defaults list (no schema, no kind) is refused up
+    front, by the command line and by the validator alike, and nothing is written."""
+    own = tmp_path / "myconf" / "controller"
+    own.mkdir(parents=True)
+    (own / "nodefaults.yaml").write_text("name: nodefaults\nR: [[0.2, 0.0], [0.0, 0.2]]\n")
+    args = ["--config-dir", str(tmp_path / "myconf"), "controller=nodefaults", SHORT]
+    code, out, err = cli(capsys, args, tmp_path / "run")
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert lines[0].startswith("wmr_exp: error: controller = nodefaults is not allowed; allowed: an option built "
+                               "on a controller schema"), lines[0]
+    assert not (tmp_path / "run").exists()
+    assert validate.main(args) == 2
+    err = capsys.readouterr().err
+    assert "controller = nodefaults" in err and "Traceback" not in err, err
 
 
 @pytest.mark.slow

@@ -351,6 +351,25 @@ def test_infeasible_trajectories_are_refused(overrides, key):
     assert msg.startswith(key + ":") and "allowed" in msg and "\n" not in msg
 
 
+def test_every_shape_of_the_schema_has_a_reference_and_another_is_refused():
+    """A shape added to the schema's enum without its reference is refused, not run as a circle."""
+    from wmr_exp.schema import TrajectoryName
+
+    for shape in TrajectoryName:
+        tr = trajectory.Trajectory(_named(make_cfg(f"trajectory.name={shape.value}").trajectory, shape.value))
+        assert tr.name == shape.value
+    with pytest.raises(ValueError) as e:
+        trajectory.Trajectory(_named(make_cfg().trajectory, "slalom"))
+    assert str(e.value).startswith("trajectory.name: no reference for the shape 'slalom'; allowed: figure8, circle")
+
+
+def _named(cfg, name):
+    class View:  # the trajectory config with another shape name (engine._TrajView's role)
+        def __getattr__(self, key):
+            return name if key == "name" else getattr(cfg, key)
+    return View()
+
+
 def test_min_forward_speed_bound_is_tight():
     for name in TRAJECTORIES:
         tr = Scenario.from_config(make_cfg(f"trajectory={name}")).trajectory

@@ -121,6 +121,10 @@ def validate(cfg) -> None:
                          f"allowed: v_r > 0")
 
 
+#: Shapes of the harmonic family (figure8 is the lemniscate).
+HARMONIC_SHAPES = ("circle", "line", "sinusoid", "varying")
+
+
 class Trajectory:
     """A configured reference: packed parameters, start pose and checks."""
 
@@ -135,7 +139,7 @@ class Trajectory:
             tp[TR_OM] = 2 * math.pi / cfg.period
             # start on the tangent (π/4 at t = 0); q_d0[2] rotates the whole figure
             q0[2] = q0[2] + math.atan2(1.0, 1.0)
-        else:
+        elif kind in HARMONIC_SHAPES:
             tp[TR_KIND] = HARMONIC
             tp[TR_V0], tp[TR_W0] = cfg.v_r, cfg.w_r
             if kind == "line":
@@ -147,6 +151,9 @@ class Trajectory:
             elif kind == "varying":
                 tp[TR_AV], tp[TR_OMV] = cfg.a_v, cfg.omega_v
                 tp[TR_AW], tp[TR_OMW] = cfg.a_w, cfg.omega_w
+        else:  # a shape added to the schema's enum without a reference here
+            raise ValueError(f"trajectory.name: no reference for the shape {kind!r}; allowed: "
+                             f"{', '.join(('figure8', *HARMONIC_SHAPES))}")
         self.params = tp
         self.q0 = np.array(q0, dtype=float)
 

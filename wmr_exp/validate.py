@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, ValueNode, open_dict
 
 log = logging.getLogger("wmr_exp")
 
@@ -299,6 +299,16 @@ def _leaves(node, prefix=""):
         yield prefix[:-1], node
     else:
         yield prefix[:-1], node._value() if hasattr(node, "_value") else node
+
+
+def _non_finite(v) -> bool:
+    """v (a leaf: a number, or a list of them, nested or not) holds a NaN or an infinity."""
+    v = _plain(v)
+    if isinstance(v, ValueNode):  # entries of an untyped list
+        v = v._value()
+    if isinstance(v, (list, tuple)):
+        return any(_non_finite(x) for x in v)
+    return isinstance(v, float) and not math.isfinite(v)
 
 
 def _raw(cfg, key: str):
@@ -644,7 +654,26 @@ def _missing(cfg) -> list[Problem]:
     return out
 
 
+def _unschemed_controller(cfg, choices) -> list[Problem]:
+    """The controller group is typed by the option's own schema (its kind), so an option whose
+    defaults list does not name one would reach the model code as a plain mapping."""
+    from . import schema
+
+    node = cfg._get_node("controller") if isinstance(cfg, DictConfig) and "controller" in cfg else None
+    if not isinstance(node, DictConfig) or node._is_none() or node._is_missing():
+        return []
+    if OmegaConf.get_type(node) in schema.SCHEMAS.values():
+        return []
+    kinds = [k for k, v in schema.SCHEMAS.items() if isinstance(v, type) and issubclass(v, schema.HierarchicalConf)]
+    option = (choices or {}).get("controller") or _plain(node.get("name", "?"))
+    return [Problem("controller", option, f"an option built on a controller schema (its defaults list starts with "
+                                          f"/schema/KIND@_here_, KIND one of {', '.join(kinds)}; e.g. conf/controller/pd.yaml)")]
+
+
 def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
+    out.extend(_unschemed_controller(cfg, choices))
+    if out:
+        return out
     out.extend(_unknown_keys(cfg))
     if out:
         return out
@@ -662,8 +691,8 @@ def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
             out.append(Problem(key, _plain(v), check.allowed + meaning))
     # every other number of the config (keys added later, values with no range) must be finite
     for key, v in _leaves(cfg):
-        if key not in covered and isinstance(v, float) and not math.isfinite(v):
-            out.append(Problem(key, v, "a finite number"))
+        if key not in covered and _non_finite(v):
+            out.append(Problem(key, _plain(v), "a finite number" if isinstance(v, float) else "finite numbers"))
     if not any(p.error for p in out):
         for rule in CONSISTENCY:
             rule(cfg, out)

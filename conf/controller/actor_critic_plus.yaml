@@ -1,5 +1,5 @@
 # The paper's polynomial actor-critic (same law, same Table 3 gains and Γ(0)) with the remedies
-# that make it reach the optimum W* on the paper scenario (README, "Converging actor-critic"):
+# that make it reach the optimum W* on the paper scenario (README, "Learners that reach the optimum"):
 #   * Bellman-error extrapolation: the HJB residual is also evaluated on a 5×5 grid of
 #     e_η ∈ [−1, 1]² (the model g is known) and drives Ŵc and Γ, normalized like the critic,
 #     with total gain 5 (split over the 25 points); this keeps the critic persistently excited
