@@ -187,3 +187,48 @@ def test_member_pool_runs_each_handed_run_as_the_solo_run():
     mlp = Scenario.from_config(make_cfg("controller=mlp_actor_critic", "sim.T=0.02"))
     with MemberPool() as pool, pytest.raises(ValueError, match="external"):
         pool.submit(mlp)
+
+
+class _Policy:
+    """A Python-side controller of the external tick loop, outside the package: τ_o = −e_η, with
+    member 1 returning NaN from t = 0.05 s, or every τ_o of a wrong shape."""
+
+    COLUMNS = ("mine",)  # without the MLP learner's mlp_delta, mlp_V_hat
+
+    def __init__(self, shape=None):
+        self.shape, self.ids = shape, None
+
+    def tick(self, t, E):
+        if self.shape is not None:
+            return np.zeros(self.shape), np.zeros((len(E), 1))
+        tau = -np.asarray(E, dtype=float)
+        if self.ids is None:
+            self.ids = list(range(len(E)))
+        if t >= 0.05 - 1e-12 and 1 in self.ids:
+            tau[self.ids.index(1)] = np.nan
+        return tau, np.full((len(E), 1), t)
+
+    def member(self, j):
+        return None
+
+    def keep(self, idx):
+        self.ids = [self.ids[j] for j in idx]
+
+
+def test_the_external_loop_checks_what_a_controller_returns(monkeypatch):
+    """A controller's non-finite τ_o stops its run there, saying so (the others go on); a τ_o of
+    the wrong shape is a one-line error naming the controller, not an IndexError."""
+    from wmr_exp import controllers, external
+
+    scs = [Scenario.from_config(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", f"seed={s}")) for s in (0, 1)]
+    monkeypatch.setattr(controllers.MLPActorCritic, "start_batch", staticmethod(lambda c, s, workers=1: _Policy()))
+    ok, bad = external.run_external(scs)
+    assert ok.status == "ok" and np.isfinite(ok.signals).all() and ok.extra["mine"][-1] > 0.09
+    assert bad.status == "diverged" and bad.reason == "the controller returned a non-finite τ_o at t = 0.05 s", bad.reason
+    assert np.isfinite(bad.signals).all() and bad.signals[-1, 0] < 0.05
+    for shape in ((1, 1), (1, 3), (2,)):
+        monkeypatch.setattr(controllers.MLPActorCritic, "start_batch",
+                            staticmethod(lambda c, s, workers=1, shape=shape: _Policy(shape)))
+        with pytest.raises(ValueError) as e:
+            external.run_external(scs[:1])
+        assert str(e.value) == f"_Policy.tick: returned τ_o of shape {shape}; allowed: (1, 2), one (τ_o1, τ_o2) per run"

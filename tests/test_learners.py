@@ -107,6 +107,16 @@ def test_generic_rejects_unknown_keywords_and_bad_shapes():
         learn_polynomial(f_lin, g_lin, [1.0, 0.0], Q=Q2, R=np.eye(3), T=1.0, dt=0.01)
     with pytest.raises(ValueError, match="activation"):
         learn_mlp(f_lin, g_lin, [1.0, 0.0], Q=Q2, R=R2, T=0.1, dt=0.01, activation="sigmoidish")
+    # what the user's callables return is named as they returned it
+    with pytest.raises(ValueError, match=r"g\(x0\) must have shape \(2, m\), one row per state; got shape \(2,\)"):
+        learn_polynomial(f_lin, lambda x: np.array([0.0, 1.0]), [1.0, 0.0], Q=Q2, R=np.eye(1), T=1.0, dt=0.01)
+    with pytest.raises(ValueError, match=r"f\(x0\) is not finite at x0 = \[1.0, 0.0\]"):
+        learn_polynomial(lambda x: np.array([np.nan, 0.0]), g_lin, [1.0, 0.0], Q=Q2, R=R2, T=1.0, dt=0.01)
+    with pytest.raises(FloatingPointError, match=r"f\(x\) returned a non-finite value at x = "):
+        learn_polynomial(lambda x: np.array([-x[0], 0.0 if x[0] > 0.99 else np.nan]), g_lin, [1.0, 0.0],
+                         Q=Q2, R=R2, T=1.0, dt=0.01)
+    with pytest.raises(ValueError, match=r"T must be a whole number of steps dt; got T=0.505, dt=0.01"):
+        learn_mlp(f_lin, g_lin, [1.0, 0.0], Q=Q2, R=R2, T=0.505, dt=0.01)
 
 
 def test_basis_exponents_and_quadratic_weights():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import math
@@ -260,6 +261,36 @@ def test_a_job_named_after_another_option_is_refused_and_the_others_run(tmp_path
 
 
 @pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
+def test_options_of_the_users_label_their_runs(tmp_path, launcher):
+    """A trajectory option of the user's (a larger circle: its name is the shape) is labelled by the
+    option chosen; a disturbance option that extends step under a name of its own by that name,
+    and one that keeps step's name is refused (it would be tabulated as step)."""
+    own = tmp_path / "myconf"
+    (own / "trajectory").mkdir(parents=True)
+    (own / "disturbance").mkdir()
+    (own / "trajectory" / "big_circle.yaml").write_text("defaults:\n  - circle\n  - _self_\nv_r: 0.8\nw_r: 0.2\n")
+    (own / "disturbance" / "bigstep.yaml").write_text(
+        "defaults:\n  - step\n  - _self_\nname: bigstep\nstep:\n  amplitude: [1.0, 1.0]\n")
+    (own / "disturbance" / "nameless.yaml").write_text("defaults:\n  - step\n  - _self_\n")
+    sweep = tmp_path / "sweep"
+    p = multirun(sweep, "--config-dir", str(own), "controller=lqr", "trajectory=circle,big_circle",
+                 "disturbance=bigstep,nameless", *TINY, *launcher)
+    assert p.returncode == 1, p.stderr
+    t = table(sweep)
+    t = t[t.error == "e_x"]
+    got = sorted(zip(t.trajectory, t.disturbance, t.status))
+    assert got == [("big_circle", "bigstep", "ok"), ("big_circle", "step", "failed"),
+                   ("circle", "bigstep", "ok"), ("circle", "step", "failed")], got
+    assert t[t.status == "failed"].reason.str.contains(
+        "disturbance.name = step is not allowed; allowed: a name of this disturbance's own").all()
+    from wmr_exp.report import loading
+
+    _, conds = loading.load([sweep], log=io.StringIO())
+    named = sorted(c.label for c in conds if c.n)  # the refused runs are conditions without values
+    assert named == ["lqr · trajectory=big_circle", "lqr · trajectory=circle"], named
+
+
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
 def test_resume_skips_complete_runs(tmp_path, launcher):
     args = ["controller=pd", "seed=0,1,2", *TINY, *launcher]
     assert multirun(tmp_path, *args).returncode == 0
@@ -481,6 +512,23 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert tuned["kp"] == [best["vars.kp_v"], best["vars.kp_w"]]
     assert tuned["kd"] == [best["vars.kd_v"], best["vars.kd_w"]]
     assert "untuned `pd`: J = " in out.read_text()
+
+
+def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(tmp_path):
+    """A tuning sweep of a controller option in the user's --config-dir: the export composes the
+    option from that directory too (it looked in the package's conf/ only)."""
+    own = tmp_path / "myconf"
+    (own / "controller").mkdir(parents=True)
+    (own / "controller" / "pd_mine.yaml").write_text("defaults:\n  - pd\n  - _self_\nname: pd_mine\nkd: [0.2, 0.2]\n")
+    d = tmp_path / "tune"
+    p = multirun(d, "--config-dir", str(own), "+experiment=tune_pd", "controller=pd_mine", *TINY,
+                 "hydra.sweeper.n_trials=2", "hydra.sweeper.sampler.n_startup_trials=2")
+    assert p.returncode == 0, p.stderr
+    from wmr_exp.tuned import main as tuned_main
+
+    assert tuned_main([str(d), "--conf-dir", str(own), "--name", "pd_mine_tuned"]) == 0
+    tuned = yaml.safe_load((own / "controller" / "pd_mine_tuned.yaml").read_text())
+    assert tuned["defaults"] == ["pd_mine", "_self_"] and "kp" in tuned and "kd" in tuned, tuned
 
 
 def test_committed_pd_tuned_composes_and_achieves_what_its_header_says(tmp_path):

@@ -43,10 +43,23 @@ def labels(cfg) -> dict[str, object]:
     return {
         "plant": _name(cfg.plant.name),
         "disturbance": _name(cfg.disturbance.name),
-        "trajectory": _name(cfg.trajectory.name),
+        "trajectory": _trajectory_label(cfg),
         "controller": _name(cfg.controller.name),
         "seed": int(cfg.seed),
     }
+
+
+def _trajectory_label(cfg) -> str:
+    """A trajectory's ``name`` is its shape, which options of one shape share (a larger circle of
+    the user's is a circle): in a Hydra job the option chosen labels the run, else the shape."""
+    shape = _name(cfg.trajectory.name)
+    if _in_hydra_job():
+        from hydra.core.hydra_config import HydraConfig
+
+        choice = HydraConfig.get().runtime.choices.get("trajectory")
+        if isinstance(choice, str) and choice:
+            return choice
+    return shape
 
 
 def _in_hydra_job() -> bool:

@@ -19,7 +19,7 @@ import numpy as np
 from . import _jit
 from . import closedloop as cl
 from .engine import SimResult, _record
-from .integrator import OK, STATUS_TEXT, advance, make_work
+from .integrator import NONFINITE, OK, STATUS_TEXT, advance, make_work
 from .interrupts import Interrupted
 
 
@@ -39,6 +39,7 @@ class _Member:
         self.h = min(sc.dt, 1e-4)
         self.steps = self.rejected = 0
         self.status, self.t_fail = OK, 0.0
+        self.why = ""  # the reason when it is the controller's, not the integrator's
         self.k = 0  # rows recorded
         self.done = 0  # rows already handed to on_chunk
         self.learner = None
@@ -81,7 +82,9 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
                                              workers=min(len(scenarios), max(1, int(workers))))
     t0 = time.perf_counter()
     names = tuple(policy.COLUMNS)
-    i_delta, i_vhat = names.index("mlp_delta"), names.index("mlp_V_hat")
+    # a learner's residual and value at the live error, if it has them, fill delta and V_hat
+    i_delta = names.index("mlp_delta") if "mlp_delta" in names else None
+    i_vhat = names.index("mlp_V_hat") if "mlp_V_hat" in names else None
     for m in members:
         m.extra = np.full((n, len(names)), np.nan)
     per_chunk = max(1, int(round(chunk / dt)))
@@ -118,7 +121,17 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             E = np.delete(E, failed, axis=0)
             if not alive:
                 break
-        tau_o, cols = policy.tick(t, E)
+        tau_o, cols = _checked(policy, t, E, len(names))
+        bad = [j for j in range(len(alive)) if not np.all(np.isfinite(tau_o[j]))]
+        for j in bad:  # stopped where the controller failed, before the tick's row
+            m = members[alive[j]]
+            m.status, m.t_fail, m.why = NONFINITE, t, "the controller returned a non-finite τ_o"
+        if bad:
+            keep = [j for j in range(len(alive)) if j not in set(bad)]
+            drop(bad)
+            tau_o, cols = tau_o[keep], cols[keep]
+            if not alive:
+                break
         k += 1
         failed = []
         for j, b in enumerate(alive):
@@ -127,8 +140,10 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             row = m.out[k - 1]
             _record(t, m.x, sc.p, sc.table, m.hold, row, m.dx, sc.bound)
             m.extra[k - 1] = cols[j]
-            row[cl.S_DELTA] = cols[j, i_delta]
-            row[cl.S_VHAT] = cols[j, i_vhat]
+            if i_delta is not None:
+                row[cl.S_DELTA] = cols[j, i_delta]
+            if i_vhat is not None:
+                row[cl.S_VHAT] = cols[j, i_vhat]
             m.k = k
             if m.on_chunk is not None and (k - m.done >= per_chunk + (1 if m.done == 0 else 0) or k == n):
                 try:
@@ -174,7 +189,27 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             results.append(SimResult(m.out, "ok", "", m.sc.T, m.steps, m.rejected, wall, m.x, extras, m.learner,
                                      kernels=kernels, setup_time=setup))
         else:
-            reason = f"{STATUS_TEXT[m.status]} at t = {m.t_fail:.6g} s"
+            reason = f"{m.why or STATUS_TEXT[m.status]} at t = {m.t_fail:.6g} s"
             results.append(SimResult(m.out[:m.k], "diverged", reason, m.t_fail, m.steps, m.rejected, wall,
                                      m.x, extras, m.learner, kernels=kernels, setup_time=setup))
     return results
+
+
+def _checked(policy, t: float, E: np.ndarray, n_columns: int):
+    """The controller's tick, its outputs as arrays of the shapes the loop needs: τ_o (B, 2) and
+    its signal columns (B, len(COLUMNS)), or a one-line error naming the controller."""
+    out = policy.tick(t, E)
+    who = f"{type(policy).__name__}.tick"
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(f"{who}: returned {type(out).__name__}; allowed: a pair (τ_o, columns)")
+    B = E.shape[0]
+    try:
+        tau_o, cols = np.asarray(out[0], dtype=float), np.asarray(out[1], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: returned values that are not arrays of numbers ({exc})") from None
+    if tau_o.shape != (B, 2):
+        raise ValueError(f"{who}: returned τ_o of shape {tau_o.shape}; allowed: ({B}, 2), one (τ_o1, τ_o2) per run")
+    if cols.shape != (B, n_columns):
+        raise ValueError(f"{who}: returned columns of shape {cols.shape}; allowed: ({B}, {n_columns}), "
+                         f"one value per run and name of its COLUMNS")
+    return tau_o, cols

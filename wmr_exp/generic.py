@@ -31,6 +31,7 @@ integrated over the tick by RK4 with u held (zero-order hold).
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -147,9 +148,10 @@ def _check_common(f, g, x0, Q, R, T, dt):
         raise TypeError("f and g must be callables: f(x) -> (n,), g(x) -> (n, m)")
     x0 = np.asarray(x0, dtype=float).ravel()
     n = x0.size
-    g0 = np.atleast_2d(np.asarray(g(x0), dtype=float))
-    if g0.shape[0] != n:
-        raise ValueError(f"g(x0) must have {n} rows; got shape {g0.shape}")
+    raw = np.asarray(g(x0), dtype=float)
+    g0 = np.atleast_2d(raw)  # one state: g(x) may be the row of its m inputs
+    if g0.ndim != 2 or g0.shape[0] != n or (raw.ndim < 2 and n != 1):
+        raise ValueError(f"g(x0) must have shape ({n}, m), one row per state; got shape {raw.shape}")
     m = g0.shape[1]
     Q = np.asarray(Q, dtype=float)
     R = np.asarray(R, dtype=float)
@@ -159,9 +161,27 @@ def _check_common(f, g, x0, Q, R, T, dt):
         raise ValueError(f"R must be {m}×{m}; got {R.shape}")
     if np.asarray(f(x0), dtype=float).shape != (n,):
         raise ValueError(f"f(x0) must have shape ({n},)")
-    if not (T > 0 and dt > 0):
+    if not (T > 0 and dt > 0 and math.isfinite(T) and math.isfinite(dt)):
         raise ValueError(f"T and dt must be positive; got T={T}, dt={dt}")
+    steps = T / dt
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):  # as the command line's sim.T
+        raise ValueError(f"T must be a whole number of steps dt; got T={T}, dt={dt} ({steps:.6g} steps)")
+    for name, v in (("f(x0)", f(x0)), ("g(x0)", raw)):
+        if not np.all(np.isfinite(np.asarray(v, dtype=float))):
+            raise ValueError(f"{name} is not finite at x0 = {x0.tolist()}")
     return x0, n, m, Q, R
+
+
+def _blame(f, g, states) -> str:
+    """Which model callable gave a non-finite value at one of the finite states (a step's stage
+    points), if one did."""
+    for x in states:
+        if not np.all(np.isfinite(x)):
+            continue
+        for name, fn in (("f", f), ("g", g)):
+            if not np.all(np.isfinite(np.asarray(fn(x), dtype=float))):
+                return f"{name}(x) returned a non-finite value at x = {np.asarray(x).tolist()}"
+    return ""
 
 
 def _exploration(exploration, m):
@@ -275,11 +295,12 @@ def learn_polynomial(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: 
             k2 = law(t + dt / 2, z + dt / 2 * k1)
             k3 = law(t + dt / 2, z + dt / 2 * k2)
             k4 = law(t + dt, z + dt * k3)
-            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            last, z = z, z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             if not np.all(np.isfinite(z)):
-                raise FloatingPointError(f"learn_polynomial: non-finite state at t = {ts[k + 1]:.6g} "
-                                         f"(RK4 step dt = {dt} too large for these gains; use a smaller "
-                                         f"dt or method='Radau')")
+                stages = (last, last + dt / 2 * k1, last + dt / 2 * k2, last + dt * k3)
+                why = _blame(f, g, [zs[:n] for zs in stages]) or (f"RK4 step dt = {dt} too large for these gains; use a "
+                                                 f"smaller dt or method='Radau'")
+                raise FloatingPointError(f"learn_polynomial: non-finite state at t = {ts[k + 1]:.6g} ({why})")
             if reset_below > 0.0:
                 gm = z[n + 2 * nb:].reshape(nb, nb)
                 if np.linalg.eigvalsh(0.5 * (gm + gm.T))[0] < reset_below:
@@ -371,8 +392,9 @@ def learn_mlp(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: float, 
         k2 = rhs(x + dt / 2 * k1)
         k3 = rhs(x + dt / 2 * k2)
         k4 = rhs(x + dt * k3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        last, x = x, x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if not np.all(np.isfinite(x)):
-            raise FloatingPointError(f"learn_mlp: non-finite state at t = {ts[k + 1]:.6g}")
+            why = _blame(f, g, (last, last + dt / 2 * k1, last + dt / 2 * k2, last + dt * k3)) or ("the learner's input u is not finite" if not np.all(np.isfinite(u)) else "")
+            raise FloatingPointError(f"learn_mlp: non-finite state at t = {ts[k + 1]:.6g}" + (f" ({why})" if why else ""))
     return LearnResult(t=ts, x=X, u=U, delta=D, learner=L, losses=losses, weight_norms=norms,
                        weights_final=L.state_dict())

@@ -43,24 +43,35 @@ def best_run(sweep_dir: Path) -> tuple[Path, dict]:
     return best
 
 
-def _compose(overrides: list[str]):
+def _compose(overrides: list[str], dirs: list[str] = ()):
+    """The config of `overrides`, with the options of the user's config directories `dirs` (the
+    sweep's --config-dir or hydra.searchpath: a tuned option of the user's starts from there)."""
     from hydra import compose, initialize_config_dir
 
     from .app import CONF_DIR
 
+    extra = [f"hydra.searchpath=[{','.join('file://' + d for d in dirs)}]"] if dirs else []
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name="config", overrides=overrides)
+        return compose(config_name="config", overrides=[*extra, *overrides])
+
+
+def _user_dirs(hydra_cfg: dict) -> list[str]:
+    """The directories of configs a job was given besides the package's (its config sources)."""
+    from .app import CONF_DIR
+
+    return [str(src["path"]) for src in hydra_cfg.get("runtime", {}).get("config_sources", [])
+            if src.get("schema") == "file" and Path(str(src["path"])).resolve() != Path(CONF_DIR).resolve()]
 
 
 def _plain(node) -> dict:
     return json.loads(json.dumps(OmegaConf.to_container(node, resolve=True, enum_to_str=True)))
 
 
-def reference_cost(overrides: list[str]) -> float | None:
+def reference_cost(overrides: list[str], dirs: list[str] = ()) -> float | None:
     """Cost of the untuned option on the sweep's scenario (the run's overrides less the tuned ones)."""
     from .app import run
 
-    cfg = _compose([*overrides, "logging.timeseries=false", "logging.progress=0"])
+    cfg = _compose([*overrides, "logging.timeseries=false", "logging.progress=0"], dirs)
     with tempfile.TemporaryDirectory() as tmp:
         s = run(cfg, tmp)
     return objective(s) if s.get("status") == "ok" else None
@@ -79,11 +90,12 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
               f"{objective(summary)} (more runs in {sweep_dir} than in the study?)", file=sys.stderr)
 
     tuned = summary["config"]["controller"]
-    base = _plain(_compose([f"controller={source}"]).controller)
+    dirs = _user_dirs(hydra_cfg)
+    base = _plain(_compose([f"controller={source}"], dirs).controller)
     changed = {k: v for k, v in tuned.items() if k != "name" and base.get(k) != v}
     hydra_args = [o for o in hydra_cfg["overrides"]["hydra"] if not o.startswith("hydra.mode=")]
     untuned = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in searched]
-    ref = reference_cost(untuned) if searched else None
+    ref = reference_cost(untuned, dirs) if searched else None
 
     cfg = summary["config"]
     n_trials = hydra_cfg.get("sweeper", {}).get("n_trials")

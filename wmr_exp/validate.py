@@ -561,14 +561,15 @@ _BUILT: contextvars.ContextVar = contextvars.ContextVar("built", default=None)
 
 
 #: the groups whose ``name`` is a free label that every table shows
-LABELLED_GROUPS = ("plant", "controller")
+LABELLED_GROUPS = ("plant", "disturbance", "controller")
 
 
 def _labels(choices, out: list[Problem]) -> None:
-    """A plant or controller may be given a name of its own (``controller.name=ac_fast``), but
-    not the name of another option of its group: ``controller=actor_critic
-    controller.name=lqr`` would be tabulated as the LQR controller.  Needs Hydra's group
-    choices (``hydra.runtime.choices``), which only the command line knows."""
+    """A plant, disturbance or controller may be given a name of its own
+    (``controller.name=ac_fast``), but not the name of another option of its group:
+    ``controller=actor_critic controller.name=lqr`` would be tabulated as the LQR controller, and
+    an option of the user's that extends ``step`` without a name of its own as ``step``.  Needs
+    Hydra's group choices (``hydra.runtime.choices``), which only the command line knows."""
     if not choices:
         return
     leaves = _LEAVES.get()

@@ -267,6 +267,11 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         # the mode that ran: an external controller (the MLP learner) runs sampled whatever
         # sim.mode says, and two such runs differing only there are one condition
         run.flat["sim.mode"] = summary["mode"]
+    label = summary.get("trajectory")
+    if isinstance(label, str) and label and "trajectory.name" in run.flat:
+        # the trajectory option that ran (app.labels): options of one shape, whose name is the
+        # shape, are conditions of their own, named as on the command line (trajectory=big_circle)
+        run.flat["trajectory.name"] = label
     run.controller = str(summary.get("controller") or run.flat.get("controller.name", "?"))
     seed = summary.get("seed", run.flat.get("seed"))
     run.seed = int(seed) if seed is not None else None
