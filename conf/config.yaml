@@ -16,7 +16,7 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [hydra.launcher, hydra/launcher, resume, experiment]
+        exclude_keys: [hydra.launcher, hydra/launcher, resume, logging.progress, experiment]
   help:  # python -m wmr_exp --help
     app_name: wmr_exp
     header: |-

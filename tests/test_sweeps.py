@@ -297,7 +297,8 @@ def test_resume_skips_complete_runs(tmp_path, launcher):
     before = summaries(tmp_path)
     assert len(before) == 3
 
-    p = multirun(tmp_path, *args, "resume=true")  # everything complete: nothing runs
+    # everything complete: nothing runs (nor with another progress period, which resume ignores)
+    p = multirun(tmp_path, *args, "resume=true", "logging.progress=30")
     assert p.returncode == 0, p.stderr
     after = summaries(tmp_path)
     assert after == before
@@ -402,9 +403,13 @@ def test_aggregate_reports_runs_without_summary(tmp_path):
     (killed / ".hydra").mkdir(parents=True)
     (killed / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["controller=pd", "seed=1"]))
     (killed / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"controller": {"name": "pd"}, "seed": 1}))
+    cut = tmp_path / "2_seed=2"  # killed while Hydra wrote .hydra/ (in place, not atomically)
+    (cut / ".hydra").mkdir(parents=True)
+    (cut / ".hydra" / "overrides.yaml").write_text("- controller=pd\n- 'seed")
+    (cut / ".hydra" / "config.yaml").write_text("")
     written = aggregate.write(tmp_path)
-    assert len(written) == 2 * len(ERRORS)
-    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 1}
+    assert len(written) == 3 * len(ERRORS)
+    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 2}
     t = written.to_frame()
     k = t[t["run"] == "1_seed=1"]
     assert (k["status"] == "failed").all() and k["reason"].str.contains("no summary.json").all()
@@ -581,6 +586,11 @@ def test_progress_lines(caplog, tmp_path):
     time.sleep(0.1)
     (tmp_path / "r" / "summary.json").touch()
     assert "1/4 runs done (0 failed, 0 diverged)" in sp.line() and "ETA" in sp.line()
+    # run directories nested by hydra.sweep.subdir count, and so does an interrupted run
+    nested = tmp_path / "pd" / "1_s1"
+    nested.mkdir(parents=True)
+    (nested / "summary.json").write_text(json.dumps({"status": "interrupted"}))
+    assert "2/4 runs done (0 failed, 0 diverged, 1 interrupted)" in sp.line(), sp.line()
 
 
 def test_sweep_eta_uses_the_rate_since_the_first_finished_run(tmp_path, monkeypatch):

@@ -67,11 +67,17 @@ _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where Py
 
 
 def _overrides(run_dir: Path, parser=None) -> dict[str, object]:
-    lines = yaml.load((run_dir / ".hydra" / "overrides.yaml").read_text(), Loader=_YAML_LOADER) or []
+    try:
+        lines = yaml.load((run_dir / ".hydra" / "overrides.yaml").read_text(), Loader=_YAML_LOADER) or []
+    except (OSError, yaml.YAMLError):  # Hydra writes .hydra/ in place: a killed job can truncate it
+        return {}
     parser = parser or _parser()
     out: dict[str, object] = {}
-    for line in lines:
-        o = parser.parse_override(str(line))
+    for line in lines if isinstance(lines, list) else []:
+        try:
+            o = parser.parse_override(str(line))
+        except Exception:  # noqa: BLE001  (a line cut short: the run's other columns still count)
+            continue
         key = o.key_or_group
         if key in NEUTRAL or o.is_delete():
             continue

@@ -96,6 +96,15 @@ class BatchProgress:
                      self.name, self.done, self.total, duration(elapsed), duration(eta))
 
 
+def summary_files(sweep_dir: Path):
+    """The summary.json of every run directory under a sweep directory, at any depth (a
+    ``hydra.sweep.subdir`` may nest them: ``${controller.name}/${hydra.job.num}``); submitit's
+    own folders hold none of ours."""
+    for path in Path(sweep_dir).rglob("summary.json"):
+        if ".submitit" not in path.parts:
+            yield path
+
+
 def _final_status(run_dir: Path) -> str | None:
     try:
         return json.loads((run_dir / "summary.json").read_text()).get("status")
@@ -124,9 +133,9 @@ class SweepProgress:
 
     def _scan(self) -> tuple[dict[str, int], float | None]:
         """Finished runs by status, and when the first of them finished."""
-        out = {"ok": 0, "diverged": 0, "failed": 0}
+        out = {"ok": 0, "diverged": 0, "failed": 0, "interrupted": 0}
         first = None
-        for summary in self.sweep_dir.glob("*/summary.json"):
+        for summary in summary_files(self.sweep_dir):
             try:
                 mtime = summary.stat().st_mtime
             except OSError:
@@ -147,6 +156,7 @@ class SweepProgress:
         elapsed = now - self.t0
         of = f"/{self.total}" if self.total else ""
         text = f"sweep {self.sweep_dir}: {done}{of} runs done ({c['failed']} failed, {c['diverged']} diverged"
+        text += f", {c['interrupted']} interrupted" if c["interrupted"] else ""
         text += f", {self.skipped} skipped)" if self.skipped else ")"
         text += f", {duration(elapsed)} elapsed"
         if self.total and finished > 0 and done < self.total:

@@ -134,8 +134,10 @@ def expected_jobs(config: DictConfig) -> int | None:
 
 def count_complete(sweep_dir: Path) -> int:
     """Run directories under ``sweep_dir`` with a final status and metrics (config unchecked)."""
+    from .progress import summary_files
+
     n = 0
-    for summary in Path(sweep_dir).glob("*/summary.json"):
+    for summary in summary_files(sweep_dir):
         try:
             status = json.loads(summary.read_text()).get("status")
         except (OSError, ValueError):
