@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -226,6 +227,34 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
+def test_a_submitit_job_that_dies_without_its_result_leaves_the_sweep_its_table(tmp_path):
+    """A task killed without a chance to write anything (SIGKILL, the out-of-memory killer, a lost
+    node): the launcher logs it and waits for the others, and the end of the sweep writes the
+    table and exits 1 (it was submitit's UncompletedJobError traceback, and no table)."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(  # the first submitit worker to start kills itself
+        "import os, signal, sys\n"
+        "if sys.argv[:1] == ['-m'] and '.submitit' in ' '.join(sys.argv[1:]):\n"
+        "    try:\n"
+        "        os.close(os.open(os.environ['KILL_ONCE'], os.O_CREAT | os.O_EXCL))\n"
+        "    except FileExistsError:\n"
+        "        pass\n"
+        "    else:\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n")
+    sweep = tmp_path / "sweep"
+    p = multirun(sweep, "controller=pd", "seed=0,1", *TINY, "hydra/launcher=submitit_local",
+                 env={"PYTHONPATH": f"{hook}{os.pathsep}{ROOT}", "KILL_ONCE": str(tmp_path / "killed")})
+    assert (tmp_path / "killed").exists()
+    assert p.returncode == 1, p.stderr[-3000:]
+    logs = p.stdout + p.stderr
+    assert "ended without its result (killed?)" in logs and "Traceback" not in logs, logs[-3000:]
+    assert "1 of 2 jobs left no run directory" in p.stderr, p.stderr[-3000:]
+    t = table(sweep)
+    assert len(t) == len(ERRORS) and (t["status"] == "ok").all()
+
+
 def test_submitit_slurm_runs_the_sweep_as_an_array_job(basic_sweep, tmp_path):
     """hydra/launcher=slurm_cpu (the README's example) end to end, on a stand-in for SLURM's
     commands (tests/fake_slurm.py): one array job whose script carries the launcher's settings and
@@ -352,6 +381,28 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
     assert t[t["status"] == "failed"][ALL].isna().all().all()
     _same_files_as_pandas(tmp_path)
     assert aggregate.main([str(tmp_path)]) == 1
+
+
+def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path):
+    """A worker stopped by a signal of its own (a SLURM task's preemption or time limit, a kill
+    of one joblib worker) finalizes its run as interrupted and starts none of its queued jobs,
+    while the launching process ends normally: the end of the sweep says so and exits 1."""
+    from omegaconf import OmegaConf
+
+    from wmr_exp.sweep import SweepCallback, SweepFailed
+
+    p = multirun(tmp_path, "controller=pd", "seed=0,1,2", *TINY)
+    assert p.returncode == 0, p.stderr
+    config = OmegaConf.load(tmp_path / "multirun.yaml")
+    runs = sorted(d for d in tmp_path.iterdir() if (d / "summary.json").is_file())
+    s = json.loads((runs[0] / "summary.json").read_text())
+    (runs[0] / "summary.json").write_text(json.dumps({**s, "status": "interrupted", "reason": "SIGTERM at t = 0.1 s"}))
+    with pytest.raises(SweepFailed, match=r"1 of 3 runs were interrupted \(column 'reason'"):
+        SweepCallback().on_multirun_end(config)
+    assert aggregate.main([str(tmp_path)]) == 1
+    shutil.rmtree(runs[2])  # a job its worker never started
+    with pytest.raises(SweepFailed, match=r": 1 of 2 runs were interrupted, 1 of 3 jobs left no run directory"):
+        SweepCallback().on_multirun_end(config)
 
 
 def _same_files_as_pandas(sweep_dir: Path) -> None:
@@ -482,7 +533,8 @@ def test_slurm_example_launcher_composes():
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         hc = compose(config_name="config", overrides=["hydra/launcher=slurm_cpu"], return_hydra_config=True).hydra
-    assert hc.launcher._target_.endswith("submitit_launcher.SlurmLauncher")
+    # the submitit plugin's SLURM launcher, whose jobs that die without a result do not end the sweep
+    assert hc.launcher._target_ == "hydra_plugins.wmr_exp_batch.submitit_launchers.SettledSlurmLauncher"
     assert hc.launcher.partition == "cpu" and hc.launcher.cpus_per_task == 1 and hc.launcher.timeout_min == 30
 
 

@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.sweep_dir / TABLE_NAME}.parquet, .csv")
     for run, reason in failed_runs(frame):
         print(f"failed: {run}: {reason}")
-    return 1 if counts["failed"] else 0
+    return 1 if counts["failed"] or counts.get("interrupted") else 0
 
 
 if __name__ == "__main__":

@@ -219,6 +219,12 @@ def _raise_interrupted(signum, frame):
     raise Interrupted(signum)
 
 
+def signalled() -> int | None:
+    """The signal this command line passed on to its workers, if one came (run_cli then exits
+    with its status once they are done)."""
+    return _forwarded if os.getpid() == _cli_pid else None
+
+
 def _say(kind: str, text: str) -> None:
     sys.stderr.write(f"{PROG}: {kind}: {text}\n")
     sys.stderr.flush()

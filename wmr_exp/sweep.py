@@ -148,7 +148,8 @@ def count_complete(sweep_dir: Path) -> int:
 
 class SweepCallback(Callback):
     """``hydra.callbacks.sweep`` (conf/config.yaml): progress while a multirun goes on; at its
-    end the sweep table, the count of failed runs and a non-zero exit status if any failed."""
+    end the sweep table, the counts, and a non-zero exit status if a run failed or was
+    interrupted, or a job left no run directory."""
 
     def __init__(self) -> None:
         self._progress = None
@@ -184,9 +185,21 @@ class SweepCallback(Callback):
         counts = aggregate.status_counts(table)
         log.info("sweep %s: %s; table %s.parquet, .csv", sweep_dir, aggregate.describe(counts),
                  sweep_dir / aggregate.TABLE_NAME)
+        n = sum(counts.values())
+        total = expected_jobs(config)
+        # jobs that left no run directory: a worker stopped by a signal of its own (a SLURM
+        # preemption, a kill of one joblib worker) skips the jobs it had not started
+        missing = total - n if total is not None and n < total else 0
         if counts["failed"]:
-            failed = aggregate.failed_runs(table)
-            for run, reason in failed[:10]:
+            for run, reason in aggregate.failed_runs(table)[:10]:
                 log.error("failed run %s: %s", run, reason)
-            raise SweepFailed(f"sweep {sweep_dir}: {counts['failed']} of {sum(counts.values())} runs failed "
-                              f"(column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv)")
+        from . import cli
+
+        if cli.signalled() is not None:  # the command line exits with the signal's status
+            counts, missing = {**counts, "interrupted": 0}, 0
+        wrong = ([f"{counts['failed']} of {n} runs failed"] if counts["failed"] else []) + (
+            [f"{counts['interrupted']} of {n} runs were interrupted"] if counts.get("interrupted") else []) + (
+            [f"{missing} of {total} jobs left no run directory"] if missing else [])
+        if wrong:
+            raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} (column 'reason' of "
+                              f"{sweep_dir / aggregate.TABLE_NAME}.csv; resume=true runs them again)")
