@@ -175,3 +175,23 @@ def test_run_parts_raises_failures_once_every_part_has_ended(tmp_path):
     with pytest.raises(KeyError, match="own"):
         run_parts([lambda: {}["own"], slow_child])
     assert mark.exists()
+
+
+class _SignalledWhileReported(Exception):
+    """A part's failure during whose report a second signal comes (Ctrl-C reaches the whole
+    process group, and the command line passes the signal on to its children too)."""
+
+    def __reduce__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        return (RuntimeError, ("the part's own failure",))
+
+
+def _reported_under_a_second_signal():
+    raise _SignalledWhileReported()
+
+
+def test_run_parts_child_reports_its_outcome_whatever_signal_comes_next():
+    from wmr_exp.parallel import PartFailed, run_parts
+
+    with pytest.raises(PartFailed, match="part 1 failed: RuntimeError: the part's own failure"):
+        run_parts([lambda: 1, _reported_under_a_second_signal])

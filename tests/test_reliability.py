@@ -816,6 +816,60 @@ def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
         assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped raise, on purpose
+def test_a_signal_whose_exception_python_dropped_stops_the_next_job(monkeypatch):
+    """SIGTERM between the jobs of a multirun lands wherever Python is: in a weakref callback
+    (Hydra's compositions make and drop many), the Interrupted it raises is printed as
+    "Exception ignored" and lost, and the sweep ran on to the end with exit 0.  The signal is
+    kept, and the next job (or the end of the command) raises it again."""
+    import weakref
+
+    from wmr_exp import cli
+
+    monkeypatch.setattr(cli, "_cli_pid", os.getpid())
+    monkeypatch.setattr(cli, "_forwarded", None)
+    monkeypatch.setattr(cli, "_received", None)
+    monkeypatch.setattr(cli, "_children", lambda: [])
+
+    class Node:
+        pass
+
+    node = Node()
+    ref = weakref.ref(node, lambda r: cli._raise_interrupted(signal.SIGTERM, None))
+    del node  # the callback raises; Python reports it on stderr and goes on
+    assert ref() is None
+    with pytest.raises(Interrupted) as info:
+        with cli.refusals():
+            pass
+    assert info.value.signum == signal.SIGTERM and info.value.exit_code == 143
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["pd", "mlp_actor_critic"])
+def test_ctrl_c_while_the_batch_launcher_simulates_exits_130_in_one_line(controller, tmp_path):
+    """Ctrl-C (SIGINT to the process group) while a batch simulates, compiled runs on threads or
+    the MLP learner's parts in forked children: exit 130 with one line that says nothing was
+    written, no traceback (a forked part met the signal twice, from the group and passed on by
+    the command line, and its report was cut short: exit 1)."""
+    long = ["sim.T=3000", "sim.dt=0.05", "disturbance=random"] if controller == "pd" else ["sim.T=20"]
+    sweep = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=batch", f"controller={controller}",
+                          *long, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, cwd=tmp_path, start_new_session=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    for line in p.stdout:
+        if "simulations started" in line or "batch of 4 simulations" in line:
+            break
+    time.sleep(1.0)
+    os.killpg(p.pid, signal.SIGINT)
+    out, _ = p.communicate(timeout=180)
+    assert p.returncode == 130, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
+    assert ("wmr_exp: interrupted: interrupted by SIGINT while the batch launcher simulated 4 jobs; no run "
+            "directory was written") in out, out[-3000:]
+    assert not sweep.exists() or not list(sweep.glob("*/summary.json"))
+
+
 def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tmp_path):
     """All-float frames (a run's time series) skip pandas' conversion: same frame read back
     (NaN and ±inf kept, any index dropped as with index=False), plain pages, no temporary."""

@@ -47,6 +47,10 @@ def refusals():
     in a multirun it stays an ordinary job failure (the other jobs go on)."""
     from .validate import ConfigError
 
+    if _received is not None and _cli_pid == os.getpid():
+        # a signal whose Interrupted Python dropped (raised in a weakref callback or a __del__
+        # during a composition between jobs: "Exception ignored in ..."): the next job stops
+        raise Interrupted(_received)
     try:
         yield
     except ConfigError as exc:
@@ -200,6 +204,7 @@ def _children() -> list[int]:
 
 
 _forwarded: int | None = None  # the signal passed on to worker processes
+_received: int | None = None  # the signal _raise_interrupted raised as Interrupted
 _cli_pid: int | None = None  # the process that runs run_cli (a job anywhere else is a worker's)
 
 
@@ -208,7 +213,7 @@ def _raise_interrupted(signum, frame):
     passed on to them: their runs finalize as interrupted and their queued jobs do not start,
     and the program exits with the signal's status once they are done.  Without workers, or
     on a second signal, the program stops here."""
-    global _forwarded
+    global _forwarded, _received
     children = _children()
     if children and _forwarded is None:
         _forwarded = signum
@@ -216,6 +221,7 @@ def _raise_interrupted(signum, frame):
             with contextlib.suppress(OSError):
                 os.kill(pid, signum)
         return
+    _received = signum  # kept: where Python drops the exception, the next job raises it again
     raise Interrupted(signum)
 
 
@@ -259,8 +265,8 @@ def own_process() -> None:
 
 def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     """Call a ``@hydra.main`` function; map every outcome to one line and an exit status."""
-    global _cli_pid, _forwarded
-    _cli_pid, _forwarded = os.getpid(), None
+    global _cli_pid, _forwarded, _received
+    _cli_pid, _forwarded, _received = os.getpid(), None, None
     argv = sys.argv[1:] if argv is None else argv
     debug = verbose(argv)
     previous = os.environ.get("HYDRA_FULL_ERROR")
@@ -277,6 +283,8 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
 
         with ModeComposition():  # Hydra's mode check and its run share one composition
             hydra_main()
+        if _received is not None:  # raised where Python dropped it, after the last job began
+            raise Interrupted(_received)
         if _forwarded is not None:
             _say("interrupted", f"by {signal.Signals(_forwarded).name}: the runs in progress were finalized "
                                 "(status interrupted), the jobs not started were skipped")
@@ -284,7 +292,9 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     except SystemExit:
         raise
     except Interrupted as exc:
-        if exc.t is None:
+        if exc.context:
+            where = exc.context
+        elif exc.t is None:
             where = " (no run was in progress in this process)"
         elif exc.status == "interrupted":
             where = "; the run directory is finalized (status interrupted)"

@@ -54,6 +54,7 @@ class Interrupted(KeyboardInterrupt):
         self.t = t
         self.status = status
         self.learner = None
+        self.context = ""  # where it came, said by whoever knows (the batch launcher's simulation phase)
         super().__init__(self.describe())
 
     def __reduce__(self):  # picklable, so that a worker process (joblib) can report it

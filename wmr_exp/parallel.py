@@ -91,8 +91,11 @@ def run_parts(tasks: list) -> list:
             try:
                 if "torch" in sys.modules:
                     sys.modules["torch"].set_num_threads(1)
-                payload = pickle.dumps(("ok", task()), protocol=pickle.HIGHEST_PROTOCOL)
+                result = task()
+                _mute()
+                payload = pickle.dumps(("ok", result), protocol=pickle.HIGHEST_PROTOCOL)
             except BaseException as exc:  # noqa: BLE001  (raised in the parent)
+                _mute()
                 code = 1
                 try:
                     payload = pickle.dumps(("error", exc), protocol=pickle.HIGHEST_PROTOCOL)
@@ -129,6 +132,15 @@ def run_parts(tasks: list) -> list:
     if failure is not None:
         raise failure
     return out
+
+
+def _mute() -> None:
+    """A child that has its part's outcome takes no more signals: Ctrl-C reaches every process
+    of the group and the command line passes a signal on to its children as well, and a second
+    one cut the report short (the parent then read "the process ended without its result")."""
+    import signal
+
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def fork_map(tasks: list, workers: int, *, init=None) -> list:

@@ -81,15 +81,28 @@ class BatchLauncher(Launcher):
         self.cache = SweepConfigCache(hydra_context.config_loader).install()
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from wmr_exp import app, sweep, validate
-        from wmr_exp.batch import MemberPool, simulate_batch, structure_key
-        from wmr_exp.engine import Scenario
+        from wmr_exp.interrupts import Interrupted
 
         setup_globals()
         assert self.hydra_context is not None and self.config is not None and self.task_function is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         log.info(f"Launching {len(job_overrides)} jobs as batches")
+
+        try:
+            prepared = self._simulate(job_overrides, initial_job_idx)
+        except Interrupted as exc:  # nothing of the batch is written: say so
+            exc.context = (f" while the batch launcher simulated {len(job_overrides)} jobs; no run directory "
+                           f"was written, so the same command runs them again")
+            raise
+        return self._write(job_overrides, initial_job_idx, *prepared)
+
+    def _simulate(self, job_overrides, initial_job_idx):
+        """Prepare and simulate the jobs: their configs (with and without Hydra's node), the
+        simulated results and each job's validation warnings, by job index."""
+        from wmr_exp import sweep, validate
+        from wmr_exp.batch import MemberPool, simulate_batch, structure_key
+        from wmr_exp.engine import Scenario
 
         configs, task_cfgs, scenarios = [], [], []
         checked: dict = {}  # job index -> warnings of its validation (the run does not repeat it)
@@ -150,6 +163,11 @@ class BatchLauncher(Launcher):
             log.info(f"	batch of {len(members)} simulated in {time.perf_counter() - t0:.1f} s")
         # the sweep's progress line counts written runs: say when the simulations are done
         log.info("	simulations done; writing the run directories")
+        return configs, task_cfgs, results, checked
+
+    def _write(self, job_overrides, initial_job_idx, configs, task_cfgs, results, checked) -> List[JobReturn]:
+        """Write the jobs' run directories (Hydra's job machinery) in ``writers`` processes."""
+        from wmr_exp import app
 
         def write(i: int) -> JobReturn:
             log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(job_overrides[i]))}")
