@@ -816,6 +816,16 @@ def test_interrupted_joblib_sweep_finalizes_every_run(group, tmp_path):
         assert s["status"] == "interrupted" and (pd.read_csv(d / "metrics.csv")["status"] == "interrupted").all()
 
 
+@pytest.mark.parametrize("body", ["sim:\n  T: 1.0\n", "defaults:\n  - override /controller: lqr\n"])
+def test_an_experiment_preset_without_its_package_line_says_so(body, tmp_path, capsys):
+    own = tmp_path / "myconf" / "experiment"
+    own.mkdir(parents=True)
+    (own / "mine.yaml").write_text(body)
+    assert validate.main(["--config-dir", str(tmp_path / "myconf"), "+experiment=mine"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "experiment/mine.yaml starts with the line '# @package _global_'" in err, err
+
+
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped raise, on purpose
 def test_a_signal_whose_exception_python_dropped_stops_the_next_job(monkeypatch):
     """SIGTERM between the jobs of a multirun lands wherever Python is: in a weakref callback

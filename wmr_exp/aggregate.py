@@ -255,11 +255,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("sweep_dir", type=Path, help="a multirun's sweep directory (hydra.sweep.dir)")
     args = ap.parse_args(argv)
     if not args.sweep_dir.is_dir():
-        print(f"error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
+        print(f"wmr_exp.aggregate: error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
         return 2
     frame = write(args.sweep_dir)
     if frame.empty:
-        print(f"error: no run directory (with .hydra/overrides.yaml) under {args.sweep_dir}", file=sys.stderr)
+        print(f"wmr_exp.aggregate: error: no run directory (with .hydra/overrides.yaml) under {args.sweep_dir}", file=sys.stderr)
         return 2
     counts = status_counts(frame)
     print(f"{args.sweep_dir}: {describe(counts)}; {len(frame)} rows -> "

@@ -95,8 +95,21 @@ def _first(text: str) -> str:
     return lines[0] if lines else ""
 
 
+#: A preset of group experiment without its package line lands under the key `experiment`.
+_PRESET = re.compile(r"In 'experiment/([^']+)': .*(Key 'experiment' not in|@experiment\.)")
+
+
 def one_line(exc: BaseException) -> str:
     """One line naming the key, the bad value and what is allowed, for a config error."""
+    line = _one_line(exc)
+    m = _PRESET.search(line)
+    if m:
+        line += (f" (an experiment preset is global: experiment/{m.group(1)}.yaml starts with the line "
+                 f"'# @package _global_', as conf/experiment/*.yaml do)")
+    return line
+
+
+def _one_line(exc: BaseException) -> str:
     from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
     from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 

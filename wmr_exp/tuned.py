@@ -39,7 +39,7 @@ def best_run(sweep_dir: Path) -> tuple[Path, dict]:
             if best is None or objective(s) < objective(best[1]):
                 best = (d, s)
     if best is None:
-        raise SystemExit(f"error: no run with status ok and a finite cost under {sweep_dir}")
+        raise SystemExit(f"wmr_exp.tuned: error: no run with status ok and a finite cost under {sweep_dir}")
     return best
 
 
@@ -144,13 +144,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--conf-dir", type=Path, default=Path(CONF_DIR), help="config directory (default: the package's conf/)")
     args = ap.parse_args(argv)
     if not args.sweep_dir.is_dir():
-        print(f"error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
+        print(f"wmr_exp.tuned: error: sweep_dir {args.sweep_dir} is not a directory", file=sys.stderr)
         return 2
     if not args.conf_dir.is_dir():
-        print(f"error: --conf-dir {args.conf_dir} is not a directory", file=sys.stderr)
+        print(f"wmr_exp.tuned: error: --conf-dir {args.conf_dir} is not a directory", file=sys.stderr)
         return 2
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
-        print(f"error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
+        print(f"wmr_exp.tuned: error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
               f"controller={args.name}", file=sys.stderr)
         return 2
     out = export(args.sweep_dir, args.name, args.conf_dir)
