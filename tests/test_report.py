@@ -217,7 +217,7 @@ def test_a_run_that_diverged_at_the_start_is_counted_as_diverged(tmp_path):
     s = run(make_cfg("controller=pd", "sim.T=1", "sim.bound=2.0", "logging.mcap=false"), tmp_path / "0_pd")
     assert s["status"] == "diverged" and s["t_end"] == 0.0, s
     r = loading.read_run(tmp_path / "0_pd")
-    assert r.status == "diverged" and "0 sample" in r.reason and r.reason.startswith(s["reason"])
+    assert r.status == "diverged" and r.reason == f"{s['reason']}; no signals to draw (it diverged at its first sample)", r.reason
     assert not r.readable and not r.included
 
 

@@ -301,10 +301,15 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         return unusable(f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})")
     try:
         frame, run.signal_source = load_signals(run.path)
-        _check_signals(frame)
     except Exception as exc:  # any reader error means the signals are unusable
         msg = str(exc).splitlines()[0][:100] if str(exc) else ""
         return unusable(f"unreadable signals ({type(exc).__name__}: {msg})")
+    try:
+        _check_signals(frame)
+    except ValueError as exc:
+        if status == "diverged" and len(frame) < 2:  # a run that stopped at its first sample
+            return unusable("no signals to draw (it diverged at its first sample)")
+        return unusable(f"unusable signals ({exc})")
     run.signals = frame[[c for c in KEPT_SIGNALS if c in frame.columns]].copy()
     run.frame = frame if keep_frame else None
     run.status = status
