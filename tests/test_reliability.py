@@ -765,6 +765,33 @@ def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, ca
     assert code == 2 and "'lqr_cheap' is the option controller=lqr_cheap" in err, err
 
 
+def test_a_runs_saved_config_runs_again_from_python(tmp_path):
+    """A plain config (a run's recorded config, no schema types) is not an option without a
+    schema: it runs, to the same results."""
+    from omegaconf import OmegaConf
+
+    s = app.run(make_cfg(SHORT), tmp_path / "a")
+    again = app.run(OmegaConf.create(s["config"]), tmp_path / "b")
+    assert again["status"] == "ok" and again["config_sha256"] == s["config_sha256"]
+    assert (tmp_path / "a" / "metrics.csv").read_bytes() == (tmp_path / "b" / "metrics.csv").read_bytes()
+
+
+def test_the_trajectory_label_is_the_option_chosen_unless_that_is_a_shape(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    assert app.labels(make_cfg("trajectory=circle", "trajectory.name=figure8"),
+                      {"trajectory": "circle"})["trajectory"] == "figure8"  # the shape that ran
+    assert app.labels(make_cfg(), {"trajectory": "big_circle"})["trajectory"] == "big_circle"
+    assert app.labels(make_cfg())["trajectory"] == "circle"  # no choices known: the shape
+    own = tmp_path / "myconf" / "trajectory"
+    own.mkdir(parents=True)
+    (own / "big_circle.yaml").write_text("defaults:\n  - circle\n  - _self_\nv_r: 0.8\nw_r: 0.2\n")
+    with initialize_config_dir(config_dir=app.CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"hydra.searchpath=[file://{tmp_path / 'myconf'}]",
+                                                       "trajectory=big_circle", SHORT], return_hydra_config=True)
+    assert app.run(cfg, tmp_path / "run")["trajectory"] == "big_circle"  # the choices of the composition
+
+
 def test_a_controller_option_without_a_schema_is_refused_in_one_line(tmp_path, capsys):
     """An option of the user's that forgets its defaults list (no schema, no kind) is refused up
     front, by the command line and by the validator alike, and nothing is written."""
@@ -823,7 +850,7 @@ def test_an_experiment_preset_without_its_package_line_says_so(body, tmp_path, c
     (own / "mine.yaml").write_text(body)
     assert validate.main(["--config-dir", str(tmp_path / "myconf"), "+experiment=mine"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "experiment/mine.yaml starts with the line '# @package _global_'" in err, err
+    assert err.count("\n") == 1 and "experiment/mine.yaml must start with the line '# @package _global_'" in err, err
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped raise, on purpose

@@ -358,6 +358,8 @@ def test_every_shape_of_the_schema_has_a_reference_and_another_is_refused():
     for shape in TrajectoryName:
         tr = trajectory.Trajectory(_named(make_cfg(f"trajectory.name={shape.value}").trajectory, shape.value))
         assert tr.name == shape.value
+        # and from the composed config itself, whose name is the schema's enum
+        assert trajectory.Trajectory(make_cfg(f"trajectory.name={shape.value}").trajectory).name == shape.value
     with pytest.raises(ValueError) as e:
         trajectory.Trajectory(_named(make_cfg().trajectory, "slalom"))
     assert str(e.value).startswith("trajectory.name: no reference for the shape 'slalom'; allowed: figure8, circle")

@@ -583,9 +583,14 @@ def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(
     assert p.returncode == 0, p.stderr
     from wmr_exp.tuned import main as tuned_main
 
+    # not into the package's conf/, whose presets would then name an option it does not have
+    with pytest.raises(SystemExit, match=r"the tuned option extends controller=pd_mine of .*myconf; allowed: that"):
+        tuned_main([str(d), "--name", "pd_mine_tuned"])
     assert tuned_main([str(d), "--conf-dir", str(own), "--name", "pd_mine_tuned"]) == 0
-    tuned = yaml.safe_load((own / "controller" / "pd_mine_tuned.yaml").read_text())
+    text = (own / "controller" / "pd_mine_tuned.yaml").read_text()
+    tuned = yaml.safe_load(text)
     assert tuned["defaults"] == ["pd_mine", "_self_"] and "kp" in tuned and "kd" in tuned, tuned
+    assert f"# Obtained by `python -m wmr_exp -m --config-dir {own} " in text, text
 
 
 def test_committed_pd_tuned_composes_and_achieves_what_its_header_says(tmp_path):

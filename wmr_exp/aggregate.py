@@ -14,12 +14,12 @@ error signal, with
 * ``q0_x, q0_y, q0_theta``: the pose the run started from (summary.json's ``q0``: ``sim.q0``, moved
   by the seeded draw of ``sim.q0_spread``), so a study of initial conditions can be read off the
   table;
-* ``status`` (ok / diverged / failed), ``reason``, ``t_end``, ``wall_time`` from summary.json.
+* ``status`` (ok / diverged / failed / interrupted), ``reason``, ``t_end``, ``wall_time`` from summary.json.
 
 A run that failed before writing metrics still has its rows (indices empty, status failed and
 the reason); a run directory without summary.json (killed, out of memory, still running) is
 reported as failed with that reason.  The command prints the counts per status and exits 1 if
-any run failed (like the sweep itself), 2 if SWEEP_DIR holds no run directory.
+any run failed or was interrupted (like the sweep itself), 2 if SWEEP_DIR holds no run directory.
 """
 
 from __future__ import annotations

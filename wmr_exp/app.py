@@ -38,27 +38,33 @@ def _name(v) -> str:
     return str(getattr(v, "value", v))
 
 
-def labels(cfg) -> dict[str, object]:
-    """The columns that name a run in every table."""
+def labels(cfg, choices=None) -> dict[str, object]:
+    """The columns that name a run in every table (``choices``: Hydra's group choices of the
+    job, if known; in a Hydra job they are read from it)."""
     return {
         "plant": _name(cfg.plant.name),
         "disturbance": _name(cfg.disturbance.name),
-        "trajectory": _trajectory_label(cfg),
+        "trajectory": _trajectory_label(cfg, choices),
         "controller": _name(cfg.controller.name),
         "seed": int(cfg.seed),
     }
 
 
-def _trajectory_label(cfg) -> str:
+def _trajectory_label(cfg, choices=None) -> str:
     """A trajectory's ``name`` is its shape, which options of one shape share (a larger circle of
-    the user's is a circle): in a Hydra job the option chosen labels the run, else the shape."""
+    the user's is a circle): an option of another name than a shape labels the run (the group
+    choice, from ``choices`` or the Hydra job); else the shape, which ``trajectory.name=...``
+    may have changed (``trajectory=circle trajectory.name=figure8`` is a figure eight)."""
+    from .schema import TrajectoryName
+
     shape = _name(cfg.trajectory.name)
-    if _in_hydra_job():
+    if choices is None and _in_hydra_job():
         from hydra.core.hydra_config import HydraConfig
 
-        choice = HydraConfig.get().runtime.choices.get("trajectory")
-        if isinstance(choice, str) and choice:
-            return choice
+        choices = HydraConfig.get().runtime.choices
+    choice = (choices or {}).get("trajectory")
+    if isinstance(choice, str) and choice and choice not in TrajectoryName.__members__:
+        return choice
     return shape
 
 
@@ -147,7 +153,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
         t_start -= float(precomputed[1].wall_time) + float(getattr(precomputed[1], "setup_time", 0.0))
     summary: dict = {
         "schema_version": rundir.SCHEMA_VERSION,
-        **labels(cfg),
+        **labels(cfg, choices),
         "status": "failed",
         "reason": "",
         "mode": _name(cfg.sim.mode),
@@ -255,7 +261,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     reason = f"non-finite run index ({', '.join(blown)}): the torques overflowed"
                     summary.update(status=status, reason=reason)
                 # rows of plain values, written as pandas would write them (without its import)
-                table = metrics.rows(frame, {**labels(cfg), "status": status}, run=summary["indices"])
+                table = metrics.rows(frame, {**labels(cfg, choices), "status": status}, run=summary["indices"])
                 conv = (convergence.summarize(frame, ctrl, learner) if ctrl is not None
                         else dict.fromkeys(convergence.KEYS))
                 summary["convergence"] = conv

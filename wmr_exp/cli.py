@@ -104,7 +104,7 @@ def one_line(exc: BaseException) -> str:
     line = _one_line(exc)
     m = _PRESET.search(line)
     if m:
-        line += (f" (an experiment preset is global: experiment/{m.group(1)}.yaml starts with the line "
+        line += (f" (an experiment preset is global: experiment/{m.group(1)}.yaml must start with the line "
                  f"'# @package _global_', as conf/experiment/*.yaml do)")
     return line
 

@@ -162,10 +162,10 @@ def _check_common(f, g, x0, Q, R, T, dt):
     if np.asarray(f(x0), dtype=float).shape != (n,):
         raise ValueError(f"f(x0) must have shape ({n},)")
     if not (T > 0 and dt > 0 and math.isfinite(T) and math.isfinite(dt)):
-        raise ValueError(f"T and dt must be positive; got T={T}, dt={dt}")
+        raise ValueError(f"T and dt must be positive finite numbers; got T={T}, dt={dt}")
     steps = T / dt
     if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):  # as the command line's sim.T
-        raise ValueError(f"T must be a whole number of steps dt; got T={T}, dt={dt} ({steps:.6g} steps)")
+        raise ValueError(f"T must be a whole number of steps dt; got T={T}, dt={dt} ({steps!r} steps)")
     for name, v in (("f(x0)", f(x0)), ("g(x0)", raw)):
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise ValueError(f"{name} is not finite at x0 = {x0.tolist()}")
@@ -175,9 +175,10 @@ def _check_common(f, g, x0, Q, R, T, dt):
 def _blame(f, g, states) -> str:
     """Which model callable gave a non-finite value at one of the finite states (a step's stage
     points), if one did."""
+    scale = 1e3 * (1.0 + float(np.max(np.abs(states[0]))))  # states[0]: the last accepted state
     for x in states:
-        if not np.all(np.isfinite(x)):
-            continue
+        if not np.all(np.isfinite(x)) or float(np.max(np.abs(x))) > scale:
+            continue  # a stage point the step itself threw far off says nothing about f and g
         for name, fn in (("f", f), ("g", g)):
             if not np.all(np.isfinite(np.asarray(fn(x), dtype=float))):
                 return f"{name}(x) returned a non-finite value at x = {np.asarray(x).tolist()}"

@@ -32,7 +32,8 @@ NEUTRAL = ("resume", "logging.progress")
 
 
 class SweepFailed(SystemExit):
-    """Raised at the end of a multirun with failed runs: Python prints the message and exits 1.
+    """Raised at the end of a multirun with failed or interrupted runs, or jobs that left no run
+    directory: Python prints the message and exits 1.
 
     A SystemExit because Hydra turns a callback's ordinary exception into a warning (exit 0),
     and the callback is the one place that sees the end of every launcher's sweep."""
@@ -201,5 +202,6 @@ class SweepCallback(Callback):
             [f"{counts['interrupted']} of {n} runs were interrupted"] if counts.get("interrupted") else []) + (
             [f"{missing} of {total} jobs left no run directory"] if missing else [])
         if wrong:
-            raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} (column 'reason' of "
-                              f"{sweep_dir / aggregate.TABLE_NAME}.csv; resume=true runs them again)")
+            where = (f"column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv; " if n > counts["ok"] + counts["diverged"]
+                     else "")
+            raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} ({where}resume=true runs them again)")

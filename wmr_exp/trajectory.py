@@ -129,7 +129,7 @@ class Trajectory:
     """A configured reference: packed parameters, start pose and checks."""
 
     def __init__(self, cfg):
-        self.name = str(cfg.name)
+        self.name = str(getattr(cfg.name, "value", cfg.name))  # the schema's enum, or its text
         tp = np.zeros(N_TRAJ)
         q0 = [float(v) for v in cfg.q_d0]
         kind = self.name

@@ -91,6 +91,14 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
 
     tuned = summary["config"]["controller"]
     dirs = _user_dirs(hydra_cfg)
+    from .app import CONF_DIR
+
+    own = [d for d in dirs if (Path(d) / "controller" / f"{source}.yaml").is_file()]
+    if own and not (Path(CONF_DIR) / "controller" / f"{source}.yaml").is_file() and \
+            not any(Path(conf_dir).resolve() == Path(d).resolve() for d in dirs):
+        # the new option extends one that only the user's directory has: it belongs there
+        raise SystemExit(f"wmr_exp.tuned: error: --conf-dir {conf_dir}: the tuned option extends controller={source} "
+                         f"of {own[0]}; allowed: that directory (--conf-dir {own[0]}), where controller={source} is")
     base = _plain(_compose([f"controller={source}"], dirs).controller)
     changed = {k: v for k, v in tuned.items() if k != "name" and base.get(k) != v}
     hydra_args = [o for o in hydra_cfg["overrides"]["hydra"] if not o.startswith("hydra.mode=")]
@@ -104,8 +112,9 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
     lines = [
         f"# `{source}` with gains tuned for the cost (27), J = ∫ (e_ηᵀ Q e_η + τ_oᵀ R τ_o) dt over the",
         f"# run (signal cost_rate), on plant={cfg['plant']['name']}, disturbance={cfg['disturbance']['name']},",
-        f"# trajectory={cfg['trajectory']['name']}, T = {cfg['sim']['T']:g} s, mode {cfg['sim']['mode']}, seed {cfg['seed']}.",
-        f"# Obtained by `python -m wmr_exp -m {' '.join(untuned + hydra_args)}`"
+        f"# trajectory={summary.get('trajectory') or cfg['trajectory']['name']}, T = {cfg['sim']['T']:g} s, "
+        f"mode {cfg['sim']['mode']}, seed {cfg['seed']}.",
+        f"# Obtained by `python -m wmr_exp -m {' '.join([f'--config-dir {d}' for d in dirs] + untuned + hydra_args)}`"
         + (f" ({n_trials} trials, sampler seed {seed})" if n_trials else ""),
         f"# and `{_command(sweep_dir, name, conf_dir)}` from run {run_dir.name}",
         f"# on {dt.date.today().isoformat()}, code revision {str(git.get('revision'))[:12]}"

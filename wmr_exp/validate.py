@@ -308,6 +308,8 @@ def _non_finite(v) -> bool:
         v = v._value()
     if isinstance(v, (list, tuple)):
         return any(_non_finite(x) for x in v)
+    if isinstance(v, dict):  # a mapping inside a list
+        return any(_non_finite(x) for x in v.values())
     return isinstance(v, float) and not math.isfinite(v)
 
 
@@ -662,6 +664,8 @@ def _unschemed_controller(cfg, choices) -> list[Problem]:
 
     node = cfg._get_node("controller") if isinstance(cfg, DictConfig) and "controller" in cfg else None
     if not isinstance(node, DictConfig) or node._is_none() or node._is_missing():
+        return []
+    if OmegaConf.get_type(cfg) is not schema.Config:  # a plain config (a run's saved config.yaml)
         return []
     if OmegaConf.get_type(node) in schema.SCHEMAS.values():
         return []
