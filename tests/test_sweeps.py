@@ -383,7 +383,7 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
     assert aggregate.main([str(tmp_path)]) == 1
 
 
-def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path):
+def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path, monkeypatch):
     """A worker stopped by a signal of its own (a SLURM task's preemption or time limit, a kill
     of one joblib worker) finalizes its run as interrupted and starts none of its queued jobs,
     while the launching process ends normally: the end of the sweep says so and exits 1."""
@@ -403,6 +403,14 @@ def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path
     shutil.rmtree(runs[2])  # a job its worker never started
     with pytest.raises(SweepFailed, match=r": 1 of 2 runs were interrupted, 1 of 3 jobs left no run directory"):
         SweepCallback().on_multirun_end(config)
+    # the launching process itself was signalled: the table is written and the command line
+    # exits with the signal's status (130/143), not 1
+    from wmr_exp import cli
+
+    monkeypatch.setattr(cli, "signalled", lambda: 15)
+    (tmp_path / "sweep_metrics.csv").unlink()
+    SweepCallback().on_multirun_end(config)
+    assert (tmp_path / "sweep_metrics.csv").is_file()
 
 
 def _same_files_as_pandas(sweep_dir: Path) -> None:
@@ -458,9 +466,13 @@ def test_aggregate_reports_runs_without_summary(tmp_path):
     (cut / ".hydra").mkdir(parents=True)
     (cut / ".hydra" / "overrides.yaml").write_text("- controller=pd\n- 'seed")
     (cut / ".hydra" / "config.yaml").write_text("")
+    mid_char = tmp_path / "3_seed=3"  # ... even inside a character
+    (mid_char / ".hydra").mkdir(parents=True)
+    (mid_char / ".hydra" / "overrides.yaml").write_bytes(b"- seed=3\n- +note=\xce")
+    (mid_char / ".hydra" / "config.yaml").write_bytes(b"seed: 3\nnote: \xce")
     written = aggregate.write(tmp_path)
-    assert len(written) == 3 * len(ERRORS)
-    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 2}
+    assert len(written) == 4 * len(ERRORS)
+    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 3}
     t = written.to_frame()
     k = t[t["run"] == "1_seed=1"]
     assert (k["status"] == "failed").all() and k["reason"].str.contains("no summary.json").all()

@@ -69,8 +69,8 @@ _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where Py
 def _overrides(run_dir: Path, parser=None) -> dict[str, object]:
     try:
         lines = yaml.load((run_dir / ".hydra" / "overrides.yaml").read_text(), Loader=_YAML_LOADER) or []
-    except (OSError, yaml.YAMLError):  # Hydra writes .hydra/ in place: a killed job can truncate it
-        return {}
+    except (OSError, ValueError, yaml.YAMLError):  # Hydra writes .hydra/ in place: a killed job can cut it
+        return {}  # short, even inside a character (UnicodeDecodeError is a ValueError)
     parser = parser or _parser()
     out: dict[str, object] = {}
     for line in lines if isinstance(lines, list) else []:
@@ -89,7 +89,7 @@ def _overrides(run_dir: Path, parser=None) -> dict[str, object]:
 def _labels_from_config(run_dir: Path) -> dict[str, object]:
     try:
         cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text()) or {}
-    except (OSError, yaml.YAMLError):
+    except (OSError, ValueError, yaml.YAMLError):
         return {}
     out = {k: (cfg.get(k) or {}).get("name") for k in LABELS if k != "seed"}
     out["seed"] = cfg.get("seed")

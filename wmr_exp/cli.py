@@ -232,7 +232,11 @@ def _raise_interrupted(signum, frame):
         _forwarded = signum
         for pid in children:
             with contextlib.suppress(OSError):
-                os.kill(pid, signum)
+                # Ctrl-C reaches the whole process group by itself: a second SIGINT would land
+                # in the children's own handling of the first (submitit's cleanup printed
+                # KeyboardInterrupt tracebacks); SIGTERM usually comes to this process alone
+                if signum != signal.SIGINT or os.getpgid(pid) != os.getpgrp():
+                    os.kill(pid, signum)
         return
     _received = signum  # kept: where Python drops the exception, the next job raises it again
     raise Interrupted(signum)
@@ -299,8 +303,9 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
         if _received is not None:  # raised where Python dropped it, after the last job began
             raise Interrupted(_received)
         if _forwarded is not None:
-            _say("interrupted", f"by {signal.Signals(_forwarded).name}: the runs in progress were finalized "
-                                "(status interrupted), the jobs not started were skipped")
+            _say("interrupted", f"by {signal.Signals(_forwarded).name}: the runs in progress ended (status "
+                                "interrupted, or their own where the signal came as they finished), the jobs "
+                                "not started were skipped")
             code = 128 + _forwarded
     except SystemExit:
         raise

@@ -197,10 +197,11 @@ class SweepCallback(Callback):
         from . import cli
 
         if cli.signalled() is not None:  # the command line exits with the signal's status
-            counts, missing = {**counts, "interrupted": 0}, 0
+            return
         wrong = ([f"{counts['failed']} of {n} runs failed"] if counts["failed"] else []) + (
             [f"{counts['interrupted']} of {n} runs were interrupted"] if counts.get("interrupted") else []) + (
-            [f"{missing} of {total} jobs left no run directory"] if missing else [])
+            [f"{missing} of {total} jobs left no run directory (stopped before they started, or given "
+             f"one directory with another job by hydra.sweep.subdir)"] if missing else [])
         if wrong:
             where = (f"column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv; " if n > counts["ok"] + counts["diverged"]
                      else "")

@@ -64,8 +64,14 @@ def settle(jobs: Sequence[Any], first_idx: int, overrides: Sequence[Sequence[str
     UncompletedJobError) logged and returned as None, like a job whose run failed."""
     import submitit
 
+    from wmr_exp.cli import signalled
+
     out = []
     for i, job in enumerate(jobs):
+        if signalled() is not None and hasattr(job, "_results_timeout_s"):
+            # submitit waits 15 s for a missing result (a slow shared file system); after an
+            # interrupt the missing ones are the stopped tasks: one second each, not 15
+            job._results_timeout_s = min(job._results_timeout_s, 1)
         try:
             out.append(job.results()[0])
         except submitit.core.utils.UncompletedJobError as exc:
