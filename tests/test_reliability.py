@@ -8,6 +8,7 @@ import json
 import os
 import pickle
 import signal
+import re
 import shlex
 import subprocess
 import sys
@@ -888,7 +889,9 @@ def test_ctrl_c_while_the_batch_launcher_simulates_exits_130_in_one_line(control
     the MLP learner's parts in forked children: exit 130 with one line that says nothing was
     written, no traceback (a forked part met the signal twice, from the group and passed on by
     the command line, and its report was cut short: exit 1)."""
-    long = ["sim.T=3000", "sim.dt=0.05", "disturbance=random"] if controller == "pd" else ["sim.T=20"]
+    # an MLP batch of 600 s would simulate for minutes: its part in the launching process
+    # stops at its next tick too (it ran to the end before the command line exited)
+    long = ["sim.T=3000", "sim.dt=0.05", "disturbance=random"] if controller == "pd" else ["sim.T=600"]
     sweep = tmp_path / "sweep"
     p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=batch", f"controller={controller}",
                           *long, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
@@ -899,11 +902,11 @@ def test_ctrl_c_while_the_batch_launcher_simulates_exits_130_in_one_line(control
             break
     time.sleep(1.0)
     os.killpg(p.pid, signal.SIGINT)
-    out, _ = p.communicate(timeout=180)
+    out, _ = p.communicate(timeout=120)
     assert p.returncode == 130, out[-3000:]
     assert "Traceback" not in out, out[-3000:]
-    assert ("wmr_exp: interrupted: interrupted by SIGINT while the batch launcher simulated 4 jobs; no run "
-            "directory was written") in out, out[-3000:]
+    assert re.search(r"wmr_exp: interrupted: interrupted by SIGINT( at t = [0-9.]+ s)? while the batch launcher "
+                     r"simulated 4 jobs; no run directory was written", out), out[-3000:]
     assert not sweep.exists() or not list(sweep.glob("*/summary.json"))
 
 

@@ -72,7 +72,18 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
             return [bar] * len(p)
 
         # the first part here, each other in a forked child of its own (one per core)
-        tasks = [lambda j=j, p=p: run_external([scenarios[i] for i in p], on_chunk=watch(j, p), workers=1)
+        from .interrupts import stopped
+
+        # an interrupt stops the part run here at its next tick (the command line passes the
+        # signal on to the other parts, forked children, and records it: interrupts.stopped);
+        # one recorded before this batch began is not this batch's
+        earlier = stopped()
+
+        def stop():
+            return None if earlier is not None else stopped()
+
+        tasks = [lambda j=j, p=p: run_external([scenarios[i] for i in p], on_chunk=watch(j, p), workers=1,
+                                               stop=stop)
                  for j, p in enumerate(parts, 1)]
         try:
             done = run_parts(tasks)

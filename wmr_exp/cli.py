@@ -26,6 +26,7 @@ import sys
 import threading
 import traceback
 
+from . import interrupts
 from .interrupts import Interrupted
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -230,6 +231,7 @@ def _raise_interrupted(signum, frame):
     children = _children()
     if children and _forwarded is None:
         _forwarded = signum
+        interrupts.between_runs(signum, frame)  # work of this process's own stops (interrupts.stopped)
         for pid in children:
             with contextlib.suppress(OSError):
                 # Ctrl-C reaches the whole process group by itself: a second SIGINT would land

@@ -47,7 +47,7 @@ class _Member:
 
 
 def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, on_chunk=None,
-                 workers: int = 1) -> list[SimResult]:
+                 workers: int = 1, stop=None) -> list[SimResult]:
     """Run external-controller scenarios of one structure (:func:`batch.structure_key` equal,
     which includes the controller's ``batch_key``) in lockstep; one SimResult per scenario, in
     order.
@@ -55,6 +55,8 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     ``on_chunk``: None or one callback (or None) per scenario, called with each member's new
     rows every ``chunk`` seconds of simulated time, as :func:`engine.simulate` does.
     ``workers``: threads for the controller's batched call (results do not depend on it).
+    ``stop``: None or a callable checked at every tick; a signal number it returns raises
+    :class:`Interrupted` there (a batch outside any run's guard: :func:`batch.simulate_batch`).
 
     Per member and tick t_k: the compiled loop gives the signals with τ_o = 0 (the measurement),
     the controller returns τ_o(e_η(t_k)) and learns, the signals are recomputed with that τ_o
@@ -105,6 +107,8 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     k = 0
     while k < n and alive:
         t = k * dt
+        if stop is not None and (signum := stop()) is not None:
+            raise Interrupted(signum, t)
         failed = []
         E = np.empty((len(alive), 2))
         for j, b in enumerate(alive):
