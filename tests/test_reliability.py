@@ -510,6 +510,18 @@ def test_every_run_file_is_written_atomically(controller, tmp_path, monkeypatch)
     assert files <= set(renamed), files - set(renamed)
 
 
+def test_a_new_run_clears_the_temporaries_a_killed_writer_left(tmp_path):
+    """A run killed while writing leaves .NAME.tmp-PID beside its files; the run that takes the
+    directory again (resume) removes it with the earlier run's files."""
+    run_dir = tmp_path / "run"
+    app.run(make_cfg(SHORT), run_dir)
+    stale = run_dir / ".timeseries.parquet.tmp-99999"
+    stale.write_bytes(b"half")
+    app.run(make_cfg(SHORT), run_dir)
+    assert not stale.exists() and not list(run_dir.glob(".*.tmp-*"))
+    assert (run_dir / "timeseries.parquet").is_file()
+
+
 def test_atomic_write_survives_sigkill(tmp_path):
     """Kill a writer at many moments: the target always holds the old or the new content whole."""
     target = tmp_path / "big.csv"

@@ -8,6 +8,7 @@ written to a temporary name and renamed, so a reader never sees a half-written f
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -155,6 +156,10 @@ def clear_run_files(path: Path) -> None:
             (Path(path) / name).unlink()
         except FileNotFoundError:
             pass
+        # and a temporary that a killed writer left (atomic_write_bytes: .NAME.tmp-PID)
+        for stale in Path(path).glob(f".{name}.tmp-*"):
+            with contextlib.suppress(FileNotFoundError):
+                stale.unlink()
 
 
 def is_bare(path: Path) -> bool:
