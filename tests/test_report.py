@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -21,7 +22,7 @@ from conftest import ROOT, make_cfg
 from wmr_exp.app import run
 from wmr_exp.metrics import ERRORS, INDICES
 from wmr_exp.report import build_report, load_signals
-from wmr_exp.report import claims, loading, tables
+from wmr_exp.report import claims, figures, loading, tables
 
 CONTROLLERS = ("actor_critic", "pd")
 SEEDS = (0, 1)
@@ -104,6 +105,31 @@ def test_every_file_the_pages_reference_exists(report):
     # every PNG has its vector copy
     for png in (out / "figures").glob("*.png"):
         assert png.with_suffix(".svg").exists()
+
+
+def test_every_learner_has_its_value_and_policy_errors_in_a_table(report, sweep):
+    out, _, _ = report
+    opt = pd.read_csv(out / "tables" / "optimality.csv")
+    assert set(opt["condition"]) == {"actor_critic"}  # pd has no learner
+    conv = [json.loads((sweep / f"{i}_actor_critic_s{s}" / "summary.json").read_text())["convergence"]
+            for i, s in enumerate(SEEDS)]
+    for k in ("V_err", "K_err", "hjb_residual"):
+        row = opt[opt["metric"] == k].iloc[0]
+        assert row["n"] == 2 and row["mean"] == pytest.approx(np.mean([c[k] for c in conv]), rel=1e-12)
+    md = (out / "tables" / "optimality.md").read_text()
+    assert "‖V̂−V*‖/‖V*‖" in md and "| actor_critic | 2 |" in md
+
+
+def test_the_representative_grid_has_one_fig9_row(report):
+    """actor_critic's weights and pd's reason for having none share the one Fig. 9 row (a row of
+    the MLP learner's value figure would only say that neither run has it)."""
+    out, _, _ = report
+    grid = (out / "index.html").read_text().split('<table class="figs">')[1].split("</table>")[0]
+    rows = grid.split("<tr>")[2:]  # after the head
+    assert len(rows) == 8  # Figs. 4-11
+    (fig9,) = [r for r in rows if "fig9" in r or "Fig. 9" in r]
+    assert "fig9_weights.png" in fig9 and "no Fig. 9: the controller has no learner" in fig9
+    assert "not applicable" not in grid and "fig9_learning" not in grid
 
 
 def test_the_page_says_what_every_condition_shares(report):
@@ -353,6 +379,9 @@ def test_cli(sweep, tmp_path):
                              capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert none_ok.returncode == 1, none_ok.stderr
     assert "no run ended ok" in none_ok.stderr and (tmp_path / "none_ok" / "index.html").exists()
+    index = (tmp_path / "none_ok" / "index.html").read_text()
+    assert "No Fig. 12 and no overlaid curves: no run ended ok" in index and "more than the" not in index
+    assert "runs/" in index and any((tmp_path / "none_ok" / "runs").glob("*.html"))  # the diverged run's page
 
 
 def test_parallel_figures_make_the_same_report(sweep, tmp_path):
@@ -419,6 +448,25 @@ def test_conditions_and_swept_parameters():
     dup = [r for r in conds[-1].runs if not r.included]
     assert len(dup) == 1 and dup[0].seed == 0 and "duplicate" in dup[0].note
     assert loading.swept_parameters(conds) == ["controller.xi"]
+
+
+def test_a_seed_stopped_by_a_tighter_guard_is_a_duplicate_not_a_diverged_seed():
+    """pd seeds 0 and 1 ran ok; seed 0 again with sim.bound=5 diverged (the guard, not the
+    controller), seed 2 only diverged: the condition counts 2 seeds, 1 diverged, 1 duplicate."""
+    runs = [_run("pd", 0, **{"sim.bound": 1e6}), _run("pd", 1, **{"sim.bound": 1e6})]
+    runs[0].run_id = "cmp__8"
+    tight, bad = _run("pd", 0, **{"sim.bound": 5.0}), _run("pd", 2, **{"sim.bound": 1e6})
+    for r in (tight, bad):
+        r.status, r.reason = "diverged", "the state left sim.bound"
+        r.signals = pd.DataFrame({"t": [0.0, 0.1]})
+    (c,) = loading.group([tight, *runs, bad])
+    assert c.n == 2 and c.counted == "n=2; 1 duplicate, 1 diverged"
+    assert tight.duplicate and not bad.duplicate and not tight.included
+    assert tight.note == "not counted: its seed ran ok in cmp__8 (differs only in sim.bound (5 here, 1e+06 there))"
+    assert figures._diverged(c) == [bad]  # tight is not drawn as a seed that diverged
+    table = tables.run_table([tight], {})
+    assert table.rows[0][-1] == "the state left sim.bound; " + tight.note
+    assert tables.count_cell(c) == "2 (+1 duplicate, 1 diverged)"
 
 
 def test_a_condition_is_the_mode_that_ran(tmp_path):
@@ -823,6 +871,18 @@ def test_conditions_of_one_controller_get_distinct_colours():
     got = figures.condition_colors(two)
     base = style.controller_colors(["actor_critic", "pd"])
     assert [got["ac 0"], got["ac 1"]] == style.shades(base["actor_critic"], 2) and got["pd"] == base["pd"]
+    # one of the shades is the controller's own colour (the same in every report), the others
+    # are distinct, dark to light
+    import colorsys
+
+    from matplotlib.colors import to_rgb
+
+    for n in (2, 3, 5):
+        sh = style.shades(style.FIXED["pd"], n)
+        assert style.FIXED["pd"].lower() in sh
+        lightness = [colorsys.rgb_to_hls(*to_rgb(c))[1] for c in sh]
+        assert all(a < b for a, b in zip(lightness, lightness[1:])), lightness
+    assert style.shades(style.FIXED["pd"], 3)[1] == style.FIXED["pd"].lower()  # the middle one, as in a sweep
 
 
 def test_a_learner_overlay_of_one_controller_gets_distinct_colours(monkeypatch):
@@ -918,6 +978,25 @@ def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):
     assert drawn == [2, 0]
 
 
+def test_the_weight_overlay_says_where_it_floors_converged_errors(monkeypatch):
+    """A learner at W* (error 0, which a log axis cannot draw) beside one far from it: the
+    panels are log and say that values below the floor are drawn at it."""
+    from wmr_exp.report import figures, style
+
+    texts = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: texts.append(
+        [(ax.get_yscale(), [t.get_text() for t in ax.texts]) for ax in fig.axes]) or [])
+    runs = [_synthetic_run(w=(1.0, 0.0, 1.0)), _synthetic_run(w=(3.0, 0.0, 1.0))]
+    for i, r in enumerate(runs):
+        r.summary.update(Wc=[1.0, 0.0, 1.0], Wa=[1.0, 0.0, 1.0])
+        r.controller, r.flat = ["actor_critic", "actor_critic_plus"][i], {"controller.name": r.controller}
+    conds = loading.group(runs)
+    figures.fig_overlay_weights(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    (panels,) = texts
+    assert [scale for scale, _ in panels] == ["log", "log"]
+    assert all(t == ["values below $10^{-9}$ drawn at it"] for _, t in panels)
+
+
 def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
     """The MLP learner has no weights comparable with W*; its run page shows Fig. 9 as the value
     error, critic loss and HJB residual over time, and the index page its value error overlay."""
@@ -933,6 +1012,13 @@ def test_an_mlp_run_page_has_its_learning_figure(tmp_path):
     assert not (out / "figures" / "overlay_weights.png").exists()
     index = (out / "index.html").read_text()
     assert "overlay_value.png" in index and "MLP learners: relative error of the value" in index
+    # its value and policy against the optimum: the table the polynomial weights' one cannot be
+    conv = json.loads((tmp_path / "runs" / "m" / "summary.json").read_text())["convergence"]
+    opt = pd.read_csv(out / "tables" / "optimality.csv").set_index("metric")
+    assert list(opt["condition"].unique()) == ["mlp_actor_critic"] and "convergence.csv" not in os.listdir(out / "tables")
+    for k in ("V_err", "K_err", "K_greedy_err", "hjb_residual"):
+        assert opt.loc[k, "mean"] == pytest.approx(conv[k], rel=1e-12) and opt.loc[k, "n"] == 1
+    assert "Learned value and policy against the optimum" in index
 
 
 def test_run_level_table_says_when_conditions_differ_in_the_cost_weights():
@@ -953,6 +1039,26 @@ def test_run_level_table_says_when_conditions_differ_in_the_cost_weights():
     assert "R = [[0.2,0],[0,0.2]]: lqr · R=[[0.2,0],[0,0.2]]" in mixed.note and "R = [[1,0],[0,1]]: lqr" in mixed.note
     # the note goes with the table's files (a table copied into a paper keeps it)
     assert mixed.markdown().rstrip().endswith(mixed.note) and f"% {mixed.note}" in mixed.latex()
+
+
+def test_run_level_table_has_the_cost_of_the_applied_torques():
+    def runs(ctrl, applied):
+        out = []
+        for seed in (0, 1):
+            r = loading.Run(path=Path(f"/x/{ctrl}{seed}"), status="ok", controller=ctrl, seed=seed)
+            r.flat = {"controller.name": ctrl}
+            r.run_indices = {"J": 10.0 + seed, **({"J_applied": 12.0 + seed} if applied else {})}
+            out.append(r)
+        return out
+
+    t = tables.run_level_table(loading.group(runs("actor_critic", True) + runs("pd", True)))
+    assert t.columns[2:4] == ["J (27)", "J of τ applied"]
+    assert [row[3] for row in t.rows] == ["12.5 ± 0.71"] * 2
+    assert "compare J of τ applied" in t.note and "before the index existed" not in t.note
+    # runs made before J_applied existed: their cell says so, the others' mean is unchanged
+    t = tables.run_level_table(loading.group(runs("actor_critic", True) + runs("pd", False)))
+    assert [row[3] for row in t.rows] == ["12.5 ± 0.71", "—"]
+    assert "Runs made before the index existed have no J of τ applied (—)." in t.note
 
 
 def _synthetic_run(T=20.0, w=(1.0, 0.0, 1.0), wa=None, w_star=(1.0, 0.0, 1.0), d_hat_gain=1.0, err=0.0,

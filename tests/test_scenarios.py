@@ -466,6 +466,13 @@ def test_indices_on_analytic_signals():
     frame["tau_applied_2"] = frame["tau_2"]
     ri = metrics.run_indices(frame)
     assert ri["J"] == pytest.approx(100.0)
+    assert math.isnan(ri["J_applied"])  # no Q, R
+    frame["e_v"], frame["e_w"] = np.sin(t), np.ones_like(t)
+    # Q = [[2, 1], [1, 3]], R = 4 I: ∫ 2 sin²t + 2 sin t + 3 + 4 (τ_a1² + 1) dt
+    ja = metrics.run_indices(frame, Q=[[2, 1], [1, 3]], R=[4, 0, 0, 4])["J_applied"]
+    ta1 = frame["tau_applied_1"].to_numpy()
+    expect = 2 * (5 - math.sin(20.0) / 4) + 2 * (1 - math.cos(10.0)) + 30 + 4 * np.trapezoid(ta1 ** 2, t) + 40
+    assert ja == pytest.approx(expect, rel=1e-6)
     ta = frame["tau_applied_1"].to_numpy()
     assert ri["effort"] == pytest.approx(np.trapezoid(ta ** 2, t) + 10.0, rel=1e-9)
     # total variation of clip(3 sin t): rises 0→2, falls 2→−2, rises −2→2, falls 2→3 sin 10
@@ -489,6 +496,25 @@ def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
     assert s["indices"]["J"] == pytest.approx(np.trapezoid(q, ts.t), rel=1e-12)
     m = pd.read_csv(tmp_path / "metrics.csv")
     assert (m["J"] == s["indices"]["J"]).all()
+
+
+@pytest.mark.parametrize("controller", ["pd", "actor_critic"])
+def test_cost_of_the_applied_torques(controller, tmp_path):
+    """J_applied: (27)'s integrand with the applied torques.  PD's torque is all τ_o, so its J_applied
+    is its J; the actor-critic's applied torque adds the observer's, feedforward and probing terms,
+    which J leaves out."""
+    s = run(make_cfg(f"controller={controller}", "sim.T=2"), tmp_path)
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    Q, R = np.array(s["Q"]), np.array(s["R"])
+    e, tau = ts[["e_v", "e_w"]].to_numpy(), ts[["tau_applied_1", "tau_applied_2"]].to_numpy()
+    q = ((e @ Q) * e).sum(1) + ((tau @ R) * tau).sum(1)
+    J = s["indices"]["J_applied"]
+    assert J == pytest.approx(np.trapezoid(q, ts.t), rel=1e-12)
+    assert (pd.read_csv(tmp_path / "metrics.csv")["J_applied"] == J).all()
+    if controller == "pd":
+        assert J == pytest.approx(s["indices"]["J"], rel=1e-12)
+    else:
+        assert J > (1 + 1e-3) * s["indices"]["J"]  # 0.3 % over the first 2 s; 17 % over 5 s
 
 
 def test_scenario_variants_batch_bitwise_like_solo_runs():

@@ -251,7 +251,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     R=getattr(ctrl, "R", None),
                     integrator=integ,
                 )
-                summary["indices"] = metrics.run_indices(frame)
+                summary["indices"] = metrics.run_indices(frame, Q=getattr(ctrl, "Q", None), R=getattr(ctrl, "R", None))
                 # torques so large that their integrals overflow: the run blew up, though its
                 # state stayed within sim.bound (e.g. plant.m=1e300)
                 blown = [k for k in ("J", "effort", "chattering", "peak_tau")

@@ -9,6 +9,10 @@ Per error signal (e_x, e_y, e_θ, e_v, e_w; one row each in metrics.csv):
 Per run (the same value in every row, and in summary.json under "indices"):
   J              the paper's cost (27) accumulated over the run, ∫ (e_ηᵀ Q e_η + τ_oᵀ R τ_o) dt
                  (the integral of the signal cost_rate; true e_η, the optimal term τ_o)
+  J_applied      the same cost with the applied torques, ∫ (e_ηᵀ Q e_η + τᵀ R τ) dt: J prices
+                 only τ_o, the learner's input, which for the hierarchical controllers leaves out
+                 the observer's, feedforward and probing torques and for PD is its whole torque,
+                 so controllers are compared by J_applied (NaN without Q, R)
   effort         control effort ∫ τᵀτ dt of the applied wheel torques
   chattering     total variation of the applied torques, Σ_k Σ_i |τ_i(t_k+1) − τ_i(t_k)|
   peak_tau       peak applied wheel torque max_k,i |τ_i(t_k)|
@@ -29,7 +33,7 @@ from .columns import column, matrix
 ERRORS = ("e_x", "e_y", "e_theta", "e_v", "e_w")
 INDICES = ("ISE", "ITSE", "IAE", "ITAE")
 ERROR_INDICES = INDICES + ("settling_time", "rms_ss")
-RUN_INDICES = ("J", "effort", "chattering", "peak_tau", "saturated_fraction", "constraint_drift")
+RUN_INDICES = ("J", "J_applied", "effort", "chattering", "peak_tau", "saturated_fraction", "constraint_drift")
 #: Settling band, relative to the signal's peak |e| (the usual 2 % criterion).
 SETTLING_BAND = 0.02
 
@@ -81,16 +85,24 @@ def indices(t: np.ndarray, e: np.ndarray) -> dict[str, float]:
         }
 
 
-def run_indices(frame) -> dict[str, float]:
-    """Run-level indices: cost (27), control effort, chattering, peak torque, saturation share.
-    ``frame``: the run's signals (a DataFrame, or :class:`wmr_exp.columns.Columns`)."""
+def run_indices(frame, *, Q=None, R=None) -> dict[str, float]:
+    """Run-level indices: cost (27), the same cost of the applied torques (with the run's 2×2
+    cost weights ``Q``, ``R``; NaN without them), control effort, chattering, peak torque,
+    saturation share.  ``frame``: the run's signals (a DataFrame, or
+    :class:`wmr_exp.columns.Columns`)."""
     t = column(frame, "t")
     tau = matrix(frame, ["tau_applied_1", "tau_applied_2"])
     cmd = matrix(frame, ["tau_1", "tau_2"])
     with np.errstate(over="ignore", invalid="ignore"):  # as in indices(): a blown-up run's effort is inf
         effort = _trapz(np.sum(tau * tau, axis=1), t)
+        j_applied = math.nan
+        if Q is not None and R is not None:
+            Q, R = np.asarray(Q, float).reshape(2, 2), np.asarray(R, float).reshape(2, 2)
+            e = matrix(frame, ["e_v", "e_w"])
+            j_applied = _trapz(np.einsum("ki,ij,kj->k", e, Q, e) + np.einsum("ki,ij,kj->k", tau, R, tau), t)
     return {
         "J": _trapz(column(frame, "cost_rate"), t),
+        "J_applied": j_applied,
         "effort": effort,
         "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
         "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,

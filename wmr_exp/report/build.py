@@ -250,6 +250,9 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     conv = tables.convergence_table(conds)
     if conv is not None:
         ctx.tables["convergence"] = conv
+    opt = tables.optimality_table(conds)
+    if opt is not None:
+        ctx.tables["optimality"] = opt
     ctx.tables["claims"] = claims_table(conds)
     ctx.tables["runs"] = tables.run_table(runs, ctx.pages, root)
     for t in ctx.tables.values():

@@ -467,9 +467,10 @@ def _wrap_label(label: str, width: int) -> str:
 
 
 def _diverged(c) -> list:
-    """A condition's diverged runs that have signals to draw."""
-    return [r for r in getattr(c, "runs", []) if r.status == "diverged" and r.signals is not None
-            and len(r.signals)]
+    """A condition's diverged runs that have signals to draw (not one whose seed also ran ok
+    there, which a tighter guard stopped: loading.group)."""
+    return [r for r in getattr(c, "runs", []) if r.status == "diverged" and not r.duplicate
+            and r.signals is not None and len(r.signals)]
 
 
 def _finite_span(series) -> tuple[float, float]:
@@ -576,6 +577,10 @@ def _log_if_wide(ax, decades: float = 2.0):
         ax.set_ylim(bottom=0)
 
 
+#: Where the weight overlay's log axis stops: relative weight errors below it are drawn on it.
+WEIGHT_ERROR_FLOOR = 1e-9
+
+
 def relative_weight_error(frame, prefix, w_ref):
     w = frame[[f"{prefix}_{i}" for i in range(3)]].to_numpy()
     w_ref = np.asarray(w_ref, float)
@@ -597,18 +602,27 @@ def fig_overlay_weights(stem, conds, colors, formats):
     one_optimum = bool(np.allclose(stars, w_star, rtol=1e-9, atol=0.0))
     fig, axes = style.figure(2.6, nrows=2)
     for ax, prefix, name in zip(axes[:, 0], ("Wc", "Wa"), ("critic", "actor")):
+        floored = False
         for c in conds:
             runs = c.included
             t = runs[0].signals["t"].to_numpy()
             ys = np.array([np.interp(t, r.signals["t"].to_numpy(),
                                      relative_weight_error(r.signals, prefix, r.summary["W_star"])) for r in runs])
-            ys = np.maximum(ys, 1e-6)
+            # a learner that reaches W* ends at rounding level (1e-15) or 0, which a log axis
+            # would spread over a dozen decades or cannot draw: such values sit on a floor
+            floored |= bool((ys < WEIGHT_ERROR_FLOOR).any())
+            ys = np.maximum(ys, WEIGHT_ERROR_FLOOR)
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
             ax.plot(t, np.median(ys, 0), color=colors[c.label], linestyle=dash[c.label])
         if one_optimum:
             ax.axhline(np.linalg.norm(np.asarray(W_PAPER) - w_star) / np.linalg.norm(w_star), **style.PAPER)
         _log_if_wide(ax)
+        if floored and ax.get_yscale() == "log":  # said on the figure, which may be shown alone
+            # above the floor line, which the converged curves run along
+            ax.text(0.99, 3 * WEIGHT_ERROR_FLOOR, f"values below $10^{{{round(np.log10(WEIGHT_ERROR_FLOOR))}}}$ "
+                    "drawn at it", transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=6,
+                    color="0.35")
         # the formula as the panel's title: as a two-line y label it ran into the next panel's
         ax.set_title(rf"{name}: $\|\hat W_{{{name[0]}}} - W^*\| / \|W^*\|$", loc="left", fontsize=7, pad=2)
         ax.set_ylabel("relative error")
@@ -698,8 +712,9 @@ def fig_sweep(stem, conds, colors, param, formats):
         for ax in axes[-1]:
             ax.set_xticks(xs_all, [f"{x:g}" for x in xs_all])
             ax.xaxis.set_minor_locator(NullLocator())
-    for j in range(len(ERRORS)):
-        axes[-1, j].set_xlabel(param)
+    # one label under the row: a long key (disturbance.paper.scale) under each of five panels was
+    # cut off at the figure's edge
+    fig.supxlabel(param, fontsize=matplotlib.rcParams["axes.labelsize"])
     # the legend fills column by column: with as many lines per controller, one column each, so
     # a row holds one value of the other factors (one dash pattern) across the controllers
     order = list(dict.fromkeys(c.controller for c in firsts.values()))

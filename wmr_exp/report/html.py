@@ -119,8 +119,12 @@ def overlay_note(ctx) -> str:
     """Why overlays are missing or incomplete ("" if none is): too many conditions for one
     figure; MLP runs without their learner's signals (read from signals.mcap)."""
     notes = []
-    if not ctx.cross["overlay_errors"]:
-        n = sum(c.n > 0 for c in ctx.conds)
+    n = sum(c.n > 0 for c in ctx.conds)
+    if n == 0:
+        notes.append("No Fig. 12 and no overlaid curves: no run ended ok, so there is nothing to compare; "
+                     "the run table says how each run ended, and the run pages show the curves of those that "
+                     "diverged.")
+    elif not ctx.cross["overlay_errors"]:
         what = ("error curves and paths" if ctx.cross.get("overlay_weights")
                 else "error and weight curves and paths")
         notes.append(f"No overlaid {what}: {n} conditions, more than the {figures.MANY_CONDITIONS} one figure "
@@ -132,6 +136,19 @@ def overlay_note(ctx) -> str:
                      "timeseries.parquet, and a signals.mcap older than the /learner/mlp topic): not in the value "
                      "overlay, and no Fig. 9 on their pages.")
     return " ".join(notes)
+
+
+#: The rows of the representative runs' grid: one figure key each, but Fig. 9, which is the
+#: weights of a polynomial learner and the value error of an MLP learner (one per run at most).
+FIGURE_ROWS = [keys for k in CAPTIONS if k != "fig9_learning"
+               for keys in [("fig9_weights", "fig9_learning") if k == "fig9_weights" else (k,)]]
+
+
+def _no_learning_figure(r) -> str:
+    """Why run r has no Fig. 9 (the only figure a run can lack)."""
+    if r.flat.get("controller.kind") == "mlp":
+        return "no Fig. 9: the run's signals lack the MLP learner's own (mlp_*)"
+    return "no Fig. 9: the controller has no learner"
 
 
 def index_page(ctx) -> str:
@@ -160,7 +177,8 @@ def index_page(ctx) -> str:
                       "Tracking errors of every condition: median over seeds, band min–max."))
     if ctx.cross.get("overlay_weights"):
         b.append(fig_html(ctx.cross["overlay_weights"], "figures", "",
-                          "Relative weight error to the Riccati optimum W* (log scale); dash-dot: where the paper's "
+                          "Relative weight error to the Riccati optimum W* (log scale when it spans more than two decades, "
+                          f"values below {figures.WEIGHT_ERROR_FLOOR:.0e} on that floor); dash-dot: where the paper's "
                           "reported final weights sit (when all conditions share one W*)."))
     if ctx.cross.get("overlay_value"):
         b.append(fig_html(ctx.cross["overlay_value"], "figures", "", VALUE_CAPTION))
@@ -169,6 +187,8 @@ def index_page(ctx) -> str:
         b.append('<div class="wide">' + fig_html(ctx.cross["overlay_paths"], "figures", "", PATHS_CAPTION) + "</div>")
     if "convergence" in ctx.tables:
         b.append("<h3>Learner convergence</h3>" + table_html(ctx.tables["convergence"], ""))
+    if "optimality" in ctx.tables:
+        b.append("<h3>Learned value and policy against the optimum</h3>" + table_html(ctx.tables["optimality"], ""))
     for param, files in ctx.cross.get("sweeps", {}).items():
         b.append(f"<h3>Indices against {esc(param)}</h3>")
         b.append(fig_html(files, "figures", "", f"Each index of each error against {param}; mean ± std over seeds."))
@@ -179,13 +199,16 @@ def index_page(ctx) -> str:
         head = "".join(f"<th>{esc(c.label)}<br><span class='note'>seed {esc(ctx.rep[c.label].seed)} — "
                        f"<a href=\"{esc(ctx.pages[ctx.rep[c.label].run_id])}\">run page</a></span></th>" for c in feat)
         rows = []
-        for key, cap in CAPTIONS.items():
+        for keys in FIGURE_ROWS:
+            runs = [ctx.rep[c.label] for c in feat]
+            found = [next((k for k in keys if ctx.run_figs[r.run_id].get(k)), None) for r in runs]
+            if not any(found):
+                continue
             cells = []
-            for c in feat:
-                r = ctx.rep[c.label]
-                files = ctx.run_figs[r.run_id].get(key)
-                cells.append("<td>" + (fig_html(files, f"figures/runs/{r.run_id}", "", _plain(cap)) if files else
-                                       '<span class="note">not applicable (no learner)</span>') + "</td>")
+            for r, key in zip(runs, found):
+                cells.append("<td>" + (fig_html(ctx.run_figs[r.run_id][key], f"figures/runs/{r.run_id}", "",
+                                                _plain(CAPTIONS[key])) if key else
+                                       f'<span class="note">{esc(_no_learning_figure(r))}</span>') + "</td>")
             rows.append("<tr>" + "".join(cells) + "</tr>")
         b.append(f'<table class="figs"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>')
     others = [c for c in ctx.conds if c.n > 0 and c not in feat]
@@ -266,6 +289,8 @@ def markdown(ctx) -> str:
         out.append(fig(ctx.cross["overlay_paths"], "figures", PATHS_CAPTION))
     if "convergence" in ctx.tables:
         out += ["### Learner convergence\n", tab(ctx.tables["convergence"])]
+    if "optimality" in ctx.tables:
+        out += ["### Learned value and policy against the optimum\n", tab(ctx.tables["optimality"])]
     for param, files in ctx.cross.get("sweeps", {}).items():
         out.append(fig(files, "figures", f"Indices against {param}"))
     out += ["## Representative runs (Figs. 4–11)\n", ctx.representative_note + "\n"]

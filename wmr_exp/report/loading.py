@@ -79,6 +79,7 @@ class Run:
     condition: str = ""  # label of the condition (filled by group())
     included: bool = False  # counted in means and spreads
     note: str = ""  # why an ok run is not included (duplicate), or other remarks
+    duplicate: bool = False  # another run of its condition has its seed (not counted, not its status)
     frame: pd.DataFrame | None = field(default=None, repr=False)  # all signals, kept when asked (read once)
 
     @property
@@ -215,7 +216,7 @@ def flatten(cfg: dict, prefix: str = "") -> dict:
 
 
 # Run-level indices (same value in every row of metrics.csv) that newer runs carry.
-RUN_LEVEL = ("J", "effort", "chattering", "peak_tau", "saturated_fraction")
+RUN_LEVEL = ("J", "J_applied", "effort", "chattering", "peak_tau", "saturated_fraction")
 
 
 def _read_metrics(path: Path) -> tuple[pd.DataFrame, dict]:
@@ -370,7 +371,7 @@ class Condition:
         none), so a count of seeds never hides the runs that did not make it."""
         counts: dict[str, int] = {}
         for r in self.excluded:
-            why = r.status if r.status != "ok" else "duplicate"
+            why = "duplicate" if r.duplicate or r.status == "ok" else r.status
             counts[why] = counts.get(why, 0) + 1
         return ", ".join(f"{n} {why}" for why, n in counts.items())
 
@@ -565,17 +566,27 @@ def group(runs: list[Run]) -> list[Condition]:
                 _sortable(factors[k]) for k in varying if k not in named]
     conds.sort(key=lambda c: (_controller_rank(c.controller), order[c.label]))
     for c in conds:
-        seeds_seen: dict[int | None, Run] = {}
-        for r in c.runs:
+        # one run counts per seed: its first ok run, or else its first run that did not end ok.
+        # The others are duplicates: a run of that seed that a tighter guard (sim.bound, ...)
+        # declared diverged is not a seed that diverged when the same seed also ran ok
+        first: dict[int | None, Run] = {}
+        for r in sorted(c.runs, key=lambda r: r.status != "ok"):  # stable: ok runs first, in seed order
             r.condition = c.label
-            if r.status != "ok":
+            if r.seed not in first:
+                first[r.seed] = r
+                r.included = r.status == "ok"
                 continue
-            if r.seed in seeds_seen:
-                dup = f"duplicate of {seeds_seen[r.seed].run_id or seeds_seen[r.seed].path} (same config and seed); not counted"
-                r.note = f"{dup}; {r.note}" if r.note else dup
-                continue
-            seeds_seen[r.seed] = r
-            r.included = True
+            r.duplicate = True
+            other = first[r.seed]
+            differ = sorted(k for k in set(r.flat) | set(other.flat)
+                            if k != "seed" and _fmt_value(r.flat.get(k)) != _fmt_value(other.flat.get(k)))
+            shown = ", ".join(f"{k} ({_fmt_value(r.flat.get(k))} here, {_fmt_value(other.flat.get(k))} there)"
+                              for k in differ[:3]) + (f" and {len(differ) - 3} more keys" if len(differ) > 3 else "")
+            ref = other.run_id or other.path
+            how = f"differs only in {shown}" if differ else "same config and seed"
+            dup = (f"duplicate of {ref} ({how}); not counted" if r.status == "ok" else
+                   f"not counted: its seed {'ran ok' if other.status == 'ok' else 'also ran'} in {ref} ({how})")
+            r.note = f"{dup}; {r.note}" if r.note else dup
     return conds
 
 

@@ -84,12 +84,17 @@ def controller_colors(names) -> dict[str, str]:
 
 
 def shades(color: str, n: int) -> list[str]:
-    """n shades of one colour, dark to light, for several conditions of one controller."""
+    """n shades of one colour, dark to light, for several conditions of one controller; the one
+    nearest the colour's own lightness is the colour itself, so a controller's colour in this
+    report is the colour it has in every other (a shaded condition ran into another controller's
+    colour: pd's darkest shade next to pd_tuned's)."""
     if n <= 1:
         return [color]
     h, l, s = colorsys.rgb_to_hls(*mcolors.to_rgb(color))
     lo, hi = max(0.18, l - 0.2), min(0.78, l + 0.25)
-    return [mcolors.to_hex(colorsys.hls_to_rgb(h, lo + (hi - lo) * i / (n - 1), s)) for i in range(n)]
+    out = [mcolors.to_hex(colorsys.hls_to_rgb(h, lo + (hi - lo) * i / (n - 1), s)) for i in range(n)]
+    out[min(range(n), key=lambda i: abs(lo + (hi - lo) * i / (n - 1) - l))] = mcolors.to_hex(mcolors.to_rgb(color))
+    return out
 
 
 def figure(height: float, *, width: float = COLUMN, nrows: int = 1, ncols: int = 1, sharex=True, **kw):

@@ -233,7 +233,7 @@ def steady_state_table(conds) -> Table | None:
 
 
 # ---- run-level indices --------------------------------------------------------------------------
-RUN_LEVEL_COLUMNS = {"J": "J (27)", "effort": "effort ∫τᵀτ dt [N² m² s]", "chattering": "chattering Σ|Δτ| [N m]",
+RUN_LEVEL_COLUMNS = {"J": "J (27)", "J_applied": "J of τ applied", "effort": "effort ∫τᵀτ dt [N² m² s]", "chattering": "chattering Σ|Δτ| [N m]",
                      "peak_tau": "peak |τ| [N m]", "saturated_fraction": "saturated share"}
 
 
@@ -248,12 +248,17 @@ def run_level_table(conds) -> Table | None:
             continue
         row = [c.label, count_cell(c)]
         for k in keys:
-            d = mean_spread([r.run_indices[k] for r in c.included if k in r.run_indices])
+            # NaN: not available for that run (J_applied of a run from before it existed)
+            d = mean_spread([r.run_indices[k] for r in c.included
+                             if k in r.run_indices and not math.isnan(r.run_indices[k])])
             data.append({"condition": c.label, "controller": c.controller, "index": k, **d})
             row.append(pm(d))
         rows.append(row)
-    note = ("J: the paper's cost (27) accumulated over the run, with the run's own Q, R; effort and "
-            "chattering of the applied torques; from metrics.csv.")
+    note = ("J: the paper's cost (27) accumulated over the run, with the run's own Q, R. It prices only "
+            "the optimal-control torque τ_o, which is PD's whole torque but leaves out the observer's, "
+            "feedforward and probing torques of the other controllers: between controllers, compare "
+            "J of τ applied, the same cost of the applied torques. Effort and chattering of the applied "
+            "torques; from metrics.csv.")
     weights: dict = {}
     for c in conds:
         if c.n:
@@ -265,6 +270,9 @@ def run_level_table(conds) -> Table | None:
         if len(weights) <= 4:
             note += " " + "; ".join(f"Q = {q}, R = {r}: {', '.join(labels)}" for (q, r), labels in weights.items()) + "."
     note += horizon_note(conds, "J, effort and chattering")
+    if "J_applied" in keys and any("J_applied" not in r.run_indices or math.isnan(r.run_indices["J_applied"])
+                                   for c in conds for r in c.included):
+        note += " Runs made before the index existed have no J of τ applied (—)."
     return Table("run_indices", "Run-level indices, mean ± std over seeds", ["condition", "n",
                  *[RUN_LEVEL_COLUMNS[k] for k in keys]], rows, pd.DataFrame(data), align="lr" + "r" * len(keys),
                  note=note)
@@ -378,6 +386,45 @@ def convergence_table(conds) -> Table | None:
                       "min diag Γ(T): a collapsed gain matrix means the critic has stopped learning.")
 
 
+#: summary.json["convergence"] keys of the value/policy table, with their column headers
+OPTIMALITY_COLUMNS = {"V_err": "‖V̂−V*‖/‖V*‖", "K_err": "‖K̂−K‖/‖K‖ actor", "K_greedy_err": "‖K̂−K‖/‖K‖ greedy",
+                      "hjb_residual": "HJB residual", "t_W_5pct": "t to 5 % [s]"}
+
+
+def optimality_table(conds) -> Table | None:
+    """How close every learner (polynomial and MLP) ends to the optimum of its nominal system,
+    as value, policy gain and HJB residual (wmr_exp/convergence.py): the one comparison that
+    the polynomial weights' table cannot make for the MLP learner."""
+    rows, data = [], []
+    for c in conds:
+        per_run = [r.summary.get("convergence") or {} for r in c.included]
+        if not per_run or all(p.get("V_err") is None for p in per_run):
+            continue  # no learner (or runs from before these metrics)
+        cells = [c.label, count_cell(c)]
+        for k in OPTIMALITY_COLUMNS:
+            v = np.array([math.nan if p.get(k) is None else float(p[k]) for p in per_run])
+            d = mean_spread(v[~np.isnan(v)])
+            never = int(np.isnan(v).sum())
+            cell = pm(d) if d["n"] else "never" if k == "t_W_5pct" else "—"
+            if k == "t_W_5pct" and 0 < never < len(v):
+                cell += f" ({never} never)"
+            cells.append(cell)
+            data.append({"condition": c.label, "controller": c.controller, "metric": k, **d})
+        rows.append(cells)
+    if not rows:
+        return None
+    return Table("optimality", "Learned value and policy against the optimum, at the end of each run, mean ± std "
+                 "over seeds", ["condition", "n", *OPTIMALITY_COLUMNS.values()], rows, pd.DataFrame(data),
+                 align="lr" + "r" * len(OPTIMALITY_COLUMNS),
+                 note="Against the Riccati optimum V* = eᵀPe, τ_o* = −K e of the run's nominal velocity-error "
+                      "system, on a 21×21 grid of the (e_v, e_w) box the run visited (README, Convergence "
+                      "metrics). Actor: the gain of the applied policy τ̂_o (polynomial: exact; MLP: least-squares "
+                      "linear fit on the grid); greedy: the critic's greedy policy −½R⁻¹gᵀ∇V̂. HJB residual: its "
+                      "RMS on the grid over the RMS running cost eᵀQe (0 at the optimum). t to 5 %: from then on "
+                      "the polynomial critic's weights stay within 5 % of W*, the MLP's value error on its box "
+                      "within 5 % ('never' if not by the end).")
+
+
 # ---- the run table -------------------------------------------------------------------------------
 def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
     """Every run, linked to its page or (without one) to its directory: relative to the report's
@@ -385,7 +432,7 @@ def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
     rows, data, links = [], [], {}
     for i, r in enumerate(runs):
         included = "yes" if r.included else "no"
-        why = r.note or (r.reason if r.status != "ok" else "")
+        why = "; ".join(w for w in (r.reason if r.status != "ok" else "", r.note) if w)
         rows.append([r.run_id, r.condition or "—", "—" if r.seed is None else str(r.seed), r.status,
                      included, fmt(r.summary.get("t_end")) if r.summary.get("t_end") is not None else "—",
                      fmt(r.summary.get("wall_time"), 2) if r.summary.get("wall_time") is not None else "—",
