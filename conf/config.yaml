@@ -23,7 +23,8 @@ hydra:
       == wmr_exp: robust optimal trajectory tracking of a wheeled mobile robot ==
         python -m wmr_exp [group=option ...] [key=value ...]   one run (a run directory under runs/)
         python -m wmr_exp -m key=a,b [hydra/launcher=batch]    a sweep (launchers: batch, joblib,
-                                                               submitit_local, submitit_slurm)
+                                                               submitit_local, submitit_slurm,
+                                                               slurm_cpu: an example SLURM setup)
         python -m wmr_exp -m +experiment=NAME                  a preset sweep (group experiment)
         python -m wmr_exp.report DIR ...                       figures and tables from runs and sweeps
         python -m wmr_exp.aot [--check]                        compile the engine ahead of time (the

@@ -215,6 +215,22 @@ class _Policy:
         self.ids = [self.ids[j] for j in idx]
 
 
+def test_a_controller_whose_learner_is_not_the_mlp_runs_to_its_files(monkeypatch, tmp_path):
+    """member(j) may return anything (here the law's own state, a dict): the run ends ok, with
+    no convergence metrics, instead of failing on the MLP learner's methods."""
+    from wmr_exp import controllers
+    from wmr_exp.app import run
+
+    class Own(_Policy):
+        def member(self, j):
+            return {"gain": 1.0}
+
+    monkeypatch.setattr(controllers.MLPActorCritic, "start_batch", staticmethod(lambda c, s, workers=1: Own()))
+    s = run(make_cfg("controller=mlp_actor_critic", "sim.T=0.1", "seed=0", "logging.mcap=false"), tmp_path)
+    assert s["status"] == "ok", s["reason"]
+    assert set(s["convergence"].values()) == {None} and not (tmp_path / "learner.pt").exists()
+
+
 def test_the_external_loop_checks_what_a_controller_returns(monkeypatch):
     """A controller's non-finite τ_o stops its run there, saying so (the others go on); a τ_o of
     the wrong shape is a one-line error naming the controller, not an IndexError."""

@@ -161,3 +161,22 @@ def test_every_readme_table_row_is_whole():
         else:
             i += 1
     assert not bad, bad
+
+
+def test_the_readme_group_table_lists_every_option():
+    """The README's table of groups names every option each group has under conf/ (and the
+    launchers: Hydra's, the project's plugins and conf/hydra/launcher/), so it cannot go stale
+    when an option is added."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    table = text.split("| group | options | what it selects |")[1].split("\n\n")[0]
+    listed = {}
+    for line in table.strip().split("\n")[1:]:
+        group, options = (c.strip() for c in line.strip("|").split("|")[:2])
+        listed[group.strip("`")] = set(re.findall(r"`([^`]+)`", options))
+    for group in ("plant", "disturbance", "trajectory", "controller", "sim", "logging", "experiment", "ablation"):
+        files = {p.stem for p in (ROOT / "conf" / group).glob("*.yaml")}
+        assert files <= listed[group], (group, files - listed[group])
+    launchers = {p.stem for p in (ROOT / "conf" / "hydra" / "launcher").glob("*.yaml")}
+    assert launchers | {"basic", "batch", "joblib", "submitit_local", "submitit_slurm"} <= listed["hydra/launcher"]

@@ -470,9 +470,14 @@ def test_aggregate_reports_runs_without_summary(tmp_path):
     (mid_char / ".hydra").mkdir(parents=True)
     (mid_char / ".hydra" / "overrides.yaml").write_bytes(b"- seed=3\n- +note=\xce")
     (mid_char / ".hydra" / "config.yaml").write_bytes(b"seed: 3\nnote: \xce")
+    corrupt = tmp_path / "4_seed=4"  # a summary.json that is not one (cut, or overwritten)
+    shutil.copytree(good, corrupt)
+    (corrupt / "summary.json").write_text('{"status": "ok", "seed": ')
     written = aggregate.write(tmp_path)
-    assert len(written) == 4 * len(ERRORS)
-    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 3}
+    assert len(written) == 5 * len(ERRORS)
+    assert aggregate.status_counts(written) == {"ok": 1, "diverged": 0, "failed": 4}
+    reasons = {r["run"]: r["reason"] for r in written.rows}
+    assert reasons["4_seed=4"].startswith("corrupt summary.json (JSONDecodeError: "), reasons["4_seed=4"]
     t = written.to_frame()
     k = t[t["run"] == "1_seed=1"]
     assert (k["status"] == "failed").all() and k["reason"].str.contains("no summary.json").all()

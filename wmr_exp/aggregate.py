@@ -127,8 +127,12 @@ def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], 
     head: dict[str, object] = {"run": str(run_dir.relative_to(sweep_dir)), "job": int(m.group(1)) if m else None}
     try:
         summary = json.loads((run_dir / "summary.json").read_text())
-    except (OSError, ValueError):
+        if not isinstance(summary, dict):
+            raise ValueError(f"a JSON {type(summary).__name__}, not an object")
+    except OSError:
         summary = {"status": "failed", "reason": "no summary.json: the run did not finish (killed or still running)"}
+    except ValueError as exc:  # (json.JSONDecodeError is one) written by something else, or cut
+        summary = {"status": "failed", "reason": f"corrupt summary.json ({type(exc).__name__}: {exc})"}
     q0 = summary.get("q0")
     q0 = q0 if isinstance(q0, list) and len(q0) == len(Q0_COLUMNS) else [math.nan] * len(Q0_COLUMNS)
     tail = {**dict(zip(Q0_COLUMNS, (float(v) for v in q0))), **{k: summary.get(k) for k in SUMMARY_COLUMNS}}

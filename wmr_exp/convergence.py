@@ -17,7 +17,8 @@ V* = eᵀPe, τ_o* = −K e with K = R⁻¹gᵀP (wmr_exp/optimal.py).
   hjb_residual RMS of the HJB residual δ over the grid with the final critic and actor, divided
                by the RMS of the running cost eᵀQe there (0 at the optimum)
 
-Controllers without a learner give None for every entry.
+Controllers without a learner give None for every entry, as do Python-side controllers whose
+learner lacks the MLP learner's ``value``, ``policy``, ``greedy`` and ``residual`` (LEARNER_METHODS).
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ import numpy as np
 from .columns import column, matrix
 
 KEYS = ("W_err", "Wa_Wc_err", "t_W_5pct", "V_err", "K_err", "K_greedy_err", "hjb_residual")
+#: What a Python-side controller's learner (``member(j)``) needs for its convergence to be
+#: measured, as the MLP learner's is; any other object (or None) gives None for every entry.
+LEARNER_METHODS = ("value", "policy", "greedy", "residual")
 N_GRID = 21
 
 
@@ -104,7 +108,7 @@ def _summarize(frame, controller, learner) -> dict:
             hjb_residual=float(np.sqrt(np.mean(_hjb(E, 2 * E @ Pc, tau, g, Q, R) ** 2))
                                / np.sqrt(np.mean(_quad(E, Q) ** 2))),
         )
-    elif learner is not None:  # MLP actor-critic
+    elif all(callable(getattr(learner, m, None)) for m in LEARNER_METHODS):  # MLP actor-critic
         G = np.broadcast_to(g, (len(E), 2, 2))
         tau = learner.policy(E)
         greedy = learner.greedy(E, G)

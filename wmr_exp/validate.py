@@ -451,6 +451,11 @@ def _bound(cfg, out: list[Problem]) -> None:
     kappa = _get(cfg, "controller.kappa")
     if _num(kappa):
         initial["controller.kappa"] = abs(kappa)
+    # the observer's state starts at ζ(0) = −Ξ η(0) (controllers.Hierarchical.init_state)
+    xi, eta0 = _get(cfg, "controller.xi"), _get(cfg, "sim.eta0")
+    if _get(cfg, "controller.observer") is True and vec(2).ok(xi) and vec(2).ok(eta0):
+        initial["controller.xi × sim.eta0 (the observer's ζ(0))"] = max(
+            abs(float(x) * float(e)) for x, e in zip(xi, eta0))
     if initial:
         key, top = max(initial.items(), key=lambda kv: kv[1])
         if top >= bound:
