@@ -24,7 +24,7 @@ td.v-reproduced,td.v-ok{color:#0a6b2d;font-weight:600} td.v-not-reproduced{color
 td.v-diverged,td.v-failed,td.v-interrupted,td.v-skipped{color:#a61b1b;font-weight:600} td.v-not-covered{color:#777;font-weight:600}
 .note{color:#555;font-size:13px} .files{font-size:12px;color:#555}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px}
-figure{margin:0} figure img{width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}
+figure{margin:0} figure img{max-width:100%;height:auto;border:1px solid #eee} figcaption{font-size:12px;color:#444}
 table.figs{table-layout:fixed;width:100%} table.figs td{border:none;padding:4px} table.figs img{width:100%;max-width:560px}
 .wide{margin:.6em 0} .cross{display:grid;grid-template-columns:repeat(auto-fill,minmax(420px,1fr));gap:16px}
 code{background:#f3f3f3;padding:0 3px}

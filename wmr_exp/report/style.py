@@ -9,8 +9,9 @@ import matplotlib
 
 matplotlib.use("Agg")  # no display; set before pyplot is imported anywhere in the report
 
-import matplotlib.colors as mcolors  # noqa: E402
+import matplotlib.colors as mcolors
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from . import pdf_fonts  # noqa: E402
 
@@ -101,6 +102,10 @@ def figure(height: float, *, width: float = COLUMN, nrows: int = 1, ncols: int =
     fig, axes = plt.subplots(nrows, ncols, figsize=(width, height), sharex=sharex, squeeze=False,
                              layout="constrained", **kw)
     fig.get_layout_engine().set(h_pad=0.02, w_pad=0.02, hspace=0.02, wspace=0.02)
+    for ax in axes.ravel():
+        # matplotlib's own locator, but at least three ticks: a short panel from −0.9 to 1 had
+        # only 0 and 1 (a log scale, set later, brings its own locator)
+        ax.yaxis.set_major_locator(MaxNLocator(nbins="auto", steps=[1, 2, 2.5, 5, 10], min_n_ticks=3))
     return fig, axes
 
 
