@@ -358,3 +358,42 @@ def test_mlp_reaches_the_optimum_on_the_paper_scenario(tmp_path):
     for key in ("V_err", "K_greedy_err", "K_err"):
         v = np.array([c[key] for c in conv])
         assert np.median(v) <= 0.05 and v.max() <= 0.15, (key, v.round(3))
+
+
+def test_convergence_metrics_of_known_weights():
+    """summarize() on weights given in closed form, with a coupled cost (W*'s cross weight ≠ 0):
+    at W* every error is 0; an actor at 2W* has twice the gain (K_err = 1) while the critic's
+    greedy gain stays exact; a critic at 2W* has twice the value (V_err = 1, K_greedy_err = 1)."""
+    import types
+
+    import pandas as pd
+
+    from wmr_exp.convergence import summarize
+    from wmr_exp.optimal import riccati
+    from wmr_exp.plant import PlantParams
+
+    g = PlantParams(4.5, 2.7, 0.1, 0.05, "paper").g()
+    Q, R = np.array([[5.0, 2.0], [2.0, 3.0]]), np.array([[1.0, 0.3], [0.3, 2.0]])
+    P, K, Ws = riccati(g, Q, R)
+    assert abs(Ws[1]) > 0.03 * abs(Ws).max()
+    ctrl = types.SimpleNamespace(P=P, K=K, W_star=Ws, g=g, Q=Q, R=R, initial_weights=None)
+    t = np.linspace(0.0, 1.0, 11)
+
+    def conv(wc, wa):
+        frame = pd.DataFrame({"t": t, "e_v": np.linspace(-1, 2, 11), "e_w": np.linspace(1, -0.5, 11),
+                              **{f"Wc_{i}": 0 * t + wc[i] for i in range(3)},
+                              **{f"Wa_{i}": 0 * t + wa[i] for i in range(3)}})
+        return summarize(frame, ctrl)
+
+    at = conv(Ws, Ws)
+    for k in ("W_err", "Wa_Wc_err", "V_err", "K_err", "K_greedy_err", "hjb_residual"):
+        assert at[k] == pytest.approx(0.0, abs=1e-12), k
+    assert at["t_W_5pct"] == 0.0
+    actor = conv(Ws, 2 * Ws)
+    assert actor["K_err"] == pytest.approx(1.0, rel=1e-12) and actor["K_greedy_err"] == pytest.approx(0.0, abs=1e-12)
+    assert actor["V_err"] == pytest.approx(0.0, abs=1e-12) and actor["Wa_Wc_err"] == pytest.approx(1.0, rel=1e-12)
+    # δ = eᵀQe + τᵀRτ + ∇Vᵀgτ with τ = −2Ke, ∇V = 2Pe: eᵀ(Q + 4KᵀRK − 4PgK)e = eᵀ(Q + 4PSP − 4PSP)e = eᵀQe
+    assert actor["hjb_residual"] == pytest.approx(1.0, rel=1e-9)
+    critic = conv(2 * Ws, Ws)
+    assert critic["V_err"] == pytest.approx(1.0, rel=1e-12) and critic["K_greedy_err"] == pytest.approx(1.0, rel=1e-12)
+    assert critic["K_err"] == pytest.approx(0.0, abs=1e-12) and critic["W_err"] == pytest.approx(1.0, rel=1e-12)

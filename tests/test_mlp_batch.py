@@ -260,3 +260,34 @@ def test_a_batch_of_mlp_runs_reports_the_simulated_time(caplog, capfd):
     assert "batch of 2 (part 1 of 2, 1 member): t = " in err and "batch of 2 (part 2 of 2, 1 member): t = " in err, err
     for a, b in zip(one, split):
         assert_same_run(a, b)
+
+
+def test_greedy_policy_and_hjb_residual_against_finite_differences():
+    """The learner's ∇V̂ (autograd), its greedy policy −½R⁻¹gᵀ∇V̂ and its HJB residual
+    δ = xᵀQx + uᵀRu + ∇V̂ᵀ(f + g u) (forward-mode directional derivative), each against the same
+    formula with ∇V̂ from central differences of its value, on random networks, points, f, g and
+    coupled Q, R per member."""
+    from wmr_exp.mlp import MLPBatch
+
+    rng = np.random.default_rng(5)
+    B, N = 2, 7
+    Q = np.array([[[3.0, 1.0], [1.0, 2.0]], [[1.0, -0.4], [-0.4, 0.5]]])
+    R = np.array([[[1.0, 0.2], [0.2, 0.5]], [[2.0, 0.0], [0.0, 0.7]]])
+    L = MLPBatch(n_x=2, n_u=2, Q=Q, R=R, seeds=[4, 9], n_points=N)
+    X = rng.uniform(-1.5, 1.5, (B, N, 2))
+    F = rng.normal(size=(B, N, 2))
+    G = rng.normal(size=(B, N, 2, 2))
+    h = 1e-5
+    dV = np.zeros((B, N, 2))
+    for i in range(2):
+        step = np.zeros(2)
+        step[i] = h
+        dV[..., i] = (L.value(X + step) - L.value(X - step)) / (2 * h)
+    np.testing.assert_allclose(L.value_grad(X), dV, rtol=1e-6, atol=1e-8)
+    greedy = -0.5 * np.einsum("bij,bnkj,bnk->bni", np.linalg.inv(R), G, dV)
+    np.testing.assert_allclose(L.greedy(X, G), greedy, rtol=1e-6, atol=1e-8)
+    U = L.policy(X)
+    xdot = F + np.einsum("bnij,bnj->bni", G, U)
+    delta = (np.einsum("bni,bij,bnj->bn", X, Q, X) + np.einsum("bni,bij,bnj->bn", U, R, U)
+             + (dV * xdot).sum(-1))
+    np.testing.assert_allclose(L.residual(X, F, G), delta, rtol=1e-6, atol=1e-8)

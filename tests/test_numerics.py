@@ -237,6 +237,26 @@ def test_w_star_matches_riccati(form, expected):
     np.testing.assert_allclose(K, g.T @ P, atol=1e-12)
 
 
+def test_riccati_gain_and_weights_on_coupled_costs():
+    """(P, K, W*) against scipy's CARE where the paper's inputs hide mistakes: R ≠ I (K = R⁻¹gᵀP)
+    and a coupled Q (P12 ≠ 0, so W*'s cross weight is 2 P12)."""
+    rng = np.random.default_rng(11)
+    g = PlantParams(4.5, 2.7, 0.1, 0.05, "paper").g()
+    for _ in range(20):
+        A, B = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
+        Q, R = A @ A.T + 0.1 * np.eye(2), B @ B.T + 0.1 * np.eye(2)
+        Q, R = 0.5 * (Q + Q.T), 0.5 * (R + R.T)
+        P, K, W = riccati(g, Q, R)
+        P_ref = solve_continuous_are(np.zeros((2, 2)), g, Q, R)
+        assert abs(P_ref[0, 1]) > 1e-3 * np.abs(P_ref).max()
+        np.testing.assert_allclose(P, P_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(K, np.linalg.solve(R, g.T @ P_ref), rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(W, [P_ref[0, 0], 2 * P_ref[0, 1], P_ref[1, 1]], rtol=1e-9, atol=1e-12)
+        # and the weights are those of eᵀPe on [e_v², e_v e_w, e_w²]
+        e = rng.normal(size=2)
+        assert W @ [e[0] ** 2, e[0] * e[1], e[1] ** 2] == pytest.approx(e @ P_ref @ e, rel=1e-9)
+
+
 def test_riccati_solutions_are_reused_by_exact_inputs_and_never_shared():
     from wmr_exp import optimal
 

@@ -488,6 +488,26 @@ def test_indices_on_analytic_signals():
         assert metrics.run_indices(frame)["effort"] == math.inf
 
 
+def test_indices_on_a_coarse_grid_by_hand():
+    """The definitions, sample by sample, where a coarse grid tells them apart: settling is the
+    first sample after the last one outside the band; the steady-state RMS is over the last
+    quarter; chattering sums |Δτ_i| per wheel; the peak is of |τ|."""
+    t = np.arange(9.0)  # 0..8 s
+    e = np.array([10.0, -5.0, 3.0, 0.1, 0.5, 0.1, 0.1, 0.1, 0.1])  # band 0.2: 0.5 at t = 4 is outside
+    assert metrics.settling_time(t, e) == 5.0
+    assert metrics.settling_time(t, e, band=0.06) == 3.0  # band 0.6: the last sample outside is t = 2
+    # e = t on [0, 8]: RMS over [6, 8] is √(∫ t² dt / 2) = √(152 / 6) (trapezoidal: √((18 + 2·24.5 + 32)/4))
+    assert metrics.rms_steady(t, t) == pytest.approx(math.sqrt((36 / 2 + 49 + 64 / 2) / 2), rel=1e-12)
+    tau1 = np.array([0.0, 1.0, -2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    tau2 = -tau1  # opposite wheels: Σ|Δτ1 + Δτ2| would be 0
+    frame = pd.DataFrame({"t": t, "cost_rate": 0 * t, "tau_1": tau1, "tau_2": tau2 - 3.0,
+                          "tau_applied_1": tau1, "tau_applied_2": tau2 - 3.0})
+    ri = metrics.run_indices(frame)
+    assert ri["chattering"] == 2 * (1 + 3 + 2)
+    assert ri["peak_tau"] == 4.0  # |−1 − 3| on wheel 2 at t = 1 s, not max τ = 1
+    assert ri["saturated_fraction"] == 0.0
+
+
 def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
     s = run(make_cfg("controller=lqr", "sim.T=2"), tmp_path)
     ts = pd.read_parquet(tmp_path / "timeseries.parquet")
@@ -526,3 +546,12 @@ def test_scenario_variants_batch_bitwise_like_solo_runs():
             ("seed=3", "sim.q0_spread=[0.5,0.5,0.2]"))]
     for sc, rb in zip(scs, simulate_batch(scs)):
         assert rb.signals.tobytes() == simulate(sc).signals.tobytes()
+
+
+@pytest.mark.parametrize("controller", ["actor_critic", "lqr"])
+def test_the_observer_estimate_starts_at_zero_from_any_velocity(controller):
+    """ζ(0) = −Ξη(0), so d̂(0) = ζ(0) + Ξη(0) = 0 in both channels whatever the robot's initial
+    velocity (with η(0) = 0 a wrong channel would not show)."""
+    _, r = sim(f"controller={controller}", "sim.eta0=[0.5,-0.3]", "controller.xi=[10.0,7.0]", "sim.T=0.05")
+    assert r.signals[0, cl.S_V] == pytest.approx(0.5) and r.signals[0, cl.S_W] == pytest.approx(-0.3)
+    assert abs(r.signals[0, cl.S_DHAT]) < 1e-12 and abs(r.signals[0, cl.S_DHAT + 1]) < 1e-12
