@@ -958,7 +958,20 @@ def test_a_failed_runs_error_line_says_which_summary_records_it(tmp_path, capsys
     assert err.strip().splitlines()[-1] == (
         f"wmr_exp: error: run failed: RuntimeError: boom ({tmp_path / 'a' / 'summary.json'} records it)")
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
-    assert s["status"] == "failed" and "boom" in s["reason"]
+    assert s["status"] == "failed" and "boom" in s["reason"] and s["t_end"] is None  # before any sample
+
+    def later(sc, *, on_chunk, **kw):  # fails after the rows up to t = 0.1 s
+        from wmr_exp import closedloop as cl
+
+        rows = np.zeros((3, cl.N_SIG))
+        rows[:, 0] = [0.0, 0.05, 0.1]
+        on_chunk(rows)
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(engine, "simulate", later)
+    code, _, err = cli(capsys, ["controller=pd", SHORT, "logging.mcap=false"], tmp_path / "c")
+    s = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert code == 1 and s["status"] == "failed" and s["t_end"] == 0.1
     monkeypatch.undo()
 
     def early(self):

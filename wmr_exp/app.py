@@ -227,7 +227,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             status, reason, t_end, integ = "interrupted", f"{exc.signame} before the simulation started", 0.0, None
         except Exception as exc:  # recorded in the run directory, then re-raised
             with guard.deferred():
-                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                # t_end: how far the simulation got (None: it failed before its first sample)
+                summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}",
+                               t_end=float(blocks[-1][-1, 0]) if blocks else None)
                 _finish(out, summary, cfg, t_start, mlog)
             _recorded(exc, out)
             raise
