@@ -825,6 +825,23 @@ def test_the_grid_colour_scale_spans_the_conditions_spread(sweep, monkeypatch):
     assert tops == [pytest.approx(min(worst, 3.0)), pytest.approx(0.5 * worst)]
 
 
+def test_fig12_says_which_panels_are_log(sweep, monkeypatch):
+    """Each index's panel takes a log scale when its values span more than 30x: its label says
+    so, as panels of one figure may differ in scale."""
+    from wmr_exp.report import figures, style
+
+    _, conds = loading.load([sweep], log=io.StringIO())
+    conds = [c for c in conds if c.n > 0]
+    seen = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: seen.append(
+        [(ax.get_yscale(), ax.get_ylabel()) for ax in fig.axes]) or [])
+    figures.fig_indices(Path("unused"), conds, figures.condition_colors(conds), ("png",))
+    (panels,) = seen
+    assert {scale for scale, _ in panels} == {"log", "linear"}  # this sweep has both
+    for (scale, label), idx in zip(panels, INDICES):
+        assert label == (f"{idx} (log)" if scale == "log" else idx)
+
+
 def test_sweep_lines_of_one_controller_get_distinct_colours():
     """Lines of several controllers keep their controller's colour; the lines of one controller
     (a gain grid: c2 × c3 at each c1) get distinct colours instead of shades of one."""

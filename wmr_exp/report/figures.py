@@ -337,9 +337,11 @@ def fig_indices(stem, conds, colors, formats):
             allv.append(vals.ravel())
         v = np.concatenate(allv)
         v = v[v > 0]
-        if v.size and v.max() / v.min() > 30:
+        log = bool(v.size and v.max() / v.min() > 30)
+        if log:
             _log(ax)
-        ax.set_ylabel(idx)
+        # said in the label: panels of one figure may differ in scale
+        ax.set_ylabel(f"{idx} (log)" if log else idx)
         ax.grid(axis="x", visible=False)
     axes[-1, 0].set_xticks(x, [f"${TEX[e]}$" for e in ERRORS])
     _legend_top(fig, _cond_handles(conds, colors), ncol=min(k, 2))
@@ -701,6 +703,9 @@ def fig_sweep(stem, conds, colors, param, formats):
             ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
             if ys.min() > 0 and ys.max() / ys.min() > 30:
                 _log(axes[i, j])
+                # panels of one figure may differ in scale: a log one says so
+                axes[i, j].text(0.02, 0.97, "log", transform=axes[i, j].transAxes, ha="left", va="top",
+                                fontsize=6, color="0.4")
     xs_all = sorted({numeric(c.factors[param]) for c in conds})
     log_x = xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20
     if log_x:
