@@ -555,3 +555,14 @@ def test_the_observer_estimate_starts_at_zero_from_any_velocity(controller):
     _, r = sim(f"controller={controller}", "sim.eta0=[0.5,-0.3]", "controller.xi=[10.0,7.0]", "sim.T=0.05")
     assert r.signals[0, cl.S_V] == pytest.approx(0.5) and r.signals[0, cl.S_W] == pytest.approx(-0.3)
     assert abs(r.signals[0, cl.S_DHAT]) < 1e-12 and abs(r.signals[0, cl.S_DHAT + 1]) < 1e-12
+
+
+def test_the_lqr_law_applies_minus_k_e():
+    """τ_o = −K e_η at every sample, K = R⁻¹gᵀP of the nominal plant: with a coupled cost (K not
+    symmetric, so Kᵀ in place of K would show)."""
+    sc, r = sim("controller=lqr", "controller.Q=[[5.0,2.0],[2.0,3.0]]", "controller.R=[[1.0,0.3],[0.3,2.0]]",
+                "sim.T=1")
+    K = sc.controller.K
+    assert abs(K[0, 1] - K[1, 0]) > 0.05 * np.abs(K).max()
+    e = r.signals[:, cl.S_EV:cl.S_EV + 2]
+    np.testing.assert_allclose(r.signals[:, cl.S_TAUO:cl.S_TAUO + 2], -e @ K.T, rtol=1e-10, atol=1e-12)
