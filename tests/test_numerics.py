@@ -223,6 +223,12 @@ def test_lyapunov_v1_never_increases_under_perfect_velocity_tracking():
     V1 = np.array([kinematics.lyapunov(*ek, c2) for ek in e])
     assert V1[-1] < 1e-3 * V1[0]
     assert np.all(np.diff(V1) <= 1e-12)
+    # and at the rate (16) gives it: V̇1 = −c1 e_x² − (c3/c2) v_r sin² e_θ (fourth-order differences)
+    ex, eth = np.array([ek[0] for ek in e]), np.array([ek[2] for ek in e])
+    h = sol.t[1] - sol.t[0]
+    rate = (-V1[4:] + 8 * V1[3:-1] - 8 * V1[1:-3] + V1[:-4]) / (12 * h)
+    want = (-c1 * ex ** 2 - c3 / c2 * vr * np.sin(eth) ** 2)[2:-2]
+    np.testing.assert_allclose(rate, want, rtol=0, atol=1e-6 * np.abs(want).max())
 
 
 @pytest.mark.parametrize("form,expected", [("paper", [0.7115, 0.0, 8.538]), ("textbook", [0.3558, 0.0, 2.1345])])
