@@ -509,9 +509,12 @@ def test_indices_on_a_coarse_grid_by_hand():
 
 
 def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
-    s = run(make_cfg("controller=lqr", "sim.T=2"), tmp_path)
+    # coupled weights, R ≠ I: each entry of Q and R counts where it should
+    s = run(make_cfg("controller=lqr", "sim.T=2", "controller.Q=[[5.0,2.0],[2.0,3.0]]",
+                     "controller.R=[[1.0,0.3],[0.3,2.0]]"), tmp_path)
     ts = pd.read_parquet(tmp_path / "timeseries.parquet")
-    q = ts.e_v ** 2 * 5 + ts.e_w ** 2 * 5 + ts.tau_o_1 ** 2 + ts.tau_o_2 ** 2
+    q = (5 * ts.e_v ** 2 + 4 * ts.e_v * ts.e_w + 3 * ts.e_w ** 2
+         + ts.tau_o_1 ** 2 + 0.6 * ts.tau_o_1 * ts.tau_o_2 + 2 * ts.tau_o_2 ** 2)
     np.testing.assert_allclose(ts.cost_rate, q, rtol=1e-12, atol=1e-15)
     assert s["indices"]["J"] == pytest.approx(np.trapezoid(q, ts.t), rel=1e-12)
     m = pd.read_csv(tmp_path / "metrics.csv")
@@ -566,3 +569,19 @@ def test_the_lqr_law_applies_minus_k_e():
     assert abs(K[0, 1] - K[1, 0]) > 0.05 * np.abs(K).max()
     e = r.signals[:, cl.S_EV:cl.S_EV + 2]
     np.testing.assert_allclose(r.signals[:, cl.S_TAUO:cl.S_TAUO + 2], -e @ K.T, rtol=1e-10, atol=1e-12)
+
+
+def test_the_pd_law_uses_each_channels_gains():
+    """τ_o = −ĝ⁻¹(K_p e + K_d ė_f), ė_f the filter's derivative estimate (e − x_F)/τ_f with
+    ẋ_F = ė_f: recovering ė_f from the logged τ_o with each channel's own gains must satisfy
+    the filter, e − τ_f ė_f = e(0) + ∫ ė_f dt (distinct gains per channel, so a gain read from
+    the other channel would show)."""
+    sc, r = sim("controller=pd", "controller.kp=[5.0,8.0]", "controller.kd=[0.1,0.4]", "controller.t_filter=0.2",
+                "sim.T=2")
+    g = sc.nominal_plant.g()
+    t = r.signals[:, cl.S_T]
+    e = r.signals[:, cl.S_EV:cl.S_EV + 2]
+    a = -r.signals[:, cl.S_TAUO:cl.S_TAUO + 2] @ g.T  # K_p e + K_d ė_f
+    ed = (a - e * [5.0, 8.0]) / [0.1, 0.4]
+    integral = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (ed[1:] + ed[:-1]) * np.diff(t)[:, None], 0)])
+    np.testing.assert_allclose(e - 0.2 * ed, e[0] + integral, rtol=0, atol=2e-4 * np.abs(e).max())
