@@ -585,3 +585,24 @@ def test_the_pd_law_uses_each_channels_gains():
     ed = (a - e * [5.0, 8.0]) / [0.1, 0.4]
     integral = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (ed[1:] + ed[:-1]) * np.diff(t)[:, None], 0)])
     np.testing.assert_allclose(e - 0.2 * ed, e[0] + integral, rtol=0, atol=2e-4 * np.abs(e).max())
+
+
+def test_the_sinusoid_reference_heading_is_as_documented():
+    """θ_d(t) = θ_d(0) + w_r t + amplitude·sin(omega t) (conf/trajectory/sinusoid.yaml), from the
+    integrated reference, with omega ≠ 1 so a dropped frequency factor would show."""
+    sc, r = sim("trajectory=sinusoid", "trajectory.w_r=0.1", "trajectory.amplitude=0.4", "trajectory.omega=2.0",
+                "sim.T=4")
+    t = r.signals[:, cl.S_T]
+    want = sc.x0[cl.X_XD + 2] + 0.1 * t + 0.4 * np.sin(2.0 * t)
+    np.testing.assert_allclose(r.signals[:, cl.S_THD], want, rtol=0, atol=1e-6)
+
+
+def test_the_critic_value_signal_is_its_quadratic_form():
+    """V_hat = Ŵc · [e_v², e_v e_w, e_w²] at every sample (the learner's weights logged beside it)."""
+    _, r = sim("controller=actor_critic", "sim.T=3")
+    s = r.signals
+    ev, ew = s[:, cl.S_EV], s[:, cl.S_EV + 1]
+    wc = s[:, cl.S_WC:cl.S_WC + 3]
+    assert np.abs(wc[:, 1]).max() > 0.1  # a cross weight that counts
+    want = wc[:, 0] * ev ** 2 + wc[:, 1] * ev * ew + wc[:, 2] * ew ** 2
+    np.testing.assert_allclose(s[:, cl.S_VHAT], want, rtol=1e-9, atol=1e-12)
