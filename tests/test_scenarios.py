@@ -606,3 +606,18 @@ def test_the_critic_value_signal_is_its_quadratic_form():
     assert np.abs(wc[:, 1]).max() > 0.1  # a cross weight that counts
     want = wc[:, 0] * ev ** 2 + wc[:, 1] * ev * ew + wc[:, 2] * ew ** 2
     np.testing.assert_allclose(s[:, cl.S_VHAT], want, rtol=1e-9, atol=1e-12)
+
+
+def test_payload_and_mismatch_factors_go_to_their_own_parameters():
+    """Each factor multiplies its own parameter: the true robot carries the payload (m, I) and
+    the mismatch (m, I, b, r); the nominal model knows the payload only when payload.known.
+    Distinct factors per parameter, so one applied to another parameter would show."""
+    cfg = make_cfg("plant.payload.m=1.5", "plant.payload.I=1.8", "plant.payload.known=true",
+                   "plant.mismatch.m=1.2", "plant.mismatch.I=0.8", "plant.mismatch.b=1.1", "plant.mismatch.r=0.9")
+    m, I, b, r = (float(cfg.plant[k]) for k in ("m", "I", "b", "r"))
+    true, nominal = plant.build(cfg.plant, seed=0, dt=0.005, sampled=False)
+    assert (true.m, true.I, true.b, true.r) == pytest.approx((m * 1.5 * 1.2, I * 1.8 * 0.8, b * 1.1, r * 0.9), rel=1e-15)
+    assert (nominal.m, nominal.I, nominal.b, nominal.r) == pytest.approx((m * 1.5, I * 1.8, b, r), rel=1e-15)
+    cfg.plant.payload.known = False
+    _, nominal = plant.build(cfg.plant, seed=0, dt=0.005, sampled=False)
+    assert (nominal.m, nominal.I, nominal.b, nominal.r) == (m, I, b, r)
