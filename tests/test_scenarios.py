@@ -189,9 +189,12 @@ def test_sensor_noise_is_seeded_and_measured_not_true():
     _, c = sim(*ov, "seed=5")
     assert a.ok and a.signals.tobytes() == b.signals.tobytes()
     assert not np.allclose(a.column("x_m"), c.column("x_m"))
-    nx = a.column("x_m") - a.column("x")
-    nv = a.column("v_m") - a.column("v")
-    assert 0.008 < nx.std() < 0.012 and 0.016 < nv.std() < 0.024
+    # every channel with its own standard deviation: pose (x, y, θ) 0.01, velocity (v, w) 0.02
+    for name, sigma in (("x", 0.01), ("y", 0.01), ("theta", 0.01), ("v", 0.02), ("w", 0.02)):
+        n = a.column(f"{name}_m") - a.column(name)
+        if name == "theta":
+            n = (n + np.pi) % (2 * np.pi) - np.pi
+        assert 0.8 * sigma < n.std() < 1.2 * sigma, (name, n.std())
     _, clean = sim("sim=sampled", "controller=lqr", "sim.T=2")
     np.testing.assert_array_equal(clean.column("x_m"), clean.column("x"))
 
@@ -621,3 +624,15 @@ def test_payload_and_mismatch_factors_go_to_their_own_parameters():
     cfg.plant.payload.known = False
     _, nominal = plant.build(cfg.plant, seed=0, dt=0.005, sampled=False)
     assert (nominal.m, nominal.I, nominal.b, nominal.r) == (m, I, b, r)
+
+
+def test_the_visited_grid_spans_the_errors_the_run_visited():
+    """The convergence metrics' grid: 21 × 21 points from min to max of e_v and of e_w, each
+    over its own logged range."""
+    from wmr_exp.convergence import visited_grid
+
+    frame = pd.DataFrame({"e_v": [0.5, -1.0, 2.0, np.nan], "e_w": [0.1, 0.3, -0.2, 0.0]})
+    E = visited_grid(frame)
+    assert E.shape == (441, 2)
+    assert (E[:, 0].min(), E[:, 0].max(), E[:, 1].min(), E[:, 1].max()) == (-1.0, 2.0, -0.2, 0.3)
+    assert len(np.unique(E[:, 0])) == len(np.unique(E[:, 1])) == 21
