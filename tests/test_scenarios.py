@@ -199,6 +199,25 @@ def test_sensor_noise_is_seeded_and_measured_not_true():
     np.testing.assert_array_equal(clean.column("x_m"), clean.column("x"))
 
 
+def test_sampled_pd_filter_integrates_the_measured_error_held_over_each_tick():
+    # The derivative filter ż = (e_m − z)/T_f with e_m held over a tick has the exact solution
+    # z_{k+1} = φ z_k + (1 − φ) e_m,k, φ = exp(−dt/T_f).  z_k is recovered from the logged PD
+    # torque, τ_o = −g⁻¹ (K_p e_m + K_d (e_m − z)/T_f), channel by channel with unequal gains.
+    ov = ("sim=sampled", "controller=pd", "controller.kp=[5,3]", "controller.kd=[0.1,0.3]",
+          "sim.T=1", "plant.noise.pose=0.01", "plant.noise.velocity=0.02", "seed=3")
+    sc, res = sim(*ov)
+    assert res.ok
+    kp, kd, tf, dt = (1.0 * np.array([5, 3]), np.array([0.1, 0.3]), 0.01, 0.005)
+    em = np.stack([res.column("e_v_m"), res.column("e_w_m")], axis=1)
+    a = -np.stack([res.column("tau_o_1"), res.column("tau_o_2")], axis=1) @ sc.controller.g.T  # K_p e + K_d ė
+    z = em - tf * (a - kp * em) / kd
+    phi = math.exp(-dt / tf)
+    np.testing.assert_allclose(z[1:], phi * z[:-1] + (1 - phi) * em[:-1], rtol=0, atol=1e-6)
+    # the true errors differ from the measured ones by the noise, far above that tolerance
+    e_true = np.stack([res.column("e_v"), res.column("e_w")], axis=1)
+    assert np.abs((1 - phi) * (em - e_true)).max() > 1e-3
+
+
 def test_sensor_noise_needs_the_sampled_mode():
     with pytest.raises(ValueError, match=r"plant\.noise.*sim=sampled"):
         Scenario.from_config(make_cfg("plant.noise.pose=0.01"))
