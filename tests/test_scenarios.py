@@ -48,6 +48,21 @@ def test_issue_command_line_composes_with_field_overrides():
     assert 2.0 in sc.breaks
 
 
+def test_every_switching_time_inside_the_run_is_a_breakpoint():
+    # the integrator stops at each jump of the right-hand side: a disturbance's switch-on and
+    # switch-off, the end of the probing signal (t_explore); times at 0 or beyond T are no stops
+    def breaks(*ov):
+        return Scenario.from_config(make_cfg("sim.T=20", *ov)).breaks.tolist()
+
+    assert breaks("controller=pd", "disturbance=step", "disturbance.step.t_on=2", "disturbance.step.t_off=6") == [2.0, 6.0]
+    assert breaks("controller=pd", "disturbance=impulse", "disturbance.impulse.t_on=8",
+                  "disturbance.impulse.width=0.05") == pytest.approx([8.0, 8.05])
+    assert breaks("controller=pd", "disturbance=step", "disturbance.step.t_on=2", "disturbance.step.t_off=25") == [2.0]
+    assert breaks("controller=actor_critic", "controller.t_explore=3", "disturbance=step",
+                  "disturbance.step.t_on=2", "disturbance.step.t_off=6") == [2.0, 3.0, 6.0]
+    assert breaks("controller=actor_critic", "controller.exploration=false", "disturbance=none") == []
+
+
 # ---- plant variants ---------------------------------------------------------------------------------
 def test_payload_and_mismatch_scale_the_true_plant_only():
     sc = Scenario.from_config(make_cfg("plant=payload", "plant.payload.m=2", "plant.payload.I=3",
