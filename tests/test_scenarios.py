@@ -107,6 +107,27 @@ def test_lagrangian_rhs_satisfies_the_constraint_and_projects_to_the_reduced_mod
             assert r[6] == pytest.approx(-4.5 * v * w)  # λ = −m v θ̇
 
 
+def test_lagrangian_velocity_rate_is_the_derivative_of_v_also_off_the_constraint():
+    # The loop's η̇ of the Lagrangian model (in the lumped disturbance d_lumped = η̇ − g τ_a) is
+    # d/dt (ẋ cθ + ẏ sθ), which holds θ̇ (ẏ cθ − ẋ sθ): zero on the constraint (2), so a state
+    # that drifts off it is needed to see that term.  Truth: central differences of v along q̈.
+    sc = Scenario.from_config(make_cfg("plant=lagrangian", "controller=pd"))
+    g = sc.nominal_plant.g()
+    def v_of(x):
+        return x[cl.X_VEL] * math.cos(x[cl.X_TH]) + x[cl.X_VEL + 1] * math.sin(x[cl.X_TH])
+
+    for th, xd, yd, thd in ((0.3, 1.0, 0.8, 0.7), (-2.0, -0.4, 0.5, -1.2), (1.2, 0.2, -0.6, 0.4)):
+        x = sc.x0.copy()
+        x[cl.X_TH], x[cl.X_VEL], x[cl.X_VEL + 1], x[cl.X_VEL + 2] = th, xd, yd, thd
+        sig, dx = np.zeros(cl.N_SIG), np.zeros_like(x)
+        cl.closed_loop(0.3, x, sc.p, sc.table, np.zeros(cl.N_HOLD), sig, dx)
+        assert abs(sig[cl.S_DRIFT]) > 0.3  # off the constraint
+        eta = sig[cl.S_DLUMP:cl.S_DLUMP + 2] + g @ sig[cl.S_TAUA:cl.S_TAUA + 2]
+        eps = 1e-6
+        vdot = (v_of(x + eps * dx) - v_of(x - eps * dx)) / (2 * eps)
+        np.testing.assert_allclose(eta, [vdot, dx[cl.X_VEL + 2]], rtol=1e-7, atol=1e-7)
+
+
 def _agreement(*overrides):
     _, ra = sim(*overrides)
     _, rl = sim(*overrides, "plant=lagrangian")
