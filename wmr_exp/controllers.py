@@ -95,9 +95,6 @@ class PD(Hierarchical):
         return slice(cl.X_F, cl.X_F + 2)
 
 
-
-
-
 class LQR(Hierarchical):
     kind = cl.K_LQR
 
