@@ -96,10 +96,39 @@ def bench_batch(quick: bool) -> Row:
         many = _best(lambda: _cli(["-m", f"seed=range({n})", "disturbance=random", f"sim.T={T}",
                                     "hydra/launcher=batch", f"hydra.sweep.dir={d}/b{time.time_ns()}"], d),
                      1 if quick else 2)
+    sim = _sim_time(T, 2 if quick else 8)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return Row(f"{n}-run batched sweep vs one run (CLI, T={T} s)", many / one, "<= 4x",
                f"{n} runs {many:.2f} s vs one run {one:.2f} s (best of {1 if quick else 2} and "
                f"{1 if quick else 3}): each run after the first "
-               f"{(many - one) / (n - 1) * 1e3:.0f} ms (the target leaves {3 * one / (n - 1) * 1e3:.0f} ms)")
+               f"{(many - one) / (n - 1) * 1e3:.0f} ms (the target leaves {3 * one / (n - 1) * 1e3:.0f} ms); "
+               f"its simulation alone {sim * 1e3:.0f} ms on one core, so on {cores} cores the simulations "
+               f"of the other runs take at least {(n - 1) * sim / cores:.2f} s of the {3 * one:.2f} s the target "
+               f"leaves for them and their files")
+
+
+def _sim_time(T: str, k: int) -> float:
+    """Median time of one run's simulation alone (engine only, in this process, one thread), over
+    k seeds of the batch row's scenario: the floor under each batched run's cost."""
+    import statistics
+
+    from hydra import compose, initialize_config_dir
+
+    import wmr_exp.schema  # noqa: F401  (the structured-config schemas)
+    from wmr_exp.app import CONF_DIR
+    from wmr_exp.engine import Scenario, simulate
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        scs = [Scenario.from_config(compose(config_name="config",
+                                            overrides=["disturbance=random", f"sim.T={T}", f"seed={i}"]))
+               for i in range(k)]
+    simulate(scs[0])  # load the engine outside the timing
+    times = []
+    for sc in scs:
+        t0 = time.perf_counter()
+        simulate(sc)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def bench_mcap(quick: bool) -> Row:
