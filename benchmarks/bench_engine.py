@@ -33,7 +33,7 @@ def measure(overrides=(), repeat: int = 3, truth: bool = False) -> dict:
         cfg = compose(config_name="config", overrides=list(overrides))
     sc = Scenario.from_config(cfg)
     simulate(sc)  # compile / load the cache outside the timing
-    ref = ReferenceLoop(sc)
+    ref = ReferenceLoop(cfg)
     t_eng, t_ref = [], []
     # interleaved, as many of each (a best of more tries is biased low): a slow spell of a
     # shared machine then falls on both sides instead of on one side's whole block

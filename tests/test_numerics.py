@@ -111,8 +111,7 @@ def test_rodas4_converges_with_order_four():
     """Fixed steps on the smooth LQR loop; error against a tight Radau solution of the
     independent reference right-hand side."""
     base = ("controller=lqr", "sim.T=2", "sim.dt=0.2")
-    sc = Scenario.from_config(make_cfg(*base))
-    _, _, y_true = ReferenceLoop(sc).solve(2.0, method="Radau", rtol=1e-12, atol=1e-14)
+    _, _, y_true = ReferenceLoop(make_cfg(*base)).solve(2.0, method="Radau", rtol=1e-12, atol=1e-14)
     errs = []
     hs = [0.1, 0.05, 0.025]
     for h in hs:
@@ -125,22 +124,76 @@ def test_rodas4_converges_with_order_four():
 
 
 def test_paper_loop_matches_errata_value_and_radau_at_0_3s():
-    sc, r = sim("sim.T=0.3", "sim.dt=0.05", "sim.rtol=1e-9", "sim.atol=1e-11")
+    ov = ("sim.T=0.3", "sim.dt=0.05", "sim.rtol=1e-9", "sim.atol=1e-11")
+    _, r = sim(*ov)
     last = r.signals[-1]
     wc, wa = last[cl.S_WC:cl.S_WC + 3], last[cl.S_WA:cl.S_WA + 3]
     np.testing.assert_allclose(wc, ERRATA_T03_WC, atol=1e-4)
     np.testing.assert_allclose(wa, ERRATA_T03_WA, atol=1e-4)
-    ref = ReferenceLoop(sc)
+    ref = ReferenceLoop(make_cfg(*ov))
     _, _, y = ref.solve(0.3, method="Radau", rtol=1e-10, atol=1e-12)
     wc_ref, wa_ref = ref.weights(y)
     np.testing.assert_allclose(wc, wc_ref, atol=2e-6)
     np.testing.assert_allclose(wa, wa_ref, atol=2e-6)
 
 
+REFERENCE_CASES = {
+    "lqr-varying-step-coupled_QR": (
+        "controller=lqr", "trajectory=varying", "disturbance=step", "disturbance.step.t_on=0.7",
+        "disturbance.step.t_off=1.3", "controller.Q=[[5,1],[1,2]]", "controller.R=[[1,0],[0,3]]"),
+    "pd-sinusoid-fast-mismatch-eta0": (
+        "controller=pd", "controller.kp=[5,3]", "controller.kd=[0.1,0.3]", "trajectory=sinusoid",
+        "disturbance=fast", "plant=mismatch", "sim.eta0=[0.2,-0.1]"),
+    "actor_critic-line-impulse-payload": (
+        "controller=actor_critic", "trajectory=line", "disturbance=impulse", "disturbance.impulse.t_on=0.5",
+        "disturbance.impulse.width=0.2", "plant=payload", "controller.Wa0=null"),
+    "actor_critic-textbook-sum-offsets": (
+        "controller=actor_critic", "plant=textbook", "disturbance=sum", "controller.feedforward=false",
+        "controller.xi=[5,20]", "sim.q0=[0.5,-0.3,1.0]", "trajectory.q_d0=[0.1,0.2,-0.3]"),
+    "actor_critic-frozen-known_payload": (
+        "controller=actor_critic", "controller.freeze=true", "controller.observer=false", "plant=payload",
+        "plant.payload.known=true", "disturbance.paper.scale=3"),
+}
+
+
+@pytest.mark.parametrize("overrides", list(REFERENCE_CASES.values()), ids=list(REFERENCE_CASES))
+def test_engine_matches_the_independent_reference_across_scenarios(overrides):
+    """The reference builds its plant gains, reference velocities, disturbance, initial state and
+    LQR gain from the config itself; the engine's loop, at tight tolerances, follows its LSODA
+    solution on scenarios that exercise each of those (coupled Q and R, unequal gains, switching
+    disturbances, plant mismatch and payload, nonzero initial velocity and offsets)."""
+    cfg = make_cfg(*overrides, "sim.T=2", "sim.dt=0.05", "sim.rtol=1e-10", "sim.atol=1e-12")
+    sc = Scenario.from_config(cfg)
+    r = simulate(sc)
+    assert r.ok
+    ref = ReferenceLoop(cfg)
+    # the engine's initial state is the reference's, entry by entry
+    np.testing.assert_allclose(np.r_[sc.x0[0:5], sc.x0[6:9], sc.x0[cl.X_Z:]], ref.y0(), rtol=0, atol=1e-15)
+    t, ys, _ = ref.solve(2.0, method="LSODA", rtol=1e-11, atol=1e-13, t_eval=r.column("t"))
+    assert len(t) == len(r.column("t"))
+    for name, row in (("x", 0), ("y", 1), ("theta", 2), ("v", 3), ("w", 4)):
+        np.testing.assert_allclose(r.column(name), ys[row], rtol=0, atol=1e-8, err_msg=name)
+    if "controller=actor_critic" in overrides:
+        np.testing.assert_allclose(r.signals[:, cl.S_WC:cl.S_WC + 3], ys[10:13].T, rtol=1e-7, atol=1e-6)
+        np.testing.assert_allclose(r.signals[:, cl.S_WA:cl.S_WA + 3], ys[13:16].T, rtol=1e-7, atol=1e-6)
+    tau_d = np.array([ref.disturbance(ti) for ti in t])
+    np.testing.assert_allclose(r.signals[:, cl.S_TAUD:cl.S_TAUD + 2], tau_d, rtol=0, atol=1e-14)
+
+
+def test_reference_refuses_what_it_does_not_cover():
+    for ov, key in ((("disturbance=random",), "disturbance.profiles"), (("trajectory=figure8",), "trajectory.name"),
+                    (("controller=mlp_actor_critic",), "controller.kind"), (("plant=lagrangian",), "plant.model"),
+                    (("plant=saturated",), "plant.tau_max"), (("sim=sampled",), "sim.mode"),
+                    (("controller.forgetting=0.1",), "controller.forgetting")):
+        with pytest.raises(ValueError, match=rf"ReferenceLoop: {key}=.*allowed") as e:
+            ReferenceLoop(make_cfg(*ov))
+        assert "\n" not in str(e.value)
+
+
 @pytest.mark.slow
 def test_paper_loop_matches_radau_over_the_full_horizon():
     sc, r = sim()
-    ref = ReferenceLoop(sc)
+    ref = ReferenceLoop(make_cfg())
     # for states the loop does not depend on (zero Jacobian columns) scipy's difference
     # Jacobian enlarges its step until it overflows to inf, which still gives those columns'
     # zeros: its overflow warnings say nothing about either solution
