@@ -154,10 +154,14 @@ def bench_sweep(quick: bool) -> Row:
             par.append(bench_sweep.sweep(Path(d) / f"joblib{i}", T, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]))
         (t_serial, best_dir), t_par = min(serial), min(par)
         s_part, bound = bench_sweep.ceiling(best_dir, t_serial, 2)
+    # how much faster 2 CPU-bound processes finish than 1 on this machine now (2 on free cores)
+    cap = "not measured in quick mode" if quick else f"{bench_sweep.capacity(2):.2f}x"
     return Row(f"20-run sweep (T={T:g} s): serial vs 2 joblib workers", t_serial / t_par, ">= 1.8x",
                f"serial {t_serial:.1f} s vs 2 workers {t_par:.1f} s (best of {pairs} each, interleaved); the "
                f"serial sweep's serial part (start-up, composition, table, and the first job's imports, which the "
-               f"launcher pays before it forks the workers) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x")
+               f"launcher pays before it forks the workers) {s_part:.1f} s bounds any 2-worker launcher to {bound:.2f}x; "
+               f"the machine's capacity after the sweeps (how much faster two CPU-bound processes finish than "
+               f"one): {cap}")
 
 
 def bench_mlp_batch(quick: bool) -> Row:
