@@ -61,6 +61,21 @@ def test_batch_launcher_writes_the_same_run_directories(tmp_path):
         assert s["wall_time"] > s["integrator"]["sim_wall_time"] > 0
 
 
+def test_batch_launcher_writes_a_directory_for_each_of_equal_jobs(tmp_path):
+    # seed=0,1,0 are three jobs (as with the basic launcher); the two seed=0 ones shared one
+    # config and so one run directory, and the sweep exited 1 with a job missing
+    sweep = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1,0", "sim.T=0.2", "logging.mcap=false",
+                        "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert sorted(d.name for d in sweep.iterdir() if d.is_dir()) == [
+        "0_logging.mcap=False,seed=0,sim.T=0.2", "1_logging.mcap=False,seed=1,sim.T=0.2",
+        "2_logging.mcap=False,seed=0,sim.T=0.2"]
+    a, b = (pd.read_csv(next(sweep.glob(f"{i}_*")) / "metrics.csv") for i in (0, 2))
+    pd.testing.assert_frame_equal(a, b)
+
+
 def test_batch_launcher_keeps_each_jobs_warnings(tmp_path):
     """The launcher's validation stands for the run's own: its warnings reach summary.json."""
     sweep = tmp_path / "sweep"

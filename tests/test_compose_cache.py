@@ -162,7 +162,31 @@ def test_a_check_that_keeps_its_configs_makes_them(loader):
     for i in range(3):
         cache.check(master, [f"seed={i}"])
     assert cache.checked == 0 and len(cache._pending) == 3
-    assert int(cache.load_sweep_config(master, ["seed=2"]).seed) == 2
+    kept = cache._pending[(id(master), ("seed=2",))][0]
+    with cache.launching():
+        assert cache.load_sweep_config(master, ["seed=2"]) is kept and int(kept.seed) == 2
+
+
+def test_jobs_with_equal_overrides_get_a_config_each(loader):
+    # seed=0,1,0: the batch launcher sets each job's number in its config; one config shared
+    # by the two seed=0 jobs gave both the last number (one run directory for two jobs)
+    loader, master = loader
+    cache = SweepConfigCache(loader).install()
+    jobs = [["seed=0"], ["seed=1"], ["seed=0"]]
+    for job in jobs:
+        cache.check(master, job)
+    with cache.launching():
+        cfgs = [cache.load_sweep_config(master, job) for job in jobs]
+        assert len({id(c) for c in cfgs}) == 3 and not cache._pending
+        same_nodes(cfgs[0], cfgs[2])
+        # a config the launcher asks for again is a new one too
+        assert cache.load_sweep_config(master, ["seed=0"]) is not cache.load_sweep_config(master, ["seed=0"])
+    # another sweeper's check goes through the loader itself: the same, one config a request
+    for job in jobs:
+        loader.load_sweep_config(master, job)
+    with cache.launching():
+        again = [loader.load_sweep_config(master, job) for job in jobs]
+    assert len({id(c) for c in again}) == 3 and [int(c.seed) for c in again] == [0, 1, 0]
 
 
 CROSSES = [  # (a multirun's overrides, (composed, assembled) jobs)
@@ -250,7 +274,8 @@ def test_legality_check_and_launch_share_one_composition(loader):
     jobs = [[f"seed={i}"] for i in range(6)]
     for job in jobs:  # the sweeper's check
         loader.load_sweep_config(master, job)
-    first = [loader.load_sweep_config(master, job) for job in jobs]  # the launcher
+    with cache.launching():
+        first = [loader.load_sweep_config(master, job) for job in jobs]  # the launcher
     assert (cache.composed, cache.derived) == (1, 5)
     assert [int(c.seed) for c in first] == list(range(6))
     assert first[3].hydra.overrides.task == ["seed=3"]

@@ -26,6 +26,8 @@ test checks).
 
 from __future__ import annotations
 
+import contextlib
+
 import copy
 import os
 import pickle
@@ -134,9 +136,13 @@ class SweepConfigCache:
         self._bases: dict[tuple, dict[tuple, tuple[DictConfig, dict, Any]]] = {}
         self._pickled: dict[int, bool] = {}  # id of a base -> whether pickle copies it
         # keep=True: a config made for the sweeper's legality check is kept for the launcher's
-        # request of the same job (the check and the launch share this loader)
+        # request of the same job (the check and the launch share this loader); one queued
+        # config per check, so jobs with equal overrides (seed=0,0) get one config each.  The
+        # launcher says when its requests begin and end (`launching`): the check's requests
+        # through the loader (another sweeper's) queue, the launcher's take from the queue
         self._keep = keep
-        self._pending: dict[tuple, DictConfig] = {}
+        self._pending: dict[tuple, list[DictConfig]] = {}
+        self._launching = False
         self.composed = 0  # full compositions (tests count them)
         self.derived = 0
         self.from_master = 0  # of the derived: from the multirun's own composition
@@ -182,8 +188,32 @@ class SweepConfigCache:
     def load_sweep_config(self, master_config: DictConfig, sweep_overrides: Sequence[str]) -> DictConfig:
         overrides = list(sweep_overrides)
         key = (id(master_config), tuple(overrides))
-        if key in self._pending:  # composed for the legality check: hand the same config over once
-            return self._pending.pop(key)
+        if not self._launching:  # the sweeper's check (through the loader)
+            cfg = self._load(master_config, overrides)
+            if self._keep:
+                self._pending.setdefault(key, []).append(cfg)
+            return cfg
+        queued = self._pending.get(key)
+        if queued:  # composed for the legality check: each config handed over once
+            cfg = queued.pop(0)
+            if not queued:
+                del self._pending[key]
+            return cfg
+        return self._load(master_config, overrides)
+
+    @contextlib.contextmanager
+    def launching(self):
+        """The launcher's requests (``with cache.launching(): ...``): each takes a config the
+        check made for its job, or makes one; none is kept.  What is left unclaimed at the end
+        goes."""
+        self._launching = True
+        try:
+            yield self
+        finally:
+            self._launching = False
+            self._pending.clear()
+
+    def _load(self, master_config: DictConfig, overrides: list) -> DictConfig:
         cfg = self._derive(master_config, overrides)
         if cfg is not None:
             self.derived += 1
@@ -196,8 +226,6 @@ class SweepConfigCache:
                 cfg, parts = self._composed(master_config, overrides)
                 self.composed += 1
             self._remember(master_config, overrides, cfg, parts=parts)
-        if self._keep:
-            self._pending[key] = cfg
         return cfg
 
     def _remember(self, master_config: DictConfig, overrides: list, cfg: DictConfig, *, parts=None) -> None:
@@ -357,7 +385,9 @@ class SweepConfigCache:
                     return
                 except Exception:  # noqa: BLE001  (refused: Hydra's composition says how)
                     del self._scratch[id(base)]  # left half-assigned
-        self.load_sweep_config(master_config, overrides)
+        cfg = self._load(master_config, overrides)
+        if self._keep:
+            self._pending.setdefault((id(master_config), tuple(overrides)), []).append(cfg)
 
     def _master_sweeps(self, master_config: DictConfig) -> tuple[list[str], set[str]] | None:
         """(the multirun's other overrides, as the sweeper writes them into each job; the keys it

@@ -90,7 +90,8 @@ class BatchLauncher(Launcher):
         log.info(f"Launching {len(job_overrides)} jobs as batches")
 
         try:
-            prepared = self._simulate(job_overrides, initial_job_idx)
+            with self.cache.launching():  # each job takes the config the sweeper's check made
+                prepared = self._simulate(job_overrides, initial_job_idx)
         except Interrupted as exc:  # nothing of the batch is written: say so
             exc.context = (f" while the batch launcher simulated {len(job_overrides)} jobs; no run directory "
                            f"was written, so the same command runs them again")
