@@ -352,9 +352,44 @@ def test_completed_checks_status_metrics_and_config(tmp_path):
     assert sweep.completed(tmp_path, cfg)["status"] == "ok"
     assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "resume=true", "logging.progress=0")) is not None
     assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "seed=1")) is None  # another config
+    metrics = (tmp_path / "metrics.csv").read_text()
+    for cut in ("", "ISE\n", "\udcff"):  # metrics.csv empty, without its error column, not text
+        (tmp_path / "metrics.csv").write_text(cut, errors="surrogateescape")
+        assert sweep.completed(tmp_path, cfg) is None, repr(cut)
+    (tmp_path / "metrics.csv").write_text(metrics)
+    assert sweep.completed(tmp_path, cfg) is not None
     s = json.loads((tmp_path / "summary.json").read_text())
+    for other in ([s], "ok"):  # valid JSON, but no summary (an AttributeError ended the sweep)
+        (tmp_path / "summary.json").write_text(json.dumps(other))
+        assert sweep.completed(tmp_path, cfg) is None
     (tmp_path / "summary.json").write_text(json.dumps({**s, "status": "failed"}))
     assert sweep.completed(tmp_path, cfg) is None
+
+
+def test_aggregate_reports_corrupt_run_files_as_failed_runs(tmp_path):
+    good = tmp_path / "0_seed=0"
+    run(make_cfg("controller=pd", *TINY), good)
+    (good / ".hydra").mkdir()
+    (good / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["controller=pd", "seed=0"]))
+    cases = {  # run -> (what is done to its files, the reason the table gives)
+        "1_seed=1": (lambda d: (d / "metrics.csv").write_text("ISE\n"), "corrupt metrics.csv (ValueError: no 'error' column)"),
+        "2_seed=2": (lambda d: (d / "metrics.csv").write_text(""), "corrupt metrics.csv (ValueError: empty)"),
+        "3_seed=3": (lambda d: (d / "metrics.csv").write_bytes(b"\xff\xfe\x00"), "corrupt metrics.csv (UnicodeDecodeError"),
+        "4_seed=4": (lambda d: (d / "metrics.csv").unlink(), "no metrics.csv; summary.json says ok"),
+        "5_seed=5": (lambda d: (d / "summary.json").write_text("{}"), "corrupt summary.json (status None"),
+        "6_seed=6": (lambda d: (d / "summary.json").write_text('{"status": "weird"}'), "corrupt summary.json (status 'weird'"),
+    }
+    for name, (spoil, _) in cases.items():
+        shutil.copytree(good, tmp_path / name)
+        spoil(tmp_path / name)
+    assert aggregate.main([str(tmp_path)]) == 1  # failed runs, and a table nonetheless
+    t = table(tmp_path)
+    assert len(t) == 7 * len(ERRORS)
+    reasons = t.drop_duplicates("run").set_index("run")
+    assert reasons.loc["0_seed=0", "status"] == "ok"
+    for name, (_, reason) in cases.items():
+        assert reasons.loc[name, "status"] == "failed" and reasons.loc[name, "reason"].startswith(reason), \
+            (name, reasons.loc[name, "reason"])
 
 
 @pytest.mark.parametrize("launcher", ["basic", "joblib"])
@@ -560,6 +595,7 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     d = tmp_path / "tune"
     p = multirun(d, "+experiment=tune_pd", *TINY, "hydra.sweeper.n_trials=3", "hydra.sweeper.sampler.n_startup_trials=2")
     assert p.returncode == 0, p.stderr
+    assert "alembic" not in p.stderr + p.stdout  # the database library optuna imports logs nothing
     results = yaml.safe_load((d / "optimization_results.yaml").read_text())
     t = table(d)
     assert t["run"].nunique() == 3
@@ -720,15 +756,19 @@ def test_a_fork_waits_for_the_progress_thread_to_finish_its_line(tmp_path):
     assert events.index("write end") < events.index("forked"), events
 
 
-def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path):
+@pytest.mark.parametrize("setting,message", [
+    ("n_jobs=0", "hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
+                 "(-1: every core, -2: all but one) or null, got 0"),
+    # joblib took these too, and every job then failed with an empty TimeoutError
+    ("timeout=0", "hydra.launcher.timeout must be the seconds a chunk of jobs may take (> 0) or null (no limit), got 0.0"),
+    ("timeout=-1", "hydra.launcher.timeout must be the seconds a chunk of jobs may take (> 0) or null (no limit), got -1.0")])
+def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path, setting, message):
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.1", "hydra/launcher=joblib",
-                        "hydra.launcher.n_jobs=0", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
+                        f"hydra.launcher.{setting}", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-    assert p.stderr.strip().splitlines()[-1] == (
-        "wmr_exp: error: hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
-        "(-1: every core, -2: all but one) or null, got 0")
+    assert p.stderr.strip().splitlines()[-1] == f"wmr_exp: error: {message}"
     assert not any(sweep.rglob("summary.json"))
 
 

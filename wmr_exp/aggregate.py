@@ -17,8 +17,8 @@ error signal, with
 * ``status`` (ok / diverged / failed / interrupted), ``reason``, ``t_end``, ``wall_time`` from summary.json.
 
 A run that failed before writing metrics still has its rows (indices empty, status failed and
-the reason); a run directory without summary.json (killed, out of memory, still running) is
-reported as failed with that reason.  The command prints the counts per status and exits 1 if
+the reason); a run directory without summary.json (killed, out of memory, still running), or
+with a corrupt summary.json or metrics.csv, is reported as failed with that reason.  The command prints the counts per status and exits 1 if
 any run failed or was interrupted (like the sweep itself), 2 if SWEEP_DIR holds no run directory.
 """
 
@@ -42,6 +42,7 @@ TABLE_NAME = "sweep_metrics"
 LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")
 SUMMARY_COLUMNS = ("status", "reason", "t_end", "wall_time")
 Q0_COLUMNS = ("q0_x", "q0_y", "q0_theta")  # summary.json's q0, the initial pose
+RUN_STATUSES = ("ok", "diverged", "failed", "interrupted")  # what a run's summary.json says
 INDEX_COLUMNS = (*ERROR_INDICES, *RUN_INDICES)
 
 
@@ -101,7 +102,11 @@ def _read_metrics(path: Path) -> tuple[list[str], list[list[str]]]:
     DataFrame per run, which was most of a 64-run sweep's table)."""
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
-        header = next(reader)
+        header = next(reader, None)
+        if header is None:
+            raise ValueError("empty")
+        if "error" not in header:
+            raise ValueError("no 'error' column")
         return header, list(reader)
 
 
@@ -121,6 +126,10 @@ def _value(text: str):
         return text
 
 
+def _first_line(exc: BaseException) -> str:
+    return str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+
+
 def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], list[str]]:
     """The run's rows and the names of its override columns."""
     m = re.match(r"(\d+)", run_dir.name)
@@ -133,6 +142,10 @@ def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], 
         summary = {"status": "failed", "reason": "no summary.json: the run did not finish (killed or still running)"}
     except ValueError as exc:  # (json.JSONDecodeError is one) written by something else, or cut
         summary = {"status": "failed", "reason": f"corrupt summary.json ({type(exc).__name__}: {exc})"}
+    if summary.get("status") not in RUN_STATUSES:  # {} or a status no run writes
+        summary = {**summary, "status": "failed",
+                   "reason": f"corrupt summary.json (status {summary.get('status')!r}; a run writes one of "
+                             f"{', '.join(RUN_STATUSES)})"}
     q0 = summary.get("q0")
     q0 = q0 if isinstance(q0, list) and len(q0) == len(Q0_COLUMNS) else [math.nan] * len(Q0_COLUMNS)
     tail = {**dict(zip(Q0_COLUMNS, (float(v) for v in q0))), **{k: summary.get(k) for k in SUMMARY_COLUMNS}}
@@ -140,13 +153,20 @@ def _run_rows(sweep_dir: Path, run_dir: Path, parser=None) -> tuple[list[dict], 
     overrides = {k: v for k, v in _overrides(run_dir, parser).items() if k not in LABELS}
     base = {**head, **overrides, **labels}
     metrics_file = run_dir / "metrics.csv"
-    if metrics_file.is_file() and summary.get("status") in ("ok", "diverged"):
-        header, records = _read_metrics(metrics_file)
-        index_columns = [(j, c) for j, c in enumerate(header) if c not in (*LABELS, "error", "status")]
-        at_error = header.index("error")
-        rows = [{**base, "error": r[at_error], **{c: _value(r[j]) for j, c in index_columns}, **tail}
-                for r in records]
-    else:
+    rows = None
+    if summary.get("status") in ("ok", "diverged"):
+        try:
+            header, records = _read_metrics(metrics_file)
+            index_columns = [(j, c) for j, c in enumerate(header) if c not in (*LABELS, "error", "status")]
+            at_error = header.index("error")
+            rows = [{**base, "error": r[at_error], **{c: _value(r[j]) for j, c in index_columns}, **tail}
+                    for r in records]
+        except (OSError, ValueError, IndexError) as exc:  # missing, empty, cut, or not text
+            what = "no metrics.csv" if isinstance(exc, FileNotFoundError) else (
+                f"corrupt metrics.csv ({type(exc).__name__}{': ' + _first_line(exc) if str(exc) else ''})")
+            tail = {**tail, "status": "failed", "reason": f"{what}; summary.json says {summary.get('status')}"}
+            rows = None
+    if rows is None:
         rows = [{**base, "error": e, **{i: math.nan for i in INDEX_COLUMNS}, **tail} for e in ERRORS]
     return rows, list(overrides)
 

@@ -61,12 +61,26 @@ def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return None
-    if summary.get("status") not in FINAL or not (run_dir / "metrics.csv").is_file():
+    if not isinstance(summary, dict):  # valid JSON but no summary ([], "ok"): not complete
+        return None
+    if summary.get("status") not in FINAL or not _readable_metrics(run_dir / "metrics.csv"):
         return None
     current = _clean(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     if _comparable(summary.get("config") or {}) != _comparable(current):
         return None
     return summary
+
+
+def _readable_metrics(path: Path) -> bool:
+    """metrics.csv is there and reads as the sweep table reads it (a header with the 'error'
+    column): a run whose file was cut or overwritten is not complete."""
+    from .aggregate import _read_metrics
+
+    try:
+        _read_metrics(path)
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 def cost(summary: dict) -> float | None:

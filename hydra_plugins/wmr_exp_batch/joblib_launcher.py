@@ -222,6 +222,11 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         if n_jobs is not None and int(n_jobs) == 0:
             raise ValueError("hydra.launcher.n_jobs must be a number of workers (> 0), a negative one "
                              "(-1: every core, -2: all but one) or null, got 0")
+        timeout = kwargs.get("timeout")
+        if timeout is not None and not (isinstance(timeout, (int, float)) and not isinstance(timeout, bool)
+                                        and math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"hydra.launcher.timeout must be the seconds a chunk of jobs may take (> 0) or null "
+                             f"(no limit), got {timeout!r}")
         super().__init__(**kwargs)
         # forked workers (module docstring); joblib's timeout needs loky, which enforces it
         self.fork = (kwargs.get("backend") is None and kwargs.get("timeout") is None
@@ -265,7 +270,12 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         if self.fork:
             out = self._forked(calls, workers)
         else:
-            out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
+            try:
+                out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
+            except TimeoutError as exc:  # loky's says nothing
+                raise TimeoutError(f"hydra.launcher.timeout: a chunk of jobs took longer than "
+                                   f"{joblib_cfg.get('timeout')} s and was stopped; the jobs not finished left "
+                                   f"their run directories incomplete (resume=true runs them again)") from exc
         runs = [r for chunk in out for r in chunk]
         assert len(runs) == len(job_overrides) and all(isinstance(r, JobReturn) for r in runs)
         return runs
