@@ -93,6 +93,7 @@ BAD = [
     (["controller.extrapolation.n=20"], "controller.extrapolation.n"),
     (["controller=mlp_actor_critic", "controller.lr_warmup=-5"], "controller.lr_warmup"),
     (["controller.name=../../elsewhere"], "controller.name"),
+    ([f"controller.name={'a' * 101}"], "controller.name"),  # names a directory: at most 100 characters
     (["controller=pd", "controller.kp=[5.0,-1.0]"], "controller.kp"),
     (["controller=pd", "controller.t_filter=0"], "controller.t_filter"),
     (["sim.T=0"], "sim.T"),
@@ -116,6 +117,7 @@ BAD = [
     (["sim.mode=fast"], "sim.mode"),
     (["seed=-1"], "seed"),
     (["seed=1.5"], "seed"),
+    (["seed=9007199254740992"], "seed"),  # 2^53: the noise stream's key would repeat seed 0's
     (["trajectory.v_r=-0.5"], "trajectory.v_r"),
     (["trajectory.v_r=0"], "trajectory.v_r"),
     (["trajectory.name=varying", "trajectory.a_v=0.6"], "trajectory.a_v"),
@@ -125,6 +127,7 @@ BAD = [
     (["disturbance=paper", "disturbance.profiles=[step]"], "disturbance.profiles"),
     (["disturbance.random.n_modes=0"], "disturbance.random.n_modes"),
     (["disturbance.impulse.width=0"], "disturbance.impulse.width"),
+    (["disturbance=impulse", "disturbance.impulse.width=1e-300"], "disturbance.impulse.width"),  # t_on + width = t_on
     (["disturbance.fast.frequency=-5"], "disturbance.fast.frequency"),
     (["disturbance.step.amplitude=[0.3]"], "disturbance.step.amplitude"),
     (["logging.decimation=0"], "logging.decimation"),
@@ -205,7 +208,16 @@ def test_bad_input_subprocess(args, key, tmp_path):
     assert not run_dir.exists()
 
 
-@pytest.mark.parametrize("args,key", [(["plant.m=abc,1"], "plant.m"), (["controller=1,pd"], "controller=1,pd")])
+@pytest.mark.parametrize("args,key", [
+    (["plant.m=abc,1"], "plant.m"), (["controller=1,pd"], "controller=1,pd"),
+    # a sweep that expands to no job (it ended "ok" with no table) or not at all (a traceback)
+    (["seed=range(0)"], "seed: the sweep range(0) has no values"),
+    (["seed=range(5,1)", "hydra/launcher=batch"], "seed: the sweep range(5,1) has no values"),
+    (["controller=glob(zzz*)"], "controller: the sweep glob(zzz*) has no values"),
+    (["seed=range(0,3,0)"], "seed: the sweep range(0,3,0) cannot be expanded"),
+    # the Optuna sweeper's settings (Optuna ended n_trials=0 with a traceback, after the sweep)
+    (["+experiment=tune_pd", "hydra.sweeper.n_trials=0"], "hydra.sweeper.n_trials = 0 is not allowed"),
+    (["+experiment=tune_pd", "hydra.sweeper.direction=up"], "hydra.sweeper.direction = 'up' is not allowed")])
 def test_refused_multirun_leaves_no_sweep_directory(args, key, tmp_path):
     """A sweep whose check refuses a job before any ran: one line, status 2, and the sweep
     directory it made (Hydra's multirun.yaml only) is gone; an existing one stays."""

@@ -405,6 +405,12 @@ def test_parallel_figures_make_the_same_report(sweep, tmp_path):
         with pytest.raises(loading.ReportInputError, match="--jobs"):
             build_report([sweep], tmp_path / "bad", log=io.StringIO(), jobs=bad)
     assert not (tmp_path / "bad").exists()
+    # a report folder that cannot be made (it raised FileNotFoundError from the build's folder)
+    (tmp_path / "a_file").write_text("")
+    for where in (tmp_path / "a_file" / "report", Path("/proc/no_report_here")):
+        with pytest.raises(loading.ReportInputError, match=r"^--out: the report folder .* cannot be written"):
+            build_report([sweep], where, log=io.StringIO())
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
 def test_load_signals_prefers_parquet_and_falls_back_to_mcap(sweep, monkeypatch, tmp_path):

@@ -138,6 +138,10 @@ def build_table(cfg, seed: int) -> np.ndarray:
         elif name == "impulse":
             c = cfg.impulse
             w = _positive("disturbance.impulse.width", c.width)
+            if not float(c.t_on) + w > float(c.t_on):  # the pulse would end where it starts
+                raise ValueError(f"disturbance.impulse.width: {w!r} is lost in t_on + width at t_on = "
+                                 f"{float(c.t_on)!r}, so the pulse would never act; allowed: a width above "
+                                 f"{math.ulp(float(c.t_on)):.3g} s")
             rows.append(_row(CONSTANT, *_pair("disturbance.impulse.amplitude", c.amplitude), t_on=float(c.t_on),
                              t_off=float(c.t_on) + w))
         elif name == "fast":

@@ -153,13 +153,15 @@ def spd(n: int) -> Check:
                      "condition number < 1e12)")
 
 
-NAME = Check(lambda v: isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]*", v) is not None,
-             "a name of letters, digits and _ . + - (it names the run directory)")
+NAME = Check(lambda v: isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}", v) is not None,
+             "a name of at most 100 letters, digits and _ . + - (it names the run directory)")
 
 # ---- the ranges of every value ----------------------------------------------------------------------
 # A key absent from the composed config (e.g. controller.kc under controller=pd) is skipped.
 RULES: dict[str, Check] = {
-    "seed": int_ge(0),
+    # below 2^53: the sensor-noise stream's key is the seed mapped one to one onto [0, 2^53)
+    # (noise.key_for_seed), and torch and numpy take it as well
+    "seed": int_in(0, 2**53 - 1),
     # plant (Table 1)
     "plant.name": NAME,
     "plant.m": gt(0), "plant.I": gt(0), "plant.b": gt(0), "plant.r": gt(0),

@@ -57,6 +57,27 @@ class CachedBasicSweeper(BasicSweeper):
                 shutil.rmtree(sweep_dir, ignore_errors=True)
             raise
 
+    @staticmethod
+    def split_arguments(overrides, max_batch_size):
+        # a sweep with no values (seed='range(0)', a glob that matches nothing) would launch no
+        # job and end "ok" with no table; a range with step 0 raised out of Hydra's iterator
+        from wmr_exp.validate import ConfigError
+
+        for o in overrides:
+            if o.is_sweep_override() and o.is_discrete_sweep():
+                key, text = o.get_key_element(), o.input_line.split("=", 1)[-1]
+                try:
+                    values = list(o.sweep_string_iterator())
+                except Exception as exc:  # noqa: BLE001  (Hydra's own: range(0, 3, 0))
+                    raise ConfigError(key, text, "a sweep with at least one value",
+                                      f"{key}: the sweep {text} cannot be expanded ({exc}); allowed: a sweep "
+                                      f"with at least one value") from None
+                if not values:
+                    raise ConfigError(key, text, "a sweep with at least one value",
+                                      f"{key}: the sweep {text} has no values, so the multirun would launch "
+                                      f"no job; allowed: a sweep with at least one value") from None
+        return BasicSweeper.split_arguments(overrides, max_batch_size)
+
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         from wmr_exp.compose_cache import SweepConfigCache
 

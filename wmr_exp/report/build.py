@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -111,6 +112,12 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise loading.ReportInputError(f"--jobs: {jobs!r} is not allowed; allowed: an integer >= 1")
     _check_out(out)
+    try:  # before the runs are read: a folder that cannot be written is bad input, said at once
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix=f".{out.name}.probe-", dir=out.parent))
+    except OSError as exc:
+        raise loading.ReportInputError(f"--out: the report folder {out} cannot be written there "
+                                       f"({exc.strerror or exc}); allowed: a folder in a writable directory") from None
     # few runs: each run's signals are read once and kept for its figures
     runs, conds = loading.load(paths, exclude=out, log=log, keep_frames=AUTO_ALL_PAGES, jobs=jobs)
 

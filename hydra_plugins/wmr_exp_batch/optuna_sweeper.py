@@ -1,0 +1,72 @@
+"""``hydra/sweeper=optuna`` for this project: the Optuna sweeper of hydra-optuna-sweeper, whose
+settings are checked when it is made.  Optuna took ``n_trials=0`` and ended with a traceback
+("No trials are completed yet"), and a ``direction`` of neither minimize nor maximize with its own;
+here each is one line naming the key and its allowed values, before any trial runs.  Stored
+under the plugin's own name, replacing the plugin's entry, and stored again by a search-path
+plugin once Hydra's plugin scan is over (the scan executes every plugin module again, in path
+order: see ``joblib_launcher.py``); sampling, trials and results are the plugin's, unchanged.
+"""
+
+import dataclasses
+import logging
+from typing import Any
+
+from hydra.core.config_search_path import ConfigSearchPath
+from hydra.core.config_store import ConfigStore
+from hydra.plugins.search_path_plugin import SearchPathPlugin
+from hydra_plugins.hydra_optuna_sweeper.optuna_sweeper import OptunaSweeper
+
+DIRECTIONS = ("minimize", "maximize")
+
+# optuna imports alembic, whose INFO lines ("setup plugin alembic.autogenerate.schemas", seven
+# of them) reached every tune_pd sweep's log through Hydra's root handler
+logging.getLogger("alembic").setLevel(logging.WARNING)
+
+TARGET = "hydra_plugins.wmr_exp_batch.optuna_sweeper.CheckedOptunaSweeper"
+
+
+def _register() -> None:
+    """Store our entry, a subclass of the plugin's config class as the plugin's module holds it
+    now: the scan executes that module again, with new classes (the sampler's among them), and
+    a config typed with the earlier ones does not pickle (the batch launcher's writers pickle
+    their jobs' returns)."""
+    global CheckedOptunaSweeperConf
+    from hydra_plugins.hydra_optuna_sweeper import config as plugin
+
+    cls = dataclasses.make_dataclass("CheckedOptunaSweeperConf", [("_target_", str, dataclasses.field(default=TARGET))],
+                                     bases=(plugin.OptunaSweeperConf,))
+    cls.__module__ = __name__  # pickled by name, found here
+    CheckedOptunaSweeperConf = cls
+    ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=cls, provider="wmr_exp")
+
+
+_register()
+
+
+class CheckedOptunaRegistration(SearchPathPlugin):
+    """Makes our ``optuna`` entry the last one; the search path itself is left as it is."""
+
+    def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
+        _register()
+
+
+def _count(key: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"hydra.sweeper.{key} = {value!r} is not allowed; allowed: an integer ≥ 1")
+
+
+def check(*, direction: Any, n_trials: Any, n_jobs: Any) -> None:
+    """One-line ValueError for a setting the Optuna sweeper cannot run with."""
+    _count("n_trials", n_trials)
+    _count("n_jobs", n_jobs)
+    names = [direction] if isinstance(direction, str) or not hasattr(direction, "__iter__") else list(direction)
+    names = [getattr(d, "name", d) for d in names]
+    if not names or any(d not in DIRECTIONS for d in names):
+        raise ValueError(f"hydra.sweeper.direction = {direction!r} is not allowed; allowed: "
+                         f"{' or '.join(DIRECTIONS)}, or a list of them (one per objective)")
+
+
+class CheckedOptunaSweeper(OptunaSweeper):
+    def __init__(self, **kwargs: Any) -> None:
+        check(direction=kwargs.get("direction"), n_trials=kwargs.get("n_trials"), n_jobs=kwargs.get("n_jobs"))
+        super().__init__(**kwargs)
