@@ -570,6 +570,18 @@ def test_preset_composes_and_runs(name, tmp_path):
         assert s["status"] == "ok", (job, s["reason"])
 
 
+def test_a_sweep_preset_without_multirun_says_it_is_one_run(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "+experiment=ablation", "sim.T=0.05",
+                        f"hydra.run.dir={tmp_path / 'one'}"], capture_output=True, text=True, timeout=600, cwd=ROOT,
+                       env=env)
+    assert p.returncode == 0, p.stderr
+    assert ("this config sweeps controller, +ablation (hydra.sweeper.params) only as a multirun: without -m it "
+            "is one run of its defaults; add -m to run the sweep") in p.stdout + p.stderr
+    p = multirun(tmp_path / "sweep", "+experiment=ablation", "sim.T=0.05", "logging.mcap=false")
+    assert p.returncode == 0 and "only as a multirun" not in p.stdout + p.stderr, p.stderr
+
+
 def test_comparison_presets_take_every_controller():
     options = sorted(p.stem for p in (ROOT / "conf" / "controller").glob("*.yaml"))
     GlobalHydra.instance().clear()

@@ -412,6 +412,7 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
     from .cli import refusals
 
     with refusals():
+        _warn_sweep_without_multirun()
         if cfg.resume:
             done = sweep.completed(output_dir(), cfg)
             if done is not None:
@@ -426,6 +427,22 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
             log_failure(output_dir(), exc)
             return None
         return sweep.objective(summary)
+
+
+def _warn_sweep_without_multirun() -> None:
+    """A preset that sweeps (``hydra.sweeper.params``: every ``+experiment``, tune_pd's Optuna
+    search space too) run without ``-m`` is one run of its defaults: say so, since nothing else
+    does."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from . import sweep
+
+    if not HydraConfig.initialized() or sweep.in_multirun():
+        return
+    params = OmegaConf.select(HydraConfig.get(), "sweeper.params")
+    if params:
+        log.warning("this config sweeps %s (hydra.sweeper.params) only as a multirun: without -m it is one run "
+                    "of its defaults; add -m to run the sweep", ", ".join(str(k) for k in params))
 
 
 def _choices() -> dict | None:
