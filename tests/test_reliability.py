@@ -129,6 +129,10 @@ BAD = [
     (["disturbance.impulse.width=0"], "disturbance.impulse.width"),
     (["disturbance=impulse", "disturbance.impulse.width=1e-300"], "disturbance.impulse.width"),  # t_on + width = t_on
     (["disturbance.fast.frequency=-5"], "disturbance.fast.frequency"),
+    # more integrator steps than sim.max_steps: the run could only diverge, after minutes
+    (["disturbance=fast", "disturbance.fast.frequency=1e12", "sim.T=0.2"], "disturbance.fast.frequency"),
+    (["disturbance=random", "disturbance.random.cutoff=1e12"], "disturbance.random.cutoff"),
+    (["disturbance.paper.carrier=1e15"], "disturbance.paper.carrier"),
     (["disturbance.step.amplitude=[0.3]"], "disturbance.step.amplitude"),
     (["logging.decimation=0"], "logging.decimation"),
     # numbers of keys with no rule of their own (a user's) are finite too, in lists as well
@@ -1029,3 +1033,20 @@ def test_a_closed_stdout_is_not_reported_as_an_unwritable_run_directory(tmp_path
     p.stdout.close()  # before the program writes its help
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 1 and err == "", err
+
+
+def test_the_step_budget_counts_only_what_a_disturbance_can_need():
+    """A disturbance is refused only when its periods need more than sim.max_steps integrator
+    steps over the time it acts: the allowed frequency scales with the budget and the window."""
+    from wmr_exp import validate
+
+    def errors(*ov):
+        return [p.key for p in validate.problems(make_cfg("disturbance=fast", *ov)) if p.error]
+
+    # 4 steps a period: at most 2e7 / (4 * 2 s) = 2.5e6 Hz over 2 s
+    assert errors("sim.T=2", "disturbance.fast.frequency=2.4e6") == []
+    assert errors("sim.T=2", "disturbance.fast.frequency=2.6e6") == ["disturbance.fast.frequency"]
+    assert errors("sim.T=2", "disturbance.fast.frequency=2.6e6", "sim.max_steps=30000000") == []
+    # acting for 1 s of the 2 (t_off), or not within the run at all (t_on beyond T)
+    assert errors("sim.T=2", "disturbance.fast.frequency=4e6", "disturbance.fast.t_off=1") == []
+    assert errors("sim.T=2", "disturbance.fast.frequency=1e12", "disturbance.fast.t_on=3") == []

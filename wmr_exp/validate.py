@@ -409,6 +409,39 @@ def _disturbance(cfg, out: list[Problem]) -> None:
                            f"[{name}] for disturbance={name} (use disturbance=sum to combine profiles)"))
     elif not profiles:
         out.append(Problem("disturbance.profiles", profiles, "at least one profile (disturbance=none for none)"))
+    _step_budget(cfg, profiles, out)
+
+
+#: the fewest integrator steps a period of the disturbance can take (error control needs more)
+STEPS_PER_PERIOD = 4
+
+
+def _step_budget(cfg, profiles: list[str], out: list[Problem]) -> None:
+    """A disturbance whose periods need more integrator steps than sim.max_steps allows over
+    the time it acts can only end in divergence, after minutes (1e12 Hz took 220 s for a 0.2 s
+    run): refuse it."""
+    T, budget = _get(cfg, "sim.T"), _get(cfg, "sim.max_steps")
+    if not (_num(T) and T > 0 and isinstance(budget, int) and budget > 0):
+        return
+    checks = {"paper": ("disturbance.paper.carrier", 1 / (2 * math.pi)), "fast": ("disturbance.fast.frequency", 1.0),
+              "random": ("disturbance.random.cutoff", 1.0)}
+    for name in dict.fromkeys(profiles):
+        if name not in checks:
+            continue
+        key, to_hz = checks[name]
+        f, t_on, t_off = _get(cfg, key), _get(cfg, f"disturbance.{name}.t_on"), _get(cfg, f"disturbance.{name}.t_off")
+        if name == "paper":  # a product of two sines: its highest frequency is the sum
+            f = f + _get(cfg, "disturbance.paper.envelope") if _num(f) and _num(_get(cfg, "disturbance.paper.envelope")) else f
+        if not (_num(f) and _num(t_on)):
+            continue
+        active = min(T, t_off if _num(t_off) else T) - max(0.0, t_on)
+        need = STEPS_PER_PERIOD * abs(f) * to_hz * active
+        if active > 0 and need > budget:
+            allowed = budget / (STEPS_PER_PERIOD * to_hz * active) - (f - _get(cfg, key))  # paper: less the envelope
+            out.append(Problem(key, _get(cfg, key),
+                               f"at most {allowed:.3g}{' rad/s' if name == 'paper' else ' Hz'} for sim.T = {T:g} s: "
+                               f"its periods need at least {STEPS_PER_PERIOD} integrator steps each, {need:.3g} over "
+                               f"the {active:g} s it acts, above sim.max_steps = {budget}"))
 
 
 def _kind(cfg, out: list[Problem]) -> None:
