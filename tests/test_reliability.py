@@ -92,6 +92,8 @@ BAD = [
     (["controller.reset_below=5000"], "controller.reset_below"),
     (["controller.extrapolation.n=20"], "controller.extrapolation.n"),
     (["controller=mlp_actor_critic", "controller.lr_warmup=-5"], "controller.lr_warmup"),
+    (["controller=mlp_actor_critic", "controller.prior=[-10.0,0.0,-20.0]"], "controller.prior"),  # not definite
+    (["controller=mlp_actor_critic", "controller.prior=[1.0,5.0,1.0]"], "controller.prior"),  # indefinite
     (["controller.name=../../elsewhere"], "controller.name"),
     ([f"controller.name={'a' * 101}"], "controller.name"),  # names a directory: at most 100 characters
     (["controller=pd", "controller.kp=[5.0,-1.0]"], "controller.kp"),

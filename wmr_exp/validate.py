@@ -212,7 +212,12 @@ RULES: dict[str, Check] = {
     "controller.critic.features": int_in(1, 1024), "controller.actor.depth": int_in(1, 16),
     "controller.actor.width": int_in(1, 1024), "controller.lr_critic": gt(0), "controller.lr_actor": gt(0),
     "controller.lr_halving": ge(0), "controller.lr_warmup": ge(0), "controller.updates": int_in(1, 100),
-    "controller.prior": optional(vec(3), "seeded random initial weights"),
+    # the prior V = w1 e_v² + w2 e_v e_w + w3 e_w² warm-starts the critic and, through its greedy
+    # policy, the actor: only a positive-definite one gives a stabilizing initial policy
+    "controller.prior": optional(Check(lambda v: vec(3).ok(v) and v[0] > 0 and v[2] > 0 and 4 * v[0] * v[2] > v[1] ** 2,
+                                       "weights [w1, w2, w3] of a positive-definite prior w1 e_v² + w2 e_v e_w + "
+                                       "w3 e_w² (w1 > 0, w3 > 0, w2² < 4 w1 w3: its greedy policy stabilizes)"),
+                                 "seeded random initial weights"),
     "controller.prior_steps": int_in(0, 100_000),
     # PD baseline
     "controller.kp": vec(2, ge(0)), "controller.kd": vec(2, ge(0)), "controller.t_filter": gt(0),
