@@ -203,7 +203,9 @@ def test_the_validator_refuses_what_the_command_line_refuses(args, key, capsys):
 
 
 @pytest.mark.parametrize("args,key", [(["plant.m=-1"], "plant.m"), (["controller.kc2=1"], "controller.kc2"),
-                                      (["controller=nope"], "controller"), (["controller=base_pd"], "pd_tuned")])
+                                      (["controller=nope"], "controller"), (["controller=base_pd"], "pd_tuned"),
+                                      # Hydra merges a list of options: its error dumped a schema
+                                      (["controller=[pd,lqr]"], "-m controller=pd,lqr")])
 def test_bad_input_subprocess(args, key, tmp_path):
     """The real command line behaves like the in-process one: status 2, one line, nothing left."""
     run_dir = tmp_path / "run"

@@ -179,6 +179,29 @@ def group_choice_error(exc: BaseException, argv: list[str]) -> str | None:
     return "; ".join(bad) if bad else _first(str(exc))
 
 
+def group_list_error(argv: list[str], exc: BaseException) -> str | None:
+    """The one line for ``controller=[pd,lqr]``: Hydra merges the options of a list into one
+    config, which two options of most groups never make (its message was the merge error of two
+    schemas, with a dump of one of them); None for any other error (``+ablation=[a,b]`` merges)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if "Merge error" not in str(exc):
+        return None
+    for arg in argv:
+        try:
+            (o,) = OverridesParser.create().parse_overrides([arg])
+        except Exception:  # noqa: BLE001  (a flag, or Hydra's own error elsewhere)
+            continue
+        if o.is_sweep_override() or not isinstance(o.value(), list) or len(o.value()) < 2:
+            continue
+        options = _group_options(o.key_or_group)
+        if options:
+            return (f"{arg}: a config group takes one option (Hydra would merge the listed options into one "
+                    f"config, and two of '{o.key_or_group}' do not merge); allowed: one of {', '.join(options)}; "
+                    f"to run each, sweep them: -m {o.key_or_group}={','.join(str(v) for v in o.value())}")
+    return None
+
+
 def _group_options(group: str) -> list[str]:
     """The options of a config group: its YAML files under conf/ and its ConfigStore entries."""
     from pathlib import Path
@@ -333,7 +356,7 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     except _usage_errors() as exc:
         if debug:
             traceback.print_exception(exc)
-        _say("error", one_line(exc))
+        _say("error", group_list_error(argv, exc) or one_line(exc))
         code = EXIT_USAGE
     except BrokenPipeError:
         # the reader of stdout went away (python -m wmr_exp --help | head): nothing to say to
