@@ -312,7 +312,9 @@ class SimConf:
     mode: Mode = Mode.continuous
     T: float = 20.0  # horizon [s]
     dt: float = 0.005  # control period (sampled) and output period (both modes) [s]
-    rtol: float = 1.0e-7  # Rodas4 local tolerance; 1e-7 matches LSODA at 1e-8 in global accuracy
+    # Rodas4 local tolerance.  Paper run, final weights against Radau at 1e-11: 1.5e-6 at this
+    # default, 1.5e-7 at 1e-8, as LSODA's at 1e-8 (benchmarks/bench_engine.py --truth)
+    rtol: float = 1.0e-7
     atol: float = 1.0e-10
     h_min: float = 1.0e-13  # the integrator gives up (diverged) below this step [s]
     max_steps: int = 20_000_000
