@@ -91,6 +91,7 @@ BAD = [
     (["controller.Wc0=[10.0,1.0]"], "controller.Wc0"),
     (["controller.reset_below=5000"], "controller.reset_below"),
     (["controller.extrapolation.n=20"], "controller.extrapolation.n"),
+    (["controller=mlp_actor_critic", "controller.extrapolation.extent=[1e-300,1e-300]"], "controller.extrapolation.extent"),
     (["controller=mlp_actor_critic", "controller.lr_warmup=-5"], "controller.lr_warmup"),
     (["controller=mlp_actor_critic", "controller.prior=[-10.0,0.0,-20.0]"], "controller.prior"),  # not definite
     (["controller=mlp_actor_critic", "controller.prior=[1.0,5.0,1.0]"], "controller.prior"),  # indefinite

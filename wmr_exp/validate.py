@@ -202,9 +202,10 @@ RULES: dict[str, Check] = {
     "controller.Wc0": vec(3), "controller.Wa0": optional(vec(3), "Ŵa(0) = Ŵc(0)"),
     "controller.forgetting": ge(0), "controller.gamma_max": gt(0), "controller.reset_below": ge(0),
     "controller.extrapolation.n": int_in(0, 4096),  # the polynomial learner's grid: n ≤ 11 (controllers.py)
-    # a half-width (polynomial grid) or one per error (MLP sampling box)
-    "controller.extrapolation.extent": Check(lambda v: gt(0).ok(v) or vec(2, gt(0)).ok(v),
-                                             "a finite number > 0 or a list of 2 such numbers"),
+    # a half-width (polynomial grid) or one per error (MLP sampling box); from 1e-6 up: a box
+    # of 1e-300 made the value error's grid 0/0 (the squares underflow)
+    "controller.extrapolation.extent": Check(lambda v: ge(1e-6).ok(v) or vec(2, ge(1e-6)).ok(v),
+                                             "a finite number ≥ 1e-06 or a list of 2 such numbers"),
     "controller.extrapolation.gain": ge(0), "controller.extrapolation.follow": ge(0),
     # MLP actor-critic (mlp.py); the upper bounds keep a run within one machine's memory and
     # time (16 layers of 1024 with 4096 states: ~0.5 GB of activations a step)
