@@ -43,11 +43,15 @@ def test_sampled_members_equal_solo_runs():
         assert b.signals.tobytes() == simulate(sc).signals.tobytes()
 
 
+def batch(sweep, *args: str) -> subprocess.CompletedProcess:
+    """``python -m wmr_exp -m ARGS hydra/launcher=batch`` into ``sweep``."""
+    return subprocess.run([sys.executable, "-m", "wmr_exp", "-m", *args, "hydra/launcher=batch",
+                           f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
+
+
 def test_batch_launcher_writes_the_same_run_directories(tmp_path):
     sweep = tmp_path / "sweep"
-    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "disturbance=random", "sim.T=1",
-                        "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
-                       timeout=600)
+    p = batch(sweep, "seed=0,1", "disturbance=random", "sim.T=1")
     assert p.returncode == 0, p.stderr
     for seed in (0, 1):
         job = next(sweep.glob(f"*seed={seed},*"))
@@ -65,9 +69,7 @@ def test_batch_launcher_writes_a_directory_for_each_of_equal_jobs(tmp_path):
     # seed=0,1,0 are three jobs (as with the basic launcher); the two seed=0 ones shared one
     # config and so one run directory, and the sweep exited 1 with a job missing
     sweep = tmp_path / "sweep"
-    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1,0", "sim.T=0.2", "logging.mcap=false",
-                        "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
-                       timeout=600)
+    p = batch(sweep, "seed=0,1,0", "sim.T=0.2", "logging.mcap=false")
     assert p.returncode == 0, p.stderr
     assert sorted(d.name for d in sweep.iterdir() if d.is_dir()) == [
         "0_logging.mcap=False,seed=0,sim.T=0.2", "1_logging.mcap=False,seed=1,sim.T=0.2",
@@ -79,9 +81,7 @@ def test_batch_launcher_writes_a_directory_for_each_of_equal_jobs(tmp_path):
 def test_batch_launcher_keeps_each_jobs_warnings(tmp_path):
     """The launcher's validation stands for the run's own: its warnings reach summary.json."""
     sweep = tmp_path / "sweep"
-    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "controller.xi=[0.3,0.3],[5.0,5.0]", "sim.T=0.5",
-                        "hydra/launcher=batch", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
-                       timeout=600)
+    p = batch(sweep, "controller.xi=[0.3,0.3],[5.0,5.0]", "sim.T=0.5")
     assert p.returncode == 0, p.stderr
     weak = json.loads(next(sweep.glob("*0.3*")).joinpath("summary.json").read_text())
     strong = json.loads(next(sweep.glob("*5.0*")).joinpath("summary.json").read_text())
