@@ -784,6 +784,16 @@ def test_joblib_without_workers_is_one_line_naming_the_key(tmp_path, setting, me
     assert not any(sweep.rglob("summary.json"))
 
 
+def test_a_joblib_timeout_stops_the_sweep_in_one_line(tmp_path):
+    # joblib's TimeoutError has no message: the sweep ended with a trace and "TimeoutError: "
+    p = multirun(tmp_path / "sweep", "seed=0,1", "sim.T=300", "logging.mcap=false", "hydra/launcher=joblib",
+                 "hydra.launcher.timeout=0.2")
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == (
+        "wmr_exp: error: hydra.launcher.timeout: a chunk of jobs took longer than 0.2 s and was stopped; the jobs "
+        "not finished left their run directories incomplete (resume=true runs them again)")
+
+
 def test_joblib_resume_of_a_finished_sweep_loads_nothing_before_the_fork(tmp_path):
     """The forked workers' head start (the jobs' modules and numba's kernels) is for jobs that
     run: a resumed sweep loads it for the first incomplete job, and not at all when every run

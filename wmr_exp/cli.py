@@ -42,6 +42,11 @@ class Refused(BaseException):
         self.error = error
 
 
+class Stopped(Exception):
+    """A sweep stopped for a reason its message says in full (a launcher's timeout): one line
+    and exit status 1, no stack trace."""
+
+
 @contextlib.contextmanager
 def refusals():
     """Around the task function: in a single run, a config error ends the program with one line;
@@ -358,6 +363,11 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             traceback.print_exception(exc)
         _say("error", group_list_error(argv, exc) or one_line(exc))
         code = EXIT_USAGE
+    except Stopped as exc:
+        if debug:
+            traceback.print_exception(exc)
+        _say("error", _first(str(exc)))
+        code = EXIT_FAILED
     except BrokenPipeError:
         # the reader of stdout went away (python -m wmr_exp --help | head): nothing to say to
         # it; stdout goes to /dev/null so the interpreter's own flush at exit fails no more

@@ -36,6 +36,7 @@ every platform but Linux give loky's fresh workers.
 
 import logging
 import math
+import multiprocessing
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -272,8 +273,10 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         else:
             try:
                 out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
-            except TimeoutError as exc:  # loky's says nothing
-                raise TimeoutError(f"hydra.launcher.timeout: a chunk of jobs took longer than "
+            except (TimeoutError, multiprocessing.TimeoutError) as exc:  # joblib's says nothing
+                from wmr_exp.cli import Stopped
+
+                raise Stopped(f"hydra.launcher.timeout: a chunk of jobs took longer than "
                                    f"{joblib_cfg.get('timeout')} s and was stopped; the jobs not finished left "
                                    f"their run directories incomplete (resume=true runs them again)") from exc
         runs = [r for chunk in out for r in chunk]
