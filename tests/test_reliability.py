@@ -242,6 +242,19 @@ def test_refused_multirun_leaves_no_sweep_directory(args, key, tmp_path):
         assert sweep_dir.exists() == (sweep_dir.name == "old")
 
 
+def test_a_run_directory_name_too_long_is_bad_input_in_one_line(tmp_path):
+    # a sweep over a long value names each job's directory after it: the file system refused it
+    # at the first job ([Errno 36] File name too long, "the run directory could not be written", exit 1)
+    sweep = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", SHORT, "seed=0,1", f"+vars.x={'a' * 300}",
+                        f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("wmr_exp: error: a run directory's name is ") and "hydra.sweep.subdir" in last, last
+    assert not sweep.exists()
+
+
 def test_multirun_with_cfg_is_bad_input(tmp_path):
     """Hydra refuses -m with --cfg (a bare ValueError): one line that says what to do, status 2."""
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "--cfg", "job", "controller=pd",

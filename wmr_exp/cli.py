@@ -19,6 +19,7 @@ trace to every error.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import signal
@@ -182,6 +183,35 @@ def group_choice_error(exc: BaseException, argv: list[str]) -> str | None:
             bad.append(f"{arg}: a config group takes an option's name, not a number; available options in "
                        f"'{o.key_or_group}': {', '.join(options)}")
     return "; ".join(bad) if bad else _first(str(exc))
+
+
+def _forget_hydra_job() -> None:
+    """Hydra leaves its last job's config set when the call returns: a later ``run(cfg)`` in the
+    same process (a notebook, a test) took itself for that job and looked for its directory."""
+    from hydra.core.hydra_config import HydraConfig
+
+    HydraConfig.instance().cfg = None
+
+
+def _name_too_long(exc: OSError) -> str:
+    """One line for a run directory whose name the file system refuses (a sweep over long
+    values names each job's directory after them: ``hydra.job.override_dirname``)."""
+    path = os.fsdecode(exc.filename or "")
+    name = max(path.split(os.sep), key=len, default="")
+    shown = name if len(name) <= 60 else f"{name[:40]}…{name[-12:]}"
+    return (f"a run directory's name is {len(os.fsencode(name))} bytes long ({shown}); allowed: names the file "
+            f"system takes (at most {_name_max(path)} bytes): shorten the values that name it, or choose the "
+            f"directory with hydra.run.dir or hydra.sweep.subdir (e.g. 'hydra.sweep.subdir=${{hydra.job.num}}')")
+
+
+def _name_max(path: str) -> int:
+    head = path
+    while head and not os.path.isdir(head):
+        head = os.path.dirname(head)
+    try:
+        return os.pathconf(head or ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
 
 
 def group_list_error(argv: list[str], exc: BaseException) -> str | None:
@@ -376,8 +406,12 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     except OSError as exc:
         if debug:
             traceback.print_exception(exc)
-        _say("error", f"{exc} (the run directory could not be written)")
-        code = EXIT_FAILED
+        if exc.errno == errno.ENAMETOOLONG:  # bad input: the names come from the overrides
+            _say("error", _name_too_long(exc))
+            code = EXIT_USAGE
+        else:
+            _say("error", f"{exc} (the run directory could not be written)")
+            code = EXIT_FAILED
     except Exception as exc:
         msg = group_choice_error(exc, argv)
         if msg is not None:  # bad input that Hydra reports as a bare ValueError
@@ -392,6 +426,7 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
             code = EXIT_FAILED
     finally:
+        _forget_hydra_job()
         for s, h in previous_handlers.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)
         if previous is None:
