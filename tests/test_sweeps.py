@@ -335,6 +335,15 @@ def test_resume_skips_complete_runs(tmp_path, launcher):
     assert log.count("skipped") >= 3 and "3/3 runs done" in log
     assert "simulations started" not in log  # the batch launcher simulates none of them
 
+    # other values in the same directories: every job runs again, none counts as skipped (the
+    # progress once counted every complete directory found at the start: "6/3 runs done")
+    other = tmp_path.with_name(tmp_path.name + "_other")
+    shutil.copytree(tmp_path, other)
+    p = multirun(other, "controller=pd", "seed=3,4,5", *TINY, *launcher, "resume=true")
+    assert p.returncode == 0, p.stderr
+    log = p.stderr + p.stdout
+    assert "3/3 runs done (0 failed, 0 diverged)," in log and "skipped)" not in log, log
+
     victim = sorted(before)[1]
     (tmp_path / victim / "metrics.csv").unlink()  # incomplete now
     p = multirun(tmp_path, *args, "resume=true")
@@ -730,6 +739,31 @@ def test_sweep_eta_uses_the_rate_since_the_first_finished_run(tmp_path, monkeypa
     line = sp.line()
     assert "5/10 runs done" in line and "1 min 45 s elapsed" in line
     assert line.endswith("ETA 6 s"), line  # 5 runs left at (105 - 100) / 4 s a run; not 105 s
+
+
+def test_sweep_progress_counts_as_skipped_only_complete_runs_a_job_has_reached(tmp_path):
+    """resume: a run complete before the sweep is skipped once a job of the sweep has started in
+    its directory (written its .hydra/); without .hydra/ files the count found at the start is
+    used, capped by the jobs not finished."""
+    old = time.time() - 100
+    for k, status in enumerate(["ok", "diverged", "failed", "ok"]):
+        d = tmp_path / str(k)
+        (d / ".hydra").mkdir(parents=True)
+        (d / ".hydra" / "overrides.yaml").write_text("[]\n")
+        (d / "summary.json").write_text(json.dumps({"status": status}))
+        for f in (d / "summary.json", d / ".hydra" / "overrides.yaml", d / ".hydra"):
+            os.utime(f, (old, old))
+    sp = SweepProgress(tmp_path, total=3, period=0, skipped=3)
+    assert sp.line().startswith(f"sweep {tmp_path}: 0/3 runs done (0 failed, 0 diverged), ")
+    (tmp_path / "0" / ".hydra" / "overrides.yaml").write_text("[]\n")  # a job reached 0 (rewrites the file)
+    (tmp_path / "2" / ".hydra" / "overrides.yaml").write_text("[]\n")  # failed before: not skipped
+    (tmp_path / "1" / ".hydra" / "config.yaml").write_text("{}\n")  # a new file in 1's .hydra/
+    assert "2/3 runs done (0 failed, 0 diverged, 2 skipped)" in sp.line(), sp.line()
+
+    blind = SweepProgress(tmp_path, total=3, period=0, skipped=3, marker=None)
+    assert "3/3 runs done (0 failed, 0 diverged, 3 skipped)" in blind.line(), blind.line()
+    (tmp_path / "2" / "summary.json").write_text(json.dumps({"status": "ok"}))  # 2 runs again
+    assert "3/3 runs done (0 failed, 0 diverged, 2 skipped)" in blind.line(), blind.line()
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="fork")

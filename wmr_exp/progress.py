@@ -112,18 +112,32 @@ def _final_status(run_dir: Path) -> str | None:
         return None
 
 
+def _started_since(marker: Path, since: float) -> bool:
+    try:
+        return marker.stat().st_mtime >= since or any(p.stat().st_mtime >= since for p in marker.iterdir())
+    except OSError:
+        return False
+
+
 class SweepProgress:
     """Polls a sweep directory from a background thread and logs how many runs have finished.
 
     Works with every launcher (the jobs may run in other processes or on other nodes: only the
     shared sweep directory is read).  A run counts as finished when its summary.json was
-    written after the sweep started; with ``skipped`` runs known complete at the start
-    (resume), done = skipped + finished.  The ETA uses the rate of this session's runs since the
-    first of them finished.
+    written after the sweep started, and as skipped (resume) when it was complete before and a
+    job of this sweep has started in its directory since: every launcher writes the job's
+    ``marker`` directory (``hydra.output_subdir``, ``.hydra``) before the job looks at what is
+    there.  (A complete directory the sweep's jobs never reach, from other values in the same
+    sweep directory, is neither.)  Without a marker (``hydra.output_subdir: null``) the
+    ``skipped`` runs known complete at the start are counted instead, at most as many as the
+    jobs not finished.  done = skipped + finished.  The ETA uses the rate of this session's
+    runs since the first of them finished.
     """
 
-    def __init__(self, sweep_dir: Path, total: int | None, period: float, skipped: int = 0):
-        self.sweep_dir, self.total, self.period, self.skipped = Path(sweep_dir), total, float(period), skipped
+    def __init__(self, sweep_dir: Path, total: int | None, period: float, skipped: int = 0,
+                 marker: str | None = ".hydra"):
+        self.sweep_dir, self.total, self.period = Path(sweep_dir), total, float(period)
+        self.skipped, self.marker = skipped, marker
         self.t0 = time.time()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -131,33 +145,41 @@ class SweepProgress:
     def counts(self) -> dict[str, int]:
         return self._scan()[0]
 
-    def _scan(self) -> tuple[dict[str, int], float | None]:
-        """Finished runs by status, and when the first of them finished."""
+    def _scan(self) -> tuple[dict[str, int], float | None, int]:
+        """Finished runs by status, when the first of them finished, and the runs skipped."""
+        from .sweep import FINAL
+
         out = {"ok": 0, "diverged": 0, "failed": 0, "interrupted": 0}
-        first = None
+        first, skipped = None, 0
+        since = self.t0 - 0.05  # file times can lag the clock a little
         for summary in summary_files(self.sweep_dir):
             try:
                 mtime = summary.stat().st_mtime
             except OSError:
                 continue
-            if mtime < self.t0 - 0.05:  # file times can lag the clock a little
+            if mtime < since:
+                if self.marker is not None and _started_since(summary.parent / self.marker, since) \
+                        and _final_status(summary.parent) in FINAL:
+                    skipped += 1
                 continue
             status = _final_status(summary.parent)
             if status in out:
                 out[status] += 1
                 first = mtime if first is None else min(first, mtime)
-        return out, first
+        if self.marker is None:
+            skipped = self.skipped if self.total is None else min(self.skipped, max(0, self.total - sum(out.values())))
+        return out, first, skipped
 
     def line(self) -> str:
-        c, first = self._scan()
+        c, first, skipped = self._scan()
         finished = sum(c.values())
-        done = self.skipped + finished
+        done = skipped + finished
         now = time.time()
         elapsed = now - self.t0
         of = f"/{self.total}" if self.total else ""
         text = f"sweep {self.sweep_dir}: {done}{of} runs done ({c['failed']} failed, {c['diverged']} diverged"
         text += f", {c['interrupted']} interrupted" if c["interrupted"] else ""
-        text += f", {self.skipped} skipped)" if self.skipped else ")"
+        text += f", {skipped} skipped)" if skipped else ")"
         text += f", {duration(elapsed)} elapsed"
         if self.total and finished > 0 and done < self.total:
             # the rate since the first run finished: start-up, and a batch launcher simulating

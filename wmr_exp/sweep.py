@@ -184,7 +184,8 @@ class SweepCallback(Callback):
         skipped = count_complete(sweep_dir) if config.get("resume", False) else 0
         period = float(OmegaConf.select(config, "logging.progress", default=10.0) or 0.0)
         total = expected_jobs(config)
-        self._progress = SweepProgress(sweep_dir, total, period, skipped=skipped)
+        self._progress = SweepProgress(sweep_dir, total, period, skipped=skipped,
+                                       marker=OmegaConf.select(config, "hydra.output_subdir"))
         log.info("sweep %s: %s jobs%s", sweep_dir, total if total is not None else "?",
                  f", {skipped} complete run directories found (resume)" if skipped else "")
         self._progress.start()
