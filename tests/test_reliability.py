@@ -252,6 +252,7 @@ def test_a_run_directory_name_too_long_is_bad_input_in_one_line(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("wmr_exp: error: a run directory's name is ") and "hydra.sweep.subdir" in last, last
+    assert "Launching" not in p.stderr + p.stdout  # refused before the launch (it was at the first job)
     assert not sweep.exists()
 
 

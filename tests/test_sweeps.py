@@ -427,6 +427,22 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
     assert aggregate.main([str(tmp_path)]) == 1
 
 
+@pytest.mark.parametrize("launcher,bad", [("basic", ["seed=0,1", "plant.m=-1"]),
+                                          ("batch", ["plant.m=-1,-2"]),
+                                          ("joblib", ["controller=pd,lqr", "sim.q0=[1.0,1.0]"])])
+def test_a_sweep_whose_every_job_is_refused_is_refused_before_it_runs(launcher, bad, tmp_path):
+    """Bad input common to every job (not swept, or swept to bad values only) is one line and
+    exit 2 before anything runs; it was a failed run directory a job and exit 1."""
+    sweep = tmp_path / "sweep"
+    p = multirun(sweep, *bad, *TINY, f"hydra/launcher={launcher}")
+    assert p.returncode == 2, p.stderr
+    errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
+    key = "plant.m" if "plant.m" in " ".join(bad) else "sim.q0"
+    assert len(errors) == 1 and errors[0].startswith(f"wmr_exp: error: {key} = ") and "Traceback" not in p.stderr, p.stderr
+    assert "is refused, so none was run" in errors[0], errors[0]
+    assert not sweep.exists()
+
+
 def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path, monkeypatch):
     """A worker stopped by a signal of its own (a SLURM task's preemption or time limit, a kill
     of one joblib worker) finalizes its run as interrupted and starts none of its queued jobs,

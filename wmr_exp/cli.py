@@ -200,11 +200,11 @@ def _name_too_long(exc: OSError) -> str:
     name = max(path.split(os.sep), key=len, default="")
     shown = name if len(name) <= 60 else f"{name[:40]}…{name[-12:]}"
     return (f"a run directory's name is {len(os.fsencode(name))} bytes long ({shown}); allowed: names the file "
-            f"system takes (at most {_name_max(path)} bytes): shorten the values that name it, or choose the "
+            f"system takes (at most {name_max(path)} bytes): shorten the values that name it, or choose the "
             f"directory with hydra.run.dir or hydra.sweep.subdir (e.g. 'hydra.sweep.subdir=${{hydra.job.num}}')")
 
 
-def _name_max(path: str) -> int:
+def name_max(path: str) -> int:
     head = path
     while head and not os.path.isdir(head):
         head = os.path.dirname(head)

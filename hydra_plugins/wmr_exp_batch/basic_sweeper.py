@@ -88,3 +88,56 @@ class CachedBasicSweeper(BasicSweeper):
             cache = SweepConfigCache(loader, keep=False)
         for overrides in batch:
             cache.check(self.config, list(overrides))
+        if self.overrides is not None and len(self.overrides) == 1:  # the batch is the whole sweep
+            refused_sweep(cache, self.config, batch)
+
+
+def refused_sweep(cache, master_config, jobs: Sequence[Sequence[str]]) -> None:
+    """Refuse a sweep whose every job the run's validation refuses (a bad value that is not
+    swept, ``-m seed=0,1 plant.m=-1``): one line before any job runs, not one failed run directory
+    a job.  Jobs are validated in order until one passes, so a sweep whose first job passes pays one
+    validation; a sweep with some refused jobs runs, each refused one recorded as a failed run.
+    The first job's directory name is checked against the file system's limit here too (a long
+    value names every job's directory: ``hydra.job.override_dirname``)."""
+    from hydra_plugins.wmr_exp_batch.job import job_dir, task_config
+    from omegaconf import OmegaConf, open_dict
+
+    from wmr_exp import sweep, validate
+
+    first = None
+    for num, overrides in enumerate(jobs):
+        cfg = cache._load(master_config, list(overrides))  # not kept: the launcher makes its own
+        with open_dict(cfg):
+            cfg.hydra.job.id = cfg.hydra.job.num = num
+        if num == 0:
+            _check_name_length(cfg)
+        job_cfg = task_config(cfg)
+        if job_cfg.get("resume") and sweep.completed(job_dir(cfg), job_cfg) is not None:
+            return  # a complete run the job skips: nothing of the sweep to refuse
+        errors = [p for p in validate.problems(job_cfg, choices=OmegaConf.to_container(cfg.hydra.runtime.choices),
+                                                 sources=cfg.hydra.runtime.config_sources) if p.error]
+        if not errors:
+            return
+        first = first or errors[0]
+    if first is not None:
+        every = "the sweep's only job" if len(jobs) == 1 else f"every one of its {len(jobs)} jobs"
+        raise validate.ConfigError(first.key, first.value, first.allowed,
+                                   f"{first.message} (job 0; {every} is refused, so none was run)")
+
+
+def _check_name_length(cfg) -> None:
+    """OSError(ENAMETOOLONG) for a job directory with a name longer than the file system takes
+    (the command line's one line for it, exit 2), before the launch instead of at the first job."""
+    import errno
+    import os
+
+    from hydra_plugins.wmr_exp_batch.job import job_dir
+    from wmr_exp.cli import name_max
+
+    try:
+        path = str(job_dir(cfg))
+    except Exception:  # noqa: BLE001  (an interpolation only a running job resolves: Hydra makes it)
+        return
+    longest = max(path.split(os.sep), key=lambda n: len(os.fsencode(n)), default="")
+    if len(os.fsencode(longest)) > name_max(path):
+        raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG), path)
