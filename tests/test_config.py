@@ -180,3 +180,71 @@ def test_the_readme_group_table_lists_every_option():
         assert files <= listed[group], (group, files - listed[group])
     launchers = {p.stem for p in (ROOT / "conf" / "hydra" / "launcher").glob("*.yaml")}
     assert launchers | {"basic", "batch", "joblib", "submitit_local", "submitit_slurm"} <= listed["hydra/launcher"]
+
+
+def _readme_commands() -> list[str]:
+    """Every ``python -m wmr_exp ...`` command of the README (inline or in a code block, with
+    its continuation lines, without comments)."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    found = [m.group(1) for m in re.finditer(r"`(python -m wmr_exp [^`]*)`", text)]
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        line = line.removeprefix("$ ")  # a shell session's prompt
+        if line.startswith("python -m wmr_exp "):
+            cmd = line
+            while cmd.rstrip().endswith("\\"):
+                i += 1
+                cmd = cmd.rstrip()[:-1] + " " + lines[i].strip()
+            found.append(cmd.split("  #")[0].strip())
+    return sorted(set(found))
+
+
+# examples of bad input (the README shows their error lines)
+README_REFUSED = {"python -m wmr_exp plant.m=-1", "python -m wmr_exp controller.kc2=1"}
+
+
+def test_every_readme_command_composes_and_validates():
+    """Each concrete command the README shows composes with Hydra and passes the run's
+    validation, for its first and last job if it sweeps (a renamed key or option in the code
+    fails here, not in a user's shell); its examples of bad input are refused."""
+    import shlex
+
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    from hydra_plugins.wmr_exp_batch.job import task_config
+    from wmr_exp import validate
+    from wmr_exp.app import CONF_DIR
+
+    commands = [c for c in _readme_commands()
+                if not any(p in c for p in ("...", "NAME", "[group", "--help", "--config-dir"))]
+    assert len(commands) >= 10, commands  # the extraction finds them
+    checked = refused = 0
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        for cmd in commands:
+            args = shlex.split(cmd)[3:]
+            if args[:1] == ["-m"]:
+                parsed = OverridesParser.create().parse_overrides(args[1:])
+                jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+                jobs = [jobs[0], jobs[-1]] if len(jobs) > 1 else jobs
+            else:
+                jobs = [args]
+            for job in jobs:
+                job = [a for a in job if not a.startswith("hydra.sweep.dir=")]
+                try:
+                    cfg = compose(config_name="config", overrides=list(job), return_hydra_config=True)
+                    errors = [p.message for p in validate.problems(
+                        task_config(cfg), choices=OmegaConf.to_container(cfg.hydra.runtime.choices)) if p.error]
+                except Exception as exc:  # noqa: BLE001  (Hydra's refusal)
+                    errors = [f"{type(exc).__name__}: {exc}"]
+                if cmd in README_REFUSED:
+                    assert errors, cmd
+                    refused += 1
+                else:
+                    assert not errors, (cmd, job, errors)
+                    checked += 1
+    assert refused == len(README_REFUSED) and checked >= len(commands) - len(README_REFUSED)
