@@ -195,6 +195,18 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
 
 
+@pytest.mark.parametrize("args,allowed", [
+    (["plant.m=abc"], "; allowed: a finite number > 0 (mass m [kg])"),
+    (["seed=abc"], "; allowed: an integer in [0, 9007199254740991]"),
+    (["controller=pd", "controller.kp=[a,1]"], "; allowed: a list of 2 entries, each a finite number ≥ 0"),
+    (["logging.mcap=maybe"], "; allowed: true or false"),
+])
+def test_a_value_of_the_wrong_type_says_what_the_key_takes(args, allowed, tmp_path, capsys):
+    """Hydra's type errors name the key and the type; the line adds what the key takes."""
+    code, _, err = cli(capsys, [SHORT, *args], tmp_path / "run")
+    assert code == 2 and allowed in err.strip(), err
+
+
 @pytest.mark.parametrize("args,key", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_the_validator_refuses_what_the_command_line_refuses(args, key, capsys):
     assert validate.main([SHORT, *args]) == 2

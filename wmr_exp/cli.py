@@ -120,7 +120,7 @@ def _one_line(exc: BaseException) -> str:
     from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
     from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 
-    from .validate import ConfigError, unknown_key
+    from .validate import ConfigError, allowed, unknown_key
 
     if isinstance(exc, ConfigError):
         return str(exc)
@@ -154,7 +154,11 @@ def _one_line(exc: BaseException) -> str:
             if full_key and "is not a ListConfig" in msg:
                 return f"{full_key}: takes a list in brackets, shaped as its default in --help (a sweep over " \
                        f"lists: -m '{full_key}=[..],[..]'){override}"
-        return f"{full_key}: {msg}{override}" if full_key else f"{msg}{override}"
+        if not full_key:
+            return f"{msg}{override}"
+        # a value of the wrong type (plant.m=abc): what the key takes, as the validation says it
+        takes = "true or false" if "valid bool" in msg else allowed(re.sub(r"\[\d+\]$", "", full_key))
+        return f"{full_key}: {msg}{override}" + (f"; allowed: {takes}" if takes and "allowed" not in msg else "")
     return _first(str(exc)) or type(exc).__name__
 
 

@@ -245,6 +245,14 @@ RULES: dict[str, Check] = {
 COPIES, MEMORY_SHARE = 3, 0.5
 
 
+def allowed(key: str) -> str | None:
+    """What a key of RULES takes, with what it means (None for a key without a rule)."""
+    check = RULES.get(key)
+    if check is None:
+        return None
+    return check.allowed + (f" ({MEANING[key]})" if key in MEANING else "")
+
+
 #: What a key means, appended to its message.
 MEANING = {
     "plant.m": "mass m [kg]", "plant.I": "inertia I [kg m²]", "plant.b": "half-track b [m]",
@@ -738,8 +746,7 @@ def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
             continue
         covered.add(key)
         if not check.ok(_plain(v)):
-            meaning = f" ({MEANING[key]})" if key in MEANING else ""
-            out.append(Problem(key, _plain(v), check.allowed + meaning))
+            out.append(Problem(key, _plain(v), allowed(key)))
     # every other number of the config (keys added later, values with no range) must be finite
     for key, v in _leaves(cfg):
         if key not in covered and _non_finite(v):
