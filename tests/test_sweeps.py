@@ -227,11 +227,71 @@ def test_submitit_local_gives_the_same_table(basic_sweep, tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+def test_submitit_tasks_of_several_jobs_run_them_as_batches(basic_sweep, tmp_path):
+    """hydra.launcher.jobs_per_task=2: 3 jobs in an array of 2 tasks (SLURM's stand-in), each
+    task a batch of consecutive jobs, with the same run directories and results as one job a
+    task; a bad value is one line."""
+    from fake_slurm import environment, scripts
+
+    slurm = tmp_path / "slurm"
+    p = multirun(tmp_path / "sweep", "controller=pd", "seed=0,1,2", *TINY, "hydra/launcher=slurm_cpu",
+                 "hydra.launcher.jobs_per_task=2", env=environment(slurm), timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "3 jobs in 2 tasks of at most 2 (hydra.launcher.jobs_per_task), each a batch" in p.stderr + p.stdout
+    (script,) = scripts(slurm)
+    assert "#SBATCH --array=0-1%2" in script.splitlines(), script
+    t = table(tmp_path / "sweep")
+    assert sorted(t.drop_duplicates("run")["seed"]) == [0, 1, 2] and (t["status"] == "ok").all()
+    ref = table(basic_sweep[0])
+    for seed in (0, 1):
+        np.testing.assert_array_equal(t[t["seed"] == seed][ALL].to_numpy(),
+                                      ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][ALL].to_numpy())
+    assert sorted(p.name for p in (tmp_path / "sweep").iterdir() if (p / "summary.json").exists()) == \
+        [f"{i}_controller=pd,logging.timeseries=False,seed={i},sim.T=0.3" for i in range(3)]
+
+    for bad in ("0", "1.5", "true"):
+        p = multirun(tmp_path / f"bad{bad}", "controller=pd", "seed=0,1", *TINY, "hydra/launcher=submitit_local",
+                     f"hydra.launcher.jobs_per_task={bad}")
+        errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
+        assert p.returncode == 2 and len(errors) == 1 and "jobs_per_task" in errors[0], p.stderr[-2000:]
+        assert "Traceback" not in p.stderr and not (tmp_path / f"bad{bad}").exists()
+
+
+def test_settle_spreads_a_tasks_returns_over_its_jobs_and_names_a_failed_tasks_error(caplog):
+    import submitit
+    from hydra.core.utils import JobReturn
+
+    from hydra_plugins.wmr_exp_batch.submitit_launchers import settle
+
+    class Task:
+        def __init__(self, result=None, error=None):
+            self.result, self.error = result, error
+
+        def results(self):
+            if self.error:
+                raise submitit.core.utils.UncompletedJobError(self.error)
+            return [self.result]
+
+    ok = [JobReturn(overrides=[f"seed={i}"]) for i in range(2)]
+    trace = "Job (task=0) failed during processing with trace:\n----\nTraceback (most recent call last):\n" \
+            "  File \"x.py\", line 1\nRuntimeError: batch launcher: writing jobs 1..1 failed\n"
+    overrides = [[f"seed={i}"] for i in range(5)]
+    with caplog.at_level(logging.ERROR):
+        out = settle([Task(ok), Task(error=trace), Task(ok[:1])], 10, overrides, [range(0, 2), range(2, 4), range(4, 5)])
+    assert out[:2] == ok and out[4] is ok[0] and len(out) == 5
+    assert [r.return_value for r in out[2:4]] == [None, None] and out[2].overrides == ["seed=2"]
+    (line,) = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert line == ("the task of jobs #12..#13 ended without its result (killed?): Job (task=0) failed during "
+                    "processing with trace: RuntimeError: batch launcher: writing jobs 1..1 failed"), line
+
+
 @pytest.mark.slow
-def test_a_submitit_job_that_dies_without_its_result_leaves_the_sweep_its_table(tmp_path):
+@pytest.mark.parametrize("per_task", [1, 2])
+def test_a_submitit_job_that_dies_without_its_result_leaves_the_sweep_its_table(tmp_path, per_task):
     """A task killed without a chance to write anything (SIGKILL, the out-of-memory killer, a lost
     node): the launcher logs it and waits for the others, and the end of the sweep writes the
-    table and exits 1 (it was submitit's UncompletedJobError traceback, and no table)."""
+    table and exits 1 (it was submitit's UncompletedJobError traceback, and no table).  A task of
+    two jobs (jobs_per_task) takes both with it."""
     hook = tmp_path / "hook"
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(  # the first submitit worker to start kills itself
@@ -244,15 +304,18 @@ def test_a_submitit_job_that_dies_without_its_result_leaves_the_sweep_its_table(
         "    else:\n"
         "        os.kill(os.getpid(), signal.SIGKILL)\n")
     sweep = tmp_path / "sweep"
-    p = multirun(sweep, "controller=pd", "seed=0,1", *TINY, "hydra/launcher=submitit_local",
+    seeds = "0,1" if per_task == 1 else "0,1,2,3"
+    p = multirun(sweep, "controller=pd", f"seed={seeds}", *TINY, "hydra/launcher=submitit_local",
+                 f"hydra.launcher.jobs_per_task={per_task}",
                  env={"PYTHONPATH": f"{hook}{os.pathsep}{ROOT}", "KILL_ONCE": str(tmp_path / "killed")})
     assert (tmp_path / "killed").exists()
     assert p.returncode == 1, p.stderr[-3000:]
     logs = p.stdout + p.stderr
     assert "ended without its result (killed?)" in logs and "Traceback" not in logs, logs[-3000:]
-    assert "1 of 2 jobs left no run directory" in p.stderr, p.stderr[-3000:]
+    n = 2 * per_task
+    assert f"{per_task} of {n} jobs left no run directory" in p.stderr, p.stderr[-3000:]
     t = table(sweep)
-    assert len(t) == len(ERRORS) and (t["status"] == "ok").all()
+    assert len(t) == per_task * len(ERRORS) and (t["status"] == "ok").all()
 
 
 def test_submitit_slurm_runs_the_sweep_as_an_array_job(basic_sweep, tmp_path):

@@ -66,6 +66,7 @@ class BatchLauncher(Launcher):
                                  f"got {threads}")
         self.threads = threads
         self.writers = writers
+        self.plain_returns = False  # set by a launcher whose returns go further (plain_hydra_node)
         self.config: Optional[DictConfig] = None
         self.task_function: Optional[TaskFunction] = None
         self.hydra_context: Optional[HydraContext] = None
@@ -182,7 +183,7 @@ class BatchLauncher(Launcher):
             configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
             return ret
 
-        return _write_all(write, len(configs), self._writer_count(len(configs)))
+        return _write_all(write, len(configs), self._writer_count(len(configs)), plain=self.plain_returns)
 
     def _writer_count(self, jobs: int) -> int:
         if sys.platform != "linux" or not hasattr(os, "fork"):
@@ -191,17 +192,19 @@ class BatchLauncher(Launcher):
         return max(1, min(int(n), jobs))
 
 
-def _write_all(write, n_jobs: int, n_writers: int) -> List[JobReturn]:
+def _write_all(write, n_jobs: int, n_writers: int, plain: bool = False) -> List[JobReturn]:
     """``write(i)`` for i in range(n_jobs), in ``n_writers`` processes (contiguous parts; part 0
     in this one, :func:`wmr_exp.parallel.run_parts`); the returns in job order.  An interrupt
     (Ctrl-C reaches every process of the group) stops each process after the job it is writing,
     as in a single process, and is raised here once all writers have ended; a writer's own
-    failure names its jobs."""
+    failure names its jobs.  ``plain``: the forked writers return each job's Hydra node as a plain
+    config (:func:`plain_hydra_node`)."""
     from wmr_exp.parallel import PartFailed, run_parts
 
     parts = [p.tolist() for p in _split(n_jobs, n_writers)]
     # the forked writers' returns are pickled on the way back: made portable there
-    tasks = [lambda p=p, j=j: [write(i) if j == 0 else _portable(write(i)) for i in p] for j, p in enumerate(parts)]
+    tasks = [lambda p=p, j=j: [write(i) if j == 0 else _portable(plain_hydra_node(write(i)) if plain else write(i))
+                               for i in p] for j, p in enumerate(parts)]
     try:
         done = run_parts(tasks)
     except PartFailed as exc:
@@ -215,6 +218,15 @@ def _split(n: int, k: int):
     import numpy as np
 
     return [p for p in np.array_split(np.arange(n), max(1, k)) if len(p)]
+
+
+def plain_hydra_node(ret: JobReturn) -> JobReturn:
+    """A job's return whose Hydra node holds plain values: a launcher's config class stored by
+    a plugin module that Hydra's plugin scan imported twice (the submitit launchers') is not the
+    class pickle finds under its name, so the node would not pickle."""
+    if ret.hydra_cfg is not None:
+        ret.hydra_cfg = OmegaConf.create(OmegaConf.to_container(ret.hydra_cfg))
+    return ret
 
 
 def _portable(ret: JobReturn) -> JobReturn:

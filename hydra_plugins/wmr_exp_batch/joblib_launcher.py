@@ -122,18 +122,11 @@ def _execute_chunk(jobs: Sequence[tuple], hydra_context: HydraContext, config: D
 
 def _forked_chunk(*call) -> List[JobReturn]:
     """A chunk in a forked worker; its returns pickle with the standard pickle (the way back)."""
-    from omegaconf import OmegaConf
+    from hydra_plugins.wmr_exp_batch.batch_launcher import _portable, plain_hydra_node
 
-    from hydra_plugins.wmr_exp_batch.batch_launcher import _portable
-
-    out = []
-    for ret in _execute_chunk(*call):
-        # the Hydra node refers to this module's config class, which pickle cannot name (Hydra
-        # imports plugin modules twice); the sweeper reads only status and return value
-        if ret.hydra_cfg is not None:
-            ret.hydra_cfg = OmegaConf.create(OmegaConf.to_container(ret.hydra_cfg))
-        out.append(_portable(ret))
-    return out
+    # the Hydra node refers to this module's config class, which pickle cannot name (Hydra
+    # imports plugin modules twice); the sweeper reads only status and return value
+    return [_portable(plain_hydra_node(ret)) for ret in _execute_chunk(*call)]
 
 
 def _worker_init(env: Dict[str, str]) -> None:

@@ -11,13 +11,20 @@ in turn; one that ended without a result is logged in one line and returns None,
 run failed does (``app.job``), and the end of the sweep counts its run directory as failed (no
 summary.json) or its job as one that left no run directory, and exits 1 (:mod:`wmr_exp.sweep`).
 ``launch`` is the plugin's (hydra-submitit-launcher 1.2) but for that last step.
+
+``hydra.launcher.jobs_per_task=K`` (default 1, the plugin's one job a task) makes each array
+task run K consecutive jobs of the sweep as a batch (:class:`.batch_launcher.BatchLauncher`, in
+the task, on the cores SLURM gives it: ``cpus_per_task``): a sweep of thousands of short runs
+becomes an array of a few tasks, each paying Python's and Hydra's start-up once and simulating its
+runs side by side, and stays under a cluster's array size limit (``MaxArraySize``, often 1001).
+A task that ends without its result counts all K of its jobs so.
 """
 
 import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, List, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf, LocalQueueConf, SlurmQueueConf
 from hydra_plugins.hydra_submitit_launcher.submitit_launcher import LocalLauncher, SlurmLauncher
@@ -35,11 +42,13 @@ log = logging.getLogger(__name__)
 @dataclass
 class SettledLocalQueueConf(LocalQueueConf):
     _target_: str = "hydra_plugins.wmr_exp_batch.submitit_launchers.SettledLocalLauncher"
+    jobs_per_task: int = 1  # consecutive jobs a task runs as one batch (module docstring)
 
 
 @dataclass
 class SettledSlurmQueueConf(SlurmQueueConf):
     _target_: str = "hydra_plugins.wmr_exp_batch.submitit_launchers.SettledSlurmLauncher"
+    jobs_per_task: int = 1  # consecutive jobs an array task runs as one batch (module docstring)
 
 
 def _register() -> None:
@@ -59,33 +68,70 @@ class SettledSubmititRegistration(SearchPathPlugin):
         _register()
 
 
-def settle(jobs: Sequence[Any], first_idx: int, overrides: Sequence[Sequence[str]]) -> List[JobReturn]:
+def settle(jobs: Sequence[Any], first_idx: int, overrides: Sequence[Sequence[str]],
+           groups: Optional[Sequence[range]] = None) -> List[JobReturn]:
     """Every job's return, in order; a job that ended without one (submitit's
-    UncompletedJobError) logged and returned as None, like a job whose run failed."""
+    UncompletedJobError) logged and returned as None, like a job whose run failed.  With
+    ``groups`` (``jobs_per_task``) each submitit job is a task that returns the list of its
+    group's returns; a task without its result counts every job of its group so."""
     import submitit
 
     from wmr_exp.cli import signalled
 
+    groups = groups if groups is not None else [range(i, i + 1) for i in range(len(jobs))]
     out = []
-    for i, job in enumerate(jobs):
+    for job, group in zip(jobs, groups):
         if signalled() is not None and hasattr(job, "_results_timeout_s"):
             # submitit waits 15 s for a missing result (a slow shared file system); after an
             # interrupt the missing ones are the stopped tasks: one second each, not 15
             job._results_timeout_s = min(job._results_timeout_s, 1)
         try:
-            out.append(job.results()[0])
+            result = job.results()[0]
+            out.extend(result if isinstance(result, list) else [result])
         except submitit.core.utils.UncompletedJobError as exc:
-            first = next((line for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
-            log.error(f"job #{first_idx + i} ({' '.join(filter_overrides(overrides[i]))}) ended without its "
-                      f"result (killed?): {first}")
-            ret = JobReturn(overrides=list(overrides[i]), status=JobStatus.COMPLETED)
-            ret.return_value = None
-            out.append(ret)
+            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+            first = lines[0] if lines else type(exc).__name__
+            if len(lines) > 1 and "failed during processing" in first:  # the error is the trace's last line
+                first = f"{first.rstrip(':')}: {lines[-1]}"
+            which = (f"job #{first_idx + group[0]} ({' '.join(filter_overrides(overrides[group[0]]))})" if len(group) == 1
+                     else f"the task of jobs #{first_idx + group[0]}..#{first_idx + group[-1]}")
+            log.error(f"{which} ended without its result (killed?): {first}")
+            for i in group:
+                ret = JobReturn(overrides=list(overrides[i]), status=JobStatus.COMPLETED)
+                ret.return_value = None
+                out.append(ret)
     return out
 
 
+def _run_batch(launcher: Any, jobs: List[List[str]], first_idx: int,
+               singleton_state: Dict[type, Singleton]) -> List[JobReturn]:
+    """An array task of ``jobs_per_task``: its jobs run as one batch by the batch launcher (the
+    same run directories as one job a task); the returns made plain for the way back."""
+    from hydra.core.utils import setup_globals
+
+    from hydra_plugins.wmr_exp_batch.batch_launcher import BatchLauncher, _portable, plain_hydra_node
+
+    Singleton.set_state(singleton_state)
+    setup_globals()
+    batch = BatchLauncher()
+    batch.plain_returns = True
+    batch.setup(hydra_context=launcher.hydra_context, task_function=launcher.task_function, config=launcher.config)
+    return [_portable(plain_hydra_node(ret)) for ret in batch.launch(jobs, first_idx)]
+
+
 class _Settled:
-    """The plugin's ``launch``, its returns collected by :func:`settle`."""
+    """The plugin's ``launch``, its returns collected by :func:`settle`; ``jobs_per_task``."""
+
+    def __init__(self, **params: Any) -> None:
+        k = params.pop("jobs_per_task", 1)
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"hydra.launcher.jobs_per_task must be the number of jobs an array task runs "
+                             f"(an integer >= 1), got {k!r}")
+        self.jobs_per_task = k
+        super().__init__(**params)
+
+    def run_batch(self, jobs: List[List[str]], first_idx: int, singleton_state: Dict[type, Singleton]) -> List[JobReturn]:
+        return _run_batch(self, jobs, first_idx, singleton_state)
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         import submitit
@@ -106,10 +152,18 @@ class _Settled:
         sweep_dir.mkdir(parents=True, exist_ok=True)
         if "mode" in self.config.hydra.sweep:
             os.chmod(sweep_dir, mode=int(str(self.config.hydra.sweep.mode), 8))
+        for idx, overrides in enumerate(job_overrides):
+            log.info(f"\t#{initial_job_idx + idx} : {' '.join(filter_overrides(overrides))}")
+        k, n = self.jobs_per_task, len(job_overrides)
+        if k > 1:
+            groups = [range(a, min(a + k, n)) for a in range(0, n, k)]
+            log.info(f"{n} jobs in {len(groups)} tasks of at most {k} (hydra.launcher.jobs_per_task), each a batch")
+            jobs = executor.map_array(self.run_batch, [[list(job_overrides[i]) for i in g] for g in groups],
+                                      [initial_job_idx + g[0] for g in groups], [Singleton.get_state()] * len(groups))
+            return settle(jobs, initial_job_idx, job_overrides, groups)
         job_params: List[Any] = []
         for idx, overrides in enumerate(job_overrides):
             idx = initial_job_idx + idx
-            log.info(f"\t#{idx} : {' '.join(filter_overrides(overrides))}")
             job_params.append((list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state()))
         jobs = executor.map_array(self, *zip(*job_params))
         return settle(jobs, initial_job_idx, job_overrides)

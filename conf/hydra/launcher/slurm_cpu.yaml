@@ -8,10 +8,11 @@ defaults:
 name: wmr_exp           # sbatch --job-name, what squeue shows (Hydra's job name would be 'app')
 partition: cpu          # sbatch --partition
 account: null           # sbatch --account, if your cluster charges one
-timeout_min: 30         # per job (one run); a 20 s run takes seconds
+timeout_min: 30         # per array task (one run, or jobs_per_task runs); a 20 s run takes seconds
 cpus_per_task: 1        # the engine is single-threaded
 mem_gb: 2
 array_parallelism: 64   # at most this many jobs of the sweep's array run at once
+jobs_per_task: 1        # consecutive jobs an array task runs as one batch (README: "Many short runs")
 # Runs in the job's environment before the run, e.g. activate the project's environment:
 setup:
   - "source ~/venvs/wmr_exp/bin/activate"
