@@ -418,6 +418,27 @@ def test_resume_skips_complete_runs(tmp_path, launcher):
     assert len(table(tmp_path)) == 3 * len(ERRORS)
 
 
+@pytest.mark.parametrize("launcher", ["basic", "batch", "joblib"])
+def test_resume_of_a_grown_sweep_finds_its_runs_under_their_old_numbers(tmp_path, launcher):
+    """A job's directory is named after its number, which changes when a sweep's list grows
+    (controller=pd,lqr seed=0,1 -> seed=0,1,2: lqr seed=0 is job 3, not 2): the resumed sweep
+    finds those runs under their old names, runs only the new ones and leaves no duplicate (it
+    ran lqr again as 3_... and 4_..., and the table had 8 runs)."""
+    assert multirun(tmp_path, "controller=pd,lqr", "seed=0,1", *TINY).returncode == 0
+    before = summaries(tmp_path)
+    p = multirun(tmp_path, "controller=pd,lqr", "seed=0,1,2", *TINY, "resume=true", f"hydra/launcher={launcher}")
+    assert p.returncode == 0, p.stderr
+    after = summaries(tmp_path)
+    assert {k: v for k, v in after.items() if k in before} == before  # none of them ran again
+    assert sorted(set(after) - set(before)) == ["2_controller=pd,logging.timeseries=False,seed=2,sim.T=0.3",
+                                                "5_controller=lqr,logging.timeseries=False,seed=2,sim.T=0.3"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == sorted(after)  # no bare job directory
+    t = table(tmp_path).drop_duplicates("run")
+    assert sorted(zip(t.controller, t.seed)) == [(c, s) for c in ("lqr", "pd") for s in (0, 1, 2)]
+    log = p.stderr + p.stdout
+    assert log.count("is complete in") == 2 and "6/6 runs done (0 failed, 0 diverged, 4 skipped)" in log, log[-3000:]
+
+
 def test_completed_checks_status_metrics_and_config(tmp_path):
     cfg = make_cfg("controller=pd", *TINY)
     run(cfg, tmp_path)

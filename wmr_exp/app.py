@@ -4,8 +4,10 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -408,15 +410,23 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
     and the end-of-sweep callback (sweep.SweepCallback) counts it and exits non-zero; a single
     run that raises ends the program as before (cli.run_cli).  ``precomputed``, ``checked``: as
     for :func:`run` (the batch launcher's jobs, simulated beforehand, go through here too)."""
-    from . import sweep
+    from . import rundir, sweep
     from .cli import refusals
 
     with refusals():
         _warn_sweep_without_multirun()
         if cfg.resume:
-            done = sweep.completed(output_dir(), cfg)
-            if done is not None:
-                log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
+            found = sweep.complete_run(output_dir(), cfg, _sweep_dir())
+            if found is not None:
+                where, done = found
+                if where.resolve() == output_dir().resolve():
+                    log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
+                else:  # the job's number changed (the sweep's lists did): its run is under another name
+                    log.info("resume: the run of %s is complete in %s (status %s), skipped", output_dir().name,
+                             where, done["status"])
+                    rundir.discard_if_bare(output_dir(), below=_sweep_dir())
+                    with contextlib.suppress(OSError):  # the sweep's progress counts it as skipped
+                        os.utime(where / ".hydra" if (where / ".hydra").is_dir() else where / "summary.json")
                 return sweep.objective(done)
         try:
             summary = run(cfg, precomputed=precomputed, checked=checked, choices=_choices())
@@ -427,6 +437,17 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
             log_failure(output_dir(), exc)
             return None
         return sweep.objective(summary)
+
+
+def _sweep_dir() -> Path | None:
+    """The multirun's sweep directory (None outside a multirun)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from . import sweep
+
+    if not HydraConfig.initialized() or not sweep.in_multirun():
+        return None
+    return Path(str(HydraConfig.get().sweep.dir))
 
 
 def _warn_sweep_without_multirun() -> None:

@@ -71,6 +71,47 @@ def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
     return summary
 
 
+_INDEX: dict[Path, dict[str, list[Path]]] = {}  # sweep dir -> config key -> complete-looking run dirs
+
+
+def _key(config: dict) -> str:
+    return json.dumps(_comparable(config), sort_keys=True)
+
+
+def complete_run(run_dir: str | Path, cfg: DictConfig, sweep_dir: str | Path | None = None) -> tuple[Path, dict] | None:
+    """(the directory, its summary) of a complete run of ``cfg``: ``run_dir`` itself, or with
+    ``sweep_dir`` another run directory under it.  A job's directory is named after its number
+    by default (``${hydra.job.num}_...``), which changes when a sweep's lists grow or are
+    reordered, so a resumed sweep looks for each job's run across the sweep directory as well
+    (an index of its summaries, read once per process: the runs complete before the sweep)."""
+    from .rundir import _clean
+
+    run_dir = Path(run_dir)
+    summary = completed(run_dir, cfg)
+    if summary is not None or sweep_dir is None:
+        return None if summary is None else (run_dir, summary)
+    root = Path(sweep_dir).resolve()
+    if root not in _INDEX:
+        from .progress import summary_files
+
+        index: dict[str, list[Path]] = {}
+        for path in summary_files(root):
+            try:
+                other = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(other, dict) and other.get("status") in FINAL and isinstance(other.get("config"), dict):
+                index.setdefault(_key(other["config"]), []).append(path.parent)
+        _INDEX[root] = index
+    key = _key(_clean(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)))
+    for other in _INDEX[root].get(key, []):
+        if other.resolve() != run_dir.resolve():
+            summary = completed(other, cfg)
+            if summary is not None:
+                return other, summary
+    return None
+
+
 def _readable_metrics(path: Path) -> bool:
     """metrics.csv is there and reads as the sweep table reads it (a header with the 'error'
     column): a run whose file was cut or overwritten is not complete."""
@@ -181,6 +222,7 @@ class SweepCallback(Callback):
         from .progress import SweepProgress
 
         sweep_dir = Path(config.hydra.sweep.dir)
+        _INDEX.clear()  # complete_run's index describes the runs complete before this sweep
         skipped = count_complete(sweep_dir) if config.get("resume", False) else 0
         period = float(OmegaConf.select(config, "logging.progress", default=10.0) or 0.0)
         total = expected_jobs(config)

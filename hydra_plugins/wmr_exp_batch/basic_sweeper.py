@@ -112,7 +112,7 @@ def refused_sweep(cache, master_config, jobs: Sequence[Sequence[str]]) -> None:
         if num == 0:
             _check_name_length(cfg)
         job_cfg = task_config(cfg)
-        if job_cfg.get("resume") and sweep.completed(job_dir(cfg), job_cfg) is not None:
+        if job_cfg.get("resume") and sweep.complete_run(job_dir(cfg), job_cfg, cfg.hydra.sweep.dir) is not None:
             return  # a complete run the job skips: nothing of the sweep to refuse
         errors = [p for p in validate.problems(job_cfg, choices=OmegaConf.to_container(cfg.hydra.runtime.choices),
                                                  sources=cfg.hydra.runtime.config_sources) if p.error]

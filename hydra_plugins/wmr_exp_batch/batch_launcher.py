@@ -125,7 +125,7 @@ class BatchLauncher(Launcher):
                 # what the job itself gets (the config without Hydra's node), validated here
                 job_cfg = task_config(cfg)
                 task_cfgs.append(job_cfg)
-                if job_cfg.get("resume") and sweep.completed(job_dir(cfg), job_cfg) is not None:
+                if job_cfg.get("resume") and sweep.complete_run(job_dir(cfg), job_cfg, cfg.hydra.sweep.dir) is not None:
                     scenarios.append(None)  # skipped by the job itself (app.job), never simulated
                     continue
                 built: list = []  # the scenario the validation builds, simulated as it is

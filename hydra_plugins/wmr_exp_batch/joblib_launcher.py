@@ -199,7 +199,7 @@ def first_to_run(loader, config: DictConfig, jobs: Sequence[tuple]) -> Optional[
         try:
             with open_dict(cfg):  # as the job runner sets them: the directory may use them
                 cfg.hydra.job.id = cfg.hydra.job.num = idx
-            if sweep.completed(job_dir(cfg), task_config(cfg)) is None:
+            if sweep.complete_run(job_dir(cfg), task_config(cfg), cfg.hydra.sweep.dir) is None:
                 return cfg
         except Exception:  # noqa: BLE001  (the job itself finds out)
             return cfg
