@@ -743,6 +743,11 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert tuned["kp"] == [best["vars.kp_v"], best["vars.kp_w"]]
     assert tuned["kd"] == [best["vars.kd_v"], best["vars.kd_w"]]
     assert "untuned `pd`: J = " in out.read_text()
+    # a sweep that tuned nothing (a grid, seeds) is refused: it wrote a "tuned" option of its best run
+    grid = tmp_path / "grid"
+    assert multirun(grid, "controller=pd,lqr", "seed=0", *TINY).returncode == 0
+    assert tuned_main([str(grid), "--conf-dir", str(conf), "--name", "pd_grid"]) == 2
+    assert not (conf / "controller" / "pd_grid.yaml").exists()
 
 
 def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(tmp_path):

@@ -158,6 +158,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.conf_dir.is_dir():
         print(f"wmr_exp.tuned: error: --conf-dir {args.conf_dir} is not a directory", file=sys.stderr)
         return 2
+    if not (args.sweep_dir / "optimization_results.yaml").is_file():
+        # any sweep has a best run, but only a study's is a tuning: a grid or seed sweep would
+        # write a "tuned" option (over the package's own, by default) that nothing tuned
+        print(f"wmr_exp.tuned: error: sweep_dir {args.sweep_dir} holds no optimization_results.yaml, which the "
+              f"Optuna sweeper writes when its study ends; allowed: the directory of a finished tuning sweep "
+              f"(python -m wmr_exp -m +experiment=tune_pd)", file=sys.stderr)
+        return 2
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
         print(f"wmr_exp.tuned: error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
               f"controller={args.name}", file=sys.stderr)
