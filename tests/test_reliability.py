@@ -1081,3 +1081,21 @@ def test_the_step_budget_counts_only_what_a_disturbance_can_need():
     # acting for 1 s of the 2 (t_off), or not within the run at all (t_on beyond T)
     assert errors("sim.T=2", "disturbance.fast.frequency=4e6", "disturbance.fast.t_off=1") == []
     assert errors("sim.T=2", "disturbance.fast.frequency=1e12", "disturbance.fast.t_on=3") == []
+
+
+def test_a_horizon_too_long_is_blamed_on_sim_T():
+    """The paper disturbance's envelope alone (a frequency that cannot be lowered by its carrier)
+    needs too many steps over a long horizon: sim.T is at fault, with its longest value (it was
+    the carrier, 'at most -0.169 rad/s'); a horizon that cannot be held in memory is refused as
+    such first, and the frequency is not blamed beside it."""
+    from wmr_exp import validate
+
+    def errors(*ov):
+        return [(p.key, p.message) for p in validate.problems(make_cfg(*ov)) if p.error]
+
+    (key, msg), = errors("sim.T=3e8", "sim.dt=100")
+    assert key == "sim.T" and "at most 2.61799e+07 s with disturbance paper" in msg, msg
+    (key, msg), = errors("sim.T=1e9")
+    assert key == "sim.T" and "of this machine's memory" in msg, msg
+    (key, msg), = errors("sim.T=3e7", "sim.dt=100")  # the carrier can still be lowered
+    assert key == "disturbance.paper.carrier" and "at most 0.847 rad/s" in msg, msg

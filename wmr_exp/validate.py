@@ -435,7 +435,7 @@ def _step_budget(cfg, profiles: list[str], out: list[Problem]) -> None:
     the time it acts can only end in divergence, after minutes (1e12 Hz took 220 s for a 0.2 s
     run): refuse it."""
     T, budget = _get(cfg, "sim.T"), _get(cfg, "sim.max_steps")
-    if not (_num(T) and T > 0 and isinstance(budget, int) and budget > 0):
+    if not (_num(T) and T > 0 and isinstance(budget, int) and budget > 0) or any(p.key == "sim.T" for p in out):
         return
     checks = {"paper": ("disturbance.paper.carrier", 1 / (2 * math.pi)), "fast": ("disturbance.fast.frequency", 1.0),
               "random": ("disturbance.random.cutoff", 1.0)}
@@ -452,6 +452,12 @@ def _step_budget(cfg, profiles: list[str], out: list[Problem]) -> None:
         need = STEPS_PER_PERIOD * abs(f) * to_hz * active
         if active > 0 and need > budget:
             allowed = budget / (STEPS_PER_PERIOD * to_hz * active) - (f - _get(cfg, key))  # paper: less the envelope
+            if allowed <= 0:  # the envelope alone needs too many steps: the horizon is the fault
+                longest = budget / (STEPS_PER_PERIOD * abs(f) * to_hz) + max(0.0, t_on)
+                out.append(Problem("sim.T", T, f"at most {longest:.6g} s with disturbance {name} (its periods need at "
+                                               f"least {STEPS_PER_PERIOD} integrator steps each, {need:.3g} over the "
+                                               f"{active:g} s it acts, above sim.max_steps = {budget})"))
+                return
             out.append(Problem(key, _get(cfg, key),
                                f"at most {allowed:.3g}{' rad/s' if name == 'paper' else ' Hz'} for sim.T = {T:g} s: "
                                f"its periods need at least {STEPS_PER_PERIOD} integrator steps each, {need:.3g} over "
@@ -602,14 +608,15 @@ def _scenario(cfg, out: list[Problem]) -> None:
 
 def _compiled(cfg, out: list[Problem]) -> None:
     """Checks that need the compiled modules (importing them imports numba)."""
-    _memory(cfg, out)
     if _get(cfg, "controller.Q") is not _MISSING and _get(cfg, "controller.R") is not _MISSING:
         _optimum(cfg, out)
     if not any(p.error for p in out):
         _scenario(cfg, out)
 
 
-CONSISTENCY = (_kind, _sim_grid, _disturbance, _learner, _bound, _theorem2)
+# _memory before _disturbance: a horizon too long to hold is the fault, not the frequencies it
+# would need too many steps for
+CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2)
 
 
 #: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway
