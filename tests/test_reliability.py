@@ -195,6 +195,19 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
 
 
+@pytest.mark.parametrize("args,line", [
+    (["seed=0,1"], "seed=0,1: a comma-separated value is a sweep, which needs -m (--multirun): python -m wmr_exp -m "
+                   "seed=0,1 ...; a list is seed=[0,1], a string seed='0,1'"),
+    (["controller=pd,lqr"], "controller=pd,lqr: a comma-separated value is a sweep, which needs -m (--multirun): "
+                            "python -m wmr_exp -m controller=pd,lqr ..."),
+])
+def test_a_sweep_without_multirun_says_to_add_m(args, line, tmp_path, capsys):
+    """Hydra's 'Ambiguous value' error lists three remedies; its first line alone (the one line
+    the command line kept) named none, and a forgotten -m is the usual cause."""
+    code, _, err = cli(capsys, [SHORT, *args], tmp_path / "run")
+    assert code == 2 and err.strip() == f"wmr_exp: error: {line}", err
+
+
 @pytest.mark.parametrize("args,allowed", [
     (["plant.m=abc"], "; allowed: a finite number > 0 (mass m [kg])"),
     (["seed=abc"], "; allowed: an integer in [0, 9007199254740991]"),

@@ -689,6 +689,19 @@ def test_a_sweep_preset_without_multirun_says_it_is_one_run(tmp_path):
             "is one run of its defaults; add -m to run the sweep") in p.stdout + p.stderr
     p = multirun(tmp_path / "sweep", "+experiment=ablation", "sim.T=0.05", "logging.mcap=false")
     assert p.returncode == 0 and "only as a multirun" not in p.stdout + p.stderr, p.stderr
+    # a job's run record's command that reruns it alone sets every swept key: no warning (it said
+    # the run was one of its defaults, which it is not)
+    rec = json.loads(next((tmp_path / "sweep").glob("*/summary.json")).read_text())["invocation"]
+    cmd = rec["command"].split()
+    assert cmd[:3] == ["python", "-m", "wmr_exp"] and any(a.startswith("+ablation=") for a in cmd), cmd
+    p = subprocess.run([sys.executable, *cmd[1:], f"hydra.run.dir={tmp_path / 'alone'}"], capture_output=True,
+                       text=True, timeout=600, cwd=ROOT, env=env)
+    assert p.returncode == 0 and "only as a multirun" not in p.stdout + p.stderr, p.stderr
+    # one swept key given, the other left at its default: that one is named
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "+experiment=ablation", "controller=actor_critic",
+                        "sim.T=0.05", f"hydra.run.dir={tmp_path / 'half'}"], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT, env=env)
+    assert p.returncode == 0 and "this config sweeps +ablation (hydra.sweeper.params)" in p.stdout + p.stderr, p.stderr
 
 
 def test_comparison_presets_take_every_controller():

@@ -460,10 +460,14 @@ def _warn_sweep_without_multirun() -> None:
 
     if not HydraConfig.initialized() or sweep.in_multirun():
         return
-    params = OmegaConf.select(HydraConfig.get(), "sweeper.params")
-    if params:
+    params = OmegaConf.select(HydraConfig.get(), "sweeper.params") or {}
+    # a key the command line sets is not left at its default (a run record's "rerun the job
+    # alone" command sets every swept key of its job)
+    given = {str(o).split("=", 1)[0].lstrip("+~") for o in (OmegaConf.select(HydraConfig.get(), "overrides.task") or [])}
+    left = [str(k) for k in params if str(k).lstrip("+~") not in given]
+    if left:
         log.warning("this config sweeps %s (hydra.sweeper.params) only as a multirun: without -m it is one run "
-                    "of its defaults; add -m to run the sweep", ", ".join(str(k) for k in params))
+                    "of its defaults; add -m to run the sweep", ", ".join(left))
 
 
 def _choices() -> dict | None:

@@ -136,6 +136,16 @@ def _one_line(exc: BaseException) -> str:
         return _first(str(exc.__cause__))  # e.g. a launcher's own check of its settings
     if isinstance(exc, OverrideParseException):
         return f"cannot parse override {exc.override!r}: {_first(str(exc))} (grammar: https://hydra.cc/docs/advanced/override_grammar/basic/)"
+    m = re.match(r"Ambiguous value for argument '([^=']+)=(.*)'", _first(str(exc)))
+    if m:  # Hydra's three remedies, on one line: the first is what a forgotten -m needs
+        from .app import CONF_DIR
+
+        key, value = m.groups()
+        line = (f"{key}={value}: a comma-separated value is a sweep, which needs -m (--multirun): "
+                f"python -m wmr_exp -m {key}={value} ...")
+        if os.path.isdir(os.path.join(str(CONF_DIR), key.lstrip("+~"))):  # a config group: one option a run
+            return line
+        return f"{line}; a list is {key}=[{value}], a string {key}='{value}'"
     cause = exc.__cause__ if isinstance(exc, ConfigCompositionException) else exc
     if isinstance(cause, OmegaConfBaseException):
         full_key = getattr(cause, "full_key", None) or ""
