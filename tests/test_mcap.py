@@ -261,7 +261,7 @@ def test_truncated_file_recovers_complete_chunks_and_corruption_raises(paper_run
         if e - a > 9 + 37:  # and with the byte at the footer's place reading as its opcode
             whole[e - 37] = mcap_log.OP_FOOTER
         (tmp_path / "whole.mcap").write_bytes(bytes(whole))
-        with pytest.raises(mcap_io.McapReadError, match="was not finished"):
+        with pytest.raises(mcap_io.McapReadError, match=r"was not finished .*; recover=True \(read_signals, read_topics"):
             mcap_io.read_signals(tmp_path / "whole.mcap")
     # a flipped byte inside the first chunk: its CRC fails, in both modes
     first_chunk = _record_offsets(data)[mcap_log.OP_CHUNK][0]

@@ -389,6 +389,14 @@ def test_theorem2_is_a_warning(tmp_path, capsys):
     assert validate.validate(make_cfg("controller.xi=[0.3,10.0]", "controller.observer=false")) == []
 
 
+def test_a_run_that_keeps_no_signals_is_warned_about():
+    """Both signal files off: valid (a sweep of indices), but the report cannot use the run."""
+    w = validate.validate(make_cfg("logging.timeseries=false", "logging.mcap=false"))
+    assert len(w) == 1 and "keeps no signals" in w[0] and "wmr_exp.report skips it" in w[0], w
+    assert validate.validate(make_cfg("logging.mcap=false")) == []
+    assert validate.validate(make_cfg("logging.timeseries=false")) == []
+
+
 # ---- property-based: random configs ---------------------------------------------------------------------
 def _spd(lo, hi):
     return st.tuples(st.floats(lo, hi), st.floats(lo, hi), st.floats(-0.9, 0.9)).map(

@@ -196,6 +196,11 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert pd_cond.counted == "n=2; 1 diverged, 1 failed, 1 interrupted"
 
 
+def test_the_footer_names_the_vector_copies_the_report_has(report):
+    out, _, _ = report
+    assert "Figures: PNG on the page, SVG copies beside them (links under each figure)." in (out / "index.html").read_text()
+
+
 def test_a_condition_whose_runs_all_diverged_stays_in_the_comparison(sweep, tmp_path):
     """Every pd run diverged: pd keeps its rows in the index table (no values, the count says
     why) and the Fig. 12 caption names it, instead of the comparison showing actor_critic alone."""
@@ -206,6 +211,7 @@ def test_a_condition_whose_runs_all_diverged_stays_in_the_comparison(sweep, tmp_
     assert len(pd_rows) == len(ERRORS)
     assert all(ln.split(" | ")[2] == "0 (+1 diverged)" and ln.count("—") == len(INDICES) for ln in pd_rows)
     page = (out / "index.html").read_text()
+    assert "Figures: PNG on the page. Signals" in page and "copies beside them" not in page  # --formats png
     assert "Not drawn, no run counted: pd (1 diverged)." in page
     assert "Not drawn, no run counted: pd (1 diverged)." in (out / "report.md").read_text()
 

@@ -95,7 +95,7 @@ def _check_summary(data: bytes, end: int, path) -> int | None:
     # magic, a byte that happens to read as the footer's opcode says nothing
     if end != len(data) or foot < 8 or data[foot] != OP_FOOTER or data[-8:] != MAGIC:
         raise McapReadError(f"{path}: the file was not finished (no footer: a killed run?); "
-                            "read_topics(path, recover=True) reads what is there")
+                            "recover=True (read_signals, read_topics, read_metadata) reads what is there")
     summary_start, _, summary_crc = struct.unpack_from("<QQI", data, foot + 9)
     if summary_crc and zlib.crc32(data[summary_start or foot:foot + 25]) != summary_crc:
         raise McapReadError(f"{path}: summary CRC mismatch")

@@ -517,6 +517,15 @@ def _bound(cfg, out: list[Problem]) -> None:
             out.append(Problem("sim.bound", bound, f"a number > every initial |state| (here {top:g}, from {key})"))
 
 
+def _signals(cfg, out: list[Problem]) -> None:
+    """A run without timeseries.parquet and signals.mcap keeps no signals: the report, which
+    draws them, skips it (its indices are still in metrics.csv and the sweep table)."""
+    if _get(cfg, "logging.timeseries") is False and _get(cfg, "logging.mcap") is False:
+        out.append(Problem("logging.timeseries", False, "", error=False,
+                           text="logging.timeseries and logging.mcap are both false: the run keeps no signals, so "
+                                "python -m wmr_exp.report skips it (its indices are in metrics.csv and the sweep table)"))
+
+
 def _theorem2(cfg, out: list[Problem]) -> None:
     """Theorem 2: the estimation error of the DO (18) is UUB if λmin(Ξ) > 0.5 (Eq. 21)."""
     xi, observer = _get(cfg, "controller.xi"), _get(cfg, "controller.observer")
@@ -616,7 +625,7 @@ def _compiled(cfg, out: list[Problem]) -> None:
 
 # _memory before _disturbance: a horizon too long to hold is the fault, not the frequencies it
 # would need too many steps for
-CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2)
+CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2, _signals)
 
 
 #: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway

@@ -265,8 +265,10 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     for t in ctx.tables.values():
         t.write(root / "tables")
 
+    vector = "/".join(f.upper() for f in formats if f != "png")
     ctx.footer = (f"Built {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by python -m wmr_exp.report. "
-                  "Figures: PNG on the page, vector copies beside them (links under each figure). "
+                  f"Figures: PNG on the page" + (f", {vector} copies beside them (links under each figure). "
+                                                 if vector else ". ") +
                   "Signals read from timeseries.parquet, or from signals.mcap where a run has no parquet "
                   "file (run table, column 'signals').")
     for r in paged:
