@@ -201,6 +201,13 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     (["controller=pd,lqr"], "controller=pd,lqr: a comma-separated value is a sweep, which needs -m (--multirun): "
                             "python -m wmr_exp -m controller=pd,lqr ..."),
 ])
+def test_an_unknown_option_names_the_options(tmp_path, capsys):
+    code, _, err = cli(capsys, [SHORT, "controller=nope"], tmp_path / "run")
+    assert code == 2 and err.strip() == ("wmr_exp: error: Could not find 'controller/nope'; available options in "
+                                         "'controller': actor_critic, actor_critic_plus, lqr, mlp_actor_critic, pd, "
+                                         "pd_tuned"), err  # without Hydra's "In 'base_config': "
+
+
 def test_a_sweep_without_multirun_says_to_add_m(args, line, tmp_path, capsys):
     """Hydra's 'Ambiguous value' error lists three remedies; its first line alone (the one line
     the command line kept) named none, and a forgotten -m is the usual cause."""

@@ -495,6 +495,7 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
                  f"hydra/launcher={launcher}")
     assert p.returncode == 1
     assert "2 of 4 runs failed" in p.stderr
+    assert "resume=true runs them again; a refused config is refused again until it is corrected)" in p.stderr
     # a refused config is logged as its one line, without a traceback (the run is not a bug)
     logs = p.stdout + p.stderr
     assert logs.count("refused (recorded in its summary.json)") == 2 and "Traceback" not in logs, logs[-3000:]
@@ -1012,3 +1013,20 @@ def test_a_failed_job_is_logged_with_its_traceback_a_refused_one_without(caplog,
     assert "refused" in refused.getMessage() and "sim.q0 = [1.0]" in refused.getMessage() and not refused.exc_info
     assert "failed" in failed.getMessage() and failed.exc_info and failed.exc_info[0] is RuntimeError
     assert "Traceback" in caplog.text and "boom" in caplog.text
+
+
+def test_counts_of_one_run_are_singular():
+    assert aggregate.describe({"ok": 1, "diverged": 0, "failed": 0}) == "1 run: 1 ok, 0 diverged, 0 failed"
+    assert aggregate.describe({"ok": 2, "diverged": 0, "failed": 1}) == "3 runs: 2 ok, 0 diverged, 1 failed"
+
+
+def test_submitit_slurm_without_slurm_is_one_line(tmp_path):
+    path = os.pathsep.join([os.path.dirname(sys.executable), "/usr/bin", "/bin"])
+    if shutil.which("sbatch", path=path) or shutil.which("srun", path=path):
+        pytest.skip("SLURM is installed here")
+    p = multirun(tmp_path / "sweep", "controller=pd", "seed=0", *TINY, "hydra/launcher=submitit_slurm",
+                 env={"PATH": path})
+    errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
+    assert p.returncode == 2 and "Traceback" not in p.stderr and len(errors) == 1, p.stderr[-2000:]
+    assert "needs SLURM's sbatch and srun on PATH" in errors[0] and "submitit_local" in errors[0], errors
+    assert not (tmp_path / "sweep").exists()

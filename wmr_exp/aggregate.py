@@ -271,7 +271,8 @@ def failed_runs(t: SweepTable) -> list[tuple[str, str]]:
 
 
 def describe(counts: dict[str, int]) -> str:
-    return f"{sum(counts.values())} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items())
+    n = sum(counts.values())
+    return f"{n} run{'' if n == 1 else 's'}: " + ", ".join(f"{k} {s}" for s, k in counts.items())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -126,7 +126,7 @@ def _one_line(exc: BaseException) -> str:
         return str(exc)
     if isinstance(exc, MissingConfigException):
         text = str(exc)
-        head = _first(text)
+        head = _first(text).removeprefix("In 'base_config': ")  # Hydra's name for the primary config
         m = re.search(r"Available options in '([^']*)':\n((?:\t.*\n?)*)", text)
         if m:
             opts = [o.strip() for o in m.group(2).splitlines() if o.strip()]

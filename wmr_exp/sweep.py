@@ -228,7 +228,7 @@ class SweepCallback(Callback):
         total = expected_jobs(config)
         self._progress = SweepProgress(sweep_dir, total, period, skipped=skipped,
                                        marker=OmegaConf.select(config, "hydra.output_subdir"))
-        log.info("sweep %s: %s jobs%s", sweep_dir, total if total is not None else "?",
+        log.info("sweep %s: %s job%s%s", sweep_dir, total if total is not None else "?", "" if total == 1 else "s",
                  f", {skipped} complete run directories found (resume)" if skipped else "")
         self._progress.start()
 
@@ -262,4 +262,7 @@ class SweepCallback(Callback):
         if wrong:
             where = (f"column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv; " if n > counts["ok"] + counts["diverged"]
                      else "")
-            raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} ({where}resume=true runs them again)")
+            refused = any(reason.startswith("ConfigError") for _, reason in aggregate.failed_runs(table))
+            again = ("resume=true runs them again; a refused config is refused again until it is corrected"
+                     if refused else "resume=true runs them again")
+            raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} ({where}{again})")

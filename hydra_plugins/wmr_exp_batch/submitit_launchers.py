@@ -138,6 +138,17 @@ class _Settled:
 
         assert self.config is not None
         assert len(job_overrides) > 0
+        if self._EXECUTOR == "slurm":
+            import shutil
+
+            missing = [c for c in ("sbatch", "srun") if shutil.which(c) is None]
+            if missing:  # submitit's own error came as an internal failure, with its trace
+                from wmr_exp.validate import ConfigError
+
+                raise ConfigError("hydra/launcher", "submitit_slurm", "",
+                                  f"hydra/launcher=submitit_slurm needs SLURM's {' and '.join(missing)} on PATH, "
+                                  f"which this machine has not; allowed: a cluster's login node, or "
+                                  f"hydra/launcher=submitit_local to try the sweep here")
         params = self.params
         init_params = {"folder": self.params["submitit_folder"]}
         specific_init_keys = {"max_num_timeout"}

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
         print(f"wmr-exp-report: error: {exc}", file=sys.stderr)
         return 2
     interrupted = f"{meta['interrupted']} interrupted, " if meta["interrupted"] else ""
-    print(f"report: {meta['runs']} runs ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
+    print(f"report: {meta['runs']} run{'' if meta['runs'] == 1 else 's'} ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
           f"{interrupted}{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
     if not meta["ok"]:  # a report of failures only: built (it lists them), but it compares nothing
         print("wmr-exp-report: error: no run ended ok, so the report compares none (see its runs table)",
