@@ -195,12 +195,6 @@ def test_bad_input_one_line_exit_2(args, key, tmp_path, capsys):
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
 
 
-@pytest.mark.parametrize("args,line", [
-    (["seed=0,1"], "seed=0,1: a comma-separated value is a sweep, which needs -m (--multirun): python -m wmr_exp -m "
-                   "seed=0,1 ...; a list is seed=[0,1], a string seed='0,1'"),
-    (["controller=pd,lqr"], "controller=pd,lqr: a comma-separated value is a sweep, which needs -m (--multirun): "
-                            "python -m wmr_exp -m controller=pd,lqr ..."),
-])
 def test_an_unknown_option_names_the_options(tmp_path, capsys):
     code, _, err = cli(capsys, [SHORT, "controller=nope"], tmp_path / "run")
     assert code == 2 and err.strip() == ("wmr_exp: error: Could not find 'controller/nope'; available options in "
@@ -208,6 +202,12 @@ def test_an_unknown_option_names_the_options(tmp_path, capsys):
                                          "pd_tuned"), err  # without Hydra's "In 'base_config': "
 
 
+@pytest.mark.parametrize("args,line", [
+    (["seed=0,1"], "seed=0,1: a comma-separated value is a sweep, which needs -m (--multirun): python -m wmr_exp -m "
+                   "seed=0,1 ...; a list is seed=[0,1], a string seed='0,1'"),
+    (["controller=pd,lqr"], "controller=pd,lqr: a comma-separated value is a sweep, which needs -m (--multirun): "
+                            "python -m wmr_exp -m controller=pd,lqr ..."),
+])
 def test_a_sweep_without_multirun_says_to_add_m(args, line, tmp_path, capsys):
     """Hydra's 'Ambiguous value' error lists three remedies; its first line alone (the one line
     the command line kept) named none, and a forgotten -m is the usual cause."""

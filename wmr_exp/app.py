@@ -461,9 +461,12 @@ def _warn_sweep_without_multirun() -> None:
     if not HydraConfig.initialized() or sweep.in_multirun():
         return
     params = OmegaConf.select(HydraConfig.get(), "sweeper.params") or {}
+    if not params:
+        return
     # a key the command line sets is not left at its default (a run record's "rerun the job
-    # alone" command sets every swept key of its job)
-    given = {str(o).split("=", 1)[0].lstrip("+~") for o in (OmegaConf.select(HydraConfig.get(), "overrides.task") or [])}
+    # alone" command sets every swept key of its job); the overrides as typed, unresolved
+    task = OmegaConf.to_container(HydraConfig.get().overrides.task, resolve=False)
+    given = {str(o).split("=", 1)[0].lstrip("+~") for o in task}
     left = [str(k) for k in params if str(k).lstrip("+~") not in given]
     if left:
         log.warning("this config sweeps %s (hydra.sweeper.params) only as a multirun: without -m it is one run "
