@@ -598,6 +598,17 @@ def test_single_refused_run_exits_nonzero(tmp_path):
     assert p.returncode == 2 and "sim.q0" in p.stderr  # outside a multirun a bad job still stops it
 
 
+def test_aggregate_takes_runs_made_from_python(tmp_path):
+    """run(cfg, dir) writes no .hydra/: the table has such runs too, with their labels and no
+    overridden parameters (aggregate said 'no run directory' and collect() gave an empty table)."""
+    for c in ("pd", "lqr"):
+        run(make_cfg(f"controller={c}", *TINY), tmp_path / c)
+    assert aggregate.main([str(tmp_path)]) == 0
+    t = table(tmp_path)
+    assert sorted(t.drop_duplicates("run")["controller"]) == ["lqr", "pd"] and len(t) == 2 * len(ERRORS)
+    assert (t["status"] == "ok").all()
+
+
 def test_aggregate_reports_runs_without_summary(tmp_path):
     good = tmp_path / "0_seed=0"
     run(make_cfg("controller=pd", *TINY), good)

@@ -1,6 +1,7 @@
 """One table per sweep: ``python -m wmr_exp.aggregate SWEEP_DIR``.
 
-Gathers every run directory under SWEEP_DIR (any directory holding ``.hydra/overrides.yaml``)
+Gathers every run directory under SWEEP_DIR (any directory holding ``.hydra/overrides.yaml``,
+or a summary.json without ``.hydra/``: a run made from Python)
 into ``sweep_metrics.parquet`` and ``sweep_metrics.csv`` in SWEEP_DIR: one row per run and
 error signal, with
 
@@ -47,9 +48,13 @@ INDEX_COLUMNS = (*ERROR_INDICES, *RUN_INDICES)
 
 
 def run_dirs(sweep_dir: Path) -> list[Path]:
-    """Run directories under ``sweep_dir``, in job order."""
-    found = [p.parent.parent for p in Path(sweep_dir).rglob(".hydra/overrides.yaml")
-             if ".submitit" not in p.parts]
+    """Run directories under ``sweep_dir``, in job order: Hydra's jobs (``.hydra/overrides.yaml``)
+    and runs made from Python (``app.run(cfg, dir)``: a summary.json without ``.hydra/``, whose
+    overrides are none)."""
+    root = Path(sweep_dir)
+    found = {p.parent.parent for p in root.rglob(".hydra/overrides.yaml") if ".submitit" not in p.parts}
+    found |= {p.parent for p in root.rglob("summary.json")
+              if ".submitit" not in p.parts and not (p.parent / ".hydra").exists()}
 
     def key(p: Path):
         m = re.match(r"(\d+)", p.name)
@@ -284,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     frame = write(args.sweep_dir)
     if frame.empty:
-        print(f"wmr_exp.aggregate: error: no run directory (with .hydra/overrides.yaml) under {args.sweep_dir}", file=sys.stderr)
+        print(f"wmr_exp.aggregate: error: no run directory (with .hydra/overrides.yaml or summary.json) under "
+              f"{args.sweep_dir}", file=sys.stderr)
         return 2
     counts = status_counts(frame)
     print(f"{args.sweep_dir}: {describe(counts)}; {len(frame)} rows -> "
