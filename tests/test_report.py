@@ -231,6 +231,22 @@ def test_a_failed_runs_setting_does_not_rename_the_conditions_that_ran(sweep, tm
     assert [(c.label, c.n, c.left_out) for c in conds] == [("pd", 2, ""), ("pd · sim.rtol=2", 0, "1 failed")]
 
 
+def test_a_sweep_panel_goes_log_over_two_decades_and_says_so_above_its_data():
+    import matplotlib.pyplot as plt
+
+    from wmr_exp.report.figures import _log_panel
+
+    fig, (a, b) = plt.subplots(1, 2)
+    a.plot([1, 2, 3], [0.3, 5.0, 9.0])  # 30x: linear (log labelled 10⁰ alone)
+    b.plot([1, 2, 3], [0.03, 5.0, 30.0])  # 1000x
+    _log_panel(a)
+    _log_panel(b)
+    assert a.get_yscale() == "linear" and not a.texts
+    (mark,) = b.texts
+    assert b.get_yscale() == "log" and mark.get_text() == "log" and mark.get_position()[1] > 1  # above the data
+    plt.close(fig)
+
+
 def test_sweep_lines_are_named_as_the_conditions_are():
     """A failed pd job's sim.rtol is a factor of every pd condition: the lines of a c2 sweep, like
     the conditions, leave it out (they read "pd · c2=2 · sim.rtol=1e-07")."""

@@ -699,13 +699,7 @@ def fig_sweep(stem, conds, colors, param, formats):
         for j, e in enumerate(ERRORS):
             if i == 0:
                 axes[i, j].set_title(f"${TEX[e]}$")
-            lines = axes[i, j].get_lines()
-            ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
-            if ys.min() > 0 and ys.max() / ys.min() > 30:
-                _log(axes[i, j])
-                # panels of one figure may differ in scale: a log one says so
-                axes[i, j].text(0.02, 0.97, "log", transform=axes[i, j].transAxes, ha="left", va="top",
-                                fontsize=6, color="0.4")
+            _log_panel(axes[i, j])
     xs_all = sorted({numeric(c.factors[param]) for c in conds})
     log_x = xs_all[0] > 0 and xs_all[-1] / xs_all[0] > 20
     if log_x:
@@ -730,6 +724,18 @@ def fig_sweep(stem, conds, colors, param, formats):
     ncol = len(counts) if 1 < len(counts) <= 4 and len(set(counts)) == 1 else min(len(h), 4)
     _legend_top(fig, h, ncol=ncol)
     return style.save(fig, stem, formats)
+
+
+def _log_panel(ax) -> None:
+    """A sweep panel whose values span over two decades goes log, and says so (the panels of one
+    figure may differ in scale) above its top-left corner, where no data or tick label is.
+    Below two decades a log panel may label one decade only (10⁰ alone for 0.3 ... 9), and a
+    linear one reads as well."""
+    lines = ax.get_lines()
+    ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
+    if ys.min() > 0 and ys.max() / ys.min() > 100:
+        _log(ax)
+        ax.text(0.0, 1.02, "log", transform=ax.transAxes, ha="left", va="bottom", fontsize=6, color="0.4")
 
 
 def _distinct(n: int) -> list[str]:
