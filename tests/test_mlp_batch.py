@@ -291,3 +291,15 @@ def test_greedy_policy_and_hjb_residual_against_finite_differences():
     delta = (np.einsum("bni,bij,bnj->bn", X, Q, X) + np.einsum("bni,bij,bnj->bn", U, R, U)
              + (dV * xdot).sum(-1))
     np.testing.assert_allclose(L.residual(X, F, G), delta, rtol=1e-6, atol=1e-8)
+
+
+def test_a_small_mlp_batch_stays_in_one_process():
+    """A forked part costs a fork and its learners' set-up, and one process already runs torch
+    on every core: by default a part has MIN_PART members at least (2 members in two parts took
+    1.91 s against 1.44 s in one)."""
+    from wmr_exp.batch import MIN_PART, part_count
+    from wmr_exp.parallel import default_jobs
+
+    assert part_count(2) == part_count(MIN_PART) == 1
+    assert part_count(64) == min(default_jobs(), 64 // MIN_PART)
+    assert part_count(2, processes=2) == 2 and part_count(3, processes=8) == 3 and part_count(5, processes=1) == 1

@@ -27,6 +27,22 @@ def _threads() -> int:
     return default_jobs()
 
 
+#: the fewest members of an external batch's forked part by default: a part pays a fork and the
+#: learners' set-up of its own, and a batch in one process already runs torch's kernels on every
+#: core (2 members of 2 s: 1.44 s in one part, 1.91 s in two; 4: 1.73 and 1.72 s; 16: 3.27 and
+#: 3.05 s, on 2 cores)
+MIN_PART = 4
+
+
+def part_count(n: int, processes: int | None = None) -> int:
+    """How many parts an external batch of ``n`` members is split into (see simulate_batch)."""
+    from .parallel import default_jobs
+
+    if processes is not None:
+        return max(1, min(n, int(processes)))
+    return max(1, min(default_jobs(), n // MIN_PART))
+
+
 def structure_key(sc: Scenario) -> tuple:
     """Scenarios with equal keys can share one batch."""
     external = getattr(sc.controller, "external", False)
@@ -41,7 +57,8 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
 
     ``processes``: for an external controller (the MLP learner), the members are split into this
     many parts simulated at the same time, the first in this process and each other in a forked
-    child (default: the cores this process may use; 1: all here); results do not depend on it.  ``progress > 0``: a progress line every that many
+    child (default: the cores this process may use, with MIN_PART members a part at least;
+    1: all here); results do not depend on it.  ``progress > 0``: a progress line every that many
     seconds (:mod:`wmr_exp.progress`): the simulated time of each part of an external batch
     (its members run in lockstep), the members done of a compiled one."""
     from .progress import RunProgress
@@ -62,7 +79,7 @@ def simulate_batch(scenarios: list[Scenario], *, processes: int | None = None,
         # Split over forked processes instead, each part a batch of its own (a member's
         # arithmetic does not depend on its batch): on 2 cores, 64 members of 5 s took 13.6 s as
         # two parts against 31.1 s as one batch, 32 members of 2 s 3.8-4.4 s against 4.7 s.
-        k = min(len(scenarios), default_jobs() if processes is None else max(1, int(processes)))
+        k = part_count(len(scenarios), processes)
         parts = [p.tolist() for p in np.array_split(np.arange(len(scenarios)), k)]
 
         def watch(j: int, p: list) -> list:
