@@ -78,6 +78,8 @@ def test_basic_launcher_sweep_and_table(basic_sweep):
         np.testing.assert_array_equal(rows[ALL].to_numpy(), m[ALL].to_numpy())
         s = json.loads((d / run_name / "summary.json").read_text())
         assert (rows["J"] == s["indices"]["J"]).all()
+        # each job's log says how its run ended (a multirun's job logged only its start)
+        assert "run ok in " in (d / run_name / "app.log").read_text()
     assert "4 runs: 4 ok, 0 diverged, 0 failed" in p.stderr + p.stdout
 
 
@@ -105,6 +107,8 @@ def _same_results(a: Path, b: Path) -> None:
     assert sorted(ta.index) == sorted(tb.index)
     tb = tb.loc[ta.index]
     np.testing.assert_array_equal(ta[ALL].to_numpy(), tb[ALL].to_numpy())
+    for run_dir in {b / r for r, _ in tb.index}:  # each job's log says how its run ended, with any launcher
+        assert "run ok in " in (run_dir / "app.log").read_text(), run_dir
 
 
 def test_joblib_two_workers_gives_the_same_table(basic_sweep, tmp_path):

@@ -290,8 +290,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
             _finish(out, summary, cfg, t_start, mlog)
         if status == "diverged":
             log.warning("run diverged: %s (%s)", reason, out)
-        elif status == "ok" and out_dir is None and not _multirun():
-            log.info("%s", _headline(summary, table, out))  # a multirun has its own progress lines
+        elif status == "ok" and out_dir is None:
+            # a job of a multirun too: its app.log then says how the run ended
+            log.info("%s", _headline(summary, table, out))
         if interrupted is None and guard.pending:
             # the signal came after the last chunk: the run is complete (status ok), then stop
             interrupted = Interrupted(guard.signum, t_end, status=status)
