@@ -395,6 +395,7 @@ def test_cli(sweep, tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
+    assert bad.stderr.startswith("wmr_exp.report: error: ")  # as its other lines (wmr_exp.report: skipped ...)
     # runs that all failed or diverged: the report is built (it lists them) and says it compares none
     none_ok = subprocess.run([sys.executable, "-m", "wmr_exp.report", str(sweep / "4_pd_s2"), str(sweep / "9_failed"),
                               "--out", str(tmp_path / "none_ok"), "--formats", "png"],

@@ -10,7 +10,7 @@ from pathlib import Path
 
 def parse(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(
-        prog="wmr-exp-report",
+        prog="wmr_exp.report",
         description="Build a report (index.html, report.md, figures/, tables/) from run and sweep directories.")
     ap.add_argument("paths", nargs="+", metavar="PATH", help="run directories and/or sweep directories")
     ap.add_argument("--out", default=None,
@@ -35,13 +35,13 @@ def main(argv=None) -> int:
         meta = build_report(args.paths, out, formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
                             run_pages=args.run_pages, jobs=args.jobs)
     except ReportInputError as exc:
-        print(f"wmr-exp-report: error: {exc}", file=sys.stderr)
+        print(f"wmr_exp.report: error: {exc}", file=sys.stderr)
         return 2
     interrupted = f"{meta['interrupted']} interrupted, " if meta["interrupted"] else ""
     print(f"report: {meta['runs']} run{'' if meta['runs'] == 1 else 's'} ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
           f"{interrupted}{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")
     if not meta["ok"]:  # a report of failures only: built (it lists them), but it compares nothing
-        print("wmr-exp-report: error: no run ended ok, so the report compares none (see its runs table)",
+        print("wmr_exp.report: error: no run ended ok, so the report compares none (see its runs table)",
               file=sys.stderr)
         return 1
     return 0
