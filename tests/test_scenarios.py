@@ -63,6 +63,36 @@ def test_every_switching_time_inside_the_run_is_a_breakpoint():
     assert breaks("controller=actor_critic", "controller.exploration=false", "disturbance=none") == []
 
 
+# a pulse narrower than a control tick and off the tick grid (0.5 s + 1.37 ms, 0.47 ms wide)
+_PULSE = ("disturbance=impulse", "disturbance.impulse.amplitude=[2.0,-2.0]", "disturbance.impulse.t_on=0.50137",
+          "disturbance.impulse.width=0.00047")
+
+
+def _kick(*overrides, fixed_h=0.0):
+    """Velocity change at the end of the pulse's tick (t = 0.505 s) that the pulse makes, and the
+    scenario."""
+    sc = Scenario.from_config(make_cfg("sim.T=0.52", *overrides, *_PULSE))
+    calm = Scenario.from_config(make_cfg("sim.T=0.52", *overrides, "disturbance=none"))
+    a, b = simulate(sc, fixed_h=fixed_h).signals, simulate(calm, fixed_h=fixed_h).signals
+    k = int(round(0.505 / sc.dt))
+    assert a[k, cl.S_T] == pytest.approx(0.505)
+    return a[k, [cl.S_V, cl.S_W]] - b[k, [cl.S_V, cl.S_W]], sc
+
+
+@pytest.mark.parametrize("controller", ["lqr", "mlp_actor_critic"])
+def test_a_pulse_inside_a_control_tick_acts_in_full(controller):
+    # with the torque held over the tick, the reduced plant's velocity integrates the pulse
+    # alone: Δη = -g a width exactly (the integrator stops at the pulse's edges, not only at ticks)
+    kick, sc = _kick(f"controller={controller}", "sim=sampled")
+    np.testing.assert_allclose(kick, -sc.true_plant.g() @ np.array([2.0, -2.0]) * 0.00047, rtol=1e-3, atol=1e-9)
+
+
+def test_fixed_steps_stop_at_the_pulse_edges_too():
+    # the fixed-step path (order checks) against the adaptive one, which stops at every break
+    fixed, _ = _kick("controller=lqr", "sim=continuous", fixed_h=2.5e-4)
+    adaptive, _ = _kick("controller=lqr", "sim=continuous")
+    np.testing.assert_allclose(fixed, adaptive, rtol=0, atol=1e-2 * np.abs(adaptive).max())
+
 # ---- plant variants ---------------------------------------------------------------------------------
 def test_payload_and_mismatch_scale_the_true_plant_only():
     sc = Scenario.from_config(make_cfg("plant=payload", "plant.payload.m=2", "plant.payload.I=3",

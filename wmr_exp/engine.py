@@ -219,7 +219,7 @@ def _run(x, rs, k_end, p, table, dt, n, sampled, active, breaks, rtol, atol, hmi
                 hold[cl.H_EV], hold[cl.H_EW] = sk[cl.S_EVM], sk[cl.S_EWM]
                 hold[cl.H_V], hold[cl.H_W] = sk[cl.S_VM], sk[cl.S_WM]
             # each tick starts with the step proposed after the last tick's first one (advance)
-            status, _, st, rj, h = advance(x, t, k_next * dt, h, p, table, hold, active, rtol, atol,
+            status, _, st, rj, h = advance(x, t, k_next * dt, h, p, table, hold, active, breaks, rtol, atol,
                                            hmin, fixed_h, max_steps - steps - rejected, wk, bound)
             steps += st
             rejected += rj

@@ -163,7 +163,7 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             m.hold[cl.H_EV], m.hold[cl.H_EW] = row[cl.S_EVM], row[cl.S_EWM]
             m.hold[cl.H_V], m.hold[cl.H_W] = row[cl.S_VM], row[cl.S_WM]
             # each tick starts with the step proposed after the last tick's first one (advance)
-            st, _, ns, nr, m.h = advance(m.x, t, k * dt, m.h, sc.p, sc.table, m.hold, sc.active, sc.rtol,
+            st, _, ns, nr, m.h = advance(m.x, t, k * dt, m.h, sc.p, sc.table, m.hold, sc.active, sc.breaks, sc.rtol,
                                          sc.atol, sc.h_min, fixed_h, sc.max_steps - m.steps - m.rejected,
                                          m.wk, sc.bound)
             m.steps += ns

@@ -342,10 +342,13 @@ def beyond(x, bound):
     return False
 
 
-@njit(aot=f"Tuple((i8, f8, i8, i8, f8))(f8[::1], f8, f8, f8, f8[::1], f8[:, ::1], f8[::1], b1[::1], f8, f8, f8, "
-          f"f8, i8, {WORK_TYPE}, f8)")
-def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk, bound=math.inf):
-    """Integrate x from t0 to t1 in place, landing exactly on t1.
+@njit(aot=f"Tuple((i8, f8, i8, i8, f8))(f8[::1], f8, f8, f8, f8[::1], f8[:, ::1], f8[::1], b1[::1], f8[::1], f8, "
+          f"f8, f8, f8, i8, {WORK_TYPE}, f8)")
+def advance(x, t0, t1, h, p, table, hold, active, breaks, rtol, atol, hmin, fixed_h, max_steps, wk, bound=math.inf):
+    """Integrate x from t0 to t1 in place, landing exactly on t1 and on each of the sorted
+    `breaks` (the right-hand side's jumps: a disturbance switching, the probing signal's end)
+    in between: a step across a jump is inaccurate whatever its error estimate says, and one
+    taken over a pulse narrower than itself may miss the pulse entirely.
 
     Returns (status, h_next, steps, rejected, h_restart).  `h` is the step to try first;
     `h_restart` is the step the controller proposed after the first accepted step (h_next if
@@ -353,10 +356,42 @@ def advance(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max
     tick, after which the held torque jumps), it is the step to try first at the next one,
     where h_next, grown over the smooth end of the interval, is typically rejected several
     times over in the fast transient after the jump.  `fixed_h > 0`
-    switches error control off and takes equal steps of at most that size (order checks).
-    Every accepted step is checked against `bound` (BOUND), so a solution blowing up inside a
-    long interval stops at once instead of grinding through ever smaller steps.
+    switches error control off and takes equal steps of at most that size between t0, the
+    breaks and t1 (order checks).  Every accepted step is checked against `bound` (BOUND), so a
+    solution blowing up inside a long interval stops at once instead of grinding through ever
+    smaller steps.
     """
+    steps = 0
+    rejected = 0
+    h_first = h  # a break is a jump too: the segment after it starts with the tick's first step
+    h_restart = -1.0
+    t = t0
+    for ib in range(breaks.shape[0]):
+        b = breaks[ib]
+        if b <= t + 1e-12 * max(1.0, abs(t)):
+            continue
+        if b >= t1 - 1e-12 * max(1.0, abs(t1)):
+            break
+        status, h, st, rj, hr = _segment(x, t, b, h, p, table, hold, active, rtol, atol, hmin, fixed_h,
+                                         max_steps - steps - rejected, wk, bound)
+        steps += st
+        rejected += rj
+        if h_restart < 0.0:
+            h_restart = hr
+        if status != OK:
+            return status, h, steps, rejected, h_restart
+        t = b
+        h = h_first
+    status, h, st, rj, hr = _segment(x, t, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h,
+                                     max_steps - steps - rejected, wk, bound)
+    if h_restart < 0.0:
+        h_restart = hr
+    return status, h, steps + st, rejected + rj, h_restart
+
+
+@njit
+def _segment(x, t0, t1, h, p, table, hold, active, rtol, atol, hmin, fixed_h, max_steps, wk, bound):
+    """`advance` over [t0, t1], an interval without a break inside."""
     sig, jac, w, piv, ft, f0, fa, u, xn, k, _, dense, jw, nz, act = wk
     m = active_indices(active, act)
     t = t0
