@@ -123,6 +123,24 @@ def test_rodas4_converges_with_order_four():
     assert all(3.5 < o < 4.8 for o in orders), (errs, orders)
 
 
+def test_step_error_norm_is_the_rms_over_the_advanced_states_only():
+    # Hairer's norm over the states the step advances: a loop's constant states (a PD loop's
+    # learner) must not dilute the error estimate
+    from wmr_exp.engine import Scenario
+    from wmr_exp.integrator import error_norm
+
+    sc = Scenario.from_config(make_cfg("controller=pd"))
+    act = np.flatnonzero(sc.active).astype(np.int64)
+    assert 0 < len(act) < len(sc.active)  # the PD loop leaves states constant
+    rng = np.random.default_rng(3)
+    x, xn = rng.normal(size=len(sc.active)), rng.normal(size=len(sc.active))
+    e = rng.normal(size=len(act)) * 1e-6
+    rtol, atol = 1e-7, 1e-9
+    scale = atol + rtol * np.maximum(np.abs(x[act]), np.abs(xn[act]))
+    want = np.sqrt(np.mean((e / scale) ** 2))
+    assert error_norm(e, x, xn, act, len(act), rtol, atol) == pytest.approx(want, rel=1e-12)
+
+
 def test_paper_loop_matches_errata_value_and_radau_at_0_3s():
     ov = ("sim.T=0.3", "sim.dt=0.05", "sim.rtol=1e-9", "sim.atol=1e-11")
     _, r = sim(*ov)

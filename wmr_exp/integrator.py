@@ -296,7 +296,6 @@ def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dens
         k[5, a] = fa[i] + ih * (C61 * k[0, a] + C62 * k[1, a] + C63 * k[2, a] + C64 * k[3, a] + C65 * k[4, a])
     _solve(w, piv, k[5], m)
     finite = True
-    err = 0.0
     for i in range(n):
         xn[i] = x[i]
         dense[0, i] = 0.0
@@ -306,11 +305,22 @@ def _step(t, x, hs, p, table, hold, sig, jac, ft, f0, w, piv, u, fa, k, xn, dens
         xn[i] = u[i] + k[5, a]
         if not math.isfinite(xn[i]):
             finite = False
-        sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
-        err += (k[5, a] / sc) ** 2
         dense[0, i] = H21 * k[0, a] + H22 * k[1, a] + H23 * k[2, a] + H24 * k[3, a] + H25 * k[4, a]
         dense[1, i] = H31 * k[0, a] + H32 * k[1, a] + H33 * k[2, a] + H34 * k[3, a] + H35 * k[4, a]
-    return True, finite, math.sqrt(err / n)
+    return True, finite, error_norm(k[5], x, xn, act, m, rtol, atol)
+
+
+@njit
+def error_norm(e, x, xn, act, m, rtol, atol):
+    """Hairer's scaled RMS norm of the step's error estimate e[a] (active state act[a]), over the
+    m states the integrator advances: the states a loop leaves constant (a PD loop's learner)
+    are no part of it, or they would loosen the tolerance in proportion to their number."""
+    err = 0.0
+    for a in range(m):
+        i = act[a]
+        sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+        err += (e[a] / sc) ** 2
+    return math.sqrt(err / max(m, 1))
 
 
 @njit
