@@ -179,7 +179,6 @@ def test_negative_control_forgetting_without_excitation_does_not_reach_w_star():
     sc, res = run_sc("controller=actor_critic", "controller.forgetting=1.0", "controller.exploration=false",
                      "sim.max_steps=100000")
     conv = summarize(res.frame(), sc.controller)
-    assert (not res.ok) or conv["W_err"] > 0.5
     assert conv["W_err"] > 0.5 and conv["t_W_5pct"] is None
 
 

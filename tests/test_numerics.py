@@ -248,14 +248,23 @@ def test_observer_converges_at_the_rate_xi_for_a_constant_disturbance():
 
 @pytest.mark.parametrize("plant", ["paper", "lagrangian", "saturated", "mismatch", "payload"])
 def test_lumped_disturbance_is_d_plus_the_model_error(plant):
-    """d_lumped = η̇ − g_nom τ_applied (from the integrated plant's own rates) against
+    """d_lumped = η̇ − g_nom τ_applied against the rate of the logged η (a fourth-order central
+    difference, away from the kinks where a wheel's torque saturates) and against
     d + (g_true − g_nom) τ_applied from the run's plant parameters: equal to d when the model is
     exact (the Lagrangian model through its constraint, to the integrated drift)."""
-    sc, r = sim(f"plant={plant}", "sim.T=3")
+    sc, r = sim(f"plant={plant}", "sim.T=1.9", "sim.dt=0.002", "sim.rtol=1e-10", "sim.atol=1e-12")
     g_true, g_nom = sc.true_plant.g(), sc.nominal_plant.g()
     ta = np.stack([r.column("tau_applied_1"), r.column("tau_applied_2")], 1)
     d = np.stack([r.column("d_1"), r.column("d_2")], 1)
     got = np.stack([r.column("d_lumped_1"), r.column("d_lumped_2")], 1)
+    eta = np.stack([r.column("v"), r.column("w")], 1)
+    h = r.column("t")[1] - r.column("t")[0]
+    rate = (eta[:-4] - 8 * eta[1:-3] + 8 * eta[3:-1] - eta[4:]) / (12 * h)
+    clipped = np.abs(np.stack([r.column("tau_1"), r.column("tau_2")], 1) - ta) > 1e-12
+    smooth = np.array([(clipped[i:i + 5] == clipped[i]).all() for i in range(len(clipped) - 4)])
+    assert smooth.mean() > 0.9
+    fd = rate - ta[2:-2] @ g_nom.T
+    np.testing.assert_allclose(got[2:-2][smooth], fd[smooth], rtol=0, atol=1e-3 * np.abs(got).max())
     np.testing.assert_allclose(got, d + ta @ (g_true - g_nom).T, rtol=0, atol=1e-8)
     apart = np.abs(got - d).max() / np.abs(d).max()
     assert (apart > 0.5) if plant in ("mismatch", "payload") else (apart < 1e-8), apart
