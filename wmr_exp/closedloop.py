@@ -5,7 +5,10 @@ disturbance observer, feedforward, optimal term and learner, with every intermed
 (the state derivative, layout below).  The same function serves the continuous mode (every
 state integrated together, as in the paper) and the sampled mode (hold[H_USE] = 1: the plant
 sees the torque held since the last tick, and the controller's internal states integrate their
-laws driven by the measurements taken at that tick — the exact zero-order-hold discretization).
+laws driven by the measurements taken at that tick: a zero-order hold of the measurements.  It
+is not an exact discretization of the continuous laws: the observer's ζ integrates with the held
+η_k while d̂ = ζ + Ξη is read with the fresh η, so for a constant disturbance d̂ − d carries a
+term of order (Ξh/2)·η̇ at tick h (measured: 0.025·v̇ for ξ = 10 1/s at h = 5 ms).
 
 Parameter vector `p` = [true plant | nominal plant | trajectory | controller | learner].
 
