@@ -3,6 +3,8 @@ the whole loop."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from conftest import make_cfg
@@ -88,7 +90,8 @@ ACTIVE_CASES = CASES + [("plant=lagrangian",), ("plant=lagrangian", "controller=
 @pytest.mark.parametrize("overrides", ACTIVE_CASES, ids=lambda o: " ".join(o) or "paper")
 def test_the_step_over_the_active_states_is_the_full_step(overrides):
     """integrator._step works on the active states only: every other state's derivative must be
-    identically zero, and then the step equals, to the bit, the same step over all states."""
+    identically zero, and then the step equals, to the bit, the same step over all states (its
+    error norm is the RMS over the states each advances: the same sum over m or over n)."""
     sc = Scenario.from_config(make_cfg(*overrides))
     rng = np.random.default_rng(3)
     n = sc.x0.shape[0]
@@ -111,7 +114,8 @@ def test_the_step_over_the_active_states_is_the_full_step(overrides):
                                  dense, sc.rtol, sc.atol, nz, idx, idx.shape[0])
             out.append((r, xn.copy(), dense.copy()))
         (r1, x1, d1), (r2, x2, d2) = out
-        assert r1 == r2 and r1[0] and r1[1]
+        assert r1[:2] == r2[:2] and r1[0] and r1[1]
+        assert r1[2] == pytest.approx(r2[2] * math.sqrt(n / m), rel=1e-12)
         assert x1.tobytes() == x2.tobytes() and d1.tobytes() == d2.tobytes()
         assert np.abs(x1 - x).max() > 0
 
