@@ -450,7 +450,9 @@ def test_completed_checks_status_metrics_and_config(tmp_path):
     assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "resume=true", "logging.progress=0")) is not None
     assert sweep.completed(tmp_path, make_cfg("controller=pd", *TINY, "seed=1")) is None  # another config
     metrics = (tmp_path / "metrics.csv").read_text()
-    for cut in ("", "ISE\n", "\udcff"):  # metrics.csv empty, without its error column, not text
+    lines = metrics.splitlines(keepends=True)
+    # metrics.csv empty, without its error column, not text, cut at a line's end, cut in a row
+    for cut in ("", "ISE\n", "\udcff", lines[0], "".join(lines[:3]), metrics[:-40]):
         (tmp_path / "metrics.csv").write_text(cut, errors="surrogateescape")
         assert sweep.completed(tmp_path, cfg) is None, repr(cut)
     (tmp_path / "metrics.csv").write_text(metrics)
@@ -475,13 +477,17 @@ def test_aggregate_reports_corrupt_run_files_as_failed_runs(tmp_path):
         "4_seed=4": (lambda d: (d / "metrics.csv").unlink(), "no metrics.csv; summary.json says ok"),
         "5_seed=5": (lambda d: (d / "summary.json").write_text("{}"), "corrupt summary.json (status None"),
         "6_seed=6": (lambda d: (d / "summary.json").write_text('{"status": "weird"}'), "corrupt summary.json (status 'weird'"),
+        "7_seed=7": (lambda d: (d / "metrics.csv").write_text((d / "metrics.csv").read_text().splitlines(True)[0]),
+                     "corrupt metrics.csv (ValueError: lacks row(s) e_x, e_y, e_theta, e_v, e_w)"),
+        "8_seed=8": (lambda d: (d / "metrics.csv").write_text((d / "metrics.csv").read_text()[:-40]),
+                     "corrupt metrics.csv (ValueError: a row of"),
     }
     for name, (spoil, _) in cases.items():
         shutil.copytree(good, tmp_path / name)
         spoil(tmp_path / name)
     assert aggregate.main([str(tmp_path)]) == 1  # failed runs, and a table nonetheless
     t = table(tmp_path)
-    assert len(t) == 7 * len(ERRORS)
+    assert len(t) == (len(cases) + 1) * len(ERRORS)
     reasons = t.drop_duplicates("run").set_index("run")
     assert reasons.loc["0_seed=0", "status"] == "ok"
     for name, (_, reason) in cases.items():

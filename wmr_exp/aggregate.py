@@ -112,7 +112,16 @@ def _read_metrics(path: Path) -> tuple[list[str], list[list[str]]]:
             raise ValueError("empty")
         if "error" not in header:
             raise ValueError("no 'error' column")
-        return header, list(reader)
+        records = list(reader)
+    # a file cut at a line's end still parses: a run writes a whole row per error signal
+    for r in records:
+        if len(r) != len(header):
+            raise ValueError(f"a row of {len(r)} fields under a header of {len(header)}")
+    at = header.index("error")
+    absent = [e for e in ERRORS if e not in {r[at] for r in records}]
+    if absent:
+        raise ValueError(f"lacks row(s) {', '.join(absent)}")
+    return header, records
 
 
 _INT = re.compile(r"[+-]?\d+")
