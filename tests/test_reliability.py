@@ -732,6 +732,14 @@ def test_interrupted_in_process_run_writes_partial_results(tmp_path, monkeypatch
     for net in got:
         assert got[net].keys() == want[net].keys()
         assert all(torch.equal(got[net][k], want[net][k]) for k in got[net])
+    # its own signal columns (mlp_*) over the rows written, as the short run has them, in both files
+    from wmr_exp import mcap_io
+
+    got_ts, want_ts = (pd.read_parquet(d / "timeseries.parquet") for d in (tmp_path, tmp_path / "short"))
+    assert any(c.startswith("mlp_") for c in got_ts.columns)
+    pd.testing.assert_frame_equal(got_ts, want_ts)
+    pd.testing.assert_frame_equal(mcap_io.read_signals(tmp_path / "signals.mcap"),
+                                  mcap_io.read_signals(tmp_path / "short" / "signals.mcap"))
     first = app.run(make_cfg(f"controller={controller}", "sim.T=0.01"), tmp_path / "first")
     assert first["status"] == "ok"
     early = torch.load(tmp_path / "first" / "learner.pt")

@@ -219,7 +219,12 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                     learner = exc.learner  # an external controller's, as it was (learner.pt)
                     if feed is not None:
                         feed.flush()
-                    frame = _frame(blocks)
+                    frame = _frame(blocks, exc.extra)
+                    extra = {k: frame[k] for k in (exc.extra or {})}
+                    if mlog is not None and extra and len(frame):  # its own signals, as a finished run's
+                        from .mcap_log import learner_topic
+
+                        mlog.write_columns(learner_topic(extra), frame["t"], extra)
                     t_end = float(frame["t"][-1]) if len(frame) else 0.0
                     status, reason, integ = "interrupted", f"{exc.signame} at t = {t_end:.6g} s", None
                     interrupted.t = t_end
@@ -325,14 +330,15 @@ def _multirun() -> bool:
     return HydraConfig.initialized() and str(getattr(HydraConfig.get().mode, "name", "")) == "MULTIRUN"
 
 
-def _frame(blocks):
+def _frame(blocks, extra=None):
+    """The rows delivered so far, with an external controller's own columns over them."""
     import numpy as np
 
     from .closedloop import N_SIG, SIGNALS
     from .columns import Columns
 
     rows = np.concatenate(blocks) if blocks else np.zeros((0, N_SIG))
-    return Columns(rows, SIGNALS)
+    return Columns(rows, SIGNALS, {k: v[:len(rows)] for k, v in (extra or {}).items()})
 
 
 def _open_log(out: Path, cfg, sc):

@@ -152,8 +152,9 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             if m.on_chunk is not None and (k - m.done >= per_chunk + (1 if m.done == 0 else 0) or k == n):
                 try:
                     m.on_chunk(m.out[m.done:k])
-                except Interrupted as exc:  # the run stops here: its learner as it is goes with it
+                except Interrupted as exc:  # the run stops here: its learner and columns go with it
                     exc.learner = policy.member(j)
+                    exc.extra = {name: m.extra[:k, i].copy() for i, name in enumerate(names)}
                     raise
                 m.done = k
             if k == n:
@@ -187,6 +188,7 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
                 m.on_chunk(m.out[m.done:m.k])
             except Interrupted as exc:
                 exc.learner = m.learner
+                exc.extra = {name: m.extra[:m.k, i].copy() for i, name in enumerate(names)}
                 raise
         extras = {name: m.extra[:m.k, i].copy() for i, name in enumerate(names)}
         if m.status == OK:

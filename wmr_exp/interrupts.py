@@ -47,13 +47,15 @@ class Interrupted(KeyboardInterrupt):
     ``status`` what the run directory records: ``interrupted``, or the run's own status when
     the signal came after the run was complete (its files are then written as usual).
     ``learner``: an external controller's learner as it was when the run stopped (set by
-    :func:`wmr_exp.external.run_external`; the run directory saves it as for a finished run)."""
+    :func:`wmr_exp.external.run_external`; the run directory saves it as for a finished run),
+    and ``extra`` its own signal columns over the rows delivered (``SimResult.extra``)."""
 
     def __init__(self, signum: int, t: float | None = None, status: str = "interrupted"):
         self.signum = int(signum)
         self.t = t
         self.status = status
         self.learner = None
+        self.extra = None
         self.context = ""  # where it came, said by whoever knows (the batch launcher's simulation phase)
         super().__init__(self.describe())
 
