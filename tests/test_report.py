@@ -8,8 +8,10 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 import types
 from html.parser import HTMLParser
 from pathlib import Path
@@ -405,6 +407,30 @@ def test_cli(sweep, tmp_path):
     index = (tmp_path / "none_ok" / "index.html").read_text()
     assert "No Fig. 12 and no overlaid curves: no run ended ok" in index and "more than the" not in index
     assert "runs/" in index and any((tmp_path / "none_ok" / "runs").glob("*.html"))  # the diverged run's page
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_build_says_so_in_one_line_and_leaves_the_old_report(sweep, tmp_path, sig):
+    out = tmp_path / "rep"
+    args = [sys.executable, "-m", "wmr_exp.report", str(sweep), "--out", str(out), "--formats", "png", "--jobs", "2"]
+    assert subprocess.run(args, capture_output=True, timeout=300, cwd=ROOT).returncode in (0, 1)
+    before = (out / "report.json").read_text()
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                         start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".rep.building-*")) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.02)  # figures are being drawn (by the pool's workers too)
+    time.sleep(0.3)
+    assert p.poll() is None, "the build ended before it could be interrupted"
+    # Ctrl-C reaches the whole process group; SIGTERM (timeout, kill) this process only
+    os.killpg(p.pid, sig) if sig == signal.SIGINT else p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + sig, err
+    lines = err.strip().splitlines()  # after the lines of the runs the report skips
+    assert lines[-1] == f"wmr_exp.report: interrupted by {sig.name}: no report was built; {out} is as it was", err
+    assert all(ln.startswith("wmr_exp.report: ") for ln in lines), err  # no traceback (of a pool worker either)
+    assert (out / "report.json").read_text() == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["rep"]  # no half-built folder left
 
 
 def test_parallel_figures_make_the_same_report(sweep, tmp_path):

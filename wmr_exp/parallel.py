@@ -38,7 +38,7 @@ def run_all(tasks: list, jobs: int) -> list:
         return [t() for t in tasks]
     _TASKS = tasks
     try:
-        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
+        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks)), initializer=_pool_worker) as pool:
             # a few tasks per message: reading a run takes ~30 ms, so one at a time would be
             # dominated by the round trips
             out = [pickle.loads(b) for b in
@@ -51,6 +51,16 @@ def run_all(tasks: list, jobs: int) -> list:
             return out
     finally:
         _TASKS = None
+
+
+def _pool_worker() -> None:
+    """A pool worker leaves a stop to the parent: Ctrl-C (which reaches the whole process group)
+    is ignored here, and SIGTERM, the parent's ending of the pool, ends the worker at once; the
+    parent's own handlers, inherited by the fork, printed a traceback per worker."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class PartFailed(RuntimeError):

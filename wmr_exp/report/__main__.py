@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -24,6 +25,18 @@ def parse(argv=None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+class Stopped(KeyboardInterrupt):
+    """SIGINT or SIGTERM during a build."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum, frame):
+    raise Stopped(signum)
+
+
 def main(argv=None) -> int:
     args = parse(argv)
     from .build import build_report
@@ -31,12 +44,23 @@ def main(argv=None) -> int:
 
     out = Path(args.out) if args.out else Path("reports") / (Path(args.paths[0]).resolve().name or
                                                           datetime.now().strftime("report-%Y%m%d-%H%M%S"))
+    # Ctrl-C and SIGTERM (timeout, a SLURM limit) stop the build in one line, with the shell's
+    # status; build_report then leaves no half-built folder and the old report as it was
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         meta = build_report(args.paths, out, formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
                             run_pages=args.run_pages, jobs=args.jobs)
     except ReportInputError as exc:
         print(f"wmr_exp.report: error: {exc}", file=sys.stderr)
         return 2
+    except Stopped as exc:
+        done = (f"after the report was built ({out / 'index.html'})" if getattr(exc, "report_built", False) else
+                f"no report was built; {out} is as it was")
+        print(f"wmr_exp.report: interrupted by {signal.Signals(exc.signum).name}: {done}", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
     interrupted = f"{meta['interrupted']} interrupted, " if meta["interrupted"] else ""
     print(f"report: {meta['runs']} run{'' if meta['runs'] == 1 else 's'} ({meta['ok']} ok, {meta['diverged']} diverged, {meta['failed']} failed, "
           f"{interrupted}{meta['skipped']} skipped) in {meta['seconds']:.1f} s -> {out / 'index.html'}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -137,12 +138,27 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
                 "run_pages": len(ctx.pages), "built": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "files": _files(tmp)}
         atomic_write_text(tmp / "report.json", json.dumps(meta, indent=2) + "\n")
-        _swap(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        # no stop between the two renames (where there is no signal mask, Windows, as before)
+        mask = getattr(signal, "pthread_sigmask", None)
+        stops = mask(signal.SIG_BLOCK, _STOPS) if mask else None
+        try:
+            _swap(tmp, out)
+        finally:
+            try:
+                if mask:
+                    mask(signal.SIG_SETMASK, stops)  # a stop that came meanwhile acts here
+            except BaseException as exc:  # noqa: BLE001
+                exc.report_built = True  # the report is whole: the command line says so
+                raise
+    except BaseException as exc:
+        if not getattr(exc, "report_built", False):
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     meta["seconds"] = time.perf_counter() - t0
     return meta
+
+
+_STOPS = {signal.SIGINT, signal.SIGTERM}
 
 
 def _swap(tmp: Path, out: Path) -> None:
