@@ -290,7 +290,7 @@ def _md_rows(text):
     return [ln for ln in text.splitlines() if ln.startswith("|")]
 
 
-@pytest.mark.parametrize("name", ["indices", "run_indices", "convergence", "runs", "claims"])
+@pytest.mark.parametrize("name", ["indices", "run_indices", "steady_state", "convergence", "optimality", "runs", "claims"])
 def test_markdown_and_latex_tables_parse(report, name):
     out, _, _ = report
     md = _md_rows((out / "tables" / f"{name}.md").read_text())
@@ -613,6 +613,8 @@ def test_latex_escaping():
     assert tables.latex_escape("effort ∫τᵀτ dt, Σ|Δτ|, Ŵa−Ŵ") == \
         r"effort $\int\tau^\top\tau$ dt, $\Sigma|\Delta\tau|$, $\hat W_a$-$\hat W$"
     assert tables.latex_escape("e_θ") == r"$e_\theta$"
+    # a combining accent on any letter (V̂ is V and U+0302) is one symbol
+    assert tables.latex_escape("‖V̂−V*‖, K̂, ω̇") == r"$\|$$\hat{V}$-V$^*$$\|$, $\hat{K}$, $\dot{\omega}$".replace("$$", "")
     assert tables.latex_escape("peak |τ| < 5, ξ ½ “q”") == r"peak $|\tau|$ $<$ 5, $\xi$ $\frac{1}{2}$ ``q''"
     assert tables.fmt(0.000123) == "1.23e-04" and tables.fmt(12.345) == "12.3" and tables.fmt(None) == "—"
 

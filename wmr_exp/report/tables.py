@@ -107,16 +107,30 @@ _LATEX_UNICODE = {"±": r"$\pm$", "·": r"$\cdot$", "≤": r"$\le$", "≥": r"$\
 _LATEX_TOKENS = ("d̂", "Ŵc", "Ŵa", "η̇")  # several characters, one symbol
 
 
+_COMBINING = {"\u0302": r"\hat", "\u0307": r"\dot", "\u0303": r"\tilde", "\u0304": r"\bar"}
+_ACCENTED = re.compile(f"[^\\x00][{''.join(_COMBINING)}]")  # a letter and its combining accent
+
+
+def _accented(part: str) -> str:
+    """A letter with a combining accent (V̂ is V and U+0302) as one math symbol."""
+    base = _LATEX_UNICODE.get(part[0], part[0])
+    return f"${_COMBINING[part[1]]}{{{base.strip('$')}}}$"
+
+
 def latex_escape(s) -> str:
     s = str(s)
     if s in ERROR_TEX:
         return ERROR_TEX[s]
     for k in _LATEX_TOKENS:
         s = s.replace(k, "\x00" + k + "\x00")
+    s = _ACCENTED.sub(lambda m: "\x00" + m.group(0) + "\x00", s)
     out = []
     for part in s.split("\x00"):
         if part in _LATEX_UNICODE:
             out.append(_LATEX_UNICODE[part])
+            continue
+        if len(part) == 2 and part[1] in _COMBINING:
+            out.append(_accented(part))
             continue
         out.append("".join(_LATEX_SPECIAL.get(ch, _LATEX_UNICODE.get(ch, ch)) for ch in part))
     return re.sub(r"(?<!\\)\$\$", "", "".join(out))  # merge adjacent math: $a$$b$ -> $ab$
