@@ -409,6 +409,32 @@ def test_cli(sweep, tmp_path):
     assert "runs/" in index and any((tmp_path / "none_ok" / "runs").glob("*.html"))  # the diverged run's page
 
 
+def _cut(png) -> bool:
+    """A label pushed off the figure leaves its remains on the border: is any border pixel dark?"""
+    import matplotlib.image as mpimg
+
+    im = mpimg.imread(png)[..., :3].mean(-1)
+    return bool((np.concatenate([im[0], im[-1], im[:, 0], im[:, -1]]) < 0.6).any())
+
+
+def test_no_figure_is_cut_at_its_edges(report):
+    out, _, _ = report
+    pngs = sorted((out / "figures").rglob("*.png"))
+    assert len(pngs) > 10
+    assert not [p.relative_to(out).as_posix() for p in pngs if _cut(p)]
+
+
+def test_path_panels_keep_their_y_label_on_the_figure(tmp_path):
+    # two panels of equal aspect whose y ticks, chosen for the panel's height before the aspect
+    # shrank it, came out longer than the layout had measured ("0.0" became "0.00")
+    for c in ("actor_critic", "pd"):
+        run(make_cfg(f"controller={c}", "sim.T=2", "logging.mcap=false"), tmp_path / "runs" / c)
+    _, conds = loading.load([tmp_path / "runs"], keep_frames=2, log=io.StringIO())
+    colors = {c.label: col for c, col in zip(conds, ("#0072B2", "#D55E00"))}
+    assert figures.fig_overlay_paths(tmp_path / "paths", conds, colors, ("png",)) == ["paths.png"]
+    assert not _cut(tmp_path / "paths.png")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_build_says_so_in_one_line_and_leaves_the_old_report(sweep, tmp_path, sig):
     out = tmp_path / "rep"

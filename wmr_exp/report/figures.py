@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib import colors as mcolors
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import NullFormatter, NullLocator
+from matplotlib.ticker import MaxNLocator, NullFormatter, NullLocator
 
 from ..metrics import ERRORS, INDICES
 from . import style
@@ -512,6 +512,12 @@ def fig_overlay_paths(stem, conds, colors, formats):
     panel = width / ncols - (0.2 if shared else 0.45)  # in: a panel's axes box, beside its tick labels
     fig, axes = style.figure(0.8 + nrows * (panel * aspect + 0.3), width=width, nrows=nrows, ncols=ncols,
                              sharex=shared, sharey=shared)
+    for ax in axes.flat:
+        # ticks that do not depend on the panel's size: the layout measures the tick labels
+        # before the equal aspect shrinks the panel, and "auto" ticks then changed ("0.0" became
+        # "0.00"), pushing the y label off the figure
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10], min_n_ticks=3))
     for k, ax in enumerate(axes.flat):
         if k >= len(shown):
             ax.set_visible(False)
