@@ -249,6 +249,25 @@ def test_a_sweep_panel_goes_log_over_two_decades_and_says_so_above_its_data():
     plt.close(fig)
 
 
+def test_a_sweep_panel_of_one_value_to_round_off_is_flat():
+    # an index the swept parameter does not act on varies at the integrator's accuracy; an
+    # offset axis (1e-9 + 1.47412455) made that a V across the panel
+    import matplotlib.pyplot as plt
+
+    from wmr_exp.report.figures import _log_panel
+
+    fig, (a, b) = plt.subplots(1, 2)
+    a.plot([1, 2, 3], 1.47412455 + np.array([2e-9, 0.0, 3e-9]))
+    b.plot([1, 2, 3], [1.0, 1.001, 1.002])  # a real (if small) trend keeps its autoscale
+    _log_panel(a)
+    _log_panel(b)
+    fig.canvas.draw()
+    lo, hi = a.get_ylim()
+    assert hi - lo == pytest.approx(0.1 * 1.47412455) and a.yaxis.get_offset_text().get_text() == ""
+    assert b.get_ylim()[1] - b.get_ylim()[0] < 0.01
+    plt.close(fig)
+
+
 def test_sweep_lines_are_named_as_the_conditions_are():
     """A failed pd job's sim.rtol is a factor of every pd condition: the lines of a c2 sweep, like
     the conditions, leave it out (they read "pd · c2=2 · sim.rtol=1e-07")."""

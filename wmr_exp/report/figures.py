@@ -732,6 +732,11 @@ def fig_sweep(stem, conds, colors, param, formats):
     return style.save(fig, stem, formats)
 
 
+#: relative spread below which a sweep panel's values count as one value (the integrator's
+#: accuracy is ~1e-7 relative)
+FLAT = 1e-6
+
+
 def _log_panel(ax) -> None:
     """A sweep panel whose values span over two decades goes log, and says so (the panels of one
     figure may differ in scale) above its top-left corner, where no data or tick label is.
@@ -739,9 +744,18 @@ def _log_panel(ax) -> None:
     linear one reads as well."""
     lines = ax.get_lines()
     ys = np.concatenate([ln.get_ydata() for ln in lines]) if lines else np.array([1.0])
+    ys = ys[np.isfinite(ys)]
+    if not ys.size:
+        return
     if ys.min() > 0 and ys.max() / ys.min() > 100:
         _log(ax)
         ax.text(0.0, 1.02, "log", transform=ax.transAxes, ha="left", va="bottom", fontsize=6, color="0.4")
+    elif ys.max() - ys.min() <= FLAT * np.abs(ys).max():
+        # values equal to the integration's accuracy (an index the parameter does not act on):
+        # a flat line, not round-off blown up to the panel's height under an offset axis
+        mid = 0.5 * (ys.max() + ys.min())
+        half = 0.05 * abs(mid) or 1.0
+        ax.set_ylim(mid - half, mid + half)
 
 
 def _distinct(n: int) -> list[str]:
