@@ -1222,6 +1222,16 @@ def test_each_per_run_claim_separates_runs_where_it_holds_from_runs_where_it_doe
             check(_synthetic_run(observer=False))
 
 
+def test_the_two_claims_on_the_settled_weights_need_the_same_horizon():
+    # "the weights converge after 2 s ... to [2.28, -0.03, 20.84]": a run too short to see them
+    # settle is too short to judge where they settle
+    for key in ("weights_settle", "weights_value"):
+        check = next(c for c in claims.CLAIMS if c.key == key).check
+        with pytest.raises(claims.NotCovered, match="< 5 s"):
+            check(_synthetic_run(T=3.0, w=PAPER_W))
+        assert check(_synthetic_run(T=5.0, w=PAPER_W)).holds is True
+
+
 def test_the_paper_scenario_names_every_key_that_changes_the_scenario():
     """A run with a perturbed start, another plant or reference is not the paper's scenario: its
     claims are 'not covered'.  Every plant, trajectory and initial-condition key of the config is

@@ -132,7 +132,7 @@ def weights_settle(run) -> Check:
 
 
 def weights_value(run) -> Check:
-    _need(run, 2.0, "(the claim is about t ≥ 2 s)")
+    _need(run, 5.0, "to see where the weights settle after 2 s")  # as weights_settle
     wc, wa = _w(run.signals, "Wc")[-1], _w(run.signals, "Wa")[-1]
     wp = np.asarray(W_PAPER)
     rc = float(np.linalg.norm(wc - wp) / np.linalg.norm(wp))
