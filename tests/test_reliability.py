@@ -175,6 +175,10 @@ BAD = [
     (["controller=actor_critic", "controller.kind=lqr"], "controller.kind = lqr is not allowed; allowed: actor_critic"),
     (["controller=actor_critic", "controller.kind=pd"], "controller.kind"),
     (["disturbance=sum", "disturbance.profiles=[]"], "disturbance.profiles"),
+    # a group with no default option, chosen without its + (Hydra's line named neither)
+    (["experiment=ablation"], "Group experiment has no default option: add one with a +, +experiment=NAME; "
+                              "available options in 'experiment': ablation,"),
+    (["ablation=frozen"], "+ablation=NAME; available options in 'ablation': frozen, full,"),
 ]
 
 

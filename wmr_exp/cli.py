@@ -146,6 +146,11 @@ def _one_line(exc: BaseException) -> str:
         if os.path.isdir(os.path.join(str(CONF_DIR), key.lstrip("+~"))):  # a config group: one option a run
             return line
         return f"{line}; a list is {key}=[{value}], a string {key}='{value}'"
+    m = re.match(r"Could not override '([^']+)'\. No match in the defaults list\.", _first(str(exc)))
+    if m and _group_options(m.group(1)):  # a group no option of which is chosen by default
+        group = m.group(1)
+        return (f"{_first(str(exc))} Group {group} has no default option: add one with a +, "
+                f"+{group}=NAME; available options in '{group}': {', '.join(_group_options(group))}")
     cause = exc.__cause__ if isinstance(exc, ConfigCompositionException) else exc
     if isinstance(cause, OmegaConfBaseException):
         full_key = getattr(cause, "full_key", None) or ""
