@@ -538,6 +538,14 @@ def test_a_sweep_whose_every_job_is_refused_is_refused_before_it_runs(launcher, 
     assert not sweep.exists()
 
 
+def test_a_refused_sweep_in_the_default_directory_leaves_no_dated_folder(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "plant.m=-1", *TINY], capture_output=True,
+                       text=True, timeout=300, cwd=tmp_path, env=env)
+    assert p.returncode == 2, p.stderr
+    assert [q.relative_to(tmp_path).as_posix() for q in tmp_path.rglob("*")] in ([], ["runs"], ["runs", "runs/multirun"])
+
+
 def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path, monkeypatch):
     """A worker stopped by a signal of its own (a SLURM task's preemption or time limit, a kill
     of one joblib worker) finalizes its run as interrupted and starts none of its queued jobs,

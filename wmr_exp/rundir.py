@@ -186,14 +186,19 @@ def discard_if_bare(path: Path, *, below: Path | None = None) -> bool:
         return False
     shutil.rmtree(path, ignore_errors=True)
     if below is not None:
-        root, parent = Path(below).resolve(), path.resolve().parent
-        while root in parent.parents:
-            try:
-                parent.rmdir()  # only if empty
-            except OSError:
-                break
-            parent = parent.parent
+        remove_empty_parents(path, below)
     return not path.exists()
+
+
+def remove_empty_parents(path: Path, below: Path) -> None:
+    """Remove the parents of ``path`` that are left empty, strictly inside ``below``."""
+    root, parent = Path(below).resolve(), Path(path).resolve().parent
+    while root in parent.parents:
+        try:
+            parent.rmdir()  # only if empty
+        except OSError:
+            break
+        parent = parent.parent
 
 
 def pattern_root(pattern: str) -> Path | None:

@@ -54,7 +54,15 @@ class CachedBasicSweeper(BasicSweeper):
             return super().sweep(arguments)
         except BaseException:
             if fresh and sweep_dir.is_dir() and {p.name for p in sweep_dir.iterdir()} <= {"multirun.yaml"}:
+                from omegaconf import OmegaConf
+
+                from wmr_exp.rundir import pattern_root, remove_empty_parents
+
                 shutil.rmtree(sweep_dir, ignore_errors=True)
+                # and the dated parents made for it (runs/multirun/<date>/; runs/multirun/ stays)
+                root = pattern_root(str(OmegaConf.to_container(self.config.hydra.sweep, resolve=False)["dir"]))
+                if root is not None:
+                    remove_empty_parents(sweep_dir, root)
             raise
 
     @staticmethod
