@@ -436,6 +436,15 @@ def _cut(png) -> bool:
     return bool((np.concatenate([im[0], im[-1], im[:, 0], im[:, -1]]) < 0.6).any())
 
 
+def test_the_header_counts_in_words_that_agree(sweep, report, tmp_path):
+    one = tmp_path / "one"
+    build_report([sweep / "2_pd_s0"], one, formats=("png",), log=io.StringIO())
+    assert "1 run from " in (one / "index.html").read_text() and "counted in means over 1 condition." in (
+        one / "report.md").read_text()
+    out, _, _ = report  # 11 runs in two conditions
+    assert "11 runs from " in (out / "index.html").read_text() and "over 2 conditions." in (out / "report.md").read_text()
+
+
 def test_no_figure_is_cut_at_its_edges(report):
     out, _, _ = report
     pngs = sorted((out / "figures").rglob("*.png"))

@@ -161,6 +161,10 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
 _STOPS = {signal.SIGINT, signal.SIGTERM}
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _swap(tmp: Path, out: Path) -> None:
     old = None
     if out.exists():
@@ -201,11 +205,11 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
     ctx = Context(
         title="wmr_exp report: " + (", ".join(Path(p).resolve().name for p in paths) if len(paths) <= 3
                                     else f"{len(paths)} inputs"),
-        subtitle=(f"{len(runs)} runs from {inputs}: {stats['ok']} ok, {stats['diverged']} diverged, "
+        subtitle=(f"{_count(len(runs), 'run')} from {inputs}: {stats['ok']} ok, {stats['diverged']} diverged, "
                   f"{stats['failed']} failed, "
                   + (f"{stats['interrupted']} interrupted, " if stats["interrupted"] else "")
                   + f"{stats['skipped']} skipped; {n_ok} counted in means over "
-                  f"{sum(c.n > 0 for c in conds)} condition(s)." + shared_settings(conds)),
+                  f"{_count(sum(c.n > 0 for c in conds), 'condition')}." + shared_settings(conds)),
         runs=runs, conds=conds, colors=colors)
     usable = [c for c in conds if c.n > 0]
     ctx.rep = {c.label: representative(c) for c in usable}
