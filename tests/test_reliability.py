@@ -408,6 +408,17 @@ def test_a_run_that_keeps_no_signals_is_warned_about():
     assert validate.validate(make_cfg("logging.timeseries=false")) == []
 
 
+def test_a_disturbance_switched_on_after_the_end_is_warned_about():
+    """disturbance=step with its default t_on = 5 s in a 2 s run: a run without the disturbance,
+    labelled with it."""
+    w = validate.validate(make_cfg("disturbance=step", "sim.T=2"))
+    assert w == ["disturbance.step.t_on = 5 s is not before sim.T = 2 s: the step profile never acts in this run"]
+    assert validate.validate(make_cfg("disturbance=step", "sim.T=6")) == []
+    w = validate.validate(make_cfg("disturbance=sum", "disturbance.profiles=[paper,impulse]", "sim.T=8"))
+    assert len(w) == 1 and w[0].startswith("disturbance.impulse.t_on = 8 s"), w
+    assert validate.validate(make_cfg("disturbance=paper", "sim.T=2")) == []
+
+
 # ---- property-based: random configs ---------------------------------------------------------------------
 def _spd(lo, hi):
     return st.tuples(st.floats(lo, hi), st.floats(lo, hi), st.floats(-0.9, 0.9)).map(

@@ -423,6 +423,14 @@ def _disturbance(cfg, out: list[Problem]) -> None:
                            f"[{name}] for disturbance={name} (use disturbance=sum to combine profiles)"))
     elif not profiles:
         out.append(Problem("disturbance.profiles", profiles, "at least one profile (disturbance=none for none)"))
+    T = _get(cfg, "sim.T")
+    for p in dict.fromkeys(profiles):  # a profile switched on at or after the end: a run without it
+        key = f"disturbance.{p}.t_on"
+        t_on = _get(cfg, key)
+        if _num(t_on) and _num(T) and t_on >= T:
+            out.append(Problem(key, t_on, "", error=False,
+                               text=f"{key} = {t_on:g} s is not before sim.T = {T:g} s: the {p} profile never "
+                                    f"acts in this run"))
     _step_budget(cfg, profiles, out)
 
 
