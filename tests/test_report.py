@@ -445,6 +445,12 @@ def test_the_header_counts_in_words_that_agree(sweep, report, tmp_path):
     assert "11 runs from " in (out / "index.html").read_text() and "over 2 conditions." in (out / "report.md").read_text()
 
 
+def test_run_pages_name_the_errors_as_the_main_page_does(report):
+    out, _, _ = report
+    page = next((out / "runs").glob("*.html")).read_text()
+    assert "<td>e_θ</td>" in page and "<td>e_ω</td>" in page and "e_theta" not in page
+
+
 def test_no_figure_is_cut_at_its_edges(report):
     out, _, _ = report
     pngs = sorted((out / "figures").rglob("*.png"))

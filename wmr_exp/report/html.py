@@ -11,6 +11,7 @@ from pathlib import Path
 from ..metrics import ERRORS
 from . import figures
 from .figures import CAPTIONS
+from .tables import ERROR_NAME
 
 CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;max-width:1180px;margin:1.5em auto;
@@ -236,7 +237,7 @@ def run_page(ctx, run) -> str:
         m = run.metrics
         b.append("<h2>Indices</h2><table><thead><tr><th>error</th>" + "".join(f"<th>{c}</th>" for c in m.columns)
                  + "</tr></thead><tbody>")
-        b += ["<tr><td>" + esc(e) + "</td>" + "".join(f'<td class="num">{m.loc[e, c]:.4g}</td>' for c in m.columns)
+        b += ["<tr><td>" + esc(ERROR_NAME[e]) + "</td>" + "".join(f'<td class="num">{m.loc[e, c]:.4g}</td>' for c in m.columns)
               + "</tr>" for e in ERRORS]
         b.append("</tbody></table>")
     if run.is_learner:
