@@ -3,6 +3,7 @@ diverges and four broken run directories; checked for links, tables, exclusions 
 
 from __future__ import annotations
 
+import html
 import io
 import json
 import os
@@ -449,6 +450,20 @@ def test_run_pages_name_the_errors_as_the_main_page_does(report):
     out, _, _ = report
     page = next((out / "runs").glob("*.html")).read_text()
     assert "<td>e_θ</td>" in page and "<td>e_ω</td>" in page and "e_theta" not in page
+
+
+@pytest.mark.slow  # eight runs and their report: ~20 s
+def test_report_md_lists_the_conditions_the_main_page_does_not_feature(tmp_path):
+    # more conditions than the main page features with their figures (one per controller then):
+    # the others are listed, in the HTML page and in report.md alike
+    for c1 in range(1, 9):
+        run(make_cfg("controller=pd", f"controller.c1={c1}", "sim.T=0.5", "logging.mcap=false"),
+            tmp_path / "runs" / f"{c1}_c1={c1}")
+    out = tmp_path / "rep"
+    build_report([tmp_path / "runs"], out, formats=("png",), run_pages="representative", log=io.StringIO())
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    listed = re.findall(r"^- \[([^\]]+)\]", md.split("### Other conditions", 1)[1], flags=re.M)
+    assert len(listed) == 7 and all(f">{html.escape(label)}</a>" in page for label in listed), listed
 
 
 def test_no_figure_is_cut_at_its_edges(report):

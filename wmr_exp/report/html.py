@@ -302,5 +302,10 @@ def markdown(ctx) -> str:
             files = ctx.run_figs[r.run_id].get(key)
             if files:
                 out.append(fig(files, f"figures/runs/{r.run_id}", _plain(cap)))
+    others = [c for c in ctx.conds if c.n > 0 and c not in ctx.featured]
+    if others:  # as the HTML page lists them
+        out += ["### Other conditions\n", "".join(
+            f"- [{c.label}]({ctx.pages[ctx.rep[c.label].run_id]}) (n={c.n}, representative seed {ctx.rep[c.label].seed})\n"
+            for c in others)]
     out += ["## Runs\n", tab(ctx.tables["runs"]), ctx.footer + "\n"]
     return "\n".join(out)
