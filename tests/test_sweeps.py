@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -786,6 +787,21 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert tuned["kp"] == [best["vars.kp_v"], best["vars.kp_w"]]
     assert tuned["kd"] == [best["vars.kd_v"], best["vars.kd_w"]]
     assert "untuned `pd`: J = " in out.read_text()
+    # a second study into the same folder (a preset's is fixed), over a longer horizon, whose costs
+    # are all higher than the first's: its own best trial is exported, not the folder's best run
+    p = multirun(d, "+experiment=tune_pd", "sim.T=0.6", "logging.timeseries=false", "hydra.sweeper.n_trials=2",
+                 "hydra.sweeper.sampler.n_startup_trials=2", "hydra.sweeper.sampler.seed=5")
+    assert p.returncode == 0, p.stderr
+    second = yaml.safe_load((d / "optimization_results.yaml").read_text())
+    assert second["best_value"] > results["best_value"]
+    assert tuned_main([str(d), "--conf-dir", str(conf), "--name", "pd_second"]) == 0
+    text = (conf / "controller" / "pd_second.yaml").read_text()
+    assert yaml.safe_load(text)["kp"] == [second["best_params"]["vars.kp_v"], second["best_params"]["vars.kp_w"]]
+    assert "T = 0.6 s" in text
+    # a study's results without its runs (moved, or deleted): refused
+    (tmp_path / "moved").mkdir()
+    shutil.copy(d / "optimization_results.yaml", tmp_path / "moved")
+    assert tuned_main([str(tmp_path / "moved"), "--conf-dir", str(conf), "--name", "pd_moved"]) == 2
     # a sweep that tuned nothing (a grid, seeds) is refused: it wrote a "tuned" option of its best run
     grid = tmp_path / "grid"
     assert multirun(grid, "controller=pd,lqr", "seed=0", *TINY).returncode == 0
@@ -793,7 +809,7 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert not (conf / "controller" / "pd_grid.yaml").exists()
 
 
-def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(tmp_path):
+def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(tmp_path, capsys):
     """A tuning sweep of a controller option in the user's --config-dir: the export composes the
     option from that directory too (it looked in the package's conf/ only)."""
     own = tmp_path / "myconf"
@@ -806,8 +822,8 @@ def test_tuning_an_option_of_the_users_exports_from_the_sweeps_config_directory(
     from wmr_exp.tuned import main as tuned_main
 
     # not into the package's conf/, whose presets would then name an option it does not have
-    with pytest.raises(SystemExit, match=r"the tuned option extends controller=pd_mine of .*myconf; allowed: that"):
-        tuned_main([str(d), "--name", "pd_mine_tuned"])
+    assert tuned_main([str(d), "--name", "pd_mine_tuned"]) == 2
+    assert re.search(r"the tuned option extends controller=pd_mine of .*myconf; allowed: that", capsys.readouterr().err)
     assert tuned_main([str(d), "--conf-dir", str(own), "--name", "pd_mine_tuned"]) == 0
     text = (own / "controller" / "pd_mine_tuned.yaml").read_text()
     tuned = yaml.safe_load(text)

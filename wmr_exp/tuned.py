@@ -28,19 +28,40 @@ from . import aggregate
 from .sweep import objective
 
 
-def best_run(sweep_dir: Path) -> tuple[Path, dict]:
+def best_run(sweep_dir: Path, results: dict) -> tuple[Path, dict]:
+    """The run of the study's best trial (``optimization_results.yaml``: its ``best_params`` and
+    ``best_value``).  Not the best run in the folder: a preset's fixed folder also holds the runs of
+    earlier studies, and a shorter smoke-test study's cost is lower for the horizon alone."""
+    params = results.get("best_params") or {}
     best: tuple[Path, dict] | None = None
     for d in aggregate.run_dirs(sweep_dir):
         try:
             s = json.loads((d / "summary.json").read_text())
-        except (OSError, ValueError):
+            given = dict(str(o).split("=", 1) for o in yaml.safe_load((d / ".hydra" / "overrides.yaml").read_text()))
+        except (OSError, ValueError, TypeError, yaml.YAMLError):
             continue
-        if s.get("status") == "ok" and math.isfinite(objective(s)):
-            if best is None or objective(s) < objective(best[1]):
+        if s.get("status") != "ok" or not math.isfinite(objective(s)):
+            continue
+        if all(_same(given.get(k), v) for k, v in params.items()) and \
+                math.isclose(objective(s), float(results["best_value"]), rel_tol=1e-9):
+            if best is None or d.stat().st_mtime > best[0].stat().st_mtime:  # the same trial run again: the last
                 best = (d, s)
     if best is None:
-        raise SystemExit(f"wmr_exp.tuned: error: no run with status ok and a finite cost under {sweep_dir}")
+        shown = ", ".join(f"{k}={v}" for k, v in params.items())
+        raise SystemExit(f"wmr_exp.tuned: error: no run under {sweep_dir} is the study's best trial ({shown}, cost "
+                         f"{results.get('best_value')}; optimization_results.yaml); allowed: the directory of the "
+                         f"study that wrote it, with its runs")
     return best
+
+
+def _same(text, value) -> bool:
+    """Is an override's value text the trial's parameter value?"""
+    if text is None:
+        return False
+    try:
+        return float(text) == float(value)
+    except (TypeError, ValueError):
+        return str(text) == str(value)
 
 
 def _compose(overrides: list[str], dirs: list[str] = ()):
@@ -78,16 +99,12 @@ def reference_cost(overrides: list[str], dirs: list[str] = ()) -> float | None:
 
 
 def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
-    run_dir, summary = best_run(sweep_dir)
+    results = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text()) or {}
+    run_dir, summary = best_run(sweep_dir, results)
     hydra_cfg = yaml.safe_load((run_dir / ".hydra" / "hydra.yaml").read_text())["hydra"]
     source = hydra_cfg["runtime"]["choices"]["controller"]
     overrides = [str(o) for o in yaml.safe_load((run_dir / ".hydra" / "overrides.yaml").read_text())]
-    results_file = sweep_dir / "optimization_results.yaml"
-    results = yaml.safe_load(results_file.read_text()) if results_file.is_file() else {}
-    searched = set((results or {}).get("best_params", {}))
-    if results and not math.isclose(results["best_value"], objective(summary), rel_tol=1e-9):
-        print(f"warning: {results_file} best_value {results['best_value']} is not the best run's cost "
-              f"{objective(summary)} (more runs in {sweep_dir} than in the study?)", file=sys.stderr)
+    searched = set(results.get("best_params", {}))
 
     tuned = summary["config"]["controller"]
     dirs = _user_dirs(hydra_cfg)
@@ -169,7 +186,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wmr_exp.tuned: error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
               f"controller={args.name}", file=sys.stderr)
         return 2
-    out = export(args.sweep_dir, args.name, args.conf_dir)
+    try:
+        out = export(args.sweep_dir, args.name, args.conf_dir)
+    except SystemExit as exc:  # the export's refusals: one line, exit 2
+        if not isinstance(exc.code, str):
+            raise
+        print(exc.code, file=sys.stderr)
+        return 2
     print(f"wrote {out}")
     print(out.read_text(), end="")
     return 0
