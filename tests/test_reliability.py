@@ -181,6 +181,22 @@ BAD = [
     (["ablation=frozen"], "+ablation=NAME; available options in 'ablation': frozen, full,"),
 ]
 
+#: bad sweeps: (command line after -m, what the one line says)
+BAD_SWEEPS = [
+    # each job would run one preset's defaults once, in the preset's fixed folder
+    (["+experiment=ablation,gains_cost"], "+experiment=ablation,gains_cost: a sweep over presets runs each preset's "
+                                          "defaults once, not its sweep; allowed: one preset a command"),
+    (["+experiment=glob(*)"], "+experiment=glob(*): a sweep over presets"),
+]
+
+
+@pytest.mark.parametrize("args,line", BAD_SWEEPS, ids=[" ".join(a) for a, _ in BAD_SWEEPS])
+def test_bad_sweeps_are_one_line_exit_2_and_leave_nothing(args, line, tmp_path, capsys):
+    code, out, err = cli(capsys, ["-m", SHORT, *args, f"hydra.sweep.dir={tmp_path / 'sweep'}"], tmp_path / "run")
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith(f"wmr_exp: error: {line}"), err
+    assert not (tmp_path / "sweep").exists() and "Traceback" not in err + out
+
 
 def test_enough_bad_inputs():
     assert len(BAD) >= 30

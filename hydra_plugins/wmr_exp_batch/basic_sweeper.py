@@ -72,6 +72,13 @@ class CachedBasicSweeper(BasicSweeper):
         from wmr_exp.validate import ConfigError
 
         for o in overrides:
+            if o.is_sweep_override() and o.key_or_group == "experiment":
+                # each job would run one preset's defaults once, not the preset's own sweep, in
+                # the preset's fixed folder: nothing anyone means by it
+                text = o.input_line.split("=", 1)[-1]
+                raise ConfigError("experiment", text, "one preset a sweep",
+                                  f"{o.input_line}: a sweep over presets runs each preset's defaults once, not "
+                                  f"its sweep; allowed: one preset a command, python -m wmr_exp -m +experiment=NAME")
             if o.is_sweep_override() and o.is_discrete_sweep():
                 key, text = o.get_key_element(), o.input_line.split("=", 1)[-1]
                 try:
