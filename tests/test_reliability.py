@@ -893,6 +893,25 @@ def test_the_recorded_command_finds_the_users_config_directory(how, tmp_path, ca
     assert code == 2 and "'lqr_cheap' is the option controller=lqr_cheap" in err, err
 
 
+@pytest.mark.parametrize("how", ["--config-dir", "hydra.searchpath"])
+def test_an_option_of_the_users_named_as_the_packages_is_refused(how, tmp_path, capsys):
+    """Hydra finds the package's conf/controller/lqr.yaml first: the user's own lqr.yaml (R = 0.2 I)
+    ran as the package's (R = I), silently."""
+    own = tmp_path / "myconf" / "controller"
+    own.mkdir(parents=True)
+    (own / "lqr.yaml").write_text("defaults:\n  - /schema/lqr@_here_\n  - _self_\nname: lqr\nR: [[0.2, 0.0], [0.0, 0.2]]\n")
+    where = (["--config-dir", str(tmp_path / "myconf")] if how == "--config-dir"
+             else [f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"])
+    code, _, err = cli(capsys, [*where, "controller=lqr", SHORT], tmp_path / "run")
+    assert code == 2 and err.strip() == (f"wmr_exp: error: controller = lqr is not allowed; allowed: another name for "
+                                         f"{own / 'lqr.yaml'} (the package's controller=lqr is found first, so yours "
+                                         f"would be ignored)"), err
+    assert not (tmp_path / "run").exists()
+    assert validate.main([*where, "controller=lqr"]) == 2
+    code, _, err = cli(capsys, [*where, "controller=pd", SHORT], tmp_path / "pd")  # another option: fine
+    assert code == 0, err
+
+
 def test_a_runs_saved_config_runs_again_from_python(tmp_path):
     """A plain config (a run's recorded config, no schema types) is not an option without a
     schema: it runs, to the same results."""

@@ -778,6 +778,8 @@ def test_tune_pd_with_optuna_and_export(tmp_path):
     assert tuned_main([str(d), "--conf-dir", str(conf)]) == 2  # no such directory: one line
     assert tuned_main([str(d), "--conf-dir", str(tmp_path), "--name", "../pd"]) == 2
     conf.mkdir()  # without controller/ yet: made
+    # the package's pd_tuned is found before one of that name in the user's directory
+    assert tuned_main([str(d), "--conf-dir", str(conf)]) == 2 and not (conf / "controller").exists()
     assert tuned_main([str(d), "--conf-dir", str(conf), "--name", "pd_mine"]) == 0
     out = conf / "controller" / "pd_mine.yaml"
     assert f"`python -m wmr_exp.tuned {d} --name pd_mine --conf-dir {conf}`" in out.read_text()

@@ -186,6 +186,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wmr_exp.tuned: error: --name {args.name!r} must be an option name (letters, digits, _ and -), as in "
               f"controller={args.name}", file=sys.stderr)
         return 2
+    if args.conf_dir.resolve() != Path(CONF_DIR).resolve() and (Path(CONF_DIR) / "controller" / f"{args.name}.yaml").is_file():
+        # Hydra finds the package's option of that name first: the file written would never run
+        print(f"wmr_exp.tuned: error: --name {args.name}: the package has controller={args.name}, which is found before "
+              f"an option of that name in --conf-dir {args.conf_dir}; allowed: another --name", file=sys.stderr)
+        return 2
     try:
         out = export(args.sweep_dir, args.name, args.conf_dir)
     except SystemExit as exc:  # the export's refusals: one line, exit 2

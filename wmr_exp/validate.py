@@ -703,6 +703,12 @@ _SOURCES: contextvars.ContextVar = contextvars.ContextVar("sources", default=Non
 def _group_options(group: str) -> list[str]:
     """The options of a config group: conf/GROUP/*.yaml, and the same folder of every directory
     of configs the job was given (--config-dir, hydra.searchpath)."""
+    return sorted({p.stem for d in _search_dirs() if (d / group).is_dir() for p in (d / group).glob("*.yaml")})
+
+
+def _search_dirs() -> list[Path]:
+    """The package's conf/, then every directory of configs the job was given (--config-dir,
+    hydra.searchpath), in Hydra's search order."""
     from .app import CONF_DIR
 
     dirs, sources = [Path(CONF_DIR)], _SOURCES.get()
@@ -713,8 +719,24 @@ def _group_options(group: str) -> list[str]:
             sources = HydraConfig.get().runtime.config_sources if HydraConfig.initialized() else []
         except Exception:  # noqa: BLE001  (no job config: the package's options only)
             sources = []
-    dirs += [Path(str(src.path)) for src in sources if str(src.schema) == "file"]
-    return sorted({p.stem for d in dirs if (d / group).is_dir() for p in (d / group).glob("*.yaml")})
+    package = Path(CONF_DIR).resolve()
+    return dirs + [Path(str(src.path)) for src in sources
+                   if str(src.schema) == "file" and Path(str(src.path)).resolve() != package]
+
+
+def _shadowed(choices) -> list[Problem]:
+    """An option of the user's named as one of the package's: Hydra searches the package's conf/
+    first, so the package's option runs and the user's file is silently ignored."""
+    dirs = _search_dirs()
+    out = []
+    for group, choice in (choices or {}).items():
+        if not isinstance(choice, str) or group.startswith("hydra") or not (dirs[0] / group / f"{choice}.yaml").is_file():
+            continue
+        mine = [d for d in dirs[1:] if (d / group / f"{choice}.yaml").is_file()]
+        if mine:
+            out.append(Problem(group, choice, f"another name for {mine[0] / group / choice}.yaml (the package's "
+                                              f"{group}={choice} is found first, so yours would be ignored)"))
+    return out
 
 
 def _missing(cfg) -> list[Problem]:
@@ -754,6 +776,7 @@ def _unschemed_controller(cfg, choices) -> list[Problem]:
 
 
 def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
+    out.extend(_shadowed(choices))
     out.extend(_unschemed_controller(cfg, choices))
     if out:
         return out
