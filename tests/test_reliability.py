@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import ROOT, make_cfg
-from wmr_exp import app, rundir, validate
+from wmr_exp import app, interrupts, rundir, validate
 from wmr_exp.engine import Scenario
 from wmr_exp.interrupts import REPEAT, Guard, Interrupted
 from wmr_exp.metrics import ERRORS
@@ -722,6 +722,37 @@ def test_a_forked_joblib_worker_between_runs_notes_signals_and_never_raises(monk
     finally:
         for s, h in before.items():
             signal.signal(s, h)
+
+
+def test_a_slurm_tasks_time_limit_warning_interrupts_its_run(tmp_path, monkeypatch):
+    """submitit asks SLURM for USR2 two minutes before the time limit (--signal=USR2@120) and, on
+    it, failed the task itself, the run's files unwritten; in a SLURM task it stops the run as
+    SIGTERM does, which then records it as interrupted."""
+    from wmr_exp import engine
+
+    assert signal.SIGUSR2 not in interrupts.run_signals()  # elsewhere USR2 is not ours to take
+    monkeypatch.setenv("SUBMITIT_EXECUTOR", "slurm")
+    assert signal.SIGUSR2 in interrupts.run_signals()
+    real = engine.simulate
+
+    def simulate(sc, **kw):
+        on = kw.pop("on_chunk")
+
+        def on_chunk(rows):
+            if rows[-1, 0] > 0.1:
+                os.kill(os.getpid(), signal.SIGUSR2)
+            on(rows)
+
+        return real(sc, on_chunk=on_chunk, **kw)
+
+    monkeypatch.setattr(engine, "simulate", simulate)
+    before = signal.getsignal(signal.SIGUSR2)
+    with pytest.raises(Interrupted):
+        app.run(make_cfg("controller=pd", "sim.T=2"), tmp_path)
+    assert signal.getsignal(signal.SIGUSR2) == before  # the task's own handler back after the run
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["reason"].startswith("SIGUSR2 at t = ")
+    assert (tmp_path / "metrics.csv").is_file()
 
 
 @pytest.mark.parametrize("controller", ["pd", "mlp_actor_critic"])

@@ -23,6 +23,18 @@ import time
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 REPEAT = 1.0  # [s] a second signal sooner than this is the same interrupt
 
+
+def run_signals() -> tuple:
+    """The signals that stop a run: SIGINT, SIGTERM and, in a SLURM task of submitit, its
+    warning signal (``#SBATCH --signal=USR2@120``: two minutes before the time limit or a
+    preemption), on which submitit itself would fail the task with the run's files unwritten."""
+    import os
+
+    if os.environ.get("SUBMITIT_EXECUTOR") != "slurm":
+        return SIGNALS
+    warn = getattr(signal, "SIG" + os.environ.get("SUBMITIT_PREEMPT_SIGNAL", "USR2"), None)
+    return SIGNALS if warn is None or warn in SIGNALS else (*SIGNALS, warn)
+
 _stopped: int | None = None  # the signal that stopped a run of this process, if any
 
 
@@ -117,7 +129,7 @@ class Guard:
 
     def __enter__(self) -> "Guard":
         if threading.current_thread() is threading.main_thread():
-            for s in SIGNALS:
+            for s in run_signals():
                 self._previous[s] = signal.getsignal(s)
                 signal.signal(s, self._handler)
         return self
