@@ -539,6 +539,20 @@ def test_a_sweep_whose_every_job_is_refused_is_refused_before_it_runs(launcher, 
     assert not sweep.exists()
 
 
+def test_a_sweep_is_judged_by_its_own_jobs_not_by_older_failures_in_its_folder(tmp_path):
+    """A preset's folder is fixed: a failed run of an earlier sweep that none of this sweep's jobs
+    runs again stays in the table, but this sweep ends ok (it exited 1, saying resume would help)."""
+    assert multirun(tmp_path, "controller=pd", "controller.name=lqr,pd_mine", "seed=0", *TINY).returncode == 1
+    p = multirun(tmp_path, "controller=pd", "seed=0", *TINY, "resume=true")
+    assert p.returncode == 0, p.stderr
+    assert "the folder also holds 1 failed or interrupted run from before this sweep" in p.stdout + p.stderr
+    assert "failed run " not in p.stdout + p.stderr
+    assert (table(tmp_path).drop_duplicates("run")["status"] == "failed").sum() == 1  # still in the table
+    # the failing job itself, again: refused again, and counted
+    p = multirun(tmp_path, "controller=pd", "controller.name=lqr,pd_mine", "seed=0", *TINY, "resume=true")
+    assert p.returncode == 1 and "1 of 3 runs failed" in p.stdout + p.stderr, p.stderr
+
+
 def test_a_refused_sweep_in_the_default_directory_leaves_no_dated_folder(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "plant.m=-1", *TINY], capture_output=True,

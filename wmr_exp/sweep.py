@@ -202,6 +202,25 @@ def count_complete(sweep_dir: Path) -> int:
     return n
 
 
+def _untouched(sweep_dir: Path, runs: list[dict], since: float | None) -> dict[str, str]:
+    """Run -> status of the failed or interrupted runs whose directory nothing has written to
+    since ``since`` (the sweep's start)."""
+    if since is None:
+        return {}
+    out = {}
+    for r in runs:
+        if r["status"] not in ("failed", "interrupted"):
+            continue
+        d = sweep_dir / str(r["run"])
+        try:
+            latest = max([d.stat().st_mtime, *(p.stat().st_mtime for p in d.iterdir())])
+        except (OSError, ValueError):
+            continue
+        if latest < since:
+            out[str(r["run"])] = str(r["status"])
+    return out
+
+
 class SweepCallback(Callback):
     """``hydra.callbacks.sweep`` (conf/config.yaml): progress while a multirun goes on; at its
     end the sweep table, the counts, and a non-zero exit status if a run failed or was
@@ -248,13 +267,26 @@ class SweepCallback(Callback):
         # jobs that left no run directory: a worker stopped by a signal of its own (a SLURM
         # preemption, a kill of one joblib worker) skips the jobs it had not started
         missing = total - n if total is not None and n < total else 0
+        # failed or interrupted runs the folder held before this sweep, which none of its jobs
+        # touched (other values, an earlier sweep into a preset's fixed folder): in the table, but
+        # not this sweep's outcome
+        since = self._progress.t0 - 0.05 if self._progress is not None else None
+        old = _untouched(sweep_dir, aggregate._runs(table), since)
         if counts["failed"]:
-            for run, reason in aggregate.failed_runs(table)[:10]:
+            for run, reason in [fr for fr in aggregate.failed_runs(table) if fr[0] not in old][:10]:
                 log.error("failed run %s: %s", run, reason)
         from . import cli
 
         if cli.signalled() is not None:  # the command line exits with the signal's status
             return
+        if old:
+            log.warning("sweep %s: the folder also holds %d failed or interrupted run%s from before this sweep "
+                        "that none of its jobs ran again (%s): listed in the table, not counted in this sweep's "
+                        "status", sweep_dir, len(old), "" if len(old) == 1 else "s", ", ".join(sorted(old)[:3])
+                        + (", ..." if len(old) > 3 else ""))
+            counts = {**counts}
+            for status in old.values():
+                counts[status] -= 1
         wrong = ([f"{counts['failed']} of {n} runs failed"] if counts["failed"] else []) + (
             [f"{counts['interrupted']} of {n} runs were interrupted"] if counts.get("interrupted") else []) + (
             [f"{missing} of {total} jobs left no run directory (stopped before they started, or given "
