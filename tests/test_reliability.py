@@ -278,7 +278,12 @@ def test_bad_input_subprocess(args, key, tmp_path):
     (["seed=range(0,3,0)"], "seed: the sweep range(0,3,0) cannot be expanded"),
     # the Optuna sweeper's settings (Optuna ended n_trials=0 with a traceback, after the sweep)
     (["+experiment=tune_pd", "hydra.sweeper.n_trials=0"], "hydra.sweeper.n_trials = 0 is not allowed"),
-    (["+experiment=tune_pd", "hydra.sweeper.direction=up"], "hydra.sweeper.direction = 'up' is not allowed")])
+    (["+experiment=tune_pd", "hydra.sweeper.direction=up"], "hydra.sweeper.direction = 'up' is not allowed"),
+    # the plugin asserted these (an empty error line; a traceback after the study's set-up)
+    (["+experiment=tune_pd", "hydra.sweeper.max_failure_rate=2"], "hydra.sweeper.max_failure_rate = 2.0 is not allowed"),
+    (["+experiment=tune_pd", "hydra.sweeper.storage=sqlite:///x.db"], "hydra.sweeper.storage = 'sqlite:///x.db' is not"),
+    # a launcher's settings
+    (["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=0"], "hydra.launcher.timeout_min = 0 is not allowed")])
 def test_refused_multirun_leaves_no_sweep_directory(args, key, tmp_path):
     """A sweep whose check refuses a job before any ran: one line, status 2, and the sweep
     directory it made (Hydra's multirun.yaml only) is gone; an existing one stays."""

@@ -55,10 +55,17 @@ def _count(key: str, value: Any) -> None:
         raise ValueError(f"hydra.sweeper.{key} = {value!r} is not allowed; allowed: an integer ≥ 1")
 
 
-def check(*, direction: Any, n_trials: Any, n_jobs: Any) -> None:
+def check(*, direction: Any, n_trials: Any, n_jobs: Any, max_failure_rate: Any = 0.0, storage: Any = None) -> None:
     """One-line ValueError for a setting the Optuna sweeper cannot run with."""
     _count("n_trials", n_trials)
     _count("n_jobs", n_jobs)
+    if isinstance(max_failure_rate, bool) or not isinstance(max_failure_rate, (int, float)) \
+            or not 0.0 <= max_failure_rate <= 1.0:  # the plugin asserted it, with an empty message
+        raise ValueError(f"hydra.sweeper.max_failure_rate = {max_failure_rate!r} is not allowed; allowed: a number "
+                         f"in [0, 1] (the share of failed trials a batch may have)")
+    if storage is not None:  # optuna 2.10's database storage does not run with SQLAlchemy 2
+        raise ValueError(f"hydra.sweeper.storage = {storage!r} is not allowed; allowed: null (the study in memory; "
+                         f"its results are in optimization_results.yaml)")
     names = [direction] if isinstance(direction, str) or not hasattr(direction, "__iter__") else list(direction)
     names = [getattr(d, "name", d) for d in names]
     if not names or any(d not in DIRECTIONS for d in names):
@@ -68,5 +75,6 @@ def check(*, direction: Any, n_trials: Any, n_jobs: Any) -> None:
 
 class CheckedOptunaSweeper(OptunaSweeper):
     def __init__(self, **kwargs: Any) -> None:
-        check(direction=kwargs.get("direction"), n_trials=kwargs.get("n_trials"), n_jobs=kwargs.get("n_jobs"))
+        check(direction=kwargs.get("direction"), n_trials=kwargs.get("n_trials"), n_jobs=kwargs.get("n_jobs"),
+              max_failure_rate=kwargs.get("max_failure_rate", 0.0), storage=kwargs.get("storage"))
         super().__init__(**kwargs)

@@ -128,6 +128,11 @@ class _Settled:
             raise ValueError(f"hydra.launcher.jobs_per_task must be the number of jobs an array task runs "
                              f"(an integer >= 1), got {k!r}")
         self.jobs_per_task = k
+        t = params.get("timeout_min")
+        least = 0 if self._EXECUTOR == "slurm" else 1  # SLURM's --time=0 is no limit; a local job's 0 killed it
+        if t is not None and (isinstance(t, bool) or not isinstance(t, int) or t < least):
+            raise ValueError(f"hydra.launcher.timeout_min = {t!r} is not allowed; allowed: the minutes a task may "
+                             f"run, an integer >= {least}" + (" (0: no limit)" if least == 0 else ""))
         super().__init__(**params)
 
     def run_batch(self, jobs: List[List[str]], first_idx: int, singleton_state: Dict[type, Singleton]) -> List[JobReturn]:
