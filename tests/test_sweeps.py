@@ -9,6 +9,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -345,6 +346,31 @@ def test_submitit_slurm_runs_the_sweep_as_an_array_job(basic_sweep, tmp_path):
                                       ref[(ref["seed"] == seed) & (ref["controller"] == "pd")][ALL].to_numpy())
     for _, s in summaries(tmp_path / "sweep").values():  # each run in the job's environment
         assert s["environment"]["env"].get("WMR_EXP_SLURM_SETUP") == "ran", s["environment"]
+
+
+@pytest.mark.slow  # waits for the fake array's tasks to end
+def test_ctrl_c_of_a_slurm_sweep_says_how_to_stop_the_array_that_goes_on(tmp_path):
+    """The array job does not stop with the launching process: Ctrl-C said only "interrupted",
+    and a resubmission meanwhile would start the same jobs twice."""
+    from fake_slurm import environment
+
+    slurm = tmp_path / "slurm"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **environment(slurm)}
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "controller=pd", "seed=0,1", "sim.T=300",
+                          "logging.timeseries=false", "hydra/launcher=slurm_cpu", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)
+    deadline = time.monotonic() + 120
+    while not list((slurm / "state").glob("*.sbatch")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # waiting for the tasks' results
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 130, out
+    assert "the array job 1000 goes on in SLURM: scancel 1000 stops it; once it is done, python -m wmr_exp.aggregate " \
+           f"{tmp_path / 'sweep'} makes the table" in out, out
+    while any(f.read_text() in ("PENDING", "RUNNING") for f in (slurm / "state").glob("*.state")) \
+            and time.monotonic() < deadline + 120:  # the tasks end on their own
+        time.sleep(0.2)
 
 
 @pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])

@@ -69,11 +69,25 @@ class SettledSubmititRegistration(SearchPathPlugin):
 
 
 def settle(jobs: Sequence[Any], first_idx: int, overrides: Sequence[Sequence[str]],
-           groups: Optional[Sequence[range]] = None) -> List[JobReturn]:
+           groups: Optional[Sequence[range]] = None, sweep_dir: Any = None) -> List[JobReturn]:
     """Every job's return, in order; a job that ended without one (submitit's
     UncompletedJobError) logged and returned as None, like a job whose run failed.  With
     ``groups`` (``jobs_per_task``) each submitit job is a task that returns the list of its
-    group's returns; a task without its result counts every job of its group so."""
+    group's returns; a task without its result counts every job of its group so.  Stopped while
+    it waits (Ctrl-C), it says how to stop a SLURM array that goes on without it."""
+    try:
+        return _settle(jobs, first_idx, overrides, groups)
+    except KeyboardInterrupt:
+        ids = sorted({str(job.job_id).split("_")[0] for job in jobs if type(job).__name__ == "SlurmJob"})
+        if ids:
+            log.warning(f"the array job{'s' if len(ids) > 1 else ''} {', '.join(ids)} go{'' if len(ids) > 1 else 'es'} "
+                        f"on in SLURM: scancel {' '.join(ids)} stops {'them' if len(ids) > 1 else 'it'}; once "
+                        f"{'they are' if len(ids) > 1 else 'it is'} done, python -m wmr_exp.aggregate {sweep_dir} "
+                        f"makes the table")
+        raise
+
+
+def _settle(jobs, first_idx, overrides, groups):
     import submitit
 
     from wmr_exp.cli import signalled
@@ -176,13 +190,13 @@ class _Settled:
             log.info(f"{n} jobs in {len(groups)} tasks of at most {k} (hydra.launcher.jobs_per_task), each a batch")
             jobs = executor.map_array(self.run_batch, [[list(job_overrides[i]) for i in g] for g in groups],
                                       [initial_job_idx + g[0] for g in groups], [Singleton.get_state()] * len(groups))
-            return settle(jobs, initial_job_idx, job_overrides, groups)
+            return settle(jobs, initial_job_idx, job_overrides, groups, sweep_dir)
         job_params: List[Any] = []
         for idx, overrides in enumerate(job_overrides):
             idx = initial_job_idx + idx
             job_params.append((list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state()))
         jobs = executor.map_array(self, *zip(*job_params))
-        return settle(jobs, initial_job_idx, job_overrides)
+        return settle(jobs, initial_job_idx, job_overrides, sweep_dir=sweep_dir)
 
 
 class SettledLocalLauncher(_Settled, LocalLauncher):
