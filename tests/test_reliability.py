@@ -196,6 +196,10 @@ def test_bad_sweeps_are_one_line_exit_2_and_leave_nothing(args, line, tmp_path, 
     lines = [ln for ln in err.splitlines() if "error" in ln]
     assert code == 2 and len(lines) == 1 and lines[0].startswith(f"wmr_exp: error: {line}"), err
     assert not (tmp_path / "sweep").exists() and "Traceback" not in err + out
+    import threading
+
+    # no progress line left running (it went on logging into the next tests' output)
+    assert not [t for t in threading.enumerate() if t.name == "sweep-progress" and t.is_alive()]
 
 
 def test_enough_bad_inputs():

@@ -445,6 +445,9 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
             code = EXIT_FAILED
     finally:
+        from .progress import stop_all
+
+        stop_all()  # a sweep refused after it started left its progress line running (in process)
         _forget_hydra_job()
         for s, h in previous_handlers.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)

@@ -193,6 +193,7 @@ class SweepProgress:
             return
         self._thread = threading.Thread(target=self._loop, name="sweep-progress", daemon=True)
         self._thread.start()
+        _RUNNING.add(self)
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period):
@@ -202,5 +203,16 @@ class SweepProgress:
 
     def stop(self) -> None:
         self._stop.set()
+        _RUNNING.discard(self)
         if self._thread is not None:
             self._thread.join(timeout=5)
+
+
+#: the progress threads running in this process: a sweep refused or failed after it started
+#: has no end to stop its own, and the command line stops them as it ends (stop_all)
+_RUNNING: set = set()
+
+
+def stop_all() -> None:
+    for p in list(_RUNNING):
+        p.stop()
