@@ -150,8 +150,9 @@ BAD = [
     # the schemas are not options of their groups (group schema), nor options on their own
     (["controller=base_pd"], "controller/base_pd"),
     (["controller=pd_schema"], "actor_critic_plus, lqr"),
-    (["schema=pd"], "schema"),
-    (["+schema=pd"], "Key 'schema' not in 'Config'"),
+    (["schema=pd"], "schema: group schema holds the typed schemas that the options of the other groups build "
+                    "on; it is not a choice; allowed: an option of controller, disturbance,"),
+    (["+schema=pd"], "schema=pd: group schema holds the typed schemas"),
     (["controller.name=???"], "controller.name has no value"),  # a required value left unset
     # a plant or controller named after another option of its group (the name labels tables)
     (["plant.name=textbook"], "plant.name = textbook is not allowed; allowed: a name of this plant's own (it is "

@@ -116,6 +116,11 @@ def one_line(exc: BaseException) -> str:
     return line
 
 
+#: group schema chosen as if it were an option group (``schema=pd`` or ``+schema=pd``)
+_SCHEMA = re.compile(r"^In 'schema/([^']+)'|^Could not override 'schema'\.()")
+_SCHEMA_USERS = ("controller", "disturbance", "logging", "plant", "sim", "trajectory")
+
+
 def _one_line(exc: BaseException) -> str:
     from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
     from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
@@ -146,6 +151,11 @@ def _one_line(exc: BaseException) -> str:
         if os.path.isdir(os.path.join(str(CONF_DIR), key.lstrip("+~"))):  # a config group: one option a run
             return line
         return f"{line}; a list is {key}=[{value}], a string {key}='{value}'"
+    m = _SCHEMA.search(_first(str(exc)))
+    if m:  # Hydra offered +schema=NAME, which fails on a key the config does not have
+        return (f"schema{'=' + m.group(1) if m.group(1) else ''}: group schema holds the typed schemas that the options of the "
+                f"other groups build on; it is not a choice; allowed: an option of {', '.join(_SCHEMA_USERS)} "
+                f"(python -m wmr_exp --help lists them)")
     m = re.match(r"Could not override '([^']+)'\. No match in the defaults list\.", _first(str(exc)))
     if m and _group_options(m.group(1)):  # a group no option of which is chosen by default
         group = m.group(1)
