@@ -170,7 +170,22 @@ def test_extrapolation_alone_is_not_enough():
     """ERRATA: extrapolation without forgetting was still 70% off at 20 s."""
     sc, res = run_sc("controller=actor_critic", "controller.extrapolation.n=5")
     assert res.ok
-    assert 0.5 < summarize(res.frame(), sc.controller)["W_err"] < 0.9
+    # 0.698 here; half or twice the extrapolation gain gives 0.86 or 0.55
+    assert 0.65 < summarize(res.frame(), sc.controller)["W_err"] < 0.75
+
+
+def test_the_errata_remedy_reproduces_its_independent_measurement():
+    """ERRATA's independent check: extrapolation on a 5x5 grid (gain 1) with forgetting 1 1/s on Γ
+    took Ŵc within 1.4% of W* by 10 s and to W* by 20 s, pose error 0.08 at 5 s."""
+    sc, res = run_sc("controller=actor_critic", "controller.extrapolation.n=5", "controller.forgetting=1.0")
+    assert res.ok
+    f = res.frame()
+    wc = f[["Wc_0", "Wc_1", "Wc_2"]].to_numpy()
+    err = np.linalg.norm(wc - sc.controller.W_star, axis=1) / np.linalg.norm(sc.controller.W_star)
+    k10 = int(np.argmin(np.abs(f.t.to_numpy() - 10.0)))
+    assert 0.010 < err[k10] < 0.018, err[k10]  # 1.35% here
+    assert err[-1] < 1e-3, err[-1]
+    assert 0.07 < pose_norm(f, 5.0) < 0.09  # 0.083 here
 
 
 def test_negative_control_forgetting_without_excitation_does_not_reach_w_star():

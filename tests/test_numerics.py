@@ -236,6 +236,27 @@ def test_sampled_mode_converges_to_continuous_as_period_shrinks():
     assert 1.6 < errs[0] / errs[1] < 2.6 and 1.6 < errs[1] / errs[2] < 2.6, errs
 
 
+# the learner's stiff transient (README, "Execution modes") is first order only below ~2 ms
+@pytest.mark.parametrize("controller,periods", [("lqr", (0.01, 0.005, 0.0025)),
+                                                pytest.param("actor_critic_plus", (0.001, 0.0005, 0.00025),
+                                                             marks=pytest.mark.slow)])
+def test_sampled_mode_with_observer_and_learner_converges_to_continuous(controller, periods):
+    """PD above runs without the observer: here the held measurements also drive the observer
+    (and the learner), so a slip in what the sampled loop holds shows as an error that does not
+    shrink with the period."""
+    common = (f"controller={controller}", "controller.observer=true", "disturbance=bias", "sim.T=2")
+    _, rc = sim(*common, "sim.dt=0.04", "sim.rtol=1e-10")
+    states = [slice(cl.S_X, cl.S_X + 3), slice(cl.S_DHAT, cl.S_DHAT + 2)]
+    if controller == "actor_critic_plus":
+        states.append(slice(cl.S_WC, cl.S_WC + 3))
+    errs = []
+    for dt in periods:
+        _, rs = sim(*common, "sim=sampled", f"sim.dt={dt}")
+        assert rs.ok
+        errs.append(max(np.abs(rs.signals[-1, s] - rc.signals[-1, s]).max() for s in states))
+    assert 1.6 < errs[0] / errs[1] < 2.6 and 1.6 < errs[1] / errs[2] < 2.6, errs
+
+
 def test_observer_converges_at_the_rate_xi_for_a_constant_disturbance():
     _, r = sim("disturbance=bias", "controller.xi=[10.0,3.0]", "sim.T=3", "sim.rtol=1e-10",
                "sim.atol=1e-12")
