@@ -147,6 +147,15 @@ def test_the_page_says_what_every_condition_shares(report):
     assert build.shared_settings(loading.group(runs)) == " Shared by every condition: T = 5 s."
     runs = [_run(c, 0, **{"sim.q0_spread": (0.5, 0.5, 3.0)}) for c in ("pd", "lqr")]
     assert build.shared_settings(loading.group(runs)) == " Shared by every condition: T = 20 s, q0_spread = [0.5,0.5,3]."
+    # the MLP learner runs as a digital controller beside continuous ones: the line says which
+    runs = [_run("pd", 0, **{"sim.mode": "continuous", "sim.dt": 0.005}),
+            _run("mlp_actor_critic", 0, **{"sim.mode": "sampled", "sim.dt": 0.005})]
+    assert build.shared_settings(loading.group(runs)) == (
+        " Shared by every condition: T = 20 s, continuous mode except mlp_actor_critic (sampled: a digital "
+        "controller, tick 5 ms).")
+    # a condition listed but not counted in means (interrupted) is named too
+    runs[1].status = "interrupted"
+    assert "except mlp_actor_critic (sampled" in build.shared_settings(loading.group(runs))
 
 
 def test_index_table_has_each_controller_with_its_seed_count(report, sweep):
@@ -1250,6 +1259,21 @@ def test_each_per_run_claim_separates_runs_where_it_holds_from_runs_where_it_doe
     if key == "observer":
         with pytest.raises(claims.NotCovered, match="no observer"):
             check(_synthetic_run(observer=False))
+
+
+@pytest.mark.parametrize("key", ["observer", "tracking_5s"])
+def test_the_claims_after_5_s_need_one_period_of_the_disturbance_after_5_s(key):
+    check = next(c for c in claims.CLAIMS if c.key == key).check
+    with pytest.raises(claims.NotCovered, match="one period of the disturbance"):
+        check(_synthetic_run(T=11.0, d_hat_gain=0.95, err=0.01))
+    assert check(_synthetic_run(T=11.5, d_hat_gain=0.95, err=0.01)).holds is True
+
+
+def test_weights_still_moving_are_not_where_they_converge():
+    # the actor 3 % from the critic: both within 5 % of the paper's values, but not settled
+    check = next(c for c in claims.CLAIMS if c.key == "weights_value").check
+    c = check(_synthetic_run(w=PAPER_W, wa=tuple(1.03 * v for v in PAPER_W)))
+    assert c.holds is False and "have not settled" in c.text
 
 
 def test_the_two_claims_on_the_settled_weights_need_the_same_horizon():

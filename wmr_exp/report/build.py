@@ -186,6 +186,9 @@ def shared_settings(conds) -> str:
     usable = [c for c in conds if c.n]
     parts = []
     for key, form in SHARED:
+        if key == "sim.mode":
+            parts.extend(_modes(conds))
+            continue
         vals = {repr(c.flat.get(key)) for c in usable}
         v = usable[0].flat.get(key) if usable else None
         if len(vals) != 1 or v is None:
@@ -195,6 +198,23 @@ def shared_settings(conds) -> str:
         parts.append(form.format(float(v) if key == "sim.T" else
                                  loading._fmt_value(v) if key.startswith("sim.q0") else v))
     return f" Shared by every condition: {', '.join(parts)}." if parts else ""
+
+
+def _modes(conds) -> list[str]:
+    """The execution mode, as one shared setting or, where conditions differ (the MLP learner
+    always runs as a digital controller), which ran sampled and at what tick: results of the
+    two modes differ in the transient (README, "Execution modes").  Every condition the tables
+    list counts here, counted in means or not."""
+    listed = [c for c in conds if c.flat.get("sim.mode") is not None]
+    modes = {c.flat["sim.mode"] for c in listed}
+    if not modes:
+        return []
+    if len(modes) == 1:
+        return [f"{modes.pop()} mode"]
+    sampled = [c for c in listed if c.flat["sim.mode"] == "sampled"]
+    ticks = {float(c.flat["sim.dt"]) for c in sampled if c.flat.get("sim.dt") is not None}
+    tick = f", tick {ticks.pop() * 1e3:g} ms" if len(ticks) == 1 else ""
+    return [f"continuous mode except {', '.join(c.label for c in sampled)} (sampled: a digital controller{tick})"]
 
 
 def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: int = 1) -> Context:

@@ -48,6 +48,10 @@ VERDICTS = ("reproduced", "not reproduced", "not covered")
 # Shortest horizon on which the index comparison of Fig. 12 (and the asymptotic claims) are judged:
 # the paper's figures run well past its 5 s marks into steady state; its T is not stated (ERRATA).
 MIN_COMPARE_T = 10.0
+# "After 5 s ..." is judged over at least one period of the paper's disturbance (Eq. (36), 1 rad/s):
+# over a shorter window the verdict turned with the horizon (the observer's lag over [5, 6] s was
+# 24 % of RMS(d), over [5, 8] and [5, 20] s 9-10 %)
+AFTER_5S_T = 5.0 + 2.0 * math.pi
 
 
 def _equal(a, b) -> bool:
@@ -137,7 +141,11 @@ def weights_value(run) -> Check:
     wp = np.asarray(W_PAPER)
     rc = float(np.linalg.norm(wc - wp) / np.linalg.norm(wp))
     ra = float(np.linalg.norm(wa - wp) / np.linalg.norm(wp))
-    return Check(max(rc, ra) <= 0.05, max(rc, ra), f"Ŵc(T) = {_v(wc)}, {rc:.0%} from the paper's; Ŵa {ra:.0%}")
+    # "converged to": weights still moving at T are not where they converge, wherever they are
+    settled = weights_settle(run).holds
+    return Check(max(rc, ra) <= 0.05 and settled, max(rc, ra),
+                 f"Ŵc(T) = {_v(wc)}, {rc:.0%} from the paper's; Ŵa {ra:.0%}"
+                 + ("" if settled else "; the weights have not settled (claim above), so these are not their limit"))
 
 
 def weights_optimal(run) -> Check:
@@ -151,7 +159,7 @@ def weights_optimal(run) -> Check:
 def observer_converges(run) -> Check:
     if not run.flat.get("controller.observer", True):
         raise NotCovered("this controller has no observer")
-    _need(run, 6.0, "to judge t ≥ 5 s")
+    _need(run, AFTER_5S_T, "to judge t ≥ 5 s over one period of the disturbance (2π s)")
     f = _after(run, 5.0)
     ratios = []
     for i in (1, 2):
@@ -162,7 +170,7 @@ def observer_converges(run) -> Check:
 
 
 def tracking_after_5s(run) -> Check:
-    _need(run, 6.0, "to judge t ≥ 5 s")
+    _need(run, AFTER_5S_T, "to judge t ≥ 5 s over one period of the disturbance (2π s)")
     f = _after(run, 5.0)
     exy = float(np.max(np.hypot(f["e_x"], f["e_y"])))
     eth = float(np.max(np.abs(f["e_theta"])))
