@@ -931,6 +931,25 @@ def test_the_torque_figure_shows_the_applied_torque_where_a_limit_clips_it(tmp_p
     assert drawn == [[["-"], ["-"]], [["-", "--"], ["-", "--"]]]
 
 
+def test_the_torque_figure_marks_a_spike_its_clipped_axis_leaves_out(tmp_path, monkeypatch):
+    """A start-up spike (the learners' first milliseconds: 57.7 N m in a run whose torque stays
+    under 2 N m after) is clipped from the axis; the peak index counts it, so the figure says it."""
+    from wmr_exp.report import figures, style
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        [([tx.get_text() for tx in ax.texts], [ln.get_marker() for ln in ax.get_lines()]) for ax in fig.axes]) or [])
+    t = np.linspace(0.0, 20.0, 4001)
+    tau = np.sin(t)
+    spiky = tau.copy()
+    spiky[:3] = [-57.7, -20.0, -3.0]
+    figures.fig_torques(tmp_path / "a", pd.DataFrame({"t": t, "tau_1": spiky, "tau_2": tau}), "#000000", ("png",),
+                        t_explore=None)
+    (first, second), = drawn
+    assert first[0] == ["off scale: peak -57.7 N m at t = 0 s"] and "v" in first[1] and "^" not in first[1]
+    assert second == ([], ["None"])  # nothing clipped there
+
+
 def test_the_disturbance_figure_adds_the_lumped_disturbance_only_where_it_differs_from_d(tmp_path, monkeypatch):
     from wmr_exp.report import figures, style
 

@@ -492,6 +492,35 @@ def test_completed_checks_status_metrics_and_config(tmp_path):
     assert sweep.completed(tmp_path, cfg) is None
 
 
+@pytest.mark.parametrize("name", ["timeseries.parquet", "signals.mcap"])
+def test_a_run_whose_signal_file_was_removed_or_cut_is_not_complete(name, tmp_path):
+    both = ("sim.T=0.3", "logging.timeseries=true", "logging.mcap=true")
+    cfg = make_cfg("controller=pd", *both)
+    run(cfg, tmp_path)
+    whole = (tmp_path / name).read_bytes()
+    for spoiled in (b"", whole[:1000], whole[:-1], b"x" + whole[1:]):
+        (tmp_path / name).write_bytes(spoiled)
+        assert sweep.completed(tmp_path, cfg) is None, len(spoiled)
+    (tmp_path / name).unlink()
+    assert sweep.completed(tmp_path, cfg) is None
+    (tmp_path / name).write_bytes(whole)
+    assert sweep.completed(tmp_path, cfg) is not None
+    # a run that was told not to write the file is complete without it
+    off = "logging.timeseries=false" if name == "timeseries.parquet" else "logging.mcap=false"
+    other = tmp_path / "off"
+    run(make_cfg("controller=pd", *both, off), other)
+    assert not (other / name).exists() and sweep.completed(other, make_cfg("controller=pd", *both, off)) is not None
+
+
+def test_the_config_digest_leaves_out_the_keys_that_change_no_result(tmp_path):
+    # a run re-made by resume=true (or with another progress period) has its first run's digest
+    run(make_cfg("controller=pd", *TINY), tmp_path / "a")
+    run(make_cfg("controller=pd", *TINY, "resume=true", "logging.progress=5"), tmp_path / "b")
+    run(make_cfg("controller=pd", *TINY, "seed=1"), tmp_path / "c")
+    sha = [json.loads((tmp_path / d / "summary.json").read_text())["config_sha256"] for d in "abc"]
+    assert sha[0] == sha[1] != sha[2]
+
+
 def test_aggregate_reports_corrupt_run_files_as_failed_runs(tmp_path):
     good = tmp_path / "0_seed=0"
     run(make_cfg("controller=pd", *TINY), good)

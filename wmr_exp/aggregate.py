@@ -37,7 +37,7 @@ from pathlib import Path
 import yaml
 
 from .metrics import ERROR_INDICES, ERRORS, RUN_INDICES
-from .sweep import NEUTRAL
+from .rundir import NEUTRAL
 
 TABLE_NAME = "sweep_metrics"
 LABELS = ("plant", "disturbance", "trajectory", "controller", "seed")

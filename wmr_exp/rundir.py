@@ -341,6 +341,25 @@ def _absolute_searchpath(override: str, cwd: str) -> str:
     return re.sub(r"file://([^,\]\s'\"]+)", fix, override)
 
 
+#: config keys that never change a run's results: left out of its digest, and a run directory
+#: made with other values of them is still complete for resume (wmr_exp.sweep)
+NEUTRAL = ("resume", "logging.progress")
+
+
+def without_neutral(config: dict) -> dict:
+    """The config as summary.json stores it (JSON round trip), less the NEUTRAL keys."""
+    config = json.loads(json.dumps(config))
+    for key in NEUTRAL:
+        *path, leaf = key.split(".")
+        node = config
+        for part in path:
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return config
+
+
 def config_digest(config: dict) -> str:
-    """sha256 of the resolved config (canonical JSON): equal digests, equal configs."""
-    return hashlib.sha256(json.dumps(_clean(config), sort_keys=True).encode()).hexdigest()
+    """sha256 of the resolved config (canonical JSON) less the NEUTRAL keys: equal digests, equal
+    results (a run resumed with resume=true has its first run's digest)."""
+    return hashlib.sha256(json.dumps(without_neutral(_clean(config)), sort_keys=True).encode()).hexdigest()

@@ -1,8 +1,9 @@
 """Multirun sweeps: resume, failure isolation, progress and the end-of-sweep table.
 
 * A run directory is *complete* when its summary.json has a final status (``ok`` or
-  ``diverged``) for the same resolved config (keys that cannot change results aside) and its
-  metrics.csv is present; both are written atomically, so present means whole.  With
+  ``diverged``) for the same resolved config (keys that cannot change results aside), its
+  metrics.csv reads, and the signal files its config asked for end as their formats end; all
+  are written atomically, so one missing or cut was damaged after the run.  With
   ``resume=true`` the job of a complete run directory is skipped.
 * Inside a multirun a run that raises is recorded (summary.json, status ``failed``) and the job
   returns normally, so the other jobs go on; :class:`SweepCallback` then counts the failures
@@ -27,8 +28,6 @@ log = logging.getLogger("wmr_exp.sweep")
 
 FINAL = ("ok", "diverged")
 STATUSES = ("ok", "diverged", "failed")
-# Config keys that never change a run's results (so they do not make a run directory stale).
-NEUTRAL = ("resume", "logging.progress")
 
 
 class SweepFailed(SystemExit):
@@ -40,16 +39,10 @@ class SweepFailed(SystemExit):
 
 
 def _comparable(config: dict) -> dict:
-    """The config as summary.json stores it (JSON round trip), less the NEUTRAL keys."""
-    config = json.loads(json.dumps(config))
-    for key in NEUTRAL:
-        *path, leaf = key.split(".")
-        node = config
-        for part in path:
-            node = node.get(part, {}) if isinstance(node, dict) else {}
-        if isinstance(node, dict):
-            node.pop(leaf, None)
-    return config
+    """The config as summary.json stores it, less the keys that never change results."""
+    from .rundir import without_neutral
+
+    return without_neutral(config)
 
 
 def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
@@ -64,6 +57,8 @@ def completed(run_dir: str | Path, cfg: DictConfig) -> dict | None:
     if not isinstance(summary, dict):  # valid JSON but no summary ([], "ok"): not complete
         return None
     if summary.get("status") not in FINAL or not _readable_metrics(run_dir / "metrics.csv"):
+        return None
+    if not _whole_signals(run_dir, summary):
         return None
     current = _clean(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     if _comparable(summary.get("config") or {}) != _comparable(current):
@@ -121,6 +116,31 @@ def _readable_metrics(path: Path) -> bool:
         _read_metrics(path)
     except (OSError, ValueError):
         return False
+    return True
+
+
+def _whole_signals(run_dir: Path, summary: dict) -> bool:
+    """The signal files the run's config asked for are there and end as their formats end
+    (Parquet's and MCAP's closing magic): each is written whole under a temporary name, so one
+    missing or cut was removed or damaged after the run, which then is not complete."""
+    from .mcap_log import MAGIC
+
+    if summary.get("t_end") is None:  # no sample: nothing to write
+        return True
+    logging_cfg = (summary.get("config") or {}).get("logging") or {}
+    wanted = [("timeseries.parquet", b"PAR1")] if logging_cfg.get("timeseries", True) else []
+    if logging_cfg.get("mcap", True):
+        wanted.append(("signals.mcap", MAGIC))
+    for name, magic in wanted:
+        try:
+            with open(run_dir / name, "rb") as f:
+                if f.read(len(magic)) != magic:
+                    return False
+                f.seek(-len(magic), 2)
+                if f.read() != magic:
+                    return False
+        except OSError:
+            return False
     return True
 
 

@@ -222,7 +222,9 @@ def fig_torques(stem, frame, color, formats, *, t_explore: float | None):
         if applied:
             ax.plot(t, frame[f"tau_applied_{i}"], **APPLIED)
         ax.set_ylabel(rf"$\tau_{name}$ [N m]")
-        clipped |= _robust_ylim(ax, frame[f"tau_{i}"])
+        if _robust_ylim(ax, frame[f"tau_{i}"]):
+            clipped = True
+            _mark_off_scale(ax, t, frame[f"tau_{i}"].to_numpy(), "N m")
     _t_axis(axes, t)
     h = [Line2D([], [], color=color, label=r"commanded wheel torque $\tau$")]
     if applied:
@@ -232,8 +234,26 @@ def fig_torques(stem, frame, color, formats, *, t_explore: float | None):
     _legend_top(fig, h)
     if clipped:
         # above the axes, where the layout leaves room (at the figure's foot it overlapped "t [s]")
-        axes[0, 0].set_title("y range clipped to the 0.5–99.5 % band", loc="right", fontsize=6, color="0.4", pad=2)
+        axes[0, 0].set_title("y range clipped to the 0.5–99.5 % band; ▲▼ off-scale samples", loc="right",
+                             fontsize=6, color="0.4", pad=2)
     return style.save(fig, stem, formats)
+
+
+def _mark_off_scale(ax, t, y, unit):
+    """Samples beyond a clipped y range as markers on its edge, and the extreme's value: the
+    run's peak and effort indices count a start-up spike that the clipped axis would hide."""
+    lo, hi = ax.get_ylim()
+    ok = np.isfinite(y)
+    above, below = ok & (y > hi), ok & (y < lo)
+    edge = dict(clip_on=False, markersize=3, linestyle="none", color="0.25", zorder=5)
+    if above.any():
+        ax.plot(t[above], np.full(int(above.sum()), hi), marker="^", **edge)
+    if below.any():
+        ax.plot(t[below], np.full(int(below.sum()), lo), marker="v", **edge)
+    k = int(np.nanargmax(np.where(ok, np.abs(y), -np.inf)))
+    ax.text(0.99, 0.96, f"off scale: peak {y[k]:.3g} {unit} at t = {t[k]:.3g} s", transform=ax.transAxes,
+            ha="right", va="top", fontsize=6, color="0.25",
+            bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
 
 
 @style.styled

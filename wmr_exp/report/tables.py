@@ -271,8 +271,10 @@ def run_level_table(conds) -> Table | None:
     note = ("J: the paper's cost (27) accumulated over the run, with the run's own Q, R. It prices only "
             "the optimal-control torque τ_o, which is PD's whole torque but leaves out the observer's, "
             "feedforward and probing torques of the other controllers: between controllers, compare "
-            "J of τ applied, the same cost of the applied torques. Effort and chattering of the applied "
-            "torques; from metrics.csv.")
+            "J of τ applied, the same cost of the applied torques. Effort, chattering and peak of the applied "
+            "torques over the whole run, its first instants included: a start-up spike (the learners' "
+            "first milliseconds) can make most of them, and Fig. 10 marks it where its axis leaves it out; "
+            "from metrics.csv.")
     weights: dict = {}
     for c in conds:
         if c.n:
