@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 log = logging.getLogger("wmr_exp.sweep")
 
 FINAL = ("ok", "diverged")
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # mcap_log.MAGIC, not imported: resume loads no engine module
 STATUSES = ("ok", "diverged", "failed")
 
 
@@ -123,14 +124,12 @@ def _whole_signals(run_dir: Path, summary: dict) -> bool:
     """The signal files the run's config asked for are there and end as their formats end
     (Parquet's and MCAP's closing magic): each is written whole under a temporary name, so one
     missing or cut was removed or damaged after the run, which then is not complete."""
-    from .mcap_log import MAGIC
-
     if summary.get("t_end") is None:  # no sample: nothing to write
         return True
     logging_cfg = (summary.get("config") or {}).get("logging") or {}
     wanted = [("timeseries.parquet", b"PAR1")] if logging_cfg.get("timeseries", True) else []
     if logging_cfg.get("mcap", True):
-        wanted.append(("signals.mcap", MAGIC))
+        wanted.append(("signals.mcap", MCAP_MAGIC))
     for name, magic in wanted:
         try:
             with open(run_dir / name, "rb") as f:
