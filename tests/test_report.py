@@ -1429,6 +1429,31 @@ def test_paths_of_very_different_extents_get_axes_per_panel(monkeypatch):
                 assert x0 < 0 < s < x1 and x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(1.1 * s)
 
 
+def test_every_column_of_the_paths_grid_has_its_x_ticks_and_label(monkeypatch):
+    """Four conditions in three columns: the second row has one panel, so the panels above its
+    empty slots are their columns' lowest and carry the x ticks and label (they had none)."""
+    import pandas as pd
+
+    from wmr_exp.report import figures, style
+
+    def cond(label):
+        t = np.linspace(0.0, 1.0, 21)
+        sig = pd.DataFrame({"t": t, "x": t, "y": 0.1 * t ** 2, "x_d": t, "y_d": 0 * t})
+        return types.SimpleNamespace(label=label, controller="pd", n=1, included=[types.SimpleNamespace(signals=sig)],
+                                     counted="n=1")
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(fig) or [])
+    conds = [cond(f"c{k}") for k in range(4)]
+    figures.fig_overlay_paths(Path("unused"), conds, {c.label: "#333333" for c in conds}, ("png",))
+    (fig,) = drawn
+    fig.canvas.draw()
+    panels = {ax.get_title(): ax for ax in fig.axes if ax.get_visible() and ax.get_title()}
+    labelled = {t for t, ax in panels.items()
+                if ax.get_xlabel() == "x [m]" and any(lb.get_visible() and lb.get_text() for lb in ax.get_xticklabels())}
+    assert labelled == {"c1 (n=1)", "c2 (n=1)", "c3 (n=1)"}, labelled
+
+
 def test_runs_that_differ_only_in_an_unset_preset_variable_are_one_condition():
     """A preset's vars.q=5 (which sets Q = 5 I) beside plain runs with that Q: one condition,
     named by the variable; a variable set to two values keeps two conditions."""

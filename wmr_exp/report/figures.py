@@ -571,7 +571,11 @@ def fig_overlay_paths(stem, conds, colors, formats):
         axes[0, 0].set_ylim(y0, y1)
     for ax in axes.flat:
         ax.set_aspect("equal", adjustable="box")
-    for ax in (axes[-1, :] if shared else axes.flat):  # unshared: each panel its own scale
+    # shared: the lowest panel of each column carries its x ticks and label (Matplotlib labels only
+    # the last row, so a column whose last slot is empty had none); unshared: every panel
+    lowest = [axes[max(i for i in range(nrows) if i * ncols + j < len(shown)), j] for j in range(ncols)]
+    for ax in (lowest if shared else axes.flat):
+        ax.xaxis.set_tick_params(labelbottom=True)
         ax.set_xlabel("x [m]")
     for ax in axes[:, 0]:
         ax.set_ylabel("y [m]")
