@@ -31,6 +31,15 @@ CONTROLLERS = ("actor_critic", "pd")
 SEEDS = (0, 1)
 
 
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """Tests that catch figures before they are saved leave them open; close them after each."""
+    yield
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
     root = tmp_path_factory.mktemp("sweep")
@@ -196,6 +205,9 @@ def test_diverged_run_is_listed_and_excluded_from_means(report, sweep):
     assert "7" not in pd_rows["seeds"].iloc[0].split()
     stopped = runs[runs["status"] == "interrupted"]
     assert len(stopped) == 1 and stopped.iloc[0]["seed"] == 8 and not stopped.iloc[0]["included"]
+    # its files cover the samples it reached: its own page, with its status (not in any mean)
+    (page_file,) = (out / "runs").glob("*91_interrupted*.html")
+    assert "SIGTERM at t = 0.4 s" in page_file.read_text() and "fig10_torques" in page_file.read_text()
     page = (out / "index.html").read_text()
     assert "diverged" in page and "failed" in page
     # the count says what it leaves out, wherever a count is shown

@@ -84,7 +84,8 @@ class Run:
 
     @property
     def readable(self) -> bool:
-        return self.status in ("ok", "diverged") and self.signals is not None
+        # an interrupted run's files cover the samples it reached: a page of its own, no means
+        return self.status in ("ok", "diverged", "interrupted") and self.signals is not None
 
     @property
     def learner_signals_missing(self) -> bool:
@@ -283,14 +284,14 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
         except yaml.YAMLError:
             run.overrides = []
     run.reason = str(summary.get("reason") or "")
-    if status not in ("ok", "diverged"):  # failed, interrupted, ...: listed, never read further
+    if status not in ("ok", "diverged", "interrupted"):  # failed, ...: listed, never read further
         run.status = status
         return run
     def unusable(why: str) -> Run:
-        # a diverged run stays diverged (one that diverged at t = 0 has no samples to read); an
-        # ok run whose files cannot be read is skipped
-        if status == "diverged":
-            run.status = "diverged"
+        # a diverged or interrupted run keeps its status (one that diverged at t = 0 has no
+        # samples to read); an ok run whose files cannot be read is skipped
+        if status in ("diverged", "interrupted"):
+            run.status = status
             run.reason = f"{run.reason}; {why}" if run.reason else why
         else:
             run.reason = why
@@ -308,8 +309,9 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
     try:
         _check_signals(frame)
     except ValueError as exc:
-        if status == "diverged" and len(frame) < 2:  # a run that stopped at its first sample
-            return unusable("no signals to draw (it diverged at its first sample)")
+        if status in ("diverged", "interrupted") and len(frame) < 2:  # stopped at its first sample
+            return unusable(f"no signals to draw (it {'diverged' if status == 'diverged' else 'stopped'} "
+                            "at its first sample)")
         return unusable(f"unusable signals ({exc})")
     run.signals = frame[[c for c in KEPT_SIGNALS if c in frame.columns]].copy()
     run.frame = frame if keep_frame else None
