@@ -333,6 +333,8 @@ def claims_table(conds) -> tables.Table:
     return tables.Table("claims", "Paper vs reproduction: each quantitative claim and its verdict", cols,
                         [[r[c] for c in cols] for r in rows], pd.DataFrame(rows), align="l" * len(cols),
                         latex_spec="p{3.2cm}p{1.5cm}p{3.4cm}p{2.0cm}p{4.0cm}p{1.6cm}",
-                        note="reproduced: the criterion holds for every seed of the condition; not reproduced: it "
-                             "fails for at least one; not covered: these runs cannot tell (no such run, another "
-                             "scenario, or too short a horizon).")
+                        note="reproduced: the criterion holds for every seed of the condition (the comparisons "
+                             "with PD: for the conditions' means over their seeds); not reproduced: it fails for at "
+                             "least one; not covered: these runs cannot tell (no such run, another scenario, or too "
+                             "short a horizon). On a deterministic scenario every seed is the same run: 'all n "
+                             "seeds alike' says so.")
