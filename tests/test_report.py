@@ -1305,6 +1305,15 @@ def test_weights_still_moving_are_not_where_they_converge():
     check = next(c for c in claims.CLAIMS if c.key == "weights_value").check
     c = check(_synthetic_run(w=PAPER_W, wa=tuple(1.03 * v for v in PAPER_W)))
     assert c.holds is False and "have not settled" in c.text
+    # settled late (the actor joins the critic at 11.6 s, after the 2 s the paper says): their limit
+    r = _synthetic_run(w=PAPER_W)
+    early = r.signals["t"] < 11.6
+    for i in range(3):
+        r.signals.loc[early, f"Wa_{i}"] *= 1.5
+    c = check(r)
+    assert c.holds is True and "not settled" not in c.text, c.text
+    settle = next(c for c in claims.CLAIMS if c.key == "weights_settle").check(r)
+    assert settle.holds is False and "settled by t = 11.6 s" in settle.text, settle.text
 
 
 def test_the_two_claims_on_the_settled_weights_need_the_same_horizon():

@@ -109,6 +109,23 @@ def _v(x):
 
 
 # ---- per-run checks -------------------------------------------------------------------------------
+def _settled_at(run) -> tuple[float | None, bool]:
+    """(when the weights have settled: from the last time either leaves its 2 % band around its
+    final value or the two differ by more than 2 %; None if not by the end, whether Ŵa and Ŵc
+    still differ by more than 2 % at the end)."""
+    nrm = np.linalg.norm
+    full = run.signals
+    Wc, Wa, t = _w(full, "Wc"), _w(full, "Wa"), full["t"].to_numpy()
+    apart = nrm(Wa - Wc, axis=1) > 0.02 * np.maximum(nrm(Wc, axis=1), 1e-12)
+    bad = ((nrm(Wc - Wc[-1], axis=1) > 0.02 * nrm(Wc[-1])) | (nrm(Wa - Wa[-1], axis=1) > 0.02 * nrm(Wa[-1]))
+           | apart)
+    idx = np.flatnonzero(bad)
+    # at the last sample only the gap can be out of its band (each weight is at its final value)
+    if not idx.size:
+        return float(t[0]), bool(apart[-1])
+    return (float(t[idx[-1] + 1]) if idx[-1] + 1 < len(t) else None), bool(apart[-1])
+
+
 def weights_settle(run) -> Check:
     _need(run, 5.0, "to see the weights after 2 s")
     f = _after(run, 2.0)
@@ -118,18 +135,10 @@ def weights_settle(run) -> Check:
     dev_a = float(np.max(nrm(wa - wa[-1], axis=1)) / max(nrm(wa[-1]), 1e-12))
     gap = float(np.max(nrm(wa - wc, axis=1) / np.maximum(nrm(wc, axis=1), 1e-12)))
     worst = max(dev_c, dev_a, gap)
-    # when both have settled: the last time either leaves its 2 % band or the two differ by > 2 %
-    full = run.signals
-    Wc, Wa, t = _w(full, "Wc"), _w(full, "Wa"), full["t"].to_numpy()
-    apart = nrm(Wa - Wc, axis=1) > 0.02 * np.maximum(nrm(Wc, axis=1), 1e-12)
-    bad = ((nrm(Wc - Wc[-1], axis=1) > 0.02 * nrm(Wc[-1])) | (nrm(Wa - Wa[-1], axis=1) > 0.02 * nrm(Wa[-1]))
-           | apart)
-    idx = np.flatnonzero(bad)
-    # at the last sample only the gap can be out of its band (each weight is at its final value)
-    settled = (f"settled by t = {t[idx[-1] + 1]:.3g} s" if idx.size and idx[-1] + 1 < len(t)
-               else ("settled from the start" if not idx.size else
-                     "not settled by the end: Ŵa and Ŵc still differ by more than 2 %"
-                     if apart[-1] else "not settled by the end"))
+    at, apart = _settled_at(run)
+    settled = ("not settled by the end: Ŵa and Ŵc still differ by more than 2 %" if at is None and apart
+               else "not settled by the end" if at is None
+               else "settled from the start" if at <= float(run.signals["t"].iloc[0]) else f"settled by t = {at:.3g} s")
     return Check(worst <= 0.02, worst,
                  f"for t ≥ 2 s: Ŵc within {dev_c:.1%} of its final value, Ŵa within {dev_a:.1%}, "
                  f"max ‖Ŵa−Ŵc‖/‖Ŵc‖ = {gap:.1%}; {settled}")
@@ -142,10 +151,10 @@ def weights_value(run) -> Check:
     rc = float(np.linalg.norm(wc - wp) / np.linalg.norm(wp))
     ra = float(np.linalg.norm(wa - wp) / np.linalg.norm(wp))
     # "converged to": weights still moving at T are not where they converge, wherever they are
-    settled = weights_settle(run).holds
+    settled = _settled_at(run)[0] is not None
     return Check(max(rc, ra) <= 0.05 and settled, max(rc, ra),
                  f"Ŵc(T) = {_v(wc)}, {rc:.0%} from the paper's; Ŵa {ra:.0%}"
-                 + ("" if settled else "; the weights have not settled (claim above), so these are not their limit"))
+                 + ("" if settled else "; the weights have not settled by the end, so these are not their limit"))
 
 
 def weights_optimal(run) -> Check:
