@@ -1475,6 +1475,33 @@ def test_every_column_of_the_paths_grid_has_its_x_ticks_and_label(monkeypatch):
     assert labelled == {"c1 (n=1)", "c2 (n=1)", "c3 (n=1)"}, labelled
 
 
+def test_an_error_overlay_dominated_by_one_condition_goes_symlog(monkeypatch):
+    """An ablation whose loop goes unstable (errors of hundreds of metres) flattened the other
+    conditions to a line: such a panel is symmetric-log, linear within the typical peak; the
+    others, and a report whose conditions are alike, stay linear."""
+    import pandas as pd
+
+    from wmr_exp.report import figures, style
+
+    def cond(label, scale):
+        t = np.linspace(0.0, 10.0, 201)
+        e = np.exp(-t) * np.cos(3 * t)
+        sig = pd.DataFrame({"t": t, "e_x": scale * e, "e_y": e, "e_theta": 0.5 * e, "e_v": e, "e_w": e})
+        return types.SimpleNamespace(label=label, controller="actor_critic", n=1, counted="n=1",
+                                     included=[types.SimpleNamespace(signals=sig)])
+
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda fig, stem, formats: drawn.append(
+        [(ax.get_yscale(), [tx.get_text() for tx in ax.texts]) for ax in fig.axes]) or [])
+    for scales in ((1.0, 1.5, 500.0), (1.0, 1.5, 2.0)):
+        conds = [cond(f"c{k}", x) for k, x in enumerate(scales)]
+        figures.fig_overlay_errors(Path("unused"), conds, {c.label: "#333333" for c in conds}, ("png",))
+    (scale, note), *others = drawn[0]
+    assert scale == "symlog" and note == ["symlog: linear within ±1.5"], (scale, note)
+    assert all(sc == "linear" and not tx for sc, tx in others)
+    assert all(sc == "linear" for sc, _ in drawn[1])
+
+
 def test_runs_that_differ_only_in_an_unset_preset_variable_are_one_condition():
     """A preset's vars.q=5 (which sets Q = 5 I) beside plain runs with that Q: one condition,
     named by the variable; a variable set to two values keeps two conditions."""

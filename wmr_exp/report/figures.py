@@ -462,18 +462,47 @@ def fig_overlay_errors(stem, conds, colors, formats):
     fig, axes = style.figure(4.6, nrows=len(ERRORS))
     for ax, e in zip(axes[:, 0], ERRORS):
         ax.axhline(0.0, color="0.5", linewidth=0.6)
+        peaks = []
         for c in conds:
             t, ys = _stack(c, e)
             if len(ys) > 1:
                 ax.fill_between(t, ys.min(0), ys.max(0), color=colors[c.label], alpha=0.25, linewidth=0)
             ax.plot(t, _broken(e, np.median(ys, 0)), color=colors[c.label], linestyle=dash[c.label])
+            finite = np.abs(ys[np.isfinite(ys)])
+            peaks.append(float(finite.max()) if finite.size else 0.0)
         ax.set_ylabel(ylabel(e))
+        _symlog_if_one_dominates(ax, peaks)
     t_end = max(c.included[0].signals["t"].iloc[-1] for c in conds)
     axes[0, 0].set_xlim(0, t_end)
     axes[-1, 0].set_xlabel("t [s]")
     _legend_top(fig, [Line2D([], [], color=colors[c.label], linestyle=dash[c.label], label=f"{c.label} ({c.counted})")
                       for c in conds], ncol=min(len(conds), 2))
     return style.save(fig, stem, formats)
+
+
+#: a condition whose errors peak this many times the conditions' median peak puts its panel on
+#: a symmetric log scale (an ablation that destabilizes the loop flattened the others to a line)
+DOMINANT_PEAK = 20.0
+
+
+def _symlog_if_one_dominates(ax, peaks) -> None:
+    """Symmetric log y scale, linear within ± the conditions' median peak, when one condition's
+    errors peak DOMINANT_PEAK times above it; tagged above the panel as the sweep panels' log."""
+    peaks = [p for p in peaks if p > 0]
+    if len(peaks) < 2:
+        return
+    typical = float(np.median(peaks))
+    if max(peaks) > DOMINANT_PEAK * typical:
+        ax.set_yscale("symlog", linthresh=typical, linscale=1.0)
+        # 0 and at most two decades each side, all above the linear part (Matplotlib's own
+        # ticks crowded the linear part with 10⁻¹, 10⁰ and 0 on top of each other)
+        lo, hi = int(np.ceil(np.log10(typical))), int(np.ceil(np.log10(max(peaks))))
+        step = max(1, -(-(hi - lo + 1) // 2))
+        decades = [10.0 ** d for d in range(hi, lo - 1, -step)][::-1]
+        ax.set_yticks([-d for d in decades[::-1]] + [0.0] + decades)
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.text(0.0, 1.02, f"symlog: linear within ±{typical:.2g}", transform=ax.transAxes, ha="left",
+                va="bottom", fontsize=6, color="0.4")
 
 
 def _wrap_label(label: str, width: int) -> str:
