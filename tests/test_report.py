@@ -1134,7 +1134,7 @@ def test_shaded_conditions_get_dash_patterns(monkeypatch):
     def save(fig, stem, formats):
         leg = fig.legends[0]
         drawn.append(([(ln.get_label(), ln.get_linestyle()) for ln in leg.get_lines()], leg._ncols,
-                      [t.get_text() for t in fig.axes[-1].get_xticklabels()]))
+                      [t.get_text() for t in fig.axes[-1].get_xticklabels()], fig.get_supxlabel()))
         return []
 
     monkeypatch.setattr(style, "save", save)
@@ -1148,6 +1148,12 @@ def test_shaded_conditions_get_dash_patterns(monkeypatch):
         c.factors["vars.q"] = 100.0
     figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "vars.q", ("png",))
     assert drawn[1][2] == ["1", "100"]
+    assert drawn[1][3] == "vars.q"  # no unit known
+    # a parameter with a unit says it
+    for c in grid:
+        c.factors["sim.T"] = c.factors.pop("vars.q")
+    figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "sim.T", ("png",))
+    assert drawn[2][3] == "sim.T [s]"
 
 
 def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):

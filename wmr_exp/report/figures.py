@@ -772,7 +772,8 @@ def fig_sweep(stem, conds, colors, param, formats):
             ax.xaxis.set_minor_locator(NullLocator())
     # one label under the row: a long key (disturbance.paper.scale) under each of five panels was
     # cut off at the figure's edge
-    fig.supxlabel(param, fontsize=matplotlib.rcParams["axes.labelsize"])
+    unit = PARAM_UNITS.get(param)
+    fig.supxlabel(f"{param} [{unit}]" if unit else param, fontsize=matplotlib.rcParams["axes.labelsize"])
     # the legend fills column by column: with as many lines per controller, one column each, so
     # a row holds one value of the other factors (one dash pattern) across the controllers
     order = list(dict.fromkeys(c.controller for c in firsts.values()))
@@ -784,6 +785,11 @@ def fig_sweep(stem, conds, colors, param, formats):
     _legend_top(fig, h, ncol=ncol)
     return style.save(fig, stem, formats)
 
+
+#: units of the swept parameters that have one (Table 1, README), for the sweep figures' x label
+PARAM_UNITS = {"sim.T": "s", "sim.dt": "s", "controller.t_explore": "s", "controller.xi": "1/s",
+               "controller.forgetting": "1/s", "plant.m": "kg", "plant.I": "kg m²", "plant.b": "m",
+               "plant.r": "m", "plant.tau_max": "N m"}
 
 #: relative spread below which a sweep panel's values count as one value (the integrator's
 #: accuracy is ~1e-7 relative)
