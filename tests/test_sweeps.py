@@ -348,6 +348,38 @@ def test_submitit_slurm_runs_the_sweep_as_an_array_job(basic_sweep, tmp_path):
         assert s["environment"]["env"].get("WMR_EXP_SLURM_SETUP") == "ran", s["environment"]
 
 
+@pytest.mark.parametrize("per_task", [1, 2])
+def test_resume_under_slurm_submits_only_the_tasks_whose_runs_are_incomplete(tmp_path, per_task):
+    """resume=true under submitit_slurm submitted every task, each to wait in the queue and start
+    Python only to find its run complete: the launcher finds the complete runs itself and
+    submits nothing when all are, and only the tasks that hold an incomplete run otherwise."""
+    from fake_slurm import environment, scripts
+
+    slurm, sweep = tmp_path / "slurm", tmp_path / "sweep"
+    args = ["controller=pd", "seed=0,1,2", *TINY, "hydra/launcher=slurm_cpu", f"hydra.launcher.jobs_per_task={per_task}"]
+    assert multirun(sweep, *args, env=environment(slurm), timeout=300).returncode == 0
+    before = summaries(sweep)
+    assert len(before) == 3 and len(scripts(slurm)) == 1
+
+    p = multirun(sweep, *args, "resume=true", env=environment(slurm), timeout=300)
+    assert p.returncode == 0, p.stderr
+    log = p.stderr + p.stdout
+    assert len(scripts(slurm)) == 1, log  # nothing submitted
+    assert "resume: 3 of 3 jobs complete; 0 tasks submitted" in log and "3/3 runs done" in log, log
+    assert log.count("not submitted") == 3 and summaries(sweep) == before
+
+    victim = sorted(before)[2]  # job 2: with two jobs a task, the second task holds it alone
+    (sweep / victim / "metrics.csv").unlink()
+    p = multirun(sweep, *args, "resume=true", env=environment(slurm), timeout=300)
+    assert p.returncode == 0, p.stderr
+    log = p.stderr + p.stdout
+    assert "resume: 2 of 3 jobs complete; 1 task submitted" in log, log
+    assert len(scripts(slurm)) == 2 and "#SBATCH --array" not in scripts(slurm)[1], scripts(slurm)[1]  # one task
+    again = summaries(sweep)
+    assert [k for k in again if again[k][0] != before[k][0]] == [victim]
+    assert len(table(sweep)) == 3 * len(ERRORS) and (table(sweep)["status"] == "ok").all()
+
+
 @pytest.mark.slow  # waits for the fake array's tasks to end
 def test_ctrl_c_of_a_slurm_sweep_says_how_to_stop_the_array_that_goes_on(tmp_path):
     """The array job does not stop with the launching process: Ctrl-C said only "interrupted",

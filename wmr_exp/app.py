@@ -4,10 +4,8 @@ Hydra entry point (``python -m wmr_exp`` and the ``wmr-exp`` script) and only ca
 
 from __future__ import annotations
 
-import contextlib
 import io
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -425,16 +423,9 @@ def job(cfg: DictConfig, *, precomputed=None, checked: list[str] | None = None) 
         if cfg.resume:
             found = sweep.complete_run(output_dir(), cfg, _sweep_dir())
             if found is not None:
-                where, done = found
-                if where.resolve() == output_dir().resolve():
-                    log.info("resume: %s is complete (status %s), skipped", output_dir(), done["status"])
-                else:  # the job's number changed (the sweep's lists did): its run is under another name
-                    log.info("resume: the run of %s is complete in %s (status %s), skipped", output_dir().name,
-                             where, done["status"])
+                if found[0].resolve() != output_dir().resolve():  # Hydra made the job's directory
                     rundir.discard_if_bare(output_dir(), below=_sweep_dir())
-                    with contextlib.suppress(OSError):  # the sweep's progress counts it as skipped
-                        os.utime(where / ".hydra" if (where / ".hydra").is_dir() else where / "summary.json")
-                return sweep.objective(done)
+                return sweep.skip(found, output_dir(), "skipped")
         try:
             summary = run(cfg, precomputed=precomputed, checked=checked, choices=_choices())
         except Exception as exc:

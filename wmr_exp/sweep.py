@@ -16,9 +16,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
+import os
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
@@ -106,6 +108,22 @@ def complete_run(run_dir: str | Path, cfg: DictConfig, sweep_dir: str | Path | N
             if summary is not None:
                 return other, summary
     return None
+
+
+def skip(found: tuple[Path, dict], run_dir: str | Path, how: str) -> float:
+    """Say that a job's run is complete (``found``, from :func:`complete_run`) and is ``how``
+    (skipped by the job, not submitted by a launcher); the job's objective."""
+    where, done = found
+    run_dir = Path(run_dir)
+    if where.resolve() == run_dir.resolve():
+        log.info("resume: %s is complete (status %s), %s", run_dir, done["status"], how)
+    else:  # the job's number changed (the sweep's lists did): its run is under another name
+        log.info("resume: the run of %s is complete in %s (status %s), %s", run_dir.name, where, done["status"], how)
+    # the sweep's progress counts a complete run as skipped once a job has reached it (its
+    # marker touched; a job Hydra started in that very directory has written it already)
+    with contextlib.suppress(OSError):
+        os.utime(where / ".hydra" if (where / ".hydra").is_dir() else where / "summary.json")
+    return objective(done)
 
 
 def _readable_metrics(path: Path) -> bool:

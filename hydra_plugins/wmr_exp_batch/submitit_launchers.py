@@ -18,6 +18,10 @@ the task, on the cores SLURM gives it: ``cpus_per_task``): a sweep of thousands 
 becomes an array of a few tasks, each paying Python's and Hydra's start-up once and simulating its
 runs side by side, and stays under a cluster's array size limit (``MaxArraySize``, often 1001).
 A task that ends without its result counts all K of its jobs so.
+
+With ``resume=true`` the jobs whose run directory is complete are found here, before the
+submission, and a task whose jobs are all complete is not submitted (each would wait in the
+cluster's queue and start Python only to skip its run).
 """
 
 import logging
@@ -185,18 +189,61 @@ class _Settled:
         for idx, overrides in enumerate(job_overrides):
             log.info(f"\t#{initial_job_idx + idx} : {' '.join(filter_overrides(overrides))}")
         k, n = self.jobs_per_task, len(job_overrides)
+        done = self._complete(job_overrides, initial_job_idx)
+        # a task whose jobs are all complete is not submitted: on a cluster each one would wait in
+        # the queue and start Python only to find its run there
+        groups = [g for g in (range(a, min(a + k, n)) for a in range(0, n, k)) if any(i not in done for i in g)]
+        if done:
+            log.info(f"resume: {len(done)} of {n} jobs complete; {len(groups)} task{'' if len(groups) == 1 else 's'} "
+                     f"submitted")
+        if not groups:
+            return [done[i] for i in range(n)]
         if k > 1:
-            groups = [range(a, min(a + k, n)) for a in range(0, n, k)]
             log.info(f"{n} jobs in {len(groups)} tasks of at most {k} (hydra.launcher.jobs_per_task), each a batch")
             jobs = executor.map_array(self.run_batch, [[list(job_overrides[i]) for i in g] for g in groups],
                                       [initial_job_idx + g[0] for g in groups], [Singleton.get_state()] * len(groups))
-            return settle(jobs, initial_job_idx, job_overrides, groups, sweep_dir)
-        job_params: List[Any] = []
-        for idx, overrides in enumerate(job_overrides):
-            idx = initial_job_idx + idx
-            job_params.append((list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state()))
-        jobs = executor.map_array(self, *zip(*job_params))
-        return settle(jobs, initial_job_idx, job_overrides, sweep_dir=sweep_dir)
+        else:
+            job_params: List[Any] = []
+            for (idx,) in groups:
+                idx = initial_job_idx + idx
+                job_params.append((list(job_overrides[idx - initial_job_idx]), "hydra.sweep.dir", idx,
+                                   f"job_id_for_{idx}", Singleton.get_state()))
+            jobs = executor.map_array(self, *zip(*job_params))
+        settled = iter(settle(jobs, initial_job_idx, job_overrides, groups, sweep_dir))
+        submitted = {i for g in groups for i in g}
+        return [next(settled) if i in submitted else done[i] for i in range(n)]
+
+    def _complete(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Dict[int, JobReturn]:
+        """With ``resume=true``: the returns of the jobs whose run directory is complete (by
+        index in ``job_overrides``), each composed here as its task would compose it."""
+        from hydra_plugins.wmr_exp_batch.job import job_dir, task_config
+        from omegaconf import open_dict
+
+        from wmr_exp import sweep
+
+        if not self.config.get("resume") and not any(str(o).lstrip("+~").startswith("resume=")
+                                                     for overrides in job_overrides for o in overrides):
+            return {}
+        from wmr_exp.compose_cache import SweepConfigCache
+
+        # jobs that differ in values derived from one composition (the loader itself, which the
+        # tasks receive, is left as it is)
+        cache = SweepConfigCache(self.hydra_context.config_loader, keep=False)
+        done: Dict[int, JobReturn] = {}
+        for i, overrides in enumerate(job_overrides):
+            with cache.launching():
+                cfg = cache.load_sweep_config(self.config, list(overrides))
+            with open_dict(cfg):
+                cfg.hydra.job.num = initial_job_idx + i
+            job_cfg = task_config(cfg)
+            if not job_cfg.get("resume"):
+                continue
+            found = sweep.complete_run(job_dir(cfg), job_cfg, cfg.hydra.sweep.dir)
+            if found is not None:
+                ret = JobReturn(overrides=list(overrides), status=JobStatus.COMPLETED)
+                ret.return_value = sweep.skip(found, job_dir(cfg), "not submitted")
+                done[i] = ret
+        return done
 
 
 class SettledLocalLauncher(_Settled, LocalLauncher):
