@@ -318,6 +318,22 @@ def test_a_run_directory_name_too_long_is_bad_input_in_one_line(tmp_path):
     assert not sweep.exists()
 
 
+@pytest.mark.parametrize("args", [["hydra.run.dir="], ["hydra.run.dir= "], ["-m", "seed=0,1", "hydra.sweep.dir="],
+                                  ["-m", "seed=0,1", "hydra.sweep.subdir="]])
+def test_an_empty_run_or_sweep_directory_is_refused_before_anything_is_written(args, tmp_path):
+    """Hydra takes an empty directory for the current one: the run's files and .hydra/ landed in
+    the user's working directory (an empty subdir: every job in the sweep directory itself)."""
+    key = args[-1].split("=")[0]
+    extra = [f"hydra.sweep.dir={tmp_path / 'sweep'}"] if key == "hydra.sweep.subdir" else []
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", *args, SHORT, *extra], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2, p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"wmr_exp: error: {key} = '") and "allowed: a directory" in lines[0], \
+        p.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_multirun_with_cfg_is_bad_input(tmp_path):
     """Hydra refuses -m with --cfg (a bare ValueError): one line that says what to do, status 2."""
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "--cfg", "job", "controller=pd",

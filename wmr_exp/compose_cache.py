@@ -509,14 +509,19 @@ class ModeComposition:
     def _load(self, loader, config_name, overrides, run_mode, from_shell, validate):
         from hydra.types import RunMode
 
+        from .rundir import check_directories
+
         kept, self._kept = self._kept, None
-        if kept is not None:
+        if kept is not None:  # the command line's own composition (Hydra.run or .multirun)
             cfg = self._reuse(kept, loader, config_name, overrides, run_mode, from_shell, validate)
             if cfg is not None:
                 self.reused += 1
+                check_directories(cfg, run_mode)
                 return cfg
         cfg = self._real(loader, config_name=config_name, overrides=overrides, run_mode=run_mode,
                          from_shell=from_shell, validate_sweep_overrides=validate)
+        if kept is not None:
+            check_directories(cfg, run_mode)
         if run_mode == RunMode.MULTIRUN and not validate:  # Hydra.get_mode's composition
             self._kept = (loader, config_name, list(overrides), from_shell, cfg)
         return cfg

@@ -201,6 +201,26 @@ def remove_empty_parents(path: Path, below: Path) -> None:
         parent = parent.parent
 
 
+def check_directories(config, run_mode) -> None:
+    """Refuse an empty run or sweep directory in the command line's config, before Hydra writes
+    anything: Hydra takes "" for the current directory (a run's files and .hydra/ landed among
+    the user's), and an empty sweep subdir gives every job the sweep directory itself."""
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from .validate import ConfigError
+
+    keys = ["hydra.run.dir"] if run_mode == RunMode.RUN else ["hydra.sweep.dir", "hydra.sweep.subdir"]
+    for key in keys:
+        try:
+            value = OmegaConf.select(config, key)
+        except Exception:  # noqa: BLE001  (resolved per job: ${hydra.job.num} is not known yet)
+            continue
+        if value is None or not str(value).strip():
+            raise ConfigError(key, repr(value) if isinstance(value, str) else value,
+                              "a directory (a path, or a pattern such as the default's)")
+
+
 def pattern_root(pattern: str) -> Path | None:
     """The fixed directory a run-directory pattern starts with (``runs`` for
     ``runs/${now:%Y-%m-%d}/...``): the directories below it are made for each run.  None for a
