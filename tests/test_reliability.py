@@ -188,6 +188,11 @@ BAD_SWEEPS = [
     (["+experiment=ablation,gains_cost"], "+experiment=ablation,gains_cost: a sweep over presets runs each preset's "
                                           "defaults once, not its sweep; allowed: one preset a command"),
     (["+experiment=glob(*)"], "+experiment=glob(*): a sweep over presets"),
+    # a key of the swept options that the default option lacks: Hydra composes the default first
+    # (the line listed the default's keys only, as if kp were a typo)
+    (["controller=pd,pd_tuned", "controller.kp=[1,1]"],
+     "controller.kp: unknown key of the default controller option, which Hydra composes before the sweep "
+     "controller=pd,pd_tuned picks each job's (its keys: Q, R,"),
 ]
 
 
@@ -438,8 +443,45 @@ def test_theorem2_is_a_warning(tmp_path, capsys):
     assert "Theorem 2" in out + err and "controller.xi" in out + err
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["status"] == "ok" and len(s["warnings"]) == 1 and "λmin(Ξ) > 0.5" in s["warnings"][0]
-    # the condition only concerns the observer
-    assert validate.validate(make_cfg("controller.xi=[0.3,10.0]", "controller.observer=false")) == []
+    # the condition only concerns the observer (whose gain then has no effect at all)
+    assert validate.validate(make_cfg("controller.xi=[0.3,10.0]", "controller.observer=false")) == [
+        "controller.xi = [0.3, 10.0] has no effect in this run: controller.observer is false"]
+
+
+@pytest.mark.parametrize("args, warning", [
+    (["disturbance.step.t_on=3"], "disturbance.step.t_on = 3.0 has no effect in this run: disturbance.profiles = "
+                                  "[paper] does not include step"),
+    (["disturbance=sum", "disturbance.random.amplitude=[0.1,0.1]"],
+     "disturbance.random.amplitude = [0.1, 0.1] has no effect in this run: disturbance.profiles = [paper, step] does "
+     "not include random"),
+    (["trajectory=figure8", "trajectory.v_r=0.7"], "trajectory.v_r = 0.7 has no effect in this run: trajectory.name = "
+                                                   "figure8 does not use it"),
+    (["trajectory.size=3"], "trajectory.size = 3.0 has no effect in this run: trajectory.name = circle does not use it"),
+    (["controller=pd", "controller.xi=[5,5]"], "controller.xi = [5.0, 5.0] has no effect in this run: "
+                                               "controller.observer is false"),
+    (["controller.exploration=false", "controller.t_explore=4"],
+     "controller.t_explore = 4.0 has no effect in this run: controller.exploration is false"),
+    (["controller.gamma_max=100"], "controller.gamma_max = 100.0 has no effect in this run: controller.forgetting is 0 "
+                                   "(Γ_max bounds the forgetting)"),
+    (["controller.extrapolation.extent=2"], "controller.extrapolation.extent = 2.0 has no effect in this run: "
+                                            "controller.extrapolation.n is 0"),
+    (["plant.baumgarte=2"], "plant.baumgarte = 2.0 has no effect in this run: plant.model = reduced (it is the "
+                            "lagrangian model's)")])
+def test_a_value_the_run_does_not_read_is_warned_about(args, warning):
+    """A key of a section the chosen options do not read was accepted silently: a sweep over it
+    gave equal runs under different names."""
+    assert validate.validate(make_cfg(*args)) == [warning]
+
+
+@pytest.mark.parametrize("group", ["plant", "disturbance", "trajectory", "controller", "ablation"])
+def test_no_option_sets_a_value_its_run_does_not_read(group):
+    options = sorted(p.stem for p in (ROOT / "conf" / group).glob("*.yaml"))
+    assert options
+    for option in options:
+        found = validate.problems(make_cfg(f"+ablation={option}" if group == "ablation" else f"{group}={option}"))
+        assert not [p.message for p in found if "has no effect" in p.message], option
+    # the same value as the default is no change, wherever it is
+    assert validate.validate(make_cfg("disturbance.step.t_on=5.0", "trajectory.size=2")) == []
 
 
 def test_a_run_that_keeps_no_signals_is_warned_about():

@@ -405,6 +405,19 @@ def test_ctrl_c_of_a_slurm_sweep_says_how_to_stop_the_array_that_goes_on(tmp_pat
         time.sleep(0.2)
 
 
+def test_a_key_of_the_swept_options_set_with_plus_plus_reaches_every_job(tmp_path):
+    """-m controller=pd,pd_tuned controller.kp=... is refused (Hydra composes the default
+    controller first), and the line says to write ++controller.kp=...: that runs, every job with
+    the value, and a swept option without the key is refused by its own job."""
+    p = multirun(tmp_path / "plain", "controller=pd,pd_tuned", "controller.kp=[1.5,2.5]", *TINY)
+    assert p.returncode == 2 and "++controller.kp=[1.5,2.5] sets it in every job" in p.stderr, p.stderr
+    p = multirun(tmp_path / "pp", "controller=pd,pd_tuned,lqr", "++controller.kp=[1.5,2.5]", *TINY)
+    assert p.returncode == 1, p.stderr
+    got = {s["controller"]: s for _, s in summaries(tmp_path / "pp").values()}
+    assert [got[c]["config"]["controller"]["kp"] for c in ("pd", "pd_tuned")] == [[1.5, 2.5]] * 2
+    assert got["lqr"]["status"] == "failed" and got["lqr"]["reason"].startswith("ConfigError: controller.kp: unknown key")
+
+
 @pytest.mark.parametrize("launcher", [[], ["hydra/launcher=batch"]], ids=["basic", "batch"])
 def test_a_job_named_after_another_option_is_refused_and_the_others_run(tmp_path, launcher):
     p = multirun(tmp_path, "controller=pd", "controller.name=lqr,pd_mine,pd", *TINY, *launcher)
@@ -809,6 +822,7 @@ def test_preset_composes_and_runs(name, tmp_path):
     for i, job in enumerate(jobs):
         s = run(make_cfg(*job, "sim.T=0.05", "logging.timeseries=false"), tmp_path / str(i))
         assert s["status"] == "ok", (job, s["reason"])
+        assert not [w for w in s["warnings"] if "has no effect" in w], (job, s["warnings"])
 
 
 def test_a_sweep_preset_without_multirun_says_it_is_one_run(tmp_path):

@@ -266,6 +266,38 @@ def group_list_error(argv: list[str], exc: BaseException) -> str | None:
     return None
 
 
+def swept_group_key_error(argv: list[str], exc: BaseException) -> str | None:
+    """The one line for ``-m controller=pd,pd_tuned controller.kp=[1,1]``: Hydra composes the
+    multirun's own config with the default option of a swept group (the sweep picks each job's
+    later), so a key of the swept options that the default lacks was refused with the default's
+    keys, even where every swept option has it.  ``++key=value`` sets it in every job, whose own
+    keys are then checked.  None for any other error."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    line = one_line(exc)
+    m = re.match(r"([\w.]+): unknown key", line)
+    if m is None or not ({"-m", "--multirun"} & set(argv) or "hydra.mode=MULTIRUN" in argv):
+        return None
+    key = m.group(1)
+    group = key.split(".", 1)[0]
+    parsed = []
+    for arg in argv:
+        try:
+            parsed.extend((arg, o) for o in OverridesParser.create().parse_overrides([arg]))
+        except Exception:  # noqa: BLE001  (a flag, or Hydra's own error elsewhere)
+            continue
+    sweep = next((arg for arg, o in parsed if o.key_or_group == group and o.is_sweep_override()), None)
+    given = next((arg for arg, o in parsed if o.key_or_group == key and not o.is_sweep_override()
+                  and not arg.startswith("+")), None)
+    if sweep is None or given is None or not _group_options(group):
+        return None
+    allowed = line.split("; allowed: ", 1)[1] if "; allowed: " in line else ""
+    return (f"{key}: unknown key of the default {group} option, which Hydra composes before the sweep {sweep} picks "
+            f"each job's" + (f" (its keys: {allowed})" if allowed else "") +
+            f"; where the swept options have the key, ++{given} sets it in every job, and each job checks its own "
+            f"keys")
+
+
 def _group_options(group: str) -> list[str]:
     """The options of a config group: its YAML files under conf/ and its ConfigStore entries."""
     from pathlib import Path
@@ -420,7 +452,7 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
     except _usage_errors() as exc:
         if debug:
             traceback.print_exception(exc)
-        _say("error", group_list_error(argv, exc) or one_line(exc))
+        _say("error", group_list_error(argv, exc) or swept_group_key_error(argv, exc) or one_line(exc))
         code = EXIT_USAGE
     except Stopped as exc:
         if debug:

@@ -543,6 +543,79 @@ def _theorem2(cfg, out: list[Problem]) -> None:
                                                  "estimate is not guaranteed to converge", error=False))
 
 
+#: the trajectory keys each shape reads (trajectory.Trajectory); q_d0 and name: every shape
+SHAPE_KEYS = {"circle": ("v_r", "w_r"), "line": ("v_r", "w_r"), "figure8": ("size", "period"),
+              "sinusoid": ("v_r", "w_r", "amplitude", "omega"),
+              "varying": ("v_r", "w_r", "a_v", "omega_v", "a_w", "omega_w")}
+
+
+def _idle_sections(cfg) -> list[tuple[str, str]]:
+    """(key, why it has no effect in this config): the sections and keys the chosen options do
+    not read (a profile not in ``disturbance.profiles``, another shape's parameters, the
+    observer's gain without the observer, ...)."""
+    from .schema import Profile
+
+    idle = []
+    profiles = _get(cfg, "disturbance.profiles")
+    if isinstance(profiles, list):
+        listed = [str(_plain(p)) for p in profiles]
+        for p in Profile.__members__:
+            if p != "none" and p not in listed:
+                idle.append((f"disturbance.{p}", f"disturbance.profiles = [{', '.join(listed)}] does not include {p}"))
+    shape = _plain(_get(cfg, "trajectory.name"))
+    if shape in SHAPE_KEYS:
+        for key in dict.fromkeys(k for keys in SHAPE_KEYS.values() for k in keys):
+            if key not in SHAPE_KEYS[shape]:
+                idle.append((f"trajectory.{key}", f"trajectory.name = {shape} does not use it"))
+    for key, switch in (("controller.xi", "controller.observer"), ("controller.t_explore", "controller.exploration")):
+        if _get(cfg, switch) is False:
+            idle.append((key, f"{switch} is false"))
+    if _get(cfg, "controller.forgetting") == 0:
+        idle.append(("controller.gamma_max", "controller.forgetting is 0 (Γ_max bounds the forgetting)"))
+    if _get(cfg, "controller.extrapolation.n") == 0:
+        for key in ("extent", "gain", "follow"):
+            idle.append((f"controller.extrapolation.{key}", "controller.extrapolation.n is 0"))
+    if _plain(_get(cfg, "plant.model")) not in ("lagrangian", _MISSING):
+        idle.append(("plant.baumgarte", f"plant.model = {_plain(_get(cfg, 'plant.model'))} (it is the lagrangian "
+                                        f"model's)"))
+    return idle
+
+
+_DEFAULTS: dict = {}  # schema class -> {dotted key: default} of its leaves
+
+
+def _defaults(cfg, group: str) -> dict | None:
+    """The schema defaults of a group's node by dotted key below it (None for a plain config,
+    such as a saved config.yaml)."""
+    node = cfg.get(group) if hasattr(cfg, "get") else None
+    schema = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    if schema is None or not dataclasses.is_dataclass(schema):
+        return None
+    if schema not in _DEFAULTS:
+        _DEFAULTS[schema] = _flat(OmegaConf.to_container(OmegaConf.structured(schema), resolve=True), "", {})
+    return _DEFAULTS[schema]
+
+
+def _idle(cfg, out: list[Problem]) -> None:
+    """A value changed from its schema's default where the run does not read it: a sweep over it
+    would give equal runs under different names (``disturbance=paper disturbance.step.t_on=3``)."""
+    leaves = _LEAVES.get()
+    leaves = leaves[1] if leaves is not None and leaves[0] is cfg else dict(_leaves(cfg))
+    for key, why in _idle_sections(cfg):
+        group = key.split(".", 1)[0]
+        defaults = _defaults(cfg, group)
+        if defaults is None:
+            continue
+        for full, value in leaves.items():
+            if full != key and not full.startswith(key + "."):
+                continue
+            default = defaults.get(full[len(group) + 1:], _MISSING)
+            if value is _MISSING or default is _MISSING or _plain(value) == _plain(default):
+                continue
+            out.append(Problem(full, _plain(value), "", error=False,
+                               text=f"{full} = {_fmt(_plain(value))} has no effect in this run: {why}"))
+
+
 def _memory(cfg, out: list[Problem]) -> None:
     """All signals of a run are held in memory: refuse a horizon that cannot fit."""
     from .closedloop import N_SIG
@@ -633,7 +706,7 @@ def _compiled(cfg, out: list[Problem]) -> None:
 
 # _memory before _disturbance: a horizon too long to hold is the fault, not the frequencies it
 # would need too many steps for
-CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2, _signals)
+CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2, _signals, _idle)
 
 
 #: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway
