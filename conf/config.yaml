@@ -37,6 +37,7 @@ hydra:
 
       == Configuration groups (group=option) ==
       $APP_CONFIG_GROUPS
+      hydra/launcher: basic (the default), batch, joblib, slurm_cpu, submitit_local, submitit_slurm
 
       == Config (override any key: key=value) ==
       $CONFIG

@@ -98,6 +98,11 @@ def test_runs_without_learning_import_neither_torch_nor_matplotlib(tmp_path):
     for line in ("python -m wmr_exp -m +experiment=NAME", "python -m wmr_exp.report DIR", "python -m wmr_exp.aot",
                  "controller: actor_critic, actor_critic_plus", "experiment: ablation, gains_cost"):
         assert line in h.stdout, line
+    # the launchers, as Hydra lists them (--hydra-help): the help's line is written out in conf/config.yaml
+    hh = subprocess.run([sys.executable, "-m", "wmr_exp", "--hydra-help"], capture_output=True, text=True, timeout=300)
+    (hydra_line,) = [ln for ln in hh.stdout.splitlines() if ln.startswith("hydra/launcher: ")]
+    (ours,) = [ln for ln in h.stdout.splitlines() if ln.startswith("hydra/launcher: ")]
+    assert ours.replace(" (the default)", "") == hydra_line, (ours, hydra_line)
 
 
 def test_command_line_process_collector_settings(tmp_path):

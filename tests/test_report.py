@@ -601,6 +601,15 @@ def test_conditions_and_swept_parameters():
     assert loading.swept_parameters(conds) == ["controller.xi"]
 
 
+def test_a_run_remade_by_a_resumed_sweep_joins_its_condition():
+    """A sweep resumed with resume=true re-makes its incomplete runs with resume=True in their
+    config: they were a condition "pd · resume=True" beside the sweep's "pd · resume=False"."""
+    runs = [_run("pd", 0, resume=True), _run("pd", 1, resume=False), _run("pd", 2, resume=False)]
+    (c,) = loading.group(runs)
+    assert c.label == "pd" and c.n == 3
+    assert loading.swept_parameters([c]) == []
+
+
 def test_a_seed_stopped_by_a_tighter_guard_is_a_duplicate_not_a_diverged_seed():
     """pd seeds 0 and 1 ran ok; seed 0 again with sim.bound=5 diverged (the guard, not the
     controller), seed 2 only diverged: the condition counts 2 seeds, 1 diverged, 1 duplicate."""

@@ -546,10 +546,12 @@ def test_a_run_whose_signal_file_was_removed_or_cut_is_not_complete(name, tmp_pa
     for spoiled in (b"", whole[:1000], whole[:-1], b"x" + whole[1:]):
         (tmp_path / name).write_bytes(spoiled)
         assert sweep.completed(tmp_path, cfg) is None, len(spoiled)
+        # nor is it counted by the sweep's opening line ("N complete run directories found")
+        assert sweep.count_complete(tmp_path) == 0, len(spoiled)
     (tmp_path / name).unlink()
     assert sweep.completed(tmp_path, cfg) is None
     (tmp_path / name).write_bytes(whole)
-    assert sweep.completed(tmp_path, cfg) is not None
+    assert sweep.completed(tmp_path, cfg) is not None and sweep.count_complete(tmp_path) == 1
     # a run that was told not to write the file is complete without it
     off = "logging.timeseries=false" if name == "timeseries.parquet" else "logging.mcap=false"
     other = tmp_path / "off"
@@ -619,6 +621,8 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
     assert len(failed) == 2 and all(q == "[1.0,1.0]" for q, _ in failed.index)
     assert all("sim.q0" in r for r in failed["reason"])
     assert t[t["status"] == "failed"][ALL].isna().all().all()
+    refused = [s for _, s in summaries(tmp_path).values() if s["status"] == "failed"]
+    assert len(refused) == 2 and all("t_end" in s and s["t_end"] is None for s in refused), refused  # README's contract
     _same_files_as_pandas(tmp_path)
     assert aggregate.main([str(tmp_path)]) == 1
 

@@ -182,7 +182,7 @@ def record_failure(run_dir: str | Path, cfg: DictConfig, exc: BaseException) -> 
         summary.update(labels(cfg))
     except Exception:  # a config bad enough to break the labels still gets its summary
         pass
-    summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}",
+    summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}", t_end=None,
                    config=OmegaConf.to_container(cfg, resolve=False, enum_to_str=True))
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_json(run_dir / "summary.json", summary)
@@ -226,16 +226,18 @@ def expected_jobs(config: DictConfig) -> int | None:
 
 
 def count_complete(sweep_dir: Path) -> int:
-    """Run directories under ``sweep_dir`` with a final status and metrics (config unchecked)."""
+    """Run directories under ``sweep_dir`` with a final status, metrics and whole signal files
+    (the config unchecked, and metrics.csv not parsed: :func:`completed` does both per job)."""
     from .progress import summary_files
 
     n = 0
-    for summary in summary_files(sweep_dir):
+    for path in summary_files(sweep_dir):
         try:
-            status = json.loads(summary.read_text()).get("status")
+            summary = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
-        n += status in FINAL and (summary.parent / "metrics.csv").is_file()
+        n += (isinstance(summary, dict) and summary.get("status") in FINAL and (path.parent / "metrics.csv").is_file()
+              and _whole_signals(path.parent, summary))
     return n
 
 

@@ -28,16 +28,17 @@ import pandas as pd
 import yaml
 
 from ..metrics import ERRORS, INDICES
-from ..rundir import SCHEMA_VERSION
+from ..rundir import NEUTRAL, SCHEMA_VERSION
 
 # The oldest run-directory schema this report reads (every key it uses exists since then).
 MIN_SCHEMA_VERSION = 1
 
 # Keys that never change a run's trajectory: divergence guards (they only decide when a run is
-# declared diverged) and the logging group (which files a run writes, and how).  Runs differing
+# declared diverged), the logging group (which files a run writes, and how) and resume (a run
+# re-made by a resumed sweep is a run of its sweep's condition).  Runs differing
 # only in these (and the seed) are replicates of one condition, so a run that a guard stopped is
 # counted against its condition.
-NOT_A_FACTOR = frozenset({"seed", "sim.h_min", "sim.max_steps", "sim.bound"})
+NOT_A_FACTOR = frozenset({"seed", "sim.h_min", "sim.max_steps", "sim.bound", *NEUTRAL})  # NEUTRAL: resume
 NOT_A_FACTOR_PREFIXES = ("logging.",)
 
 
