@@ -93,6 +93,29 @@ def _expected(res, field: str, tau_max: float) -> np.ndarray:
     return derived[field]() if field in derived else col(field)
 
 
+def test_a_scene_path_holds_at_most_path_points_points():
+    """The stride left room for the current sample, which ends a path between stride points: a
+    path held path_points + 1 points (51 of 50 at T = 0.495 s)."""
+    for n in range(1, 400):
+        for points in range(2, 60):
+            s = mcap_log.path_stride(n, points)
+            longest = max(k // s + 1 + (k % s != 0) for k in range(n))
+            assert longest <= points, (n, points, s, longest)
+            if s > 1:  # the smallest such stride: one less would exceed
+                assert max(k // (s - 1) + 1 + (k % (s - 1) != 0) for k in range(n)) > points, (n, points, s)
+
+
+def test_the_scene_of_a_run_keeps_its_paths_within_path_points(tmp_path):
+    from wmr_exp.app import run
+
+    run(make_cfg("sim.T=0.495", "logging.path_points=50", "logging.scene_period=0.495", "logging.timeseries=false"),
+        tmp_path)
+    _, msgs = _messages(tmp_path / "signals.mcap")
+    last = json.loads([d for t, _, d, _ in msgs if t == mcap_log.SCENE_TOPIC][-1])
+    lengths = {e["id"]: len(e["lines"][0]["points"]) for e in last["entities"] if e["lines"]}
+    assert lengths["path/robot"] == lengths["path/reference"] == 34, lengths  # 100 samples: every 3rd, and the last
+
+
 def test_every_channel_has_a_schema_and_every_message_decodes(paper_run):
     path, cfg, res, _ = paper_run
     tau_max = Scenario.from_config(cfg).true_plant.tau_max

@@ -136,6 +136,13 @@ TOPICS: tuple[Topic, ...] = (
 OTHER_TOPIC = "/signals/other"  # any signal no topic above names (none today) lands here
 
 
+def path_stride(n_samples: int, path_points: int) -> int:
+    """Samples between a scene path's points: the smallest stride whose paths, with the current
+    sample that ends one between stride points, never exceed ``path_points`` (at sample k a path
+    holds ceil(k / stride) + 1 points)."""
+    return max(1, math.ceil((n_samples - 1) / (path_points - 1)))
+
+
 def learner_topic(fields) -> Topic:
     """The topic of an external controller's own signals (the MLP learner's ``mlp_*`` columns,
     :attr:`engine.SimResult.extra`), written once its run ends (``SignalLog.write_columns``)."""
@@ -566,7 +573,7 @@ class SignalLog:
         self.dt, self.decimation, self.tau_max = float(dt), int(decimation), float(tau_max)
         # scene updates fall on logged samples: a multiple of the decimation
         self.scene_stride = self.decimation * max(1, int(round(scene_period / dt / self.decimation)))
-        self.path_stride = max(1, math.ceil(n_samples / path_points))
+        self.path_stride = path_stride(n_samples, path_points)
         self.topics = signal_topics()
         self.non_finite = 0  # non-finite signal values seen (stored as they are)
         self.samples = 0  # samples logged
