@@ -599,21 +599,26 @@ def _defaults(cfg, group: str) -> dict | None:
 def _idle(cfg, out: list[Problem]) -> None:
     """A value changed from its schema's default where the run does not read it: a sweep over it
     would give equal runs under different names (``disturbance=paper disturbance.step.t_on=3``)."""
+    idle = dict(_idle_sections(cfg))
+    if not idle:
+        return
     leaves = _LEAVES.get()
     leaves = leaves[1] if leaves is not None and leaves[0] is cfg else dict(_leaves(cfg))
-    for key, why in _idle_sections(cfg):
-        group = key.split(".", 1)[0]
-        defaults = _defaults(cfg, group)
-        if defaults is None:
+    groups = {key.split(".", 1)[0] for key in idle}
+    defaults = {group: _defaults(cfg, group) for group in groups}
+    for full, value in leaves.items():
+        group, dot, rest = full.partition(".")
+        if group not in groups or defaults[group] is None:
             continue
-        for full, value in leaves.items():
-            if full != key and not full.startswith(key + "."):
-                continue
-            default = defaults.get(full[len(group) + 1:], _MISSING)
-            if value is _MISSING or default is _MISSING or _plain(value) == _plain(default):
-                continue
-            out.append(Problem(full, _plain(value), "", error=False,
-                               text=f"{full} = {_fmt(_plain(value))} has no effect in this run: {why}"))
+        # the idle key this leaf is, or lies under (disturbance.step for disturbance.step.t_on)
+        key = next((k for k in (full, full.rpartition(".")[0], ".".join(full.split(".")[:2])) if k in idle), None)
+        if key is None:
+            continue
+        default = defaults[group].get(rest, _MISSING)
+        if value is _MISSING or default is _MISSING or _plain(value) == _plain(default):
+            continue
+        out.append(Problem(full, _plain(value), "", error=False,
+                           text=f"{full} = {_fmt(_plain(value))} has no effect in this run: {idle[key]}"))
 
 
 def _memory(cfg, out: list[Problem]) -> None:
