@@ -6,12 +6,13 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import make_cfg
+from conftest import ROOT, make_cfg
 from wmr_exp.app import run
 from wmr_exp.batch import simulate_batch
 from wmr_exp.engine import Scenario, simulate
@@ -263,3 +264,25 @@ def test_the_external_loop_checks_what_a_controller_returns(monkeypatch):
         with pytest.raises(ValueError) as e:
             external.run_external(scs[:1])
         assert str(e.value) == f"_Policy.tick: returned τ_o of shape {shape}; allowed: (1, 2), one (τ_o1, τ_o2) per run"
+
+
+@pytest.mark.slow
+def test_a_sigterm_to_the_batch_launcher_while_it_writes_stops_its_writers_too(tmp_path):
+    """SIGTERM to the launching process alone while it wrote a run of its own part reached none
+    of its forked writers, which went on writing all their jobs (20 of 40 here)."""
+    import signal
+
+    sweep = tmp_path / "sweep"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "seed=range(40)", "sim.T=20", "hydra/launcher=batch",
+                          "hydra.launcher.writers=2", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)
+    for line in p.stdout:
+        if "writing the run directories" in line:
+            time.sleep(0.4)  # the writers are inside their first runs
+            p.send_signal(signal.SIGTERM)
+            break
+    out = p.stdout.read()
+    assert p.wait(timeout=120) == 143, out
+    written = list(sweep.glob("*/summary.json"))
+    assert 1 <= len(written) < 20, (len(written), out[-2000:])  # each writer stopped after its run

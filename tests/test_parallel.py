@@ -195,3 +195,32 @@ def test_run_parts_child_reports_its_outcome_whatever_signal_comes_next():
 
     with pytest.raises(PartFailed, match="part 1 failed: RuntimeError: the part's own failure"):
         run_parts([lambda: 1, _reported_under_a_second_signal])
+
+
+def _until_sigterm():
+    """A part that waits (at most 20 s) for a SIGTERM and says whether it came."""
+    got = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
+    deadline = time.monotonic() + 20
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return got
+
+
+def test_a_signal_to_this_process_inside_a_run_reaches_the_parts_it_runs():
+    """The batch launcher writes its own part of the run directories (a run's Guard holds its
+    signals) while forked writers write theirs: a SIGTERM to it alone reached none of them, and
+    they wrote all their jobs.  The Guard passes it on to the running parts."""
+    from wmr_exp.interrupts import Guard
+    from wmr_exp.parallel import _PARTS, run_parts
+
+    def own():
+        with Guard() as guard:
+            time.sleep(0.5)  # the parts have set their handlers
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            return guard.pending
+
+    t0 = time.monotonic()
+    assert run_parts([own, _until_sigterm, _until_sigterm]) == [True, [signal.SIGTERM], [signal.SIGTERM]]
+    assert time.monotonic() - t0 < 15 and not _PARTS

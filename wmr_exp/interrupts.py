@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 import time
 
@@ -110,6 +111,9 @@ class Guard:
         if self.signum is None:
             self.signum, self._first_at = signum, now
             _stopped = signum
+            parallel = sys.modules.get("wmr_exp.parallel")  # loaded if this process runs parts
+            if parallel is not None:
+                parallel.forward_to_parts(signum)
         elif self._defer == 0 and now - self._first_at >= REPEAT:
             raise Interrupted(signum)
 

@@ -15,6 +15,22 @@ import pickle
 import sys
 
 _TASKS: list | None = None  # the forked workers' view of the tasks
+_PARTS: set[int] = set()  # pids of run_parts' children while they run (forward_to_parts)
+
+
+def forward_to_parts(signum: int) -> None:
+    """Pass a signal that came to this process alone on to the parts it is running
+    (:func:`run_parts`), which then stop as it does: a SIGTERM to the batch launcher while it
+    writes its own part reached none of its forked writers.  Ctrl-C (SIGINT to the process
+    group) reaches parts of the same group by itself and is not sent twice."""
+    import signal
+
+    for pid in list(_PARTS):
+        try:
+            if signum != signal.SIGINT or os.getpgid(pid) != os.getpgrp():
+                os.kill(pid, signum)
+        except OSError:  # ended meanwhile
+            pass
 
 
 def default_jobs() -> int:
@@ -94,6 +110,7 @@ def run_parts(tasks: list) -> list:
         r, w = os.pipe()
         pid = os.fork()
         if pid == 0:  # child: its part, the result (or failure) down the pipe, no cleanup handlers
+            _PARTS.clear()  # its siblings are not its parts
             os.close(r)
             for _, other, _ in children:
                 os.close(other)
@@ -120,6 +137,7 @@ def run_parts(tasks: list) -> list:
                 os._exit(code)
         os.close(w)
         children.append((pid, r, j))
+        _PARTS.add(pid)
     own = None
     out: list = [None] * len(tasks)
     try:
@@ -127,16 +145,20 @@ def run_parts(tasks: list) -> list:
     except BaseException as exc:  # raised once the children have ended
         own = exc
     failure = None
-    for pid, r, j in children:
-        with os.fdopen(r, "rb") as f:
-            data = f.read()
-        os.waitpid(pid, 0)
-        kind, value = pickle.loads(data) if data else (
-            "error", RuntimeError("the process ended without its result"))
-        if kind == "ok":
-            out[j] = value
-        elif failure is None:
-            failure = value if isinstance(value, KeyboardInterrupt) else PartFailed(j, value)
+    try:
+        for pid, r, j in children:
+            with os.fdopen(r, "rb") as f:
+                data = f.read()
+            os.waitpid(pid, 0)
+            _PARTS.discard(pid)
+            kind, value = pickle.loads(data) if data else (
+                "error", RuntimeError("the process ended without its result"))
+            if kind == "ok":
+                out[j] = value
+            elif failure is None:
+                failure = value if isinstance(value, KeyboardInterrupt) else PartFailed(j, value)
+    finally:  # no pid of an ended part stays (the system may give it to another process)
+        _PARTS.difference_update(pid for pid, _, _ in children)
     if own is not None:
         raise own
     if failure is not None:
