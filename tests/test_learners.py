@@ -190,11 +190,37 @@ def test_the_errata_remedy_reproduces_its_independent_measurement():
 
 def test_negative_control_forgetting_without_excitation_does_not_reach_w_star():
     """No probing, no extrapolation: the regressor dies out, forgetting winds Γ up and the
-    critic drifts (measured: Ŵc indefinite and the loop diverging after ~15 s)."""
+    critic drifts (measured at forgetting 1 1/s: Ŵc indefinite from 10.9 s, diverged at 19.2 s)."""
     sc, res = run_sc("controller=actor_critic", "controller.forgetting=1.0", "controller.exploration=false",
                      "sim.max_steps=100000")
     conv = summarize(res.frame(), sc.controller)
     assert conv["W_err"] > 0.5 and conv["t_W_5pct"] is None
+
+
+@pytest.mark.parametrize("args, low, high", [
+    (["controller=actor_critic_plus", "controller.forgetting=0"], 0.15, 0.18),  # 0.163
+    (["controller=actor_critic", "controller.extrapolation.n=5", "controller.extrapolation.gain=5"], 0.39, 0.43),  # 0.410
+    (["controller=actor_critic_plus", "controller.extrapolation.n=0", "controller.exploration=false"], 0.72, 0.76),  # 0.739
+])
+def test_each_remedy_alone_falls_short_as_the_readme_says(args, low, high):
+    """README, review of actor_critic_plus's options: the figures of each remedy alone."""
+    sc, res = run_sc(*args)
+    assert res.ok
+    assert low < summarize(res.frame(), sc.controller)["W_err"] < high
+
+
+def test_forgetting_without_excitation_from_the_papers_actor_diverges_as_the_readme_says():
+    """README: from Ŵa(0) = 0, forgetting 2 1/s without probing or extrapolation drives Ŵc
+    indefinite from 10.5 s and the run diverges at 18.1 s, Γ at its bound by 10 s."""
+    sc, res = run_sc("controller=actor_critic", "controller.forgetting=2", "controller.exploration=false",
+                     "sim.max_steps=1000000")
+    assert res.status == "diverged" and 17.8 < res.t_end < 18.4, (res.status, res.t_end)
+    f = res.frame()
+    indefinite = (4 * f.Wc_0 * f.Wc_2 < f.Wc_1 ** 2).to_numpy()
+    t = f.t.to_numpy()
+    assert 10.3 < t[indefinite.argmax()] < 10.6 and indefinite[indefinite.argmax():].all()
+    gamma = np.sqrt(sum(f[c] ** 2 for c in f.columns if c.startswith("Gamma_"))).to_numpy()
+    assert gamma[int(np.argmin(np.abs(t - 10.0)))] > 0.95e4
 
 
 def test_gamma_stays_positive_definite_with_forgetting():
