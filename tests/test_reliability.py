@@ -191,8 +191,17 @@ BAD_SWEEPS = [
     # a key of the swept options that the default option lacks: Hydra composes the default first
     # (the line listed the default's keys only, as if kp were a typo)
     (["controller=pd,pd_tuned", "controller.kp=[1,1]"],
-     "controller.kp: unknown key of the default controller option, which Hydra composes before the sweep "
-     "controller=pd,pd_tuned picks each job's (its keys: Q, R,"),
+     "controller.kp: a key of controller pd, pd_tuned but not of the default controller option, which Hydra "
+     "composes before the sweep controller=pd,pd_tuned picks each job's; ++controller.kp=[1,1] sets it in every job"),
+    (["controller=pd,lqr", "controller.kp=[1,1]"], "controller.kp: a key of controller pd but not of the default "
+     "controller option, which Hydra composes before the sweep controller=pd,lqr picks each job's; ++controller.kp=[1,1] "
+     "sets it in every job (the jobs of lqr, without the key, are then refused)"),
+    # a key no swept option has is a typo, with its "did you mean"; a key the default has and a swept
+    # option lacks is that option's own job's error (the keys listed are that option's)
+    (["controller=pd,lqr", "controller.kcc=1"], "controller.kcc: unknown key (did you mean controller.kc?); allowed: "
+                                                "Q, R, Wa0, Wc0"),
+    (["controller=actor_critic,pd", "controller.kc=20"], "controller.kc: unknown key; allowed: Q, R, c1, c2, c3, "
+                                                         "exploration, feedforward, kd, kind, kp"),
 ]
 
 
@@ -471,6 +480,38 @@ def test_a_value_the_run_does_not_read_is_warned_about(args, warning):
     """A key of a section the chosen options do not read was accepted silently: a sweep over it
     gave equal runs under different names."""
     assert validate.validate(make_cfg(*args)) == [warning]
+
+
+def test_a_value_the_chosen_option_sets_is_not_the_users_and_is_not_warned_about():
+    """actor_critic_plus sets extrapolation.gain = 5; with extrapolation.n=0 that gain has no
+    effect, but the user did not set it (Hydra's choices name the option).  The MLP learner
+    reads its extrapolation.extent with n = 0 too (its prior fit and V_err grid)."""
+    choices = {"controller": "actor_critic_plus"}
+    assert validate.validate(make_cfg("controller=actor_critic_plus", "controller.extrapolation.n=0"),
+                             choices=choices) == []
+    assert validate.validate(make_cfg("controller=actor_critic_plus", "controller.extrapolation.n=0",
+                                      "controller.extrapolation.gain=3"), choices=choices) == [
+        "controller.extrapolation.gain = 3.0 has no effect in this run: controller.extrapolation.n is 0"]
+    assert validate.validate(make_cfg("controller=mlp_actor_critic", "controller.extrapolation.n=0",
+                                      "controller.extrapolation.extent=[0.5,0.5]")) == []
+
+
+def test_a_sweep_subdir_pattern_is_resolved_per_job_not_refused():
+    """${hydra.job.override_dirname} is empty in a preset's multirun config (its values come from
+    hydra.sweeper.params) and names every job: it was refused as an empty directory."""
+    from hydra import compose, initialize_config_dir
+    from hydra.types import RunMode
+
+    from wmr_exp.app import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        ok = compose(config_name="config", overrides=["+experiment=ablation",
+                                                      "hydra.sweep.subdir=${hydra.job.override_dirname}"],
+                     return_hydra_config=True)
+        empty = compose(config_name="config", overrides=["hydra.sweep.subdir="], return_hydra_config=True)
+    rundir.check_directories(ok, RunMode.MULTIRUN)
+    with pytest.raises(validate.ConfigError, match="hydra.sweep.subdir = '' is not allowed"):
+        rundir.check_directories(empty, RunMode.MULTIRUN)
 
 
 @pytest.mark.parametrize("group", ["plant", "disturbance", "trajectory", "controller", "ablation"])

@@ -368,16 +368,30 @@ def test_resume_under_slurm_submits_only_the_tasks_whose_runs_are_incomplete(tmp
     assert "resume: 3 of 3 jobs complete; 0 tasks submitted" in log and "3/3 runs done" in log, log
     assert log.count("not submitted") == 3 and summaries(sweep) == before
 
-    victim = sorted(before)[2]  # job 2: with two jobs a task, the second task holds it alone
+    victim = sorted(before)[1]  # job 1: with two jobs a task, it shares the first task with job 0
     (sweep / victim / "metrics.csv").unlink()
     p = multirun(sweep, *args, "resume=true", env=environment(slurm), timeout=300)
     assert p.returncode == 0, p.stderr
     log = p.stderr + p.stdout
     assert "resume: 2 of 3 jobs complete; 1 task submitted" in log, log
+    # with two jobs a task, job 0 goes with job 1's task, which skips it; job 2's task is not submitted
+    assert log.count("not submitted") == (2 if per_task == 1 else 1), log
+    assert per_task == 1 or "2 jobs in 1 tasks of at most 2" in log, log
     assert len(scripts(slurm)) == 2 and "#SBATCH --array" not in scripts(slurm)[1], scripts(slurm)[1]  # one task
     again = summaries(sweep)
     assert [k for k in again if again[k][0] != before[k][0]] == [victim]
     assert len(table(sweep)) == 3 * len(ERRORS) and (table(sweep)["status"] == "ok").all()
+
+
+def test_resume_under_submitit_with_a_directory_only_the_task_can_name(tmp_path):
+    """hydra.sweep.subdir=${hydra.job.id}: the launching process cannot name a job's directory
+    before its task runs; such a job is submitted and skips itself (the launcher's check ended
+    the sweep with MissingMandatoryValue)."""
+    args = ["controller=pd", "seed=0,1", *TINY, "hydra/launcher=submitit_local", "hydra.sweep.subdir=${hydra.job.id}"]
+    assert multirun(tmp_path, *args).returncode == 0
+    p = multirun(tmp_path, *args, "resume=true")
+    assert p.returncode == 0, p.stderr
+    assert "2/2 runs done (0 failed, 0 diverged, 2 skipped)" in p.stderr + p.stdout, p.stderr
 
 
 @pytest.mark.slow  # waits for the fake array's tasks to end
@@ -410,7 +424,7 @@ def test_a_key_of_the_swept_options_set_with_plus_plus_reaches_every_job(tmp_pat
     controller first), and the line says to write ++controller.kp=...: that runs, every job with
     the value, and a swept option without the key is refused by its own job."""
     p = multirun(tmp_path / "plain", "controller=pd,pd_tuned", "controller.kp=[1.5,2.5]", *TINY)
-    assert p.returncode == 2 and "++controller.kp=[1.5,2.5] sets it in every job" in p.stderr, p.stderr
+    assert p.returncode == 2 and "; ++controller.kp=[1.5,2.5] sets it in every job" in p.stderr, p.stderr
     p = multirun(tmp_path / "pp", "controller=pd,pd_tuned,lqr", "++controller.kp=[1.5,2.5]", *TINY)
     assert p.returncode == 1, p.stderr
     got = {s["controller"]: s for _, s in summaries(tmp_path / "pp").values()}

@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 import traceback
+from pathlib import Path
 
 from . import interrupts
 from .interrupts import Interrupted
@@ -269,33 +270,61 @@ def group_list_error(argv: list[str], exc: BaseException) -> str | None:
 def swept_group_key_error(argv: list[str], exc: BaseException) -> str | None:
     """The one line for ``-m controller=pd,pd_tuned controller.kp=[1,1]``: Hydra composes the
     multirun's own config with the default option of a swept group (the sweep picks each job's
-    later), so a key of the swept options that the default lacks was refused with the default's
-    keys, even where every swept option has it.  ``++key=value`` sets it in every job, whose own
-    keys are then checked.  None for any other error."""
+    later), so a key that swept options have and the default lacks was refused with the
+    default's keys, as if it were a typo.  ``++key=value`` sets it in every job, whose own keys
+    are then checked.  Only for that composition's error (``compose_cache.MASTER``), and only
+    where every swept option's keys are known and some have the key; None otherwise (a typo
+    keeps its "did you mean")."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    line = one_line(exc)
-    m = re.match(r"([\w.]+): unknown key", line)
-    if m is None or not ({"-m", "--multirun"} & set(argv) or "hydra.mode=MULTIRUN" in argv):
+    from .compose_cache import MASTER
+
+    if not getattr(exc, MASTER, False) or not ({"-m", "--multirun"} & set(argv) or "hydra.mode=MULTIRUN" in argv):
+        return None
+    m = re.match(r"([\w.]+): unknown key", one_line(exc))
+    if m is None or m.group(1).count(".") != 1:
         return None
     key = m.group(1)
-    group = key.split(".", 1)[0]
+    group, leaf = key.split(".")
     parsed = []
     for arg in argv:
         try:
             parsed.extend((arg, o) for o in OverridesParser.create().parse_overrides([arg]))
         except Exception:  # noqa: BLE001  (a flag, or Hydra's own error elsewhere)
             continue
-    sweep = next((arg for arg, o in parsed if o.key_or_group == group and o.is_sweep_override()), None)
+    sweep = next(((arg, o) for arg, o in parsed if o.key_or_group == group and o.is_sweep_override()), None)
     given = next((arg for arg, o in parsed if o.key_or_group == key and not o.is_sweep_override()
                   and not arg.startswith("+")), None)
-    if sweep is None or given is None or not _group_options(group):
+    if sweep is None or given is None:
         return None
-    allowed = line.split("; allowed: ", 1)[1] if "; allowed: " in line else ""
-    return (f"{key}: unknown key of the default {group} option, which Hydra composes before the sweep {sweep} picks "
-            f"each job's" + (f" (its keys: {allowed})" if allowed else "") +
-            f"; where the swept options have the key, ++{given} sets it in every job, and each job checks its own "
-            f"keys")
+    try:
+        options = [str(v) for v in sweep[1].sweep_string_iterator()]
+    except Exception:  # noqa: BLE001  (glob(...), range(...): not a list of options)
+        return None
+    keys = {option: _option_keys(group, option, argv) for option in options}
+    if any(k is None for k in keys.values()):
+        return None
+    having = [o for o in options if leaf in keys[o]]
+    if not having:
+        return None
+    lacking = [o for o in options if leaf not in keys[o]]
+    return (f"{key}: a key of {group} {', '.join(having)} but not of the default {group} option, which Hydra composes "
+            f"before the sweep {sweep[0]} picks each job's; ++{given} sets it in every job"
+            + (f" (the jobs of {', '.join(lacking)}, without the key, are then refused)" if lacking else ""))
+
+
+def _option_keys(group: str, option: str, argv: list[str]) -> set[str] | None:
+    """The top-level keys of a group's option (its schema's fields and its files' own keys),
+    from conf/ and the command line's --config-dir; None where they cannot be told."""
+    from .app import CONF_DIR
+    from .validate import fields_of, option_chain
+
+    dirs = [b for a, b in zip(argv, argv[1:]) if a in ("--config-dir", "-cd")]
+    dirs += [a.split("=", 1)[1] for a in argv if a.startswith("--config-dir=")]
+    chain = option_chain(group, option, [Path(str(CONF_DIR)), *map(Path, dirs)])
+    if chain is None or chain[0] is None:
+        return None
+    return set(fields_of(chain[0]) or []) | set(chain[1])
 
 
 def _group_options(group: str) -> list[str]:

@@ -463,6 +463,11 @@ class SweepConfigCache:
         return cfg
 
 
+#: set on an error of a composition under multirun rules (the multirun's own config, before the
+#: sweep picks each job's options; cli.swept_group_key_error)
+MASTER = "wmr_multirun_composition"
+
+
 class ModeComposition:
     """One composition instead of two at every start of ``python -m wmr_exp``.
 
@@ -507,6 +512,17 @@ class ModeComposition:
         self._kept = None
 
     def _load(self, loader, config_name, overrides, run_mode, from_shell, validate):
+        from hydra.types import RunMode
+
+        try:
+            return self._load_checked(loader, config_name, overrides, run_mode, from_shell, validate)
+        except Exception as exc:
+            if run_mode == RunMode.MULTIRUN:  # the command line's own composition under multirun rules
+                with contextlib.suppress(AttributeError):
+                    setattr(exc, MASTER, True)
+            raise
+
+    def _load_checked(self, loader, config_name, overrides, run_mode, from_shell, validate):
         from hydra.types import RunMode
 
         from .rundir import check_directories

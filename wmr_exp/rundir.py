@@ -212,9 +212,16 @@ def check_directories(config, run_mode) -> None:
 
     keys = ["hydra.run.dir"] if run_mode == RunMode.RUN else ["hydra.sweep.dir", "hydra.sweep.subdir"]
     for key in keys:
+        parent, _, leaf = key.rpartition(".")
+        node = OmegaConf.select(config, parent)
+        raw = node._get_node(leaf)._value() if node is not None and leaf in node else None
+        if run_mode != RunMode.RUN and isinstance(raw, str) and "${" in raw:
+            # a multirun's patterns are resolved per job (${hydra.job.override_dirname} holds
+            # the swept values there, and may be empty here)
+            continue
         try:
             value = OmegaConf.select(config, key)
-        except Exception:  # noqa: BLE001  (resolved per job: ${hydra.job.num} is not known yet)
+        except Exception:  # noqa: BLE001  (resolved where the job runs)
             continue
         if value is None or not str(value).strip():
             raise ConfigError(key, repr(value) if isinstance(value, str) else value,

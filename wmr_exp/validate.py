@@ -572,8 +572,8 @@ def _idle_sections(cfg) -> list[tuple[str, str]]:
             idle.append((key, f"{switch} is false"))
     if _get(cfg, "controller.forgetting") == 0:
         idle.append(("controller.gamma_max", "controller.forgetting is 0 (Γ_max bounds the forgetting)"))
-    if _get(cfg, "controller.extrapolation.n") == 0:
-        for key in ("extent", "gain", "follow"):
+    if _get(cfg, "controller.extrapolation.n") == 0 and _plain(_get(cfg, "controller.kind")) == "actor_critic":
+        for key in ("extent", "gain"):  # the MLP learner's extent bounds its prior fit and V_err grid too
             idle.append((f"controller.extrapolation.{key}", "controller.extrapolation.n is 0"))
     if _plain(_get(cfg, "plant.model")) not in ("lagrangian", _MISSING):
         idle.append(("plant.baumgarte", f"plant.model = {_plain(_get(cfg, 'plant.model'))} (it is the lagrangian "
@@ -581,31 +581,79 @@ def _idle_sections(cfg) -> list[tuple[str, str]]:
     return idle
 
 
-_DEFAULTS: dict = {}  # schema class -> {dotted key: default} of its leaves
+def option_chain(group: str, option: str, dirs: list[Path], depth: int = 0) -> tuple[type | None, dict] | None:
+    """(the schema, the values its YAML files set) of a group's option, following its defaults
+    list (``- pd``, ``- /schema/pd@_here_``) through ``dirs`` (later ones first, as Hydra's
+    search path has them); None where that cannot be told (a missing file, another kind of entry)."""
+    import yaml
+
+    from . import schema
+
+    found = [path for d in reversed(dirs) if (path := Path(d) / group / f"{option}.yaml").is_file()]
+    if not found or depth > 8:
+        return None
+    try:
+        text = yaml.safe_load(found[0].read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return None
+    if not isinstance(text, dict):
+        return None
+    cls, values = None, {}
+    for entry in text.get("defaults") or []:
+        if entry == "_self_":
+            continue
+        m = re.fullmatch(r"/schema/(\w+)@_here_", str(entry))
+        if m and m.group(1) in schema.SCHEMAS:
+            cls = schema.SCHEMAS[m.group(1)]
+        elif isinstance(entry, str) and re.fullmatch(r"\w+", entry):
+            base = option_chain(group, entry, dirs, depth + 1)
+            if base is None:
+                return None
+            cls, values = base[0] or cls, {**values, **base[1]}
+        else:
+            return None
+    return cls, {**values, **{k: v for k, v in text.items() if k != "defaults"}}
 
 
-def _defaults(cfg, group: str) -> dict | None:
-    """The schema defaults of a group's node by dotted key below it (None for a plain config,
-    such as a saved config.yaml)."""
+_DEFAULTS: dict = {}  # schema class, or (schema, group, option, dirs) -> {dotted key: default} of its leaves
+
+
+def _defaults(cfg, group: str, option: str | None = None) -> dict | None:
+    """The values a group's node has before any override, by dotted key below it: its schema's
+    defaults, and those the chosen ``option``'s files set where Hydra's choices are known (an
+    option's own setting is not the user's); None for a plain config (a saved config.yaml)."""
     node = cfg.get(group) if hasattr(cfg, "get") else None
     schema = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
     if schema is None or not dataclasses.is_dataclass(schema):
         return None
     if schema not in _DEFAULTS:
         _DEFAULTS[schema] = _flat(OmegaConf.to_container(OmegaConf.structured(schema), resolve=True), "", {})
-    return _DEFAULTS[schema]
+    if option is None:
+        return _DEFAULTS[schema]
+    key = (schema, group, option, tuple(str(d) for d in _search_dirs()))
+    if key not in _DEFAULTS:
+        chain = option_chain(group, option, [Path(d) for d in key[3]])
+        try:
+            merged = OmegaConf.merge(OmegaConf.structured(schema), chain[1]) if chain is not None else None
+            _DEFAULTS[key] = _flat(OmegaConf.to_container(merged, resolve=True), "", {}) if merged is not None else None
+        except Exception:  # noqa: BLE001  (an interpolation into the rest of the config)
+            _DEFAULTS[key] = None
+    return _DEFAULTS[key] if _DEFAULTS[key] is not None else _DEFAULTS[schema]
 
 
-def _idle(cfg, out: list[Problem]) -> None:
-    """A value changed from its schema's default where the run does not read it: a sweep over it
-    would give equal runs under different names (``disturbance=paper disturbance.step.t_on=3``)."""
+def _idle(cfg, out: list[Problem], choices=None) -> None:
+    """A value changed from its option's (or schema's) default where the run does not read it: a
+    sweep over it would give equal runs under different names (``disturbance=paper
+    disturbance.step.t_on=3``)."""
     idle = dict(_idle_sections(cfg))
     if not idle:
         return
     leaves = _LEAVES.get()
     leaves = leaves[1] if leaves is not None and leaves[0] is cfg else dict(_leaves(cfg))
     groups = {key.split(".", 1)[0] for key in idle}
-    defaults = {group: _defaults(cfg, group) for group in groups}
+    chosen = choices if isinstance(choices, dict) else {}
+    defaults = {group: _defaults(cfg, group, chosen.get(group) if isinstance(chosen.get(group), str) else None)
+                for group in groups}
     for full, value in leaves.items():
         group, dot, rest = full.partition(".")
         if group not in groups or defaults[group] is None:
@@ -711,7 +759,7 @@ def _compiled(cfg, out: list[Problem]) -> None:
 
 # _memory before _disturbance: a horizon too long to hold is the fault, not the frequencies it
 # would need too many steps for
-CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2, _signals, _idle)
+CONSISTENCY = (_kind, _sim_grid, _memory, _disturbance, _learner, _bound, _theorem2, _signals)
 
 
 #: problems(built=[]): the scenario the check builds, for a caller that builds it next anyway
@@ -879,6 +927,7 @@ def _problems(cfg, out: list[Problem], choices=None) -> list[Problem]:
     if not any(p.error for p in out):
         for rule in CONSISTENCY:
             rule(cfg, out)
+        _idle(cfg, out, choices)
         _labels(choices, out)
     if not any(p.error for p in out):
         _compiled(cfg, out)

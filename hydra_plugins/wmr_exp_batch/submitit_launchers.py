@@ -159,6 +159,8 @@ class _Settled:
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         import submitit
 
+        from wmr_exp import sweep
+
         assert self.config is not None
         assert len(job_overrides) > 0
         if self._EXECUTOR == "slurm":
@@ -189,17 +191,25 @@ class _Settled:
         for idx, overrides in enumerate(job_overrides):
             log.info(f"\t#{initial_job_idx + idx} : {' '.join(filter_overrides(overrides))}")
         k, n = self.jobs_per_task, len(job_overrides)
-        done = self._complete(job_overrides, initial_job_idx)
+        complete = self._complete(job_overrides, initial_job_idx)
         # a task whose jobs are all complete is not submitted: on a cluster each one would wait in
-        # the queue and start Python only to find its run there
-        groups = [g for g in (range(a, min(a + k, n)) for a in range(0, n, k)) if any(i not in done for i in g)]
-        if done:
-            log.info(f"resume: {len(done)} of {n} jobs complete; {len(groups)} task{'' if len(groups) == 1 else 's'} "
+        # the queue and start Python only to find its run there (a complete job in a submitted
+        # task is skipped by the task)
+        groups = [g for g in (range(a, min(a + k, n)) for a in range(0, n, k)) if any(i not in complete for i in g)]
+        submitted = {i for g in groups for i in g}
+        done: Dict[int, JobReturn] = {}
+        for i, (found, where) in complete.items():
+            if i not in submitted:
+                done[i] = JobReturn(overrides=list(job_overrides[i]), status=JobStatus.COMPLETED)
+                done[i].return_value = sweep.skip(found, where, "not submitted")
+        if complete:
+            log.info(f"resume: {len(complete)} of {n} jobs complete; {len(groups)} task{'' if len(groups) == 1 else 's'} "
                      f"submitted")
         if not groups:
             return [done[i] for i in range(n)]
         if k > 1:
-            log.info(f"{n} jobs in {len(groups)} tasks of at most {k} (hydra.launcher.jobs_per_task), each a batch")
+            log.info(f"{len(submitted)} jobs in {len(groups)} tasks of at most {k} (hydra.launcher.jobs_per_task), "
+                     f"each a batch")
             jobs = executor.map_array(self.run_batch, [[list(job_overrides[i]) for i in g] for g in groups],
                                       [initial_job_idx + g[0] for g in groups], [Singleton.get_state()] * len(groups))
         else:
@@ -210,12 +220,12 @@ class _Settled:
                                    f"job_id_for_{idx}", Singleton.get_state()))
             jobs = executor.map_array(self, *zip(*job_params))
         settled = iter(settle(jobs, initial_job_idx, job_overrides, groups, sweep_dir))
-        submitted = {i for g in groups for i in g}
         return [next(settled) if i in submitted else done[i] for i in range(n)]
 
-    def _complete(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Dict[int, JobReturn]:
-        """With ``resume=true``: the returns of the jobs whose run directory is complete (by
-        index in ``job_overrides``), each composed here as its task would compose it."""
+    def _complete(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Dict[int, Any]:
+        """With ``resume=true``: the jobs whose run is complete, by index in ``job_overrides``:
+        (what :func:`wmr_exp.sweep.complete_run` found, the job's directory), each job composed
+        here as its task would compose it."""
         from hydra_plugins.wmr_exp_batch.job import job_dir, task_config
         from omegaconf import open_dict
 
@@ -229,7 +239,7 @@ class _Settled:
         # jobs that differ in values derived from one composition (the loader itself, which the
         # tasks receive, is left as it is)
         cache = SweepConfigCache(self.hydra_context.config_loader, keep=False)
-        done: Dict[int, JobReturn] = {}
+        done: Dict[int, Any] = {}
         for i, overrides in enumerate(job_overrides):
             with cache.launching():
                 cfg = cache.load_sweep_config(self.config, list(overrides))
@@ -238,11 +248,12 @@ class _Settled:
             job_cfg = task_config(cfg)
             if not job_cfg.get("resume"):
                 continue
-            found = sweep.complete_run(job_dir(cfg), job_cfg, cfg.hydra.sweep.dir)
+            try:
+                found = sweep.complete_run(job_dir(cfg), job_cfg, cfg.hydra.sweep.dir)
+            except Exception:  # noqa: BLE001  (a directory only its task can name: ${hydra.job.id}, ...)
+                continue  # submitted: the task looks for its run itself
             if found is not None:
-                ret = JobReturn(overrides=list(overrides), status=JobStatus.COMPLETED)
-                ret.return_value = sweep.skip(found, job_dir(cfg), "not submitted")
-                done[i] = ret
+                done[i] = (found, job_dir(cfg))
         return done
 
 
