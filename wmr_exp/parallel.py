@@ -106,6 +106,13 @@ def run_parts(tasks: list) -> list:
     if len(tasks) <= 1 or sys.platform != "linux" or not hasattr(os, "fork"):
         return [t() for t in tasks]
     children = []
+    try:
+        return _fork_and_run(tasks, children)
+    finally:  # no pid of an ended (or never waited for) part stays: the system may give it to another process
+        _PARTS.difference_update(pid for pid, _, _ in children)
+
+
+def _fork_and_run(tasks: list, children: list) -> list:
     for j, task in enumerate(tasks[1:], 1):
         r, w = os.pipe()
         pid = os.fork()
@@ -145,20 +152,17 @@ def run_parts(tasks: list) -> list:
     except BaseException as exc:  # raised once the children have ended
         own = exc
     failure = None
-    try:
-        for pid, r, j in children:
-            with os.fdopen(r, "rb") as f:
-                data = f.read()
-            os.waitpid(pid, 0)
-            _PARTS.discard(pid)
-            kind, value = pickle.loads(data) if data else (
-                "error", RuntimeError("the process ended without its result"))
-            if kind == "ok":
-                out[j] = value
-            elif failure is None:
-                failure = value if isinstance(value, KeyboardInterrupt) else PartFailed(j, value)
-    finally:  # no pid of an ended part stays (the system may give it to another process)
-        _PARTS.difference_update(pid for pid, _, _ in children)
+    for pid, r, j in children:
+        with os.fdopen(r, "rb") as f:
+            data = f.read()
+        os.waitpid(pid, 0)
+        _PARTS.discard(pid)
+        kind, value = pickle.loads(data) if data else (
+            "error", RuntimeError("the process ended without its result"))
+        if kind == "ok":
+            out[j] = value
+        elif failure is None:
+            failure = value if isinstance(value, KeyboardInterrupt) else PartFailed(j, value)
     if own is not None:
         raise own
     if failure is not None:
