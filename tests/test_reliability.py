@@ -414,6 +414,9 @@ def test_validate_module_cli(capsys):
     assert validate.main(["plant.r=-1"]) == 2
     assert "plant.r = -1.0" in capsys.readouterr().err
     assert validate.main(["--help"]) == 0 and capsys.readouterr().out.startswith("usage: python -m wmr_exp.validate")
+    # what the run refuses before writing anything, the check refuses too
+    assert validate.main(["hydra.run.dir="]) == 2
+    assert "hydra.run.dir = '' is not allowed" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("group,option", [(g, p.stem) for g in ("plant", "disturbance", "trajectory", "controller",

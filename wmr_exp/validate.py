@@ -995,6 +995,11 @@ def main(argv: list[str] | None = None) -> int:
         args = _config_dirs(args)
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
+        from hydra.types import RunMode
+
+        from .rundir import check_directories
+
+        check_directories(cfg, RunMode.RUN)  # as the run refuses it (hydra.run.dir=)
     except Exception as exc:
         print(f"wmr_exp: error: {cli.group_choice_error(exc, args) or cli.one_line(exc)}", file=sys.stderr)
         return 2
