@@ -266,6 +266,33 @@ def test_the_external_loop_checks_what_a_controller_returns(monkeypatch):
         assert str(e.value) == f"_Policy.tick: returned τ_o of shape {shape}; allowed: (1, 2), one (τ_o1, τ_o2) per run"
 
 
+@pytest.mark.parametrize("columns,message", [
+    (("e_v", "mine"), "['e_v'] are names of the run's own signals"),
+    (("t",), "['t'] are names of the run's own signals"),
+    (("tau-norm", "x2"), "['tau-norm'] are not message field names"),
+    (("mine", "Mine"), "repeat a name (letter case aside)"),
+    ("mine", "allowed: a sequence of column names"),
+])
+def test_a_controllers_columns_are_checked_before_its_first_tick(monkeypatch, columns, message):
+    """A column named like one of the run's signals replaced it in timeseries.parquet and the
+    metrics (not in signals.mcap); one that is no message field name failed the run only when
+    its signals were written, after the whole simulation.  Both are refused before the first
+    tick, naming the controller's COLUMNS."""
+    from wmr_exp import controllers, external
+
+    class Named(_Policy):
+        COLUMNS = columns
+
+        def tick(self, t, E):
+            raise AssertionError("ticked")
+
+    sc = Scenario.from_config(make_cfg("controller=mlp_actor_critic", "sim.T=0.1"))
+    monkeypatch.setattr(controllers.MLPActorCritic, "start_batch", staticmethod(lambda c, s, workers=1: Named()))
+    with pytest.raises(ValueError) as e:
+        external.run_external([sc])
+    assert str(e.value).startswith("Named.COLUMNS: ") and message in str(e.value), str(e.value)
+
+
 @pytest.mark.slow
 def test_a_sigterm_to_the_batch_launcher_while_it_writes_stops_its_writers_too(tmp_path):
     """SIGTERM to the launching process alone while it wrote a run of its own part reached none

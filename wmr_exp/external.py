@@ -83,7 +83,7 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
     policy = type(s0.controller).start_batch([s.controller for s in scenarios], [s.seed for s in scenarios],
                                              workers=min(len(scenarios), max(1, int(workers))))
     t0 = time.perf_counter()
-    names = tuple(policy.COLUMNS)
+    names = _column_names(policy)
     # a learner's residual and value at the live error, if it has them, fill delta and V_hat
     i_delta = names.index("mlp_delta") if "mlp_delta" in names else None
     i_vhat = names.index("mlp_V_hat") if "mlp_V_hat" in names else None
@@ -199,6 +199,31 @@ def run_external(scenarios: list, *, fixed_h: float = 0.0, chunk: float = 1.0, o
             results.append(SimResult(m.out[:m.k], "diverged", reason, m.t_fail, m.steps, m.rejected, wall,
                                      m.x, extras, m.learner, kernels=kernels, setup_time=setup))
     return results
+
+
+def _column_names(policy) -> tuple:
+    """The controller's COLUMNS, checked before the first tick (a name that shadows one of the
+    run's signals would replace it in timeseries.parquet and the metrics but not in
+    signals.mcap; one that is no message field name would fail the run after the simulation)."""
+    from .mcap_log import FIELD_NAME, msg_field
+
+    who = f"{type(policy).__name__}.COLUMNS"
+    names = getattr(policy, "COLUMNS", None)
+    if isinstance(names, str) or not all(isinstance(n, str) for n in (names or ())):
+        raise ValueError(f"{who}: {names!r}; allowed: a sequence of column names (str)")
+    names = tuple(names)
+    taken = sorted(set(names) & {"t", *cl.SIGNALS})
+    if taken:
+        raise ValueError(f"{who}: {taken} are names of the run's own signals; allowed: other names "
+                         f"(e.g. with a prefix of the controller's, as the MLP learner's mlp_*)")
+    fields = [msg_field(n) for n in names]
+    bad = [n for n, f in zip(names, fields) if not FIELD_NAME.fullmatch(f)]
+    if bad:
+        raise ValueError(f"{who}: {bad} are not message field names; allowed: a letter, then letters, digits "
+                         f"and single underscores, not ending in one")
+    if len(set(fields)) != len(fields):
+        raise ValueError(f"{who}: {list(names)} repeat a name (letter case aside); allowed: distinct names")
+    return names
 
 
 def _checked(policy, t: float, E: np.ndarray, n_columns: int):

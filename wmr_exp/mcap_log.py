@@ -188,10 +188,15 @@ def _signal_msg(tp: Topic) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: a ROS 2 message field name: a lower-case letter, then lower-case letters, digits and single
+#: underscores, not ending in one
+FIELD_NAME = re.compile(r"[a-z](?!.*__)[a-z0-9_]*(?<!_)")
+
+
 def _check_fields(tp: Topic) -> None:
     names = ["t", *map(msg_field, tp.fields)]
     bools = [f in BOOLEAN for f in tp.fields]
-    if len(set(names)) != len(names) or any(not re.fullmatch(r"[a-z](?!.*__)[a-z0-9_]*(?<!_)", n) for n in names):
+    if len(set(names)) != len(names) or any(not FIELD_NAME.fullmatch(n) for n in names):
         raise ValueError(f"{tp.name}: fields {names} are not distinct ROS 2 field names")
     if bools != sorted(bools):  # flags after the float64s: no alignment padding in the record
         raise ValueError(f"{tp.name}: bool fields must come last")
