@@ -119,6 +119,35 @@ def test_generic_rejects_unknown_keywords_and_bad_shapes():
         learn_mlp(f_lin, g_lin, [1.0, 0.0], Q=Q2, R=R2, T=0.505, dt=0.01)
 
 
+@pytest.mark.parametrize("learn,kw,message", [
+    ("poly", {"R": np.zeros((2, 2))}, "R must be symmetric positive definite; its smallest eigenvalue is 0"),
+    ("poly", {"Q": -np.eye(2)}, "Q must be symmetric positive semi-definite; its smallest eigenvalue is -1"),
+    ("poly", {"Q": [[1.0, 0.5], [0.0, 1.0]]}, "Q must be a finite symmetric positive semi-definite matrix"),
+    ("poly", {"Q": np.full((2, 2), np.nan)}, "Q must be a finite symmetric positive semi-definite matrix"),
+    ("poly", {"Wc0": [np.nan, 0.0, 0.0]}, "Wc0 and Wa0 must be finite"),
+    ("poly", {"extrapolation": [[1.0, 2.0, 3.0]]}, "extrapolation states must be finite, with 2 columns"),
+    ("mlp", {"prior": np.eye(3)}, r"prior must be None or a matrix P0 (V ≈ xᵀP0x) of shape (2, 2); got shape (3, 3)"),
+    ("mlp", {"extent": [1.0, 1.0, 1.0]}, "extent must be a positive number or 2 positive numbers"),
+    ("mlp", {"extent": 0.0}, "extent must be a positive number or 2 positive numbers"),
+    ("mlp", {"n_points": -1}, "n_points must be a whole number >= 0"),
+])
+def test_generic_names_the_bad_argument(learn, kw, message):
+    """Bad cost matrices, initial weights, extrapolation states, prior, box or sample count are
+    named up front (they gave "RK4 step dt too large", LinAlgError or a numpy broadcast error)."""
+    fn = learn_polynomial if learn == "poly" else learn_mlp
+    args = {"Q": Q2, "R": R2, "T": 0.02, "dt": 0.01, **kw}
+    with pytest.raises(ValueError) as e:
+        fn(f_lin, g_lin, [1.0, 0.0], **args)
+    assert message in str(e.value), str(e.value)
+
+
+def test_generic_takes_an_empty_extrapolation_as_none():
+    kw = dict(Q=Q2, R=R2, T=0.2, dt=0.01, Wc0=[1.0, 0.0, 1.0], kc=10.0, sigma=1.0, kappa=100.0)
+    a = learn_polynomial(f_lin, g_lin, [1.0, 0.0], **kw, extrapolation=[])
+    b = learn_polynomial(f_lin, g_lin, [1.0, 0.0], **kw)
+    assert np.array_equal(a.Wc, b.Wc)
+
+
 def test_basis_exponents_and_quadratic_weights():
     b = Basis.polynomial(2, 2)
     assert b.exponents.tolist() == [[2, 0], [1, 1], [0, 2]]  # the robot's [e_v², e_v e_w, e_w²]
@@ -128,6 +157,19 @@ def test_basis_exponents_and_quadratic_weights():
     assert b(x) @ b.quadratic_weights(P) == pytest.approx(x @ P @ x)
     num = np.array([(b(x + h) - b(x - h)) / 2e-6 for h in np.eye(2) * 1e-6]).T
     np.testing.assert_allclose(b.jacobian(x), num, atol=1e-8)
+    # an asymmetric P: xᵀPx is that of its symmetric part; a basis of another order or degree
+    A = np.array([[2.0, 0.5], [0.1, 1.0]])
+    assert b(x) @ b.quadratic_weights(A) == pytest.approx(x @ A @ x)
+    b4 = Basis([[0, 2], [3, 1], [1, 1], [2, 0]])
+    assert b4(x) @ b4.quadratic_weights(P) == pytest.approx(x @ P @ x)
+    # a basis without the cross term fits only a P without one; a repeated monomial is refused
+    assert Basis([[2, 0], [0, 2]]).quadratic_weights(np.diag([2.0, 1.0])).tolist() == [2.0, 1.0]
+    with pytest.raises(ValueError, match=r"^quadratic_weights: xᵀPx has the monomials \[\[1, 1\]\] \(exponents\)"):
+        Basis([[2, 0], [0, 2]]).quadratic_weights(P)
+    with pytest.raises(ValueError, match=r"^quadratic_weights: P of shape \(3, 3\); allowed: \(2, 2\)"):
+        b.quadratic_weights(np.eye(3))
+    with pytest.raises(ValueError, match=r"^basis: monomials \[\[1, 1\]\] appear more than once"):
+        Basis([[2, 0], [1, 1], [0, 2], [1, 1]])
 
 
 # ---- the robot: the paper's law and the converging options --------------------------------------

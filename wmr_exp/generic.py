@@ -50,6 +50,10 @@ class Basis:
             raise ValueError("basis exponents must be a non-empty (n_basis, n_x) table of integers ≥ 0")
         if (a.sum(1) == 0).any():
             raise ValueError("basis: a constant monomial cannot be a value-function term (V(0) = 0)")
+        rows, counts = np.unique(a, axis=0, return_counts=True)
+        if (counts > 1).any():  # two equal regressors: the critic's weights are not determined
+            raise ValueError(f"basis: monomials {rows[counts > 1].tolist()} appear more than once; allowed: "
+                             f"distinct exponent rows")
         self.exponents = a
 
     @classmethod
@@ -97,13 +101,26 @@ class Basis:
         return J
 
     def quadratic_weights(self, P) -> np.ndarray:
-        """Weights W with WᵀΦ(x) = xᵀPx (every degree-2 monomial must be in the basis)."""
+        """Weights W with WᵀΦ(x) = xᵀPx: the basis must hold every degree-2 monomial whose
+        coefficient in xᵀPx is not zero (P's symmetric part: P_ij + P_ji for x_i x_j)."""
         P = np.asarray(P, dtype=float)
+        if P.shape != (self.n_x, self.n_x):
+            raise ValueError(f"quadratic_weights: P of shape {P.shape}; allowed: ({self.n_x}, {self.n_x})")
+        coef = {}
+        for i in range(self.n_x):
+            for j in range(i, self.n_x):
+                e = np.zeros(self.n_x, dtype=int)
+                e[i] += 1
+                e[j] += 1
+                coef[tuple(e.tolist())] = P[i, i] if i == j else P[i, j] + P[j, i]
         W = np.zeros(self.n)
-        for i, e in enumerate(self.exponents):
-            if e.sum() == 2:
-                idx = np.flatnonzero(e)
-                W[i] = P[idx[0], idx[0]] if len(idx) == 1 else 2.0 * P[idx[0], idx[1]]
+        for k, e in enumerate(map(tuple, self.exponents.tolist())):
+            if e in coef:
+                W[k] = coef.pop(e)
+        missing = [list(e) for e, c in coef.items() if c != 0.0]
+        if missing:
+            raise ValueError(f"quadratic_weights: xᵀPx has the monomials {missing} (exponents), which the basis "
+                             f"lacks; allowed: a basis with every degree-2 monomial of xᵀPx")
         return W
 
 
@@ -159,6 +176,10 @@ def _check_common(f, g, x0, Q, R, T, dt):
         raise ValueError(f"Q must be {n}×{n}; got {Q.shape}")
     if R.shape != (m, m):
         raise ValueError(f"R must be {m}×{m}; got {R.shape}")
+    _cost_matrix("Q", Q, definite=False)
+    _cost_matrix("R", R, definite=True)  # the greedy input −½R⁻¹gᵀ∇V needs R⁻¹
+    if not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be finite; got {x0.tolist()}")
     if np.asarray(f(x0), dtype=float).shape != (n,):
         raise ValueError(f"f(x0) must have shape ({n},)")
     if not (T > 0 and dt > 0 and math.isfinite(T) and math.isfinite(dt)):
@@ -170,6 +191,17 @@ def _check_common(f, g, x0, Q, R, T, dt):
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise ValueError(f"{name} is not finite at x0 = {x0.tolist()}")
     return x0, n, m, Q, R
+
+
+def _cost_matrix(name: str, M: np.ndarray, *, definite: bool) -> None:
+    """Q (positive semi-definite) or R (positive definite): symmetric, finite."""
+    kind = "positive definite" if definite else "positive semi-definite"
+    if not np.all(np.isfinite(M)) or not np.allclose(M, M.T, rtol=1e-12, atol=1e-12):
+        raise ValueError(f"{name} must be a finite symmetric {kind} matrix; got {M.tolist()}")
+    low = float(np.linalg.eigvalsh(M)[0])
+    # a semi-definite matrix computed in floating point may have an eigenvalue of -1e-17
+    if (definite and low <= 0.0) or low < -1e-12 * max(1.0, float(np.max(np.abs(M)))):
+        raise ValueError(f"{name} must be symmetric {kind}; its smallest eigenvalue is {low:.6g}")
 
 
 def _blame(f, g, states) -> str:
@@ -278,9 +310,13 @@ def learn_polynomial(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: 
     wa0 = wc0.copy() if Wa0 is None else np.asarray(Wa0, dtype=float).ravel()
     if wc0.size != nb or wa0.size != nb:
         raise ValueError(f"Wc0 and Wa0 must have {nb} entries (one per basis function)")
+    if not (np.all(np.isfinite(wc0)) and np.all(np.isfinite(wa0))):
+        raise ValueError(f"Wc0 and Wa0 must be finite; got Wc0={wc0.tolist()}, Wa0={wa0.tolist()}")
     pts = np.zeros((0, n)) if extrapolation is None else np.atleast_2d(np.asarray(extrapolation, dtype=float))
-    if pts.size and pts.shape[1] != n:
-        raise ValueError(f"extrapolation states must have {n} columns; got {pts.shape}")
+    if pts.size == 0:  # no states (e.g. []): no extrapolation
+        pts = np.zeros((0, n))
+    if pts.ndim != 2 or pts.shape[1] != n or not np.all(np.isfinite(pts)):
+        raise ValueError(f"extrapolation states must be finite, with {n} columns; got shape {pts.shape}")
     law = _PolyLaw(f, g, b, Q, R, kc, ka1, ka2, sigma, forgetting, gamma_max, pts,
                    extrapolation_gain, _exploration(exploration, m), n, m)
     gamma0 = kappa * np.eye(nb)
@@ -350,6 +386,16 @@ def learn_mlp(f: Callable, g: Callable, x0: Sequence[float], *, Q, R, T: float, 
     x0, n, m, Q, R = _check_common(f, g, x0, Q, R, T, dt)
     if len(critic) != 3 or len(actor) != 2:
         raise ValueError("critic must be (depth, width, features) and actor (depth, width)")
+    if isinstance(n_points, bool) or int(n_points) != n_points or n_points < 0:
+        raise ValueError(f"n_points must be a whole number >= 0 (0: the live state only); got {n_points!r}")
+    box = np.asarray(extent, dtype=float)
+    if box.shape not in ((), (1,), (n,)) or not (np.all(np.isfinite(box)) and np.all(box > 0)):
+        raise ValueError(f"extent must be a positive number or {n} positive numbers (one per state); got {extent!r}")
+    if prior is not None:
+        P0 = np.asarray(prior, dtype=float)
+        if P0.shape != (n, n):
+            raise ValueError(f"prior must be None or a matrix P0 (V ≈ xᵀP0x) of shape ({n}, {n}); got shape {P0.shape}")
+        _cost_matrix("prior", P0, definite=False)
     L = MLPActorCritic(n_x=n, n_u=m, Q=Q, R=R, critic_depth=int(critic[0]), critic_width=int(critic[1]),
                        critic_features=int(critic[2]), actor_depth=int(actor[0]), actor_width=int(actor[1]),
                        activation=activation, lr_critic=lr_critic, lr_actor=lr_actor,
