@@ -563,6 +563,9 @@ def test_load_signals_prefers_parquet_and_falls_back_to_mcap(sweep, monkeypatch,
     shutil.copytree(sweep / "2_pd_s0", d)
     frame, source = load_signals(d)  # both files: the columnar copy
     assert source == "parquet" and list(frame.columns[:3]) == ["t", "x", "y"]
+    assert load_signals(d, columns="e_x")[0].columns.tolist() == ["e_x"]
+    with pytest.raises(ValueError, match=r"^load_signals: columns \['mlp_V_err'\] are not signals of .*timeseries\.parquet"):
+        load_signals(d, columns=["t", "mlp_V_err"])
     full = pd.read_parquet(d / "timeseries.parquet")
     (d / "timeseries.parquet").unlink()
     (d / "signals.mcap").write_bytes(b"")
@@ -578,6 +581,11 @@ def test_load_signals_prefers_parquet_and_falls_back_to_mcap(sweep, monkeypatch,
     monkeypatch.setattr(wmr_exp, "mcap_io", sys.modules["wmr_exp.mcap_io"], raising=False)
     frame2, source2 = load_signals(d)  # no parquet (logging.timeseries=false): the MCAP file
     assert source2 == "mcap" and calls == [d / "signals.mcap"] and len(frame2) == (len(frame) + 1) // 2
+    # a column the run lacks is the same error from either file (the MCAP frame dropped it)
+    assert load_signals(d, columns=["t", "e_x"])[0].columns.tolist() == ["t", "e_x"]
+    with pytest.raises(ValueError, match=r"^load_signals: columns \['mlp_V_err'\] are not signals of .*signals\.mcap; "
+                                         r"allowed: t, x, y, "):
+        load_signals(d, columns=["t", "mlp_V_err"])
     (d / "signals.mcap").unlink()
     with pytest.raises(FileNotFoundError):
         load_signals(d)

@@ -125,16 +125,31 @@ def load_signals(run_dir: str | Path, *, columns=None) -> tuple[pd.DataFrame, st
     """
     run_dir = Path(run_dir)
     mcap_file = run_dir / "signals.mcap"
-    if (run_dir / "timeseries.parquet").exists():
-        frame, source = pd.read_parquet(run_dir / "timeseries.parquet", columns=list(columns) if columns else None), "parquet"
+    parquet = run_dir / "timeseries.parquet"
+    columns = None if columns is None else [str(c) for c in ([columns] if isinstance(columns, str) else columns)]
+    if parquet.exists():
+        if columns is not None:  # the file's own names: read only those asked for, if it has them all
+            import pyarrow.parquet as pq
+
+            _check_columns(columns, pq.read_schema(parquet).names, parquet)
+        frame, source = pd.read_parquet(parquet, columns=columns), "parquet"
     elif mcap_file.exists() and (reader := _mcap_reader()) is not None:
         frame, source = reader(mcap_file), "mcap"
     else:
         raise FileNotFoundError("no timeseries.parquet or signals.mcap (readable)")
     frame = pd.DataFrame(frame)
     if columns is not None:
-        frame = frame[[c for c in columns if c in frame.columns]]
+        _check_columns(columns, list(frame.columns), mcap_file if source == "mcap" else parquet)
+        frame = frame[columns]
     return frame.reset_index(drop=True), source
+
+
+def _check_columns(columns: list, names: list, path: Path) -> None:
+    # the same answer whichever file the run has (the MCAP file's frame dropped them silently)
+    missing = [c for c in columns if c not in set(names)]
+    if missing:
+        raise ValueError(f"load_signals: columns {missing} are not signals of {path}; allowed: "
+                         f"{', '.join(names[:12])}{f' … ({len(names)} in all)' if len(names) > 12 else ''}")
 
 
 def _check_signals(frame: pd.DataFrame) -> None:
