@@ -446,6 +446,9 @@ def test_grid_rule_matches_the_engine():
         validate.validate(cfg)
         sc = Scenario.from_config(cfg)
         assert abs((sc.n_samples - 1) * sc.dt - T) <= 1e-9 * T
+    # the bare engine path refuses a horizon off the grid as run() does (it ran to 2.005 s)
+    with pytest.raises(validate.ConfigError, match=r"^sim\.T = 2\.004 is not allowed; allowed: a whole multiple of sim\.dt"):
+        Scenario.from_config(make_cfg("sim.T=2.004"))
 
 
 def test_theorem2_is_a_warning(tmp_path, capsys):

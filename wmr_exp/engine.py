@@ -61,7 +61,13 @@ class Scenario:
 
     @classmethod
     def from_config(cfg_cls, cfg) -> "Scenario":
+        from .validate import _sim_grid
+
         sim = cfg.sim
+        grid: list = []  # a horizon off the output grid would run past sim.T (n_samples rounds)
+        _sim_grid(cfg, grid)
+        if any(p.error for p in grid):
+            raise next(p for p in grid if p.error).exception()
         # an external (Python) controller is a digital one: it always runs sampled
         sampled = str(_plain(sim.mode)) == "sampled" or controllers.is_external(cfg.controller)
         true, nominal = plant.build(cfg.plant, seed=int(cfg.seed), dt=float(sim.dt), sampled=sampled)
