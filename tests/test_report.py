@@ -1561,3 +1561,26 @@ def test_vector_factors_order_conditions_by_value():
     runs = [_run("pd", 0, **{"sim.q0": q}) for q in ((1.0, 1.0, 10.0), (1.0, 1.0, 9.0), (1.0, 1.0, -3.1))]
     assert [c.label for c in loading.group(runs)] == ["pd · sim.q0=[1,1,-3.1]", "pd · sim.q0=[1,1,9]",
                                                       "pd · sim.q0=[1,1,10]"]  # as text, 10 came before 9
+
+
+def test_path_panels_with_wrapped_titles_keep_the_x_label_on_the_figure(tmp_path):
+    """Titles wrapped onto two lines ("actor_critic" over "exploration=False (n=1)", as in the
+    ablation preset's report) took height the figure did not have: the bottom row's x label
+    was cut at the image's edge."""
+    import pandas as pd
+
+    from wmr_exp.report import figures
+
+    def cond(label, bend):
+        t = np.linspace(0.0, 1.0, 41)
+        sig = pd.DataFrame({"t": t, "x": 1.0 + 1.5 * t, "y": 1.0 + bend * np.sin(3 * t), "x_d": 1.15 * t ** 1.5,
+                            "y_d": 0.8 * t ** 2})
+        return types.SimpleNamespace(label=label, controller="actor_critic", n=1, counted="n=1",
+                                     included=[types.SimpleNamespace(signals=sig)])
+
+    conds = [cond("actor_critic", 0.4), *(cond(f"actor_critic · {k}=False", 0.4 + 0.2 * i)
+                                           for i, k in enumerate(("exploration", "feedforward", "observer"))),
+             cond("actor_critic · freeze=True", 1.1)]
+    colors = figures.condition_colors(conds)
+    assert figures.fig_overlay_paths(tmp_path / "paths", conds, colors, ("png",)) == ["paths.png"]
+    assert not _cut(tmp_path / "paths.png")

@@ -559,7 +559,11 @@ def fig_overlay_paths(stem, conds, colors, formats):
     x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
     aspect = min(3.0, max(0.3, (y1 - y0) / (x1 - x0))) if shared else 1.0
     panel = width / ncols - (0.2 if shared else 0.45)  # in: a panel's axes box, beside its tick labels
-    fig, axes = style.figure(0.8 + nrows * (panel * aspect + 0.3), width=width, nrows=nrows, ncols=ncols,
+    titles = [_wrap_label(f"{c.label} ({c.counted})", 34 if ncols > 1 else 60) for c in shown]
+    # a title wrapped onto more lines takes its row that much more height (7 pt lines: ~0.12 in),
+    # or the layout squeezes the bottom row's x label off the figure
+    extra = sum(0.12 * (max(t.count("\n") for t in titles[r * ncols:(r + 1) * ncols])) for r in range(nrows))
+    fig, axes = style.figure(0.8 + nrows * (panel * aspect + 0.3) + extra, width=width, nrows=nrows, ncols=ncols,
                              sharex=shared, sharey=shared)
     for ax in axes.flat:
         # ticks that do not depend on the panel's size: the layout measures the tick labels
@@ -589,7 +593,7 @@ def fig_overlay_paths(stem, conds, colors, formats):
             ax.plot(x[ok][:1], y[ok][:1], "o", color="0.35", markersize=2.5)
             ax.plot(x[ok][-1:], y[ok][-1:], "x", color="0.35", markersize=4)
         ax.plot(ref["x_d"].iloc[0], ref["y_d"].iloc[0], "o", mfc="white", mec="0.15", markersize=3.5)
-        ax.set_title(_wrap_label(f"{c.label} ({c.counted})", 34 if ncols > 1 else 60), fontsize=7, color=color)
+        ax.set_title(titles[k], fontsize=7, color=color)
         if not shared:
             b = box([c])
             cx, cy, half = (b[0] + b[1]) / 2, (b[2] + b[3]) / 2, 0.55 * sizes[k]
