@@ -290,6 +290,29 @@ def test_a_sweep_panel_of_one_value_to_round_off_is_flat():
     plt.close(fig)
 
 
+def test_a_sweep_panel_draws_a_change_far_below_its_values_small_and_without_an_offset():
+    # e_y of a controller.xi sweep changed by 7e-6 relative: drawn across the whole panel as a
+    # steep trend under "1e-6+2.4367e-1", above the column's title
+    import matplotlib.pyplot as plt
+
+    from wmr_exp.report.figures import MIN_SPAN, _log_panel
+
+    fig, (a, b) = plt.subplots(1, 2)
+    ys = np.array([0.24367394, 0.24367313, 0.24367234])
+    a.plot([5, 20, 50], ys)
+    b.plot([5, 20, 50], [0.6335, 0.6339, 0.6340])  # 0.08 %: at least MIN_SPAN of its values tall
+    _log_panel(a)
+    _log_panel(b)
+    fig.canvas.draw()
+    lo, hi = a.get_ylim()
+    assert hi - lo == pytest.approx(MIN_SPAN * ys.max()) and lo < ys.min() < ys.max() < hi
+    assert (np.ptp(ys) / (hi - lo)) < 0.01  # the change is the small part of the panel it is
+    for ax in (a, b):
+        assert ax.yaxis.get_offset_text().get_text() == "", ax.yaxis.get_offset_text().get_text()
+    assert b.get_ylim()[1] - b.get_ylim()[0] >= MIN_SPAN * 0.6340 - 1e-12
+    plt.close(fig)
+
+
 def test_sweep_lines_are_named_as_the_conditions_are():
     """A failed pd job's sim.rtol is a factor of every pd condition: the lines of a c2 sweep, like
     the conditions, leave it out (they read "pd · c2=2 · sim.rtol=1e-07")."""

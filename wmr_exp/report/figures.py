@@ -798,6 +798,10 @@ PARAM_UNITS = {"sim.T": "s", "sim.dt": "s", "controller.t_explore": "s", "contro
 #: relative spread below which a sweep panel's values count as one value (the integrator's
 #: accuracy is ~1e-7 relative)
 FLAT = 1e-6
+#: the least relative height of a linear sweep panel's y range: a change of 7e-6 relative filled
+#: the panel as a steep trend under an offset axis ("1e-6+2.4367e-1"); smaller changes are drawn
+#: as the small fraction of the panel they are (the tables give the numbers)
+MIN_SPAN = 1e-3
 
 
 def _log_panel(ax) -> None:
@@ -813,12 +817,22 @@ def _log_panel(ax) -> None:
     if ys.min() > 0 and ys.max() / ys.min() > 100:
         _log(ax)
         ax.text(0.0, 1.02, "log", transform=ax.transAxes, ha="left", va="bottom", fontsize=6, color="0.4")
-    elif ys.max() - ys.min() <= FLAT * np.abs(ys).max():
+        return
+    # the values themselves on the ticks, not an offset above the panel (where the column's
+    # title is)
+    ax.ticklabel_format(axis="y", useOffset=False)
+    mid, spread = 0.5 * (ys.max() + ys.min()), ys.max() - ys.min()
+    if spread <= FLAT * np.abs(ys).max():
         # values equal to the integration's accuracy (an index the parameter does not act on):
-        # a flat line, not round-off blown up to the panel's height under an offset axis
-        mid = 0.5 * (ys.max() + ys.min())
+        # a flat line, not round-off blown up to the panel's height
         half = 0.05 * abs(mid) or 1.0
         ax.set_ylim(mid - half, mid + half)
+    else:
+        lo, hi = ax.get_ylim()  # the autoscaled range, with any interval bands
+        least = MIN_SPAN * np.abs(ys).max()
+        if hi - lo < least:
+            c = 0.5 * (lo + hi)
+            ax.set_ylim(c - 0.5 * least, c + 0.5 * least)
 
 
 def _distinct(n: int) -> list[str]:
