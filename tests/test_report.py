@@ -345,6 +345,9 @@ def test_broken_run_dirs_are_skipped_with_one_line_each(report):
     assert "corrupt summary.json" in reasons["corrupt"]
     assert "schema_version 0" in reasons["old_schema"]
     assert "unreadable signals" in reasons["bad_signals"]
+    # the file by its name in the run and the reader's cause (a long sweep directory name, quoted
+    # in the reader's message, took the 100 characters it had)
+    assert "'timeseries.parquet'" in reasons["bad_signals"] and "magic bytes" in reasons["bad_signals"], reasons
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 4 and all(ln.startswith("wmr_exp.report: skipped ") for ln in lines)
     assert not runs[runs["status"] == "skipped"]["included"].any()
@@ -717,10 +720,14 @@ def test_the_steady_state_table_names_the_worst_seed(report, sweep):
             row = got[(got["condition"] == ctrl) & (got["error"] == e)].iloc[0]
             assert row["median"] == pytest.approx(np.median(v), rel=1e-12)
             assert row["max"] == pytest.approx(v.max(), rel=1e-12) and row["worst_seed"] == rs[int(v.argmax())][0]
+            # the worst run's directory, as the note says (it was the report's id for it)
+            worst = Path(row["worst_run"])
+            assert worst.is_dir() and worst.parent == sweep.resolve() and json.loads(
+                (worst / "summary.json").read_text())["seed"] == row["worst_seed"]
     assert "steady_state" in (out / "index.html").read_text()
 
     def cond(label, values, columns=("ISE", "rms_ss")):
-        included = [types.SimpleNamespace(seed=i, run_id=f"{label}{i}", metrics=pd.DataFrame(
+        included = [types.SimpleNamespace(seed=i, run_id=f"{label}{i}", path=f"/x/{label}{i}", metrics=pd.DataFrame(
             {"ISE": 1.0, "rms_ss": v}, index=list(ERRORS))[list(columns)]) for i, v in enumerate(values)]
         return types.SimpleNamespace(label=label, controller=label, n=len(values), included=included, left_out="")
 
@@ -728,6 +735,19 @@ def test_the_steady_state_table_names_the_worst_seed(report, sweep):
     assert t.rows[0][2] == "0.0100" and t.rows[1][2] == "0.0200 (max 2.00, seed 1)"
     # runs written before metrics.csv had rms_ss: no table
     assert tables.steady_state_table([cond("old", [0.1], columns=("ISE",))]) is None
+
+
+def test_every_run_page_links_its_run_directory_by_relative_path(report, sweep):
+    from urllib.parse import unquote
+
+    out, _, _ = report
+    pages = sorted((out / "runs").glob("*.html"))
+    assert pages
+    for page in pages:
+        (href,) = re.findall(r'run directory</th><td><a href="([^"]+)">', page.read_text())
+        assert not href.startswith(("/", "file:")), href
+        target = (out / "runs" / unquote(href)).resolve()
+        assert target.is_dir() and target.parent == sweep.resolve(), (page.name, href)
 
 
 def test_report_md_states_each_table_note_once(report):
@@ -1607,3 +1627,12 @@ def test_path_panels_with_wrapped_titles_keep_the_x_label_on_the_figure(tmp_path
     colors = figures.condition_colors(conds)
     assert figures.fig_overlay_paths(tmp_path / "paths", conds, colors, ("png",)) == ["paths.png"]
     assert not _cut(tmp_path / "paths.png")
+
+
+def test_a_readers_reason_names_its_file_within_the_run(tmp_path):
+    run_dir = tmp_path / ("7_controller=mlp_actor_critic,disturbance=random,seed=12,sim.T=20," + "x" * 60)
+    exc = OSError(f"Could not open Parquet input source '{run_dir}/timeseries.parquet': Parquet magic bytes "
+                  f"not found in footer.\nsecond line")
+    got = loading._reason(exc, run_dir)
+    assert got == "Could not open Parquet input source 'timeseries.parquet': Parquet magic bytes not found in footer."
+    assert len(loading._reason(OSError("y" * 500), run_dir)) == 240 and loading._reason(OSError(), run_dir) == ""

@@ -54,6 +54,7 @@ class Context:
     tables: dict = field(default_factory=dict)
     representative_note: str = ""
     footer: str = ""
+    root: Path | None = None  # the folder the pages are written to (links to run directories)
 
 
 def representative(cond):
@@ -230,7 +231,7 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
                   + (f"{stats['interrupted']} interrupted, " if stats["interrupted"] else "")
                   + f"{stats['skipped']} skipped; {n_ok} counted in means over "
                   f"{_count(sum(c.n > 0 for c in conds), 'condition')}." + shared_settings(conds)),
-        runs=runs, conds=conds, colors=colors)
+        runs=runs, conds=conds, colors=colors, root=root)
     usable = [c for c in conds if c.n > 0]
     ctx.rep = {c.label: representative(c) for c in usable}
     ctx.featured = usable if len(usable) <= MAX_FEATURED else _one_per_controller(usable)

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..metrics import ERRORS
 from . import figures
 from .figures import CAPTIONS
-from .tables import ERROR_NAME
+from .tables import ERROR_NAME, dir_href
 
 CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;max-width:1180px;margin:1.5em auto;
@@ -231,7 +231,9 @@ def run_page(ctx, run) -> str:
             ("overrides", " ".join(run.overrides) or "—"), ("signals read from", run.signal_source),
             ("t_end [s]", _num(s.get("t_end"))), ("wall time [s]", _num(s.get("wall_time")))]
     b = [f'<p><a href="../index.html">← report</a></p><h1>{esc(run.run_id)}</h1>', "<table>"]
-    b += [f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in meta]
+    b += [f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" if k != "run directory" else
+          f'<tr><th>{esc(k)}</th><td><a href="{esc(dir_href(run.path, ctx.root and ctx.root / here))}">{esc(v)}</a></td></tr>'
+          for k, v in meta]
     b.append("</table>")
     if run.metrics is not None:
         m = run.metrics

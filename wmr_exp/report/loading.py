@@ -152,6 +152,16 @@ def _check_columns(columns: list, names: list, path: Path) -> None:
                          f"{', '.join(names[:12])}{f' … ({len(names)} in all)' if len(names) > 12 else ''}")
 
 
+def _reason(exc: BaseException, run_dir: Path, limit: int = 240) -> str:
+    """A reader's error in one line, its files named within the run directory (the run is named
+    beside it): a sweep's long directory names took the whole line, leaving neither the file
+    nor the cause."""
+    text = (str(exc).splitlines() or [""])[0]
+    for d in {str(run_dir), str(Path(run_dir).resolve())}:
+        text = text.replace(d + os.sep, "").replace(d, ".")
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
 def _check_signals(frame: pd.DataFrame) -> None:
     missing = [c for c in NEEDED_SIGNALS if c not in frame.columns]
     if missing:
@@ -316,12 +326,11 @@ def read_run(path: Path, *, keep_frame: bool = False) -> Run:
     try:
         run.metrics, run.run_indices = _read_metrics(run.path / "metrics.csv")
     except (OSError, ValueError, pd.errors.ParserError) as exc:
-        return unusable(f"unreadable metrics.csv ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})")
+        return unusable(f"unreadable metrics.csv ({type(exc).__name__}: {_reason(exc, run.path)})")
     try:
         frame, run.signal_source = load_signals(run.path)
     except Exception as exc:  # any reader error means the signals are unusable
-        msg = str(exc).splitlines()[0][:100] if str(exc) else ""
-        return unusable(f"unreadable signals ({type(exc).__name__}: {msg})")
+        return unusable(f"unreadable signals ({type(exc).__name__}: {_reason(exc, run.path)})")
     try:
         _check_signals(frame)
     except ValueError as exc:

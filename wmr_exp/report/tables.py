@@ -230,7 +230,9 @@ def steady_state_table(conds) -> Table | None:
             k = int(np.nanargmax(v)) if np.isfinite(v).any() else 0
             worst = c.included[k]
             d = {"median": float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan,
-                 "max": float(v[k]), "worst_seed": worst.seed, "worst_run": worst.run_id, **mean_spread(v)}
+                 "max": float(v[k]), "worst_seed": worst.seed,
+                 "worst_run": str(Path(worst.path).resolve()),  # its directory, as runs.csv's path
+                 **mean_spread(v)}
             data.append({"condition": c.label, "controller": c.controller, "error": e, **d})
             same = c.n == 1 or d["std"] == 0.0  # identical seeds: no worst one to name
             row.append(fmt(d["median"]) if same else f"{fmt(d['median'])} (max {fmt(d['max'])}, seed {worst.seed})")
@@ -442,6 +444,15 @@ def optimality_table(conds) -> Table | None:
 
 
 # ---- the run table -------------------------------------------------------------------------------
+def dir_href(path, where: Path | None) -> str:
+    """A link to a run directory from the folder ``where`` (a page's): relative, so the report
+    and its runs can move together; percent-encoded (a directory name may hold '#', '?' or '%')."""
+    target = Path(path).resolve()
+    if where is None:
+        return target.as_uri()
+    return quote(Path(os.path.relpath(target, Path(where).resolve())).as_posix() + "/")
+
+
 def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
     """Every run, linked to its page or (without one) to its directory: relative to the report's
     folder ``root`` (where the table is shown), so the report and its runs can move together."""
@@ -458,13 +469,8 @@ def run_table(runs, pages: dict[str, str], root: Path | None = None) -> Table:
                      "t_end": r.summary.get("t_end"), "wall_time": r.summary.get("wall_time"),
                      "signals": r.signal_source, "reason": why,
                      "overrides": " ".join(r.overrides)})
-        if r.run_id in pages:
-            links[(i, 0)] = quote(pages[r.run_id])
-        else:
-            target = Path(r.path).resolve()
-            # percent-encoded: a directory name may hold '#', '?' or '%'
-            links[(i, 0)] = (quote(Path(os.path.relpath(target, Path(root).resolve())).as_posix() + "/")
-                             if root is not None else target.as_uri())
+        # its page (which links the directory), or the directory itself
+        links[(i, 0)] = quote(pages[r.run_id]) if r.run_id in pages else dir_href(r.path, root)
     return Table("runs", "Every run found, with its status",
                  ["run", "condition", "seed", "status", "in means", "t_end [s]", "wall [s]", "signals", "reason / note"],
                  rows, pd.DataFrame(data), align="llrllrrll", links=links,
