@@ -87,3 +87,47 @@ def test_batch_jobs_write_the_basic_launchers_files(tmp_path):
             h["overrides"].pop("hydra")  # hydra/launcher=..., hydra.sweep.dir=...
         assert ha == hb
         assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
+
+
+def test_a_signal_while_a_jobs_directory_is_made_leaves_no_directory(composed, tmp_path, monkeypatch):
+    """SIGTERM to the batch launcher reached a forked writer inside run_job, after it made the
+    job's directory, app.log and part of .hydra/ but before the run: a bare directory stayed
+    (resume ran it again, the aggregate counted it failed).  It is removed; a job that ran
+    keeps its directory."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import HydraContext
+
+    from hydra_plugins.wmr_exp_batch import job
+    from wmr_exp.interrupts import Interrupted
+
+    cfg = copy.deepcopy(composed[0])
+    with open_dict(cfg):
+        cfg.hydra.sweep.dir = str(tmp_path / "sweep")
+        cfg.hydra.sweep.subdir = "0_job"
+        cfg.hydra.job.num = cfg.hydra.job.id = 0
+    context = HydraContext(config_loader=None, callbacks=type("NoCallbacks", (), {
+        "on_job_start": lambda self, **kw: None, "on_job_end": lambda self, **kw: None})())
+    real, calls = job._save, []
+
+    def save(c, filename, output_dir):
+        real(c, filename, output_dir)
+        calls.append(filename)
+        if filename == "hydra.yaml":  # the signal, between two of Hydra's files
+            raise Interrupted(15)
+
+    def run_job():
+        return job.run_job(task_function=lambda c: 1.0, config=cfg, task_cfg=task_config(cfg),
+                           job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir", hydra_context=context)
+
+    previous = HydraConfig.instance().cfg
+    HydraConfig.instance().set_config(cfg)
+    try:
+        monkeypatch.setattr(job, "_save", save)
+        with pytest.raises(Interrupted):
+            run_job()
+        assert calls == ["config.yaml", "hydra.yaml"] and not (tmp_path / "sweep" / "0_job").exists()
+        monkeypatch.setattr(job, "_save", real)
+        ret = run_job()
+        assert ret.return_value == 1.0 and (tmp_path / "sweep" / "0_job" / ".hydra" / "overrides.yaml").is_file()
+    finally:  # the other tests see no Hydra job (run() would take its directory for theirs)
+        HydraConfig.instance().cfg = previous

@@ -106,6 +106,20 @@ def test_fork_map_raises_a_tasks_exception_here_and_reports_a_dead_worker():
         fork_map([lambda: 1, lambda: os._exit(3), lambda: 3], 1)
 
 
+def test_fork_map_replaces_a_worker_that_dies_when_told_what_a_lost_task_gives():
+    """A worker killed on its task (SIGKILL, the out-of-memory killer) ended the whole map; with
+    ``lost`` that task gives lost(k) and a new worker takes the rest, on one worker or two."""
+    from wmr_exp.parallel import fork_map
+
+    def die():
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    for workers in (1, 2):
+        tasks = [lambda: 1, die, lambda: 3, die, lambda: 5, lambda: os.getpid()]
+        got = fork_map(tasks, workers, lost=lambda k: f"lost {k}")
+        assert got[:5] == [1, "lost 1", 3, "lost 3", 5] and got[5] != os.getpid()
+
+
 def test_fork_map_workers_are_never_signalled_to_end(tmp_path):
     """They leave when told nothing is left: a SIGTERM handler inherited from the command line
     never fires, and one that ignores SIGTERM (a worker between runs) cannot make it hang."""

@@ -1331,3 +1331,87 @@ def test_a_horizon_too_long_is_blamed_on_sim_T():
     assert key == "sim.T" and "of this machine's memory" in msg, msg
     (key, msg), = errors("sim.T=3e7", "sim.dt=100")  # the carrier can still be lowered
     assert key == "disturbance.paper.carrier" and "at most 0.847 rad/s" in msg, msg
+
+
+def test_runs_started_within_one_second_get_a_directory_each(capsys, tmp_path):
+    """The default directory names a run by the second it starts: a shell loop of short runs
+    gave two of them one directory, and the second deleted the first's files.  A timestamped
+    directory that exists is taken with _2, _3, ... instead; one named without the time is
+    reused as before (a run into it replaces the files there)."""
+    pattern = str(tmp_path / "runs" / "${now:%Y}_run")  # one name for the whole year: always taken
+    for m in (4.0, 5.0, 6.0):
+        code, _, err = cli(capsys, [SHORT, f"plant.m={m}"], pattern)
+        assert code == 0, err
+    got = {d.name: json.loads((d / "summary.json").read_text()) for d in (tmp_path / "runs").iterdir()}
+    year = time.strftime("%Y")
+    assert sorted(got) == [f"{year}_run", f"{year}_run_2", f"{year}_run_3"]
+    assert [got[n]["config"]["plant"]["m"] for n in sorted(got)] == [4.0, 5.0, 6.0]
+    hydra_yaml = (tmp_path / "runs" / f"{year}_run_2" / ".hydra" / "hydra.yaml").read_text()
+    assert f"dir: {tmp_path / 'runs' / f'{year}_run_2'}" in hydra_yaml
+    # a refused run leaves no reserved directory behind
+    code, _, err = cli(capsys, [SHORT, "plant.m=-1"], pattern)
+    assert code == 2 and len(list((tmp_path / "runs").iterdir())) == 3
+    # a directory without the time is the user's: reused
+    for m in (4.0, 5.0):
+        assert cli(capsys, [SHORT, f"plant.m={m}"], tmp_path / "mine")[0] == 0
+    assert json.loads((tmp_path / "mine" / "summary.json").read_text())["config"]["plant"]["m"] == 5.0
+    assert not list(tmp_path.glob("mine_*"))
+
+
+def test_a_config_file_that_is_not_yaml_is_one_line_naming_the_file_and_line(capsys, tmp_path):
+    """A user's option with a bracket left open (or a tab) ended in a yaml traceback, exit 1
+    ("run failed"); the validation's line dropped the file and line."""
+    (tmp_path / "myconf" / "controller").mkdir(parents=True)
+    broken = tmp_path / "myconf" / "controller" / "broken.yaml"
+    broken.write_text("defaults:\n  - /schema/lqr@_here_\n  - _self_\nname: broken\nR: [[0.2, 0.0]\n")
+    want = f"{broken}, line 6, column 1: not valid YAML: while parsing a flow sequence; expected ',' or ']'"
+    code, _, err = cli(capsys, ["--config-dir", str(tmp_path / "myconf"), "controller=broken", SHORT], tmp_path / "run")
+    assert code == 2 and err.strip().splitlines()[-1].startswith(f"wmr_exp: error: {want}"), err
+    assert "Traceback" not in err and not (tmp_path / "run").exists()
+    assert validate.main(["--config-dir", str(tmp_path / "myconf"), "controller=broken"]) == 2
+    assert want in capsys.readouterr().err
+
+
+def test_ctrl_c_while_the_command_line_starts_is_one_line(tmp_path):
+    """SIGINT while Python and Hydra load (before the command line's handlers): an import
+    traceback of 25-60 lines.  Now one line and 130 at whatever moment it comes."""
+    import signal as _signal
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for delay in (0.1, 0.15, 0.2, 0.3, 0.45):
+        p = subprocess.Popen([sys.executable, "-m", "wmr_exp", SHORT, f"hydra.run.dir={tmp_path / 'run'}"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
+        time.sleep(delay)
+        p.send_signal(_signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+        if p.returncode == 0:  # the run finished first (a fast machine)
+            continue
+        assert p.returncode in (130, -_signal.SIGINT), (delay, p.returncode, err)
+        assert "Traceback" not in err and len(err.strip().splitlines()) <= 1, (delay, err)
+
+
+@pytest.mark.parametrize("args,line", [
+    (["~controller"], "controller has no value (the hydra.run.dir pattern names the run by it); set it "
+                      "(controller=...) or choose an option of 'controller': actor_critic,"),
+    (["~seed"], "seed has no value (the hydra.run.dir pattern names the run by it); a value (seed=...)"),
+])
+def test_a_value_the_run_directory_is_named_by_is_named_when_missing(capsys, tmp_path, args, line):
+    """~controller was reported as 'hydra.run.dir: MissingMandatoryValue ...': the directory's
+    pattern is only where the missing value shows first."""
+    argv = ["wmr_exp", *args, SHORT]  # the default run directory, whose pattern names both
+    with mock.patch.object(sys, "argv", argv), pytest.raises(SystemExit) as exc:
+        app.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.strip().splitlines()[-1].startswith(f"wmr_exp: error: {line}"), err
+
+
+def test_a_refused_command_leaves_no_reserved_directory(tmp_path):
+    """The timestamped directory reserved for a command is removed when the command is refused
+    before anything is written in it (here a launcher's setting, refused after the composition)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for args in (["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=0"], ["seed=range(0)"]):
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", SHORT, *args,
+                            f"hydra.sweep.dir={tmp_path / 'sw' / '${now:%Y}' / 'x'}"],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+        assert p.returncode == 2, p.stderr
+        assert [p.name for p in (tmp_path / "sw").iterdir()] == [], p.stderr  # the dated part too

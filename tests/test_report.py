@@ -465,6 +465,11 @@ def test_cli(sweep, tmp_path):
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "no such file or directory" in bad.stderr
     assert bad.stderr.startswith("wmr_exp.report: error: ")  # as its other lines (wmr_exp.report: skipped ...)
+    # the default --out (./reports/NAME) is not made for a path that does not exist
+    (tmp_path / "cwd").mkdir()
+    bad = subprocess.run([sys.executable, "-m", "wmr_exp.report", str(tmp_path / "nope")], capture_output=True,
+                         text=True, timeout=120, cwd=tmp_path / "cwd", env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert bad.returncode == 2 and list((tmp_path / "cwd").iterdir()) == [], bad.stderr
     # runs that all failed or diverged: the report is built (it lists them) and says it compares none
     none_ok = subprocess.run([sys.executable, "-m", "wmr_exp.report", str(sweep / "4_pd_s2"), str(sweep / "9_failed"),
                               "--out", str(tmp_path / "none_ok"), "--formats", "png"],

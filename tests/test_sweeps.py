@@ -679,6 +679,29 @@ def test_a_refused_sweep_in_the_default_directory_leaves_no_dated_folder(tmp_pat
     assert [q.relative_to(tmp_path).as_posix() for q in tmp_path.rglob("*")] in ([], ["runs"], ["runs", "runs/multirun"])
 
 
+import contextlib as _contextlib
+
+
+@_contextlib.contextmanager
+def caplog_at(name: str):
+    """The messages logged to ``name`` meanwhile (its level INFO)."""
+    records: list = []
+
+    class _Keep(logging.Handler):
+        def emit(self, record):
+            records.append(record.getMessage())
+
+    logger, handler = logging.getLogger(name), _Keep()
+    level = logger.level
+    logger.setLevel(logging.INFO)
+    logger.addHandler(handler)
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path, monkeypatch):
     """A worker stopped by a signal of its own (a SLURM task's preemption or time limit, a kill
     of one joblib worker) finalizes its run as interrupted and starts none of its queued jobs,
@@ -699,6 +722,15 @@ def test_a_sweep_with_an_interrupted_run_or_a_missing_job_exits_nonzero(tmp_path
     shutil.rmtree(runs[2])  # a job its worker never started
     with pytest.raises(SweepFailed, match=r": 1 of 2 runs were interrupted, 1 of 3 jobs left no run directory"):
         SweepCallback().on_multirun_end(config)
+    # no job left a run directory (every task died): no table is written, and none is named
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    config.hydra.sweep.dir = str(empty)
+    with caplog_at("wmr_exp.sweep") as records, pytest.raises(SweepFailed, match=r"3 of 3 jobs left no run directory"):
+        SweepCallback().on_multirun_end(config)
+    assert any("0 runs" in m and "no table (no run directory to gather)" in m for m in records), records
+    assert list(empty.iterdir()) == []
+    config.hydra.sweep.dir = str(tmp_path)
     # the launching process itself was signalled: the table is written and the command line
     # exits with the signal's status (130/143), not 1
     from wmr_exp import cli
@@ -1038,6 +1070,8 @@ def test_sweep_eta_uses_the_rate_since_the_first_finished_run(tmp_path, monkeypa
     line = sp.line()
     assert "5/10 runs done" in line and "1 min 45 s elapsed" in line
     assert line.endswith("ETA 6 s"), line  # 5 runs left at (105 - 100) / 4 s a run; not 105 s
+    # the sweep's last line, with jobs that will not be done (stopped, killed): no ETA
+    assert sp.line(final=True) == line.rsplit(", ETA", 1)[0]
 
 
 def test_sweep_progress_counts_as_skipped_only_complete_runs_a_job_has_reached(tmp_path):
@@ -1210,3 +1244,93 @@ def test_submitit_slurm_without_slurm_is_one_line(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr and len(errors) == 1, p.stderr[-2000:]
     assert "needs SLURM's sbatch and srun on PATH" in errors[0] and "submitit_local" in errors[0], errors
     assert not (tmp_path / "sweep").exists()
+
+
+def test_sweeps_started_within_one_second_get_a_directory_each(tmp_path):
+    """Two sweeps on one timestamped directory (the default's, within one second; here a
+    pattern of the year, always taken): the second wrote its jobs into the first's directory,
+    and its table mixed both sweeps.  Each now gets its own, started one after the other
+    (basic, joblib and batch launchers) or at the same time; each table holds its own runs."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    pattern = f"hydra.sweep.dir={tmp_path / 'sw' / '${now:%Y}'}"
+
+    def start(*args):
+        return subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.05", pattern, *args],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)
+
+    for launcher in ("basic", "joblib", "batch"):
+        p = start(f"hydra/launcher={launcher}", "controller=pd")
+        assert p.wait(timeout=300) == 0, p.stdout.read()
+    a, b = start("controller=lqr"), start("controller=pd_tuned")  # at the same time
+    assert a.wait(timeout=300) == 0 and b.wait(timeout=300) == 0, a.stdout.read() + b.stdout.read()
+    year = time.strftime("%Y")
+    dirs = sorted((tmp_path / "sw").iterdir())
+    assert [d.name for d in dirs] == [year, *(f"{year}_{k}" for k in range(2, 6))]
+    controllers = []
+    for d in dirs:
+        t = table(d)
+        assert len(t) == 2 * 5 and t["seed"].nunique() == 2 and t["controller"].nunique() == 1, (d, t)
+        assert len(list(d.glob("*/summary.json"))) == 2
+        controllers.append(t["controller"].iloc[0])
+    assert controllers[:3] == ["pd"] * 3 and sorted(controllers[3:]) == ["lqr", "pd_tuned"]
+
+
+@pytest.mark.slow  # six runs of 100 s: ~15 s
+def test_a_joblib_worker_killed_on_its_job_fails_that_job_and_the_sweep_goes_on(tmp_path):
+    """SIGKILL to one forked joblib worker (the out-of-memory killer) ended the sweep with a
+    traceback, no table and the jobs still to come never run.  Its job now counts as failed
+    (one line says why), a new worker runs the rest, the table is written and the exit is 1."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    sweep = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "seed=range(6)", "sim=sampled", "sim.T=100",
+                          "logging.mcap=false", "logging.progress=0", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+                          f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         cwd=ROOT, env=env)
+    lines = []
+    for line in p.stdout:
+        lines.append(line)
+        if "forking 2 workers" in line:
+            break
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(sweep.glob("*/app.log"))) < 2:
+        time.sleep(0.05)  # both workers are in their first job
+    time.sleep(0.5)
+    children = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+    os.kill(int(children[0]), signal.SIGKILL)
+    out = "".join(lines) + p.stdout.read()
+    assert p.wait(timeout=300) == 1, out
+    assert "its worker process ended without its result (killed?)" in out and "Traceback" not in out, out
+    t = table(sweep)
+    assert t["run"].nunique() == 6 and (t.drop_duplicates("run")["status"] == "ok").sum() == 5, t
+    assert "1 of 6 runs failed" in out
+
+
+@pytest.mark.parametrize("launcher", ["basic", "batch"])
+def test_a_job_refused_where_an_earlier_run_was_written_is_failed_not_the_old_run(tmp_path, launcher):
+    """A sweep run again into its directory with a value now refused: the job was logged as
+    refused, but the earlier run's summary (ok) stayed, the table showed its numbers under the
+    refused value and the sweep exited 0."""
+    sweep = tmp_path / "sweep"
+    common = ["sim.T=0.05", "controller=lqr", "hydra.sweep.subdir=${hydra.job.num}", f"hydra/launcher={launcher}"]
+    assert multirun(sweep, "plant.m=4.5,5.0", *common).returncode == 0
+    p = multirun(sweep, "plant.m=4.5,-1", *common)
+    assert p.returncode == 1, p.stderr
+    s = json.loads((sweep / "1" / "summary.json").read_text())
+    assert s["status"] == "failed" and "plant.m = -1.0 is not allowed" in s["reason"]
+    assert not (sweep / "1" / "metrics.csv").exists() and not (sweep / "1" / "signals.mcap").exists()
+    t = table(sweep)
+    assert sorted(t.drop_duplicates("run")["status"]) == ["failed", "ok"]
+
+
+def test_jobs_that_left_no_directory_are_counted_against_this_sweeps_runs(tmp_path):
+    """Jobs that left no run directory were counted as total minus the runs in the table, old
+    ones included: in a folder holding an earlier sweep's runs, a sweep whose tasks all died
+    ended ok.  Only the runs this sweep's jobs wrote or reached count."""
+    sweep = tmp_path / "sweep"
+    assert multirun(sweep, "seed=0,1", "sim.T=0.05", "controller=lqr").returncode == 0
+    # two jobs, one directory: one job's run is overwritten by the other's, as if it never ran
+    p = multirun(sweep, "seed=2,3", "sim.T=0.05", "controller=lqr", "hydra.sweep.subdir=same")
+    assert p.returncode == 1 and "1 of 2 jobs left no run directory" in p.stderr, p.stderr
+    # a resumed sweep that finds every run complete (one under another name) lacks none
+    p = multirun(sweep, "seed=0,1,3", "sim.T=0.05", "controller=lqr", "resume=true")
+    assert p.returncode == 0 and "left no run directory" not in p.stderr, p.stderr

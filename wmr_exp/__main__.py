@@ -1,7 +1,13 @@
-from wmr_exp.cli import own_process
+import sys
 
-own_process()  # before the heavy imports: collector settings of a command-line process
+try:  # Ctrl-C while Python and Hydra load: one line, as later, not an import traceback
+    from wmr_exp.cli import own_process
 
-from wmr_exp.app import main  # noqa: E402
+    own_process()  # before the heavy imports: collector settings of a command-line process
+
+    from wmr_exp.app import main
+except KeyboardInterrupt:
+    sys.stderr.write("wmr_exp: interrupted: by SIGINT while starting; nothing was written\n")
+    raise SystemExit(130) from None
 
 main()

@@ -130,6 +130,9 @@ def _one_line(exc: BaseException) -> str:
 
     if isinstance(exc, ConfigError):
         return str(exc)
+    yaml_error = _yaml_error(exc)
+    if yaml_error is not None:
+        return yaml_error
     if isinstance(exc, MissingConfigException):
         text = str(exc)
         head = _first(text).removeprefix("In 'base_config': ")  # Hydra's name for the primary config
@@ -180,6 +183,15 @@ def _one_line(exc: BaseException) -> str:
             if full_key and "is not a ListConfig" in msg:
                 return f"{full_key}: takes a list in brackets, shaped as its default in --help (a sweep over " \
                        f"lists: -m '{full_key}=[..],[..]'){override}"
+        m = re.search(r"Missing mandatory value: ([\w.]+)|Interpolation key '([\w.]+)' not found", msg)
+        if m and full_key in ("hydra.run.dir", "hydra.sweep.dir", "hydra.sweep.subdir"):
+            # the directory's pattern is only where the missing value shows first (~controller)
+            key = m.group(1) or m.group(2)
+            group = key.split(".")[0]
+            options = _group_options(group)
+            fix = (f"set it ({key}=...) or choose an option of '{group}': {', '.join(options)}" if options
+                   else f"a value ({key}=...)")
+            return f"{key} has no value (the {full_key} pattern names the run by it); {fix}"
         if not full_key:
             return f"{msg}{override}"
         # a value of the wrong type (plant.m=abc): what the key takes, as the validation says it
@@ -344,13 +356,28 @@ def _group_options(group: str) -> list[str]:
     return sorted(names)
 
 
+def _yaml_error(exc: BaseException) -> str | None:
+    """A config file that is not YAML (a user's option or preset: a bracket left open, a tab):
+    where and what, on one line."""
+    import yaml
+
+    err = next((e for e in (exc, exc.__cause__, exc.__context__) if isinstance(e, yaml.YAMLError)), None)
+    if err is None:
+        return None
+    mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+    what = "; ".join(str(t) for t in (getattr(err, "context", None), getattr(err, "problem", None)) if t) or _first(str(err))
+    where = f"{mark.name}, line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "a config file"
+    return f"{where}: not valid YAML: {what}"
+
+
 def _usage_errors() -> tuple[type[BaseException], ...]:
+    import yaml
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from .validate import ConfigError
 
-    return (ConfigError, HydraException, OmegaConfBaseException)
+    return (ConfigError, HydraException, OmegaConfBaseException, yaml.YAMLError)
 
 
 def _children() -> list[int]:
@@ -517,6 +544,9 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             code = EXIT_FAILED
     finally:
         from .progress import stop_all
+        from .rundir import release_reserved
+
+        release_reserved()  # a timestamped directory reserved for a command that wrote nothing
 
         stop_all()  # a sweep refused after it started left its progress line running (in process)
         _forget_hydra_job()

@@ -9,6 +9,7 @@ process.  Results come back in task order, so the report does not depend on ``jo
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import pickle
@@ -179,7 +180,7 @@ def _mute() -> None:
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
-def fork_map(tasks: list, workers: int, *, init=None) -> list:
+def fork_map(tasks: list, workers: int, *, init=None, lost=None) -> list:
     """[task() for task in tasks] in ``workers`` forked processes, each task sent to the next
     free worker (tasks of unequal length balance); results in task order.  Linux only.
 
@@ -188,8 +189,10 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
     pool (they leave when told there is nothing left) and one that dies cannot hang the others
     by holding a queue's lock.  ``init()`` runs first in each worker.  A task that raises makes
     its exception (if it pickles; else a RuntimeError with its text) raised here once every
-    worker has ended; a worker that dies is reported the same way.  If this process is
-    interrupted meanwhile, the workers are killed (SIGKILL) and the exception goes on."""
+    worker has ended.  A worker that dies on its task (SIGKILL, the out-of-memory killer) is
+    reported the same way, or, with ``lost``, the task's result is ``lost(k)`` and a new worker
+    takes the dead one's place for the tasks still to come.  If this process is interrupted
+    meanwhile, the workers are killed (SIGKILL) and the exception goes on."""
     import signal
     from multiprocessing.connection import wait
 
@@ -199,39 +202,43 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
     ctx = multiprocessing.get_context("fork")
     _TASKS = tasks
     procs, conns = [], {}
+
+    def spawn():
+        parent_end, child_end = ctx.Pipe()
+        pid = os.fork()
+        if pid == 0:  # worker: tasks until told to stop, then leave without cleanup handlers
+            parent_end.close()
+            for other in conns:  # the other workers' ends: each pipe has two holders only
+                other.close()
+            code = 0
+            try:
+                if init is not None:
+                    init()
+                while (k := child_end.recv()) is not None:
+                    try:  # the result as plain pickle bytes (see _task)
+                        child_end.send(("ok", k, pickle.dumps(_TASKS[k](), protocol=pickle.HIGHEST_PROTOCOL)))
+                    except BaseException as exc:  # noqa: BLE001  (raised in the parent)
+                        try:
+                            blob = pickle.dumps(exc)
+                        except Exception:  # noqa: BLE001
+                            blob = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+                        child_end.send(("error", k, blob))
+            except BaseException:  # noqa: BLE001  (the pipe closed: the parent is gone)
+                code = 1
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        child_end.close()
+        procs.append(pid)
+        conns[parent_end] = None  # the task each worker is on
+        return parent_end, pid
+
     try:
-        for _ in range(max(1, min(workers, len(tasks)))):
-            parent_end, child_end = ctx.Pipe()
-            pid = os.fork()
-            if pid == 0:  # worker: tasks until told to stop, then leave without cleanup handlers
-                parent_end.close()
-                for other in conns:  # the earlier workers' ends: each pipe has two holders only
-                    other.close()
-                code = 0
-                try:
-                    if init is not None:
-                        init()
-                    while (k := child_end.recv()) is not None:
-                        try:  # the result as plain pickle bytes (see _task)
-                            child_end.send(("ok", k, pickle.dumps(_TASKS[k](), protocol=pickle.HIGHEST_PROTOCOL)))
-                        except BaseException as exc:  # noqa: BLE001  (raised in the parent)
-                            try:
-                                blob = pickle.dumps(exc)
-                            except Exception:  # noqa: BLE001
-                                blob = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
-                            child_end.send(("error", k, blob))
-                except BaseException:  # noqa: BLE001  (the pipe closed: the parent is gone)
-                    code = 1
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os._exit(code)
-            child_end.close()
-            procs.append(pid)
-            conns[parent_end] = None  # the task each worker is on
+        pids = dict(spawn() for _ in range(max(1, min(workers, len(tasks)))))
         todo = iter(range(len(tasks)))
         results: dict = {}
         failure = None
-        for conn in conns:
+        for conn in list(conns):
             conns[conn] = next(todo, None)
             conn.send(conns[conn])
         while any(k is not None for k in conns.values()):
@@ -239,9 +246,23 @@ def fork_map(tasks: list, workers: int, *, init=None) -> list:
                 try:
                     kind, k, value = conn.recv()
                 except EOFError:  # the worker died on its task
-                    if failure is None:
-                        failure = RuntimeError(f"a worker process ended during task {conns[conn]}")
-                    conns[conn] = None
+                    k, conns[conn] = conns[conn], None
+                    if lost is None:
+                        if failure is None:
+                            failure = RuntimeError(f"a worker process ended during task {k}")
+                        continue
+                    results[k] = lost(k)
+                    dead = pids.pop(conn)
+                    with contextlib.suppress(ChildProcessError):
+                        os.waitpid(dead, 0)
+                    procs.remove(dead)
+                    conn.close()
+                    del conns[conn]
+                    if failure is None and (nxt := next(todo, None)) is not None:
+                        new, pid = spawn()  # in the dead one's place
+                        pids[new] = pid
+                        conns[new] = nxt
+                        new.send(nxt)
                     continue
                 if kind == "ok":
                     results[k] = pickle.loads(value)

@@ -170,7 +170,9 @@ class SweepProgress:
             skipped = self.skipped if self.total is None else min(self.skipped, max(0, self.total - sum(out.values())))
         return out, first, skipped
 
-    def line(self) -> str:
+    def line(self, *, final: bool = False) -> str:
+        """The progress line; ``final``: the sweep's last, with no ETA (the jobs not done then
+        will not be)."""
         c, first, skipped = self._scan()
         finished = sum(c.values())
         done = skipped + finished
@@ -181,7 +183,7 @@ class SweepProgress:
         text += f", {c['interrupted']} interrupted" if c["interrupted"] else ""
         text += f", {skipped} skipped)" if skipped else ")"
         text += f", {duration(elapsed)} elapsed"
-        if self.total and finished > 0 and done < self.total:
+        if self.total and finished > 0 and done < self.total and not final:
             # the rate since the first run finished: start-up, and a batch launcher simulating
             # everything before it writes any run, do not count as time per run
             per_run = (now - first) / (finished - 1) if finished > 1 and now > first else elapsed / finished

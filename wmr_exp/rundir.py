@@ -228,6 +228,73 @@ def check_directories(config, run_mode) -> None:
                               "a directory (a path, or a pattern such as the default's)")
 
 
+#: the directories reserve_timestamped made in this process -> the fixed directory of their
+#: pattern (a sweep refused before its first job removes its sweep directory as one Hydra made;
+#: the command line removes one left empty: release_reserved)
+RESERVED: dict = {}
+
+
+def release_reserved() -> None:
+    """Remove the reserved directories that nothing was written into (a command refused after
+    its composition, before Hydra wrote a file), with their parents left empty below the
+    pattern's fixed part."""
+    for path, root in list(RESERVED.items()):
+        with contextlib.suppress(OSError):
+            if path.is_dir() and not any(path.iterdir()):
+                path.rmdir()
+                if root is not None:
+                    remove_empty_parents(path, root)
+        RESERVED.pop(path, None)
+
+
+def reserve_timestamped(config, run_mode) -> Path | None:
+    """A run or sweep directory named by the time it starts (a pattern with ``${now:...}``, as
+    the defaults) is meant to be new; two commands started within the same second got the same
+    one, and the second replaced the first's files (or mixed its jobs into the first's sweep
+    table).  Reserve it with an atomic mkdir; when it is taken, the first free name with
+    ``_2``, ``_3``, ... is reserved instead and set in the config (``hydra.overrides.hydra`` too,
+    from which a multirun composes its jobs).  A directory named without the time (a preset's
+    ``runs/sweeps/NAME``, a ``hydra.run.dir`` the user gives) is used as it is, as before.
+    Returns the reserved directory (None: not timestamped)."""
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf, open_dict, read_write
+
+    key = "hydra.run.dir" if run_mode == RunMode.RUN else "hydra.sweep.dir"
+    parent, _, leaf = key.rpartition(".")
+    node = OmegaConf.select(config, parent)
+    raw = node._get_node(leaf)._value() if node is not None and leaf in node else None
+    if not (isinstance(raw, str) and "${now:" in raw):
+        return None
+    try:
+        path = Path(str(OmegaConf.select(config, key)))
+    except Exception:  # noqa: BLE001  (an interpolation error is Hydra's to report)
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        mine = path if k == 1 else path.with_name(f"{path.name}_{k}")
+        try:
+            os.mkdir(mine)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"{key}: {path} and 9,999 numbered copies exist already")
+    root = pattern_root(raw)
+    RESERVED[mine.resolve()] = None if root is None else root.resolve()
+    if mine != path:
+        with read_write(config), open_dict(config):
+            OmegaConf.update(config, key, str(mine), merge=False)
+            config.hydra.overrides.hydra.append(f"{key}={_override_value(str(mine))}")
+    return mine
+
+
+def _override_value(text: str) -> str:
+    """A value as Hydra's override grammar reads it back unchanged (quoted where needed)."""
+    if re.fullmatch(r"[\w./\-:+@]+", text):
+        return text
+    return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
 def pattern_root(pattern: str) -> Path | None:
     """The fixed directory a run-directory pattern starts with (``runs`` for
     ``runs/${now:%Y-%m-%d}/...``): the directories below it are made for each run.  None for a

@@ -170,13 +170,16 @@ def record_failure(run_dir: str | Path, cfg: DictConfig, exc: BaseException) -> 
     """Make sure a job that raised leaves summary.json with status failed and the reason.
 
     run() writes it for an error during the run; a config refused before the run started
-    (validate.ConfigError) leaves none, and the sweep table must still show that job."""
+    (validate.ConfigError) leaves none, and the sweep table must still show that job.  An
+    earlier run's files in the directory (a sweep run again into it with a value now refused)
+    are removed: its summary said ok, and the table took its numbers for this job's."""
     from . import rundir
     from .app import labels
 
     run_dir = Path(run_dir)
-    if (run_dir / "summary.json").is_file():
-        return
+    if getattr(exc, "wmr_summary", None) is not None and (run_dir / "summary.json").is_file():
+        return  # run() recorded it
+    rundir.clear_run_files(run_dir)
     summary: dict = {"schema_version": rundir.SCHEMA_VERSION}
     try:
         summary.update(labels(cfg))
@@ -241,14 +244,16 @@ def count_complete(sweep_dir: Path) -> int:
     return n
 
 
-def _untouched(sweep_dir: Path, runs: list[dict], since: float | None) -> dict[str, str]:
-    """Run -> status of the failed or interrupted runs whose directory nothing has written to
-    since ``since`` (the sweep's start)."""
+def _untouched(sweep_dir: Path, runs: list[dict], since: float | None,
+               statuses=("failed", "interrupted")) -> dict[str, str]:
+    """Run -> status of the runs (of these statuses; None: any) whose directory nothing has
+    written to since ``since`` (the sweep's start: Hydra writes .hydra/ for every job it starts,
+    and a resumed job touches the complete run it finds)."""
     if since is None:
         return {}
     out = {}
     for r in runs:
-        if r["status"] not in ("failed", "interrupted"):
+        if statuses is not None and r["status"] not in statuses:
             continue
         d = sweep_dir / str(r["run"])
         try:
@@ -276,8 +281,22 @@ class SweepCallback(Callback):
     def __setstate__(self, state: dict) -> None:
         self._progress = None
 
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        from hydra.types import RunMode
+
+        from .rundir import reserve_timestamped
+
+        # before Hydra makes the run's directory (Hydra.run: this callback, then run_job)
+        reserve_timestamped(config, RunMode.RUN)
+
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        from hydra.types import RunMode
+
         from .progress import SweepProgress
+        from .rundir import reserve_timestamped
+
+        # before the sweeper and its launcher make the sweep's directory
+        reserve_timestamped(config, RunMode.MULTIRUN)
 
         sweep_dir = Path(config.hydra.sweep.dir)
         _INDEX.clear()  # complete_run's index describes the runs complete before this sweep
@@ -287,7 +306,8 @@ class SweepCallback(Callback):
         self._progress = SweepProgress(sweep_dir, total, period, skipped=skipped,
                                        marker=OmegaConf.select(config, "hydra.output_subdir"))
         log.info("sweep %s: %s job%s%s", sweep_dir, total if total is not None else "?", "" if total == 1 else "s",
-                 f", {skipped} complete run directories found (resume)" if skipped else "")
+                 f", {skipped} complete run directories in its folder (resume skips the jobs whose config one of "
+                 f"them ran)" if skipped else "")
         self._progress.start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
@@ -295,21 +315,27 @@ class SweepCallback(Callback):
 
         if self._progress is not None:
             self._progress.stop()
-            log.info(self._progress.line())
+            log.info(self._progress.line(final=True))
         sweep_dir = Path(config.hydra.sweep.dir)
         table = aggregate.write(sweep_dir)
         counts = aggregate.status_counts(table)
-        log.info("sweep %s: %s; table %s.parquet, .csv", sweep_dir, aggregate.describe(counts),
-                 sweep_dir / aggregate.TABLE_NAME)
+        if table.empty:  # nothing to write: no job left a run directory
+            log.info("sweep %s: %s; no table (no run directory to gather)", sweep_dir, aggregate.describe(counts))
+        else:
+            log.info("sweep %s: %s; table %s.parquet, .csv", sweep_dir, aggregate.describe(counts),
+                     sweep_dir / aggregate.TABLE_NAME)
         n = sum(counts.values())
         total = expected_jobs(config)
+        since = self._progress.t0 - 0.05 if self._progress is not None else None
         # jobs that left no run directory: a worker stopped by a signal of its own (a SLURM
-        # preemption, a kill of one joblib worker) skips the jobs it had not started
-        missing = total - n if total is not None and n < total else 0
+        # preemption, a kill of one joblib worker) skips the jobs it had not started.  Counted
+        # against this sweep's runs only: the runs of an earlier sweep into the same folder that
+        # no job touched made a sweep whose every task died end "ok"
+        n_this = n - len(_untouched(sweep_dir, aggregate._runs(table), since, statuses=None))
+        missing = total - n_this if total is not None and n_this < total else 0
         # failed or interrupted runs the folder held before this sweep, which none of its jobs
         # touched (other values, an earlier sweep into a preset's fixed folder): in the table, but
         # not this sweep's outcome
-        since = self._progress.t0 - 0.05 if self._progress is not None else None
         old = _untouched(sweep_dir, aggregate._runs(table), since)
         if counts["failed"]:
             for run, reason in [fr for fr in aggregate.failed_runs(table) if fr[0] not in old][:10]:

@@ -49,7 +49,10 @@ class CachedBasicSweeper(BasicSweeper):
         # a sweep refused before any job ran (a value its check refuses) leaves nothing behind:
         # the sweep directory it made holds only Hydra's multirun.yaml then
         sweep_dir = Path(str(self.config.hydra.sweep.dir)) if self.config is not None else None
-        fresh = sweep_dir is not None and not sweep_dir.exists()
+        # (fresh: made for this sweep, by Hydra or as the command line reserved it)
+        from wmr_exp.rundir import RESERVED
+
+        fresh = sweep_dir is not None and (not sweep_dir.exists() or sweep_dir.resolve() in RESERVED)
         try:
             return super().sweep(arguments)
         except BaseException:

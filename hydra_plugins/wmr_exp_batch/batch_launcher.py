@@ -97,7 +97,15 @@ class BatchLauncher(Launcher):
             exc.context = (f" while the batch launcher simulated {len(job_overrides)} jobs; no run directory "
                            f"was written, so the same command runs them again")
             raise
-        return self._write(job_overrides, initial_job_idx, *prepared)
+        try:
+            return self._write(job_overrides, initial_job_idx, *prepared)
+        except Interrupted as exc:  # the writers stopped after the runs they were writing
+            configs = prepared[0]
+            done = sum((job_dir(c) / "summary.json").is_file() for c in configs)
+            exc.context = (f" while the batch launcher wrote the run directories: {done} of {len(configs)} jobs "
+                           f"are written (each complete), the others left no directory; the same command with "
+                           f"resume=true writes them")
+            raise
 
     def _simulate(self, job_overrides, initial_job_idx):
         """Prepare and simulate the jobs: their configs (with and without Hydra's node), the

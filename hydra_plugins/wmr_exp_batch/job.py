@@ -124,6 +124,7 @@ def run_job(*, task_function: TaskFunction, config: DictConfig, task_cfg: DictCo
             with open_dict(node.runtime):
                 node.runtime.output_dir = os.path.abspath(output_dir)
     _chdir = None
+    started = False
     try:
         ret = JobReturn()
         ret.cfg = task_cfg
@@ -150,6 +151,7 @@ def run_job(*, task_function: TaskFunction, config: DictConfig, task_cfg: DictCo
         with env_override(hydra_cfg.hydra.job.env_set):
             callbacks.on_job_start(config=config, task_function=task_function)
             try:
+                started = True
                 ret.return_value = task_function(task_cfg)
                 ret.status = JobStatus.COMPLETED
             except Exception as e:
@@ -159,6 +161,12 @@ def run_job(*, task_function: TaskFunction, config: DictConfig, task_cfg: DictCo
         _flush_loggers()
         callbacks.on_job_end(config=config, job_return=ret)
         return ret
+    except BaseException:
+        if not started:  # a signal while the job's directory was being made: no bare directory stays
+            from wmr_exp.rundir import discard_if_bare
+
+            discard_if_bare(Path(output_dir), below=Path(str(OmegaConf.select(config, job_dir_key))))
+        raise
     finally:
         HydraConfig.instance().cfg = orig_hydra_cfg
         if _chdir:

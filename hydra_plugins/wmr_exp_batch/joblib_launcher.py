@@ -296,5 +296,22 @@ class ChunkedJoblibLauncher(JoblibLauncher):
         env = loky_thread_limits(workers)
         # the workers see the chunks through the fork: only an index goes to a worker, only its
         # returns come back
+        def lost(k: int) -> List[JobReturn]:
+            # a worker killed on its chunk (SIGKILL, the out-of-memory killer): its jobs count as
+            # failed runs (no summary.json) and the sweep goes on, as under the submitit launchers
+            from hydra.core.utils import JobStatus
+
+            jobs = calls[k][0]
+            which = (f"job #{jobs[0][0]} ({' '.join(filter_overrides(jobs[0][1]))})" if len(jobs) == 1
+                     else f"the chunk of jobs #{jobs[0][0]}..#{jobs[-1][0]}")
+            log.error(f"{which}: its worker process ended without its result (killed?); a new worker "
+                      f"takes the jobs still to come")
+            rets = []
+            for _, overrides in jobs:
+                ret = JobReturn(overrides=list(overrides), status=JobStatus.COMPLETED)
+                ret.return_value = None
+                rets.append(ret)
+            return rets
+
         return fork_map([functools.partial(_forked_chunk, *call) for call in calls], workers,
-                        init=functools.partial(_worker_init, env))
+                        init=functools.partial(_worker_init, env), lost=lost)

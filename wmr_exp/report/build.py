@@ -115,8 +115,11 @@ def build_report(paths, out, *, formats=("png", "pdf"), run_pages: str = "auto",
         raise loading.ReportInputError(f"--jobs: {jobs!r} is not allowed; allowed: an integer >= 1")
     _check_out(out)
     try:  # before the runs are read: a folder that cannot be written is bad input, said at once
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.rmdir(tempfile.mkdtemp(prefix=f".{out.name}.probe-", dir=out.parent))
+        # (probed in the nearest folder that exists: a bad input path must not leave ./reports/)
+        probe = out.parent
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        os.rmdir(tempfile.mkdtemp(prefix=f".{out.name}.probe-", dir=probe))
     except OSError as exc:
         raise loading.ReportInputError(f"--out: the report folder {out} cannot be written there "
                                        f"({exc.strerror or exc}); allowed: a folder in a writable directory") from None
