@@ -1415,3 +1415,10 @@ def test_a_refused_command_leaves_no_reserved_directory(tmp_path):
                            capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
         assert p.returncode == 2, p.stderr
         assert [p.name for p in (tmp_path / "sw").iterdir()] == [], p.stderr  # the dated part too
+
+
+def test_a_key_removed_from_a_sweep_is_named_as_missing_not_as_a_typo(tmp_path):
+    # '-m ~seed' said "seed: unknown key (did you mean seed?)"
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "~seed", SHORT, f"hydra.sweep.dir={tmp_path / 's'}"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2 and p.stderr.strip().splitlines()[-1] == "wmr_exp: error: seed has no value; a value (seed=...)", p.stderr

@@ -355,6 +355,8 @@ def unknown_key(full_key: str, object_type) -> Problem:
     """An unknown key, with the allowed keys and the closest one."""
     parent, _, key = full_key.rpartition(".")
     fields = fields_of(object_type) or []
+    if key in fields:  # the schema's own key, removed from the config (~seed): not a typo
+        return Problem(full_key, "???", f"a value ({full_key}=...)", text=f"{full_key} has no value; a value ({full_key}=...)")
     close = difflib.get_close_matches(key, fields, n=1)
     hint = f" (did you mean {parent + '.' if parent else ''}{close[0]}?)" if close else ""
     return Problem(full_key, _UNKNOWN, ", ".join(fields) if fields else "a key of the schema", note=hint)
