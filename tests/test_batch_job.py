@@ -129,5 +129,16 @@ def test_a_signal_while_a_jobs_directory_is_made_leaves_no_directory(composed, t
         monkeypatch.setattr(job, "_save", real)
         ret = run_job()
         assert ret.return_value == 1.0 and (tmp_path / "sweep" / "0_job" / ".hydra" / "overrides.yaml").is_file()
+        # hydra.job.chdir=true and a relative sweep directory (the default's): the clean-up,
+        # after the chdir into the job's directory, looked for the relative path there
+        monkeypatch.chdir(tmp_path)
+        with read_write(cfg.hydra.job), read_write(cfg.hydra.sweep):
+            cfg.hydra.job.chdir = True
+            cfg.hydra.sweep.dir = "rel"
+        HydraConfig.instance().set_config(cfg)
+        monkeypatch.setattr(job, "_save", save)
+        with pytest.raises(Interrupted):
+            run_job()
+        assert Path.cwd() == tmp_path and not (tmp_path / "rel" / "0_job").exists()
     finally:  # the other tests see no Hydra job (run() would take its directory for theirs)
         HydraConfig.instance().cfg = previous

@@ -238,3 +238,29 @@ def test_a_signal_to_this_process_inside_a_run_reaches_the_parts_it_runs():
     t0 = time.monotonic()
     assert run_parts([own, _until_sigterm, _until_sigterm]) == [True, [signal.SIGTERM], [signal.SIGTERM]]
     assert time.monotonic() - t0 < 15 and not _PARTS
+
+
+def test_fork_map_replaces_a_worker_that_dies_after_sending_its_result():
+    """A worker killed while it waits for its next task, after its result went out: the parent's
+    send to it raised BrokenPipeError, which killed every other worker and ended the map."""
+    import threading
+    import traceback
+
+    from wmr_exp.parallel import fork_map
+
+    def big_then_die():
+        main = threading.main_thread().ident
+
+        def later():  # once the worker waits for its next task: the result has gone out
+            while True:
+                frame = sys._current_frames().get(main)
+                names = [f.name for f in traceback.extract_stack(frame)] if frame else []
+                if "recv" in names and "big_then_die" not in names:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                time.sleep(0.0005)
+
+        threading.Thread(target=later, daemon=True).start()
+        return b"x" * 200_000_000  # the parent takes a while to read it before it sends the next task
+
+    got = fork_map([big_then_die, lambda: 2, lambda: 3], 1, lost=lambda k: f"lost {k}")
+    assert len(got[0]) == 200_000_000 and got[1:] == [2, 3]

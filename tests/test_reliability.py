@@ -1351,6 +1351,9 @@ def test_runs_started_within_one_second_get_a_directory_each(capsys, tmp_path):
     # a refused run leaves no reserved directory behind
     code, _, err = cli(capsys, [SHORT, "plant.m=-1"], pattern)
     assert code == 2 and len(list((tmp_path / "runs").iterdir())) == 3
+    # resume=true goes on in the directory the pattern names (here complete: nothing runs)
+    code, _, err = cli(capsys, [SHORT, "plant.m=4.0", "resume=true"], pattern)
+    assert code == 0 and len(list((tmp_path / "runs").iterdir())) == 3, err
     # a directory without the time is the user's: reused
     for m in (4.0, 5.0):
         assert cli(capsys, [SHORT, f"plant.m={m}"], tmp_path / "mine")[0] == 0

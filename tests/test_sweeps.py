@@ -1334,3 +1334,25 @@ def test_jobs_that_left_no_directory_are_counted_against_this_sweeps_runs(tmp_pa
     # a resumed sweep that finds every run complete (one under another name) lacks none
     p = multirun(sweep, "seed=0,1,3", "sim.T=0.05", "controller=lqr", "resume=true")
     assert p.returncode == 0 and "left no run directory" not in p.stderr, p.stderr
+
+
+def test_a_tuned_options_command_keeps_the_users_timestamped_directory(tmp_path):
+    """The second of two tuning sweeps on one timestamped directory runs in a numbered one; the
+    command in the exported option gave that numbered directory too, so running it again wrote
+    into that sweep's folder."""
+    from wmr_exp.tuned import main as tuned_main
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    pattern = f"hydra.sweep.dir={tmp_path / 'tune' / '${now:%Y}'}"
+    for _ in range(2):
+        p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "+experiment=tune_pd", *TINY, pattern,
+                            "hydra.sweeper.n_trials=2", "hydra.sweeper.sampler.n_startup_trials=2"],
+                           capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+        assert p.returncode == 0, p.stderr
+    second = tmp_path / "tune" / f"{time.strftime('%Y')}_2"
+    conf = tmp_path / "conf"
+    (conf / "controller").mkdir(parents=True)
+    assert tuned_main([str(second), "--conf-dir", str(conf), "--name", "pd_again"]) == 0
+    command = next(line for line in (conf / "controller" / "pd_again.yaml").read_text().splitlines()
+                   if line.startswith("# Obtained by"))
+    assert pattern in command and "_2" not in command.split(pattern, 1)[1].split("`")[0], command

@@ -233,14 +233,44 @@ def fork_map(tasks: list, workers: int, *, init=None, lost=None) -> list:
         conns[parent_end] = None  # the task each worker is on
         return parent_end, pid
 
+    results: dict = {}
+    failure = None
+
+    def retire(conn) -> None:
+        """A worker gone: its pipe closed, the process reaped."""
+        dead = pids.pop(conn)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(dead, 0)
+        procs.remove(dead)
+        conn.close()
+        del conns[conn]
+
+    def dispatch(conn, k) -> None:
+        """Hand task k (None: nothing left) to a worker; one that died after sending its last
+        result (the pipe broken) is replaced for k when ``lost`` is given."""
+        nonlocal failure
+        conns[conn] = k
+        try:
+            conn.send(k)
+            return
+        except OSError:  # BrokenPipeError: the worker is gone
+            pass
+        retire(conn)
+        if k is None:
+            return
+        if lost is None:
+            if failure is None:
+                failure = RuntimeError(f"a worker process ended before task {k}")
+            return
+        new, pid = spawn()
+        pids[new] = pid
+        dispatch(new, k)
+
     try:
         pids = dict(spawn() for _ in range(max(1, min(workers, len(tasks)))))
         todo = iter(range(len(tasks)))
-        results: dict = {}
-        failure = None
         for conn in list(conns):
-            conns[conn] = next(todo, None)
-            conn.send(conns[conn])
+            dispatch(conn, next(todo, None))
         while any(k is not None for k in conns.values()):
             for conn in wait([c for c, k in conns.items() if k is not None]):
                 try:
@@ -252,24 +282,17 @@ def fork_map(tasks: list, workers: int, *, init=None, lost=None) -> list:
                             failure = RuntimeError(f"a worker process ended during task {k}")
                         continue
                     results[k] = lost(k)
-                    dead = pids.pop(conn)
-                    with contextlib.suppress(ChildProcessError):
-                        os.waitpid(dead, 0)
-                    procs.remove(dead)
-                    conn.close()
-                    del conns[conn]
+                    retire(conn)
                     if failure is None and (nxt := next(todo, None)) is not None:
                         new, pid = spawn()  # in the dead one's place
                         pids[new] = pid
-                        conns[new] = nxt
-                        new.send(nxt)
+                        dispatch(new, nxt)
                     continue
                 if kind == "ok":
                     results[k] = pickle.loads(value)
                 elif failure is None:
                     failure = pickle.loads(value)
-                conns[conn] = next(todo, None) if failure is None else None
-                conn.send(conns[conn])
+                dispatch(conn, next(todo, None) if failure is None else None)
     except BaseException:
         for pid in procs:
             try:

@@ -269,16 +269,28 @@ def reserve_timestamped(config, run_mode) -> Path | None:
         path = Path(str(OmegaConf.select(config, key)))
     except Exception:  # noqa: BLE001  (an interpolation error is Hydra's to report)
         return None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for k in range(1, 10_000):
-        mine = path if k == 1 else path.with_name(f"{path.name}_{k}")
-        try:
-            os.mkdir(mine)
-            break
-        except FileExistsError:
-            continue
-    else:
-        raise FileExistsError(f"{key}: {path} and 9,999 numbered copies exist already")
+    if OmegaConf.select(config, "resume", default=False):
+        return None  # resume=true goes on in the directory it names, if there is one
+    mine = None
+    try:
+        for k in range(1, 10_000):
+            candidate = path if k == 1 else path.with_name(f"{path.name}_{k}")
+            for _ in range(3):  # a parent removed meanwhile (an empty dated folder) is made again
+                try:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    os.mkdir(candidate)
+                    mine = candidate
+                    break
+                except FileNotFoundError:
+                    continue
+                except FileExistsError:
+                    break
+            if mine is not None:
+                break
+    except OSError:  # a name the file system refuses: Hydra's own mkdir says so, in one line
+        return None
+    if mine is None:
+        return None
     root = pattern_root(raw)
     RESERVED[mine.resolve()] = None if root is None else root.resolve()
     if mine != path:
@@ -289,10 +301,14 @@ def reserve_timestamped(config, run_mode) -> Path | None:
 
 
 def _override_value(text: str) -> str:
-    """A value as Hydra's override grammar reads it back unchanged (quoted where needed)."""
-    if re.fullmatch(r"[\w./\-:+@]+", text):
+    """A value as Hydra's override grammar reads it back unchanged: plain ASCII path characters
+    as they are, anything else in single quotes (Hydra's lexer takes no other letters unquoted;
+    in quotes a backslash escapes only the quote after it, or the quote that closes)."""
+    if re.fullmatch(r"[A-Za-z0-9_./:+@-]+", text):
         return text
-    return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    body = re.sub(r"(\\*)'", lambda m: m.group(1) * 2 + "\\'", text)
+    body = re.sub(r"(\\+)$", lambda m: m.group(1) * 2, body)
+    return f"'{body}'"
 
 
 def pattern_root(pattern: str) -> Path | None:

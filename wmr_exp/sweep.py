@@ -327,6 +327,11 @@ class SweepCallback(Callback):
         n = sum(counts.values())
         total = expected_jobs(config)
         since = self._progress.t0 - 0.05 if self._progress is not None else None
+        if since is not None:
+            # the sweep's own multirun.yaml, written as it began, on the same file system: its
+            # time has the file system's granularity and clock (1 s stamps, an NFS server behind)
+            with contextlib.suppress(OSError):
+                since = min(since, (sweep_dir / "multirun.yaml").stat().st_mtime)
         # jobs that left no run directory: a worker stopped by a signal of its own (a SLURM
         # preemption, a kill of one joblib worker) skips the jobs it had not started.  Counted
         # against this sweep's runs only: the runs of an earlier sweep into the same folder that

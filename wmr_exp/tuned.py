@@ -118,7 +118,15 @@ def export(sweep_dir: Path, name: str, conf_dir: Path) -> Path:
                          f"of {own[0]}; allowed: that directory (--conf-dir {own[0]}), where controller={source} is")
     base = _plain(_compose([f"controller={source}"], dirs).controller)
     changed = {k: v for k, v in tuned.items() if k != "name" and base.get(k) != v}
-    hydra_args = [o for o in hydra_cfg["overrides"]["hydra"] if not o.startswith("hydra.mode=")]
+    # as typed: a timestamped sweep directory that was taken is given again, numbered, at the
+    # end of the list (rundir.reserve_timestamped); the command keeps the user's pattern
+    hydra_args, seen = [], set()
+    for o in hydra_cfg["overrides"]["hydra"]:
+        key = o.split("=", 1)[0]
+        if o.startswith("hydra.mode=") or (key in ("hydra.sweep.dir", "hydra.run.dir") and key in seen):
+            continue
+        seen.add(key)
+        hydra_args.append(o)
     untuned = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in searched]
     ref = reference_cost(untuned, dirs) if searched else None
 

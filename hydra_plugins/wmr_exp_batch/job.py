@@ -125,6 +125,9 @@ def run_job(*, task_function: TaskFunction, config: DictConfig, task_cfg: DictCo
                 node.runtime.output_dir = os.path.abspath(output_dir)
     _chdir = None
     started = False
+    # absolute, for a clean-up after hydra.job.chdir=true has moved into the job's directory
+    bare_dir = Path(os.path.abspath(output_dir))
+    bare_below = Path(os.path.abspath(str(OmegaConf.select(config, job_dir_key))))
     try:
         ret = JobReturn()
         ret.cfg = task_cfg
@@ -165,7 +168,7 @@ def run_job(*, task_function: TaskFunction, config: DictConfig, task_cfg: DictCo
         if not started:  # a signal while the job's directory was being made: no bare directory stays
             from wmr_exp.rundir import discard_if_bare
 
-            discard_if_bare(Path(output_dir), below=Path(str(OmegaConf.select(config, job_dir_key))))
+            discard_if_bare(bare_dir, below=bare_below)
         raise
     finally:
         HydraConfig.instance().cfg = orig_hydra_cfg
