@@ -902,6 +902,26 @@ def test_keys_a_group_option_sets_neither_name_a_condition_nor_make_a_sweep():
                                      "trajectory.w_r"}  # the tables keep them
 
 
+def test_a_group_option_sets_only_its_own_groups_keys():
+    """Two runs that differ in plant and disturbance (and horizon): the disturbance option does
+    not set the plant or the horizon, so the names say all three, though the two runs pair
+    their values (the plant once vanished from every name, its change credited to the
+    disturbance)."""
+    runs = [_run("actor_critic", 0, **{"plant.name": "mismatch", "plant.mismatch.m": 1.4,
+                                       "disturbance.name": "step", "sim.T": 5.0}),
+            _run("actor_critic", 0, **{"plant.name": "paper", "plant.mismatch.m": 1.0,
+                                       "disturbance.name": "paper", "sim.T": 3.0})]
+    conds = loading.group(runs)
+    assert sorted(c.label for c in conds) == [
+        "actor_critic · disturbance=paper · plant=paper · sim.T=3",
+        "actor_critic · disturbance=step · plant=mismatch · sim.T=5"]
+    # its own group's keys still follow from the option
+    assert loading.label_keys(["plant.name", "plant.mismatch.m"], [r.flat for r in runs]) == ["plant.name"]
+    # in a sweep figure of the horizon, the line is named by both options
+    assert loading.series_label(conds[0], "sim.T", conds) in {
+        "actor_critic · disturbance=step · plant=mismatch", "actor_critic · disturbance=paper · plant=paper"}
+
+
 def test_a_report_of_many_conditions_draws_a_grid_and_no_overlays(sweep, tmp_path, monkeypatch):
     """Above figures.MANY_CONDITIONS conditions (a cross-product sweep), Fig. 12 is one grid row
     per condition, each cell the condition's mean over seeds relative to its column's best, and

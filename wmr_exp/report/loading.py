@@ -494,8 +494,13 @@ def _linked(a: str, b: str) -> bool:
     """Can one of two factors set the other?  A group option sets its keys and a preset's
     variable (``vars.*``) the key it is written into; two other keys are independent even when
     the runs at hand pair their values (a gain sweep at T = 5 s beside the paper's gain at
-    T = 10 s must not name the horizon after the gain, nor join its points in one line)."""
-    return _is_option(a) or _is_option(b) or a.startswith("vars.") or b.startswith("vars.")
+    T = 10 s must not name the horizon after the gain, nor join its points in one line).  A
+    group option sets only its own group's keys: ``disturbance=step`` does not set the plant
+    or the horizon, though two runs may pair their values."""
+    if a.startswith("vars.") or b.startswith("vars."):
+        return True
+    group = a.split(".", 1)[0] == b.split(".", 1)[0]
+    return group and (_is_option(a) or _is_option(b))
 
 
 def _usual_values(keys: list[str], dicts: list[dict]) -> dict[str, str]:
