@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 from conftest import ROOT, make_cfg
 from wmr_exp import app, interrupts, rundir, validate
 from wmr_exp.engine import Scenario
+from wmr_exp.engine import simulate as engine_simulate
 from wmr_exp.interrupts import REPEAT, Guard, Interrupted
 from wmr_exp.metrics import ERRORS
 
@@ -946,6 +947,33 @@ def test_signal_after_the_run_completed_keeps_its_status_and_says_so(tmp_path, c
     assert err.strip().splitlines()[-1].endswith("the run had finished and is written (status ok)"), err
 
 
+def test_two_signals_while_a_batched_run_writes_its_signals_leave_it_complete(tmp_path, monkeypatch):
+    """A batched (precomputed) run is complete when its files are written: two signals while
+    its signals.mcap is written (the second one would raise at once) leave the run written
+    whole, status ok, and the program then stops.  The second one used to raise there and
+    record the run as interrupted at t = 0 with an empty table beside a full signals.mcap."""
+    from wmr_exp import mcap_log
+
+    monkeypatch.setattr(interrupts, "REPEAT", 0.0)  # the second signal is a second interrupt
+    cfg = make_cfg("controller=pd", SHORT)
+    sc = Scenario.from_config(cfg)
+    pre = (sc, engine_simulate(sc))
+    real = mcap_log.SignalLog.write_all
+
+    def write_all(self, *a, **kw):
+        for _ in range(2):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(mcap_log.SignalLog, "write_all", write_all)
+    with pytest.raises(Interrupted) as info:
+        app.run(cfg, tmp_path / "a", precomputed=pre)
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert info.value.status == "ok" and summary["status"] == "ok" and summary["t_end"] == pytest.approx(sc.T)
+    assert len(pd.read_parquet(tmp_path / "a" / "timeseries.parquet")) == sc.n_samples
+
+
 # ---- reproducibility -------------------------------------------------------------------------------------
 REPRO = ["disturbance=random", "seed=7", "sim.T=0.5"]
 
@@ -1200,6 +1228,38 @@ def test_ctrl_c_while_the_batch_launcher_simulates_exits_130_in_one_line(control
     assert re.search(r"wmr_exp: interrupted: interrupted by SIGINT( at t = [0-9.]+ s)? while the batch launcher "
                      r"simulated 4 jobs; no run directory was written", out), out[-3000:]
     assert not sweep.exists() or not list(sweep.glob("*/summary.json"))
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_the_batch_launcher_writes_names_the_folder_to_resume(tmp_path):
+    """Ctrl-C while a batch writes its run directories: the written runs are complete (status
+    ok), the line says how many and names the folder to resume in (a timestamped default would
+    name a new one and run every job again), without the simulated time of whichever run was
+    being written; the command it names writes the others."""
+    sweep = tmp_path / "sweep"
+    args = [sys.executable, "-m", "wmr_exp", "-m", "hydra/launcher=batch", "controller=pd", "sim.T=300",
+            "seed=0,1,2,3", "hydra.launcher.writers=1"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen([*args, f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, cwd=tmp_path, start_new_session=True, env=env)
+    for line in p.stdout:
+        if "simulations done" in line:
+            break
+    time.sleep(0.3)
+    os.killpg(p.pid, signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 130 and "Traceback" not in out, out[-3000:]
+    m = re.search(r"wmr_exp: interrupted: interrupted by SIGINT while the batch launcher wrote the run "
+                  r"directories: (\d) of 4 jobs are written \(each complete\), the others left no directory; the "
+                  r"same command with (resume=true hydra.sweep.dir=\S+) writes them", out)
+    assert m, out[-3000:]
+    written = [json.loads(f.read_text()) for f in sweep.glob("*/summary.json")]
+    assert len(written) == int(m.group(1)) < 4 and all(s["status"] == "ok" for s in written)
+    again = subprocess.run([*args, *shlex.split(m.group(2))], capture_output=True, text=True, cwd=tmp_path,
+                           env=env, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert len(list(sweep.glob("*/summary.json"))) == 4
+    assert f"{m.group(1)} skipped" in again.stdout + again.stderr
 
 
 def test_a_float_frame_is_written_directly_and_reads_back_as_pandas_writes_it(tmp_path):

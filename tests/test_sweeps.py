@@ -622,7 +622,8 @@ def test_failures_are_isolated_and_reported(launcher, tmp_path):
                  f"hydra/launcher={launcher}")
     assert p.returncode == 1
     assert "2 of 4 runs failed" in p.stderr
-    assert "resume=true runs them again; a refused config is refused again until it is corrected)" in p.stderr
+    assert (f"the same command with resume=true hydra.sweep.dir={tmp_path} runs them again; a refused config is "
+            f"refused again until it is corrected)") in p.stderr
     # a refused config is logged as its one line, without a traceback (the run is not a bug)
     logs = p.stdout + p.stderr
     assert logs.count("refused (recorded in its summary.json)") == 2 and "Traceback" not in logs, logs[-3000:]
@@ -1158,7 +1159,8 @@ def test_a_joblib_timeout_stops_the_sweep_in_one_line(tmp_path):
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
     assert p.stderr.strip().splitlines()[-1] == (
         "wmr_exp: error: hydra.launcher.timeout: a chunk of jobs took longer than 0.2 s and was stopped; the jobs "
-        "not finished left their run directories incomplete (resume=true runs them again)")
+        f"not finished left their run directories incomplete (the same command with resume=true "
+        f"hydra.sweep.dir={tmp_path / 'sweep'} runs them again)")
 
 
 def test_joblib_resume_of_a_finished_sweep_loads_nothing_before_the_fork(tmp_path):

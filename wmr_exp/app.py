@@ -192,7 +192,10 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None, *, precomputed=None,
                 if precomputed is not None:
                     res = precomputed[1]
                     if mlog is not None:  # simulated elsewhere (batch): the same file, written afterwards
-                        mlog.write_all(res.signals, chunk=float(cfg.logging.chunk))
+                        # the run is complete: a signal now takes effect once its files are
+                        # written (a second one raised here and recorded the run as stopped at t = 0)
+                        with guard.deferred():
+                            mlog.write_all(res.signals, chunk=float(cfg.logging.chunk))
                         feed = None
                 else:
                     res = simulate(sc, chunk=min(CHUNK, float(cfg.logging.chunk)), on_chunk=on_chunk)

@@ -296,11 +296,11 @@ def reserve_timestamped(config, run_mode) -> Path | None:
     if mine != path:
         with read_write(config), open_dict(config):
             OmegaConf.update(config, key, str(mine), merge=False)
-            config.hydra.overrides.hydra.append(f"{key}={_override_value(str(mine))}")
+            config.hydra.overrides.hydra.append(f"{key}={override_value(str(mine))}")
     return mine
 
 
-def _override_value(text: str) -> str:
+def override_value(text: str) -> str:
     """A value as Hydra's override grammar reads it back unchanged: plain ASCII path characters
     as they are, anything else in single quotes (Hydra's lexer takes no other letters unquoted;
     in quotes a backslash escapes only the quote after it, or the quote that closes)."""

@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import shlex
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
@@ -164,6 +165,15 @@ def _whole_signals(run_dir: Path, summary: dict) -> bool:
 def cost(summary: dict) -> float | None:
     """The run's cost (27), ∫ cost_rate dt (index J), from its summary."""
     return (summary.get("indices") or {}).get("J")
+
+
+def resume_hint(sweep_dir: str | Path) -> str:
+    """The overrides that run a sweep's missing jobs in its own folder: ``resume=true
+    hydra.sweep.dir=DIR``, as the shell passes it (under resume=true a timestamped pattern, the
+    default, would name a new folder and run every job again)."""
+    from .rundir import override_value
+
+    return "resume=true " + shlex.quote(f"hydra.sweep.dir={override_value(str(sweep_dir))}")
 
 
 def record_failure(run_dir: str | Path, cfg: DictConfig, exc: BaseException) -> None:
@@ -365,6 +375,6 @@ class SweepCallback(Callback):
             where = (f"column 'reason' of {sweep_dir / aggregate.TABLE_NAME}.csv; " if n > counts["ok"] + counts["diverged"]
                      else "")
             refused = any(reason.startswith("ConfigError") for _, reason in aggregate.failed_runs(table))
-            again = ("resume=true runs them again; a refused config is refused again until it is corrected"
-                     if refused else "resume=true runs them again")
+            again = (f"the same command with {resume_hint(sweep_dir)} runs them again"
+                     + ("; a refused config is refused again until it is corrected" if refused else ""))
             raise SweepFailed(f"sweep {sweep_dir}: {', '.join(wrong)} ({where}{again})")

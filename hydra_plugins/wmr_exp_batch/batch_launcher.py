@@ -100,11 +100,14 @@ class BatchLauncher(Launcher):
         try:
             return self._write(job_overrides, initial_job_idx, *prepared)
         except Interrupted as exc:  # the writers stopped after the runs they were writing
+            from wmr_exp.sweep import resume_hint
+
             configs = prepared[0]
             done = sum((job_dir(c) / "summary.json").is_file() for c in configs)
+            exc.t = None  # the simulated time of whichever run was being written says nothing here
             exc.context = (f" while the batch launcher wrote the run directories: {done} of {len(configs)} jobs "
                            f"are written (each complete), the others left no directory; the same command with "
-                           f"resume=true writes them")
+                           f"{resume_hint(self.config.hydra.sweep.dir)} writes them")
             raise
 
     def _simulate(self, job_overrides, initial_job_idx):

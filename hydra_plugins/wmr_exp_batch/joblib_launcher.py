@@ -268,10 +268,12 @@ class ChunkedJoblibLauncher(JoblibLauncher):
                 out = Parallel(**joblib_cfg)(delayed(_execute_chunk)(*call) for call in calls)
             except (TimeoutError, multiprocessing.TimeoutError) as exc:  # joblib's says nothing
                 from wmr_exp.cli import Stopped
+                from wmr_exp.sweep import resume_hint
 
                 raise Stopped(f"hydra.launcher.timeout: a chunk of jobs took longer than "
-                                   f"{joblib_cfg.get('timeout')} s and was stopped; the jobs not finished left "
-                                   f"their run directories incomplete (resume=true runs them again)") from exc
+                              f"{joblib_cfg.get('timeout')} s and was stopped; the jobs not finished left "
+                              f"their run directories incomplete (the same command with {resume_hint(sweep_dir)} "
+                              f"runs them again)") from exc
         runs = [r for chunk in out for r in chunk]
         assert len(runs) == len(job_overrides) and all(isinstance(r, JobReturn) for r in runs)
         return runs
