@@ -922,6 +922,29 @@ def test_slurm_example_launcher_composes():
 
 
 # ---- tuning, progress ------------------------------------------------------------------------------
+def test_a_failed_trial_stops_the_study_as_max_failure_rate_says(tmp_path):
+    """A refused trial is recorded by its job, which returns no objective: Optuna's sweeper took
+    that for a success until a value failed to convert, and never stopped (max_failure_rate =
+    0.0 in the preset); a study whose every trial failed ended with Optuna's traceback ("No
+    trials are completed yet") and no table.  Now the first failure stops the study (one line
+    with the run's reason, the table of the trials so far, exit 1), and with failures allowed a
+    study of failures ends the same way."""
+    bad = ["+experiment=tune_pd", *TINY, "vars.kd_v=interval(-2.0,-1.0)", "hydra.sweeper.n_trials=3",
+           "logging.progress=0"]
+    p = multirun(tmp_path / "stop", *bad)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    logs = p.stdout + p.stderr
+    assert "the study stopped at a failed trial (hydra.sweeper.max_failure_rate = 0.0): trial " in logs
+    assert "ConfigError: controller.kd = [-" in logs
+    assert table(tmp_path / "stop")["run"].nunique() == 1  # the other two trials never ran
+    p = multirun(tmp_path / "all", *bad, "hydra.sweeper.max_failure_rate=1")
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    assert "every trial of the study failed, so it has no best trial" in p.stdout + p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith(f"sweep {tmp_path / 'all'}: 3 of 3 runs failed")
+    t = table(tmp_path / "all")
+    assert t["run"].nunique() == 3 and set(t["status"]) == {"failed"}
+
+
 def test_tune_pd_with_optuna_and_export(tmp_path):
     d = tmp_path / "tune"
     p = multirun(d, "+experiment=tune_pd", *TINY, "hydra.sweeper.n_trials=3", "hydra.sweeper.sampler.n_startup_trials=2")

@@ -17,6 +17,7 @@ from hydra.plugins.search_path_plugin import SearchPathPlugin
 from hydra_plugins.hydra_optuna_sweeper.optuna_sweeper import OptunaSweeper
 
 DIRECTIONS = ("minimize", "maximize")
+log = logging.getLogger(__name__)
 
 # optuna imports alembic, whose INFO lines ("setup plugin alembic.autogenerate.schemas", seven
 # of them) reached every tune_pd sweep's log through Hydra's root handler
@@ -73,8 +74,61 @@ def check(*, direction: Any, n_trials: Any, n_jobs: Any, max_failure_rate: Any =
                          f"{' or '.join(DIRECTIONS)}, or a list of them (one per objective)")
 
 
+class TrialFailed(RuntimeError):
+    """A trial whose run failed (its job recorded it and returned no objective)."""
+
+
+def _failed_trials(returns: list) -> list:
+    """The project's jobs record a failed run and return None, so that other launchers' sweeps go
+    on; to the Optuna plugin such a trial is a failure only if it raises: each is made a failed
+    return whose error is the run's reason (from its summary.json), so that
+    ``max_failure_rate`` applies and the plugin's log names the cause."""
+    import json
+    from pathlib import Path
+
+    from hydra.core.utils import JobStatus
+    from omegaconf import OmegaConf
+
+    for ret in returns:
+        if ret.status != JobStatus.COMPLETED or ret._return_value is not None:
+            continue
+        out = OmegaConf.select(ret.hydra_cfg, "hydra.runtime.output_dir") if ret.hydra_cfg is not None else None
+        reason = "no summary.json"
+        try:
+            reason = json.loads((Path(str(out)) / "summary.json").read_text()).get("reason") or "failed"
+        except (OSError, ValueError, TypeError):
+            pass
+        ret.status = JobStatus.FAILED
+        ret._return_value = TrialFailed(f"trial {' '.join(ret.overrides or [])}: {reason}")
+    return returns
+
+
 class CheckedOptunaSweeper(OptunaSweeper):
     def __init__(self, **kwargs: Any) -> None:
         check(direction=kwargs.get("direction"), n_trials=kwargs.get("n_trials"), n_jobs=kwargs.get("n_jobs"),
               max_failure_rate=kwargs.get("max_failure_rate", 0.0), storage=kwargs.get("storage"))
+        self._max_failure_rate = kwargs.get("max_failure_rate", 0.0)
         super().__init__(**kwargs)
+
+    def setup(self, *, hydra_context: Any, task_function: Any, config: Any) -> None:
+        super().setup(hydra_context=hydra_context, task_function=task_function, config=config)
+        launcher = self.sweeper.launcher
+        launch = launcher.launch
+        launcher.launch = lambda overrides, initial_job_idx: _failed_trials(list(launch(overrides, initial_job_idx)))
+
+    def sweep(self, arguments: Any) -> Any:
+        from wmr_exp.cli import Stopped
+
+        try:
+            return super().sweep(arguments)
+        except TrialFailed as exc:  # more failed trials than max_failure_rate allows: the study stops
+            why = (f"the study stopped at a failed trial (hydra.sweeper.max_failure_rate = "
+                   f"{self._max_failure_rate}): {exc}")
+        except ValueError as exc:
+            if "No trials are completed yet" not in str(exc):
+                raise
+            why = "every trial of the study failed, so it has no best trial"
+        log.error(why)
+        # the table of the trials run so far, and the count of their failures (it raises)
+        self.sweeper.hydra_context.callbacks.on_multirun_end(config=self.sweeper.config)
+        raise Stopped(why)
