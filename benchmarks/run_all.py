@@ -3,7 +3,8 @@ measured in the same run, printed as one table and written to reports/benchmarks
 description of the machine.
 
     python benchmarks/run_all.py            # full measurements
-    python benchmarks/run_all.py --quick    # small sizes (used by the test suite; no timing asserted)
+    python benchmarks/run_all.py --quick    # small sizes (used by the test suite; no timing asserted),
+                                            # into reports/benchmarks-quick.md
 
 Ratios, not seconds: the machine may be shared and noisy, so each figure compares two things
 measured back to back in this process (best of a few repeats).
@@ -188,8 +189,12 @@ def machine() -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Run the benchmark suite and print a table of ratios.")
     ap.add_argument("--quick", action="store_true", help="small sizes, for smoke tests")
-    ap.add_argument("--out", default=str(ROOT / "reports" / "benchmarks.md"))
+    ap.add_argument("--out", default=None,
+                    help="the Markdown table (default reports/benchmarks.md; with --quick "
+                         "reports/benchmarks-quick.md, so a smoke test keeps the last full suite's table)")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = str(ROOT / "reports" / ("benchmarks-quick.md" if args.quick else "benchmarks.md"))
     # every process with Python's bytecode cache, as on a user's machine and as the baselines'
     # packages have it (bench_startup.py); a container may set PYTHONDONTWRITEBYTECODE
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)

@@ -118,6 +118,8 @@ BAD = [
     (["sim.q0_spread=[0.0,0.0,1000.0]"], "sim.q0_spread"),  # a heading beyond ±π is the same heading
     (["sim.bound=2500", "sim.q0_spread=[3000.0,0.0,0.0]"], "sim.bound"),  # the farthest pose drawn
     (["controller=lqr", "sim.eta0=[1.0,0.0]", "sim.bound=5"], "sim.bound"),  # the observer's ζ(0) = −Ξη(0)
+    # the PD filter starts at e_η(0) = −η_d(0) (|v_d(0)| = 2.3): the run 'diverged' at t = 0
+    (["controller=pd", "sim.bound=2.1"], "sim.bound"),
     (["sim.mode=fast"], "sim.mode"),
     (["seed=-1"], "seed"),
     (["seed=1.5"], "seed"),

@@ -328,7 +328,9 @@ def test_sweep_lines_are_named_as_the_conditions_are():
 def test_a_run_that_diverged_at_the_start_is_counted_as_diverged(tmp_path):
     """No samples to read (diverged at t = 0): the run is diverged, as its summary says and the
     sweep table counts it, not skipped as unreadable."""
-    s = run(make_cfg("controller=pd", "sim.T=1", "sim.bound=2.0", "logging.mcap=false"), tmp_path / "0_pd")
+    # the kinematic gain so high that no step meets the tolerance (a bound below an initial state
+    # is refused before the run)
+    s = run(make_cfg("controller.c1=100", "sim.T=1", "logging.mcap=false"), tmp_path / "0_pd")
     assert s["status"] == "diverged" and s["t_end"] == 0.0, s
     r = loading.read_run(tmp_path / "0_pd")
     assert r.status == "diverged" and r.reason == f"{s['reason']}; no signals to draw (it diverged at its first sample)", r.reason
@@ -1239,6 +1241,13 @@ def test_shaded_conditions_get_dash_patterns(monkeypatch):
         c.factors["sim.T"] = c.factors.pop("vars.q")
     figures.fig_sweep(Path("unused"), grid, figures.condition_colors(grid), "sim.T", ("png",))
     assert drawn[2][3] == "sim.T [s]"
+    # swept values whose every run diverged are not drawn, and the legend says which: the line
+    # ending early read as the sweep's end
+    lost = [types.SimpleNamespace(controller="lqr", label=f"lqr q={q} r=1", n=0, included=[], counted="n=0; 1 diverged",
+                                  left_out="1 diverged", factors={"sim.T": q, "vars.r": 1.0}) for q in (300.0, 200.0)]
+    figures.fig_sweep(Path("unused"), grid + lost, figures.condition_colors(grid + lost), "sim.T", ("png",))
+    labels = [label for label, _ in drawn[3][0]]
+    assert "lqr · vars.r=1 (not drawn: sim.T=200, 300, diverged)" in labels and len(labels) == 4, labels
 
 
 def test_the_paper_weights_line_needs_one_optimum(sweep, monkeypatch):

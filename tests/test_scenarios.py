@@ -596,6 +596,18 @@ def test_indices_on_a_coarse_grid_by_hand():
     assert ri["saturated_fraction"] == 0.0
 
 
+@pytest.mark.parametrize("n", [0, 1])
+def test_a_run_without_a_time_span_has_no_integral_indices(n):
+    """A run stopped or diverged at t = 0 has 0 or 1 samples: its integrals are no value (NaN),
+    not a cost of 0 that ranked it best in a sweep's table."""
+    t = np.zeros(n)
+    frame = pd.DataFrame({"t": t, "cost_rate": t + 1, "tau_1": t + 1, "tau_2": t, "tau_applied_1": t + 1,
+                          "tau_applied_2": t, "e_v": t + 1, "e_w": t})
+    ri = metrics.run_indices(frame, Q=np.eye(2), R=np.eye(2))
+    assert all(math.isnan(ri[k]) for k in ("J", "J_applied", "effort", "chattering"))
+    assert all(math.isnan(metrics.indices(t, t + 1)[k]) for k in metrics.INDICES)
+
+
 def test_cost_index_is_the_integral_of_the_running_cost(tmp_path):
     # coupled weights, R ≠ I: each entry of Q and R counts where it should
     s = run(make_cfg("controller=lqr", "sim.T=2", "controller.Q=[[5.0,2.0],[2.0,3.0]]",

@@ -39,8 +39,10 @@ SETTLING_BAND = 0.02
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+    # no time span (a run that diverged or was stopped at t = 0): no value, not a cost of 0,
+    # which ranked such a run best in a sweep's table
     if len(t) < 2:
-        return 0.0
+        return math.nan
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
@@ -104,7 +106,7 @@ def run_indices(frame, *, Q=None, R=None) -> dict[str, float]:
         "J": _trapz(column(frame, "cost_rate"), t),
         "J_applied": j_applied,
         "effort": effort,
-        "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else 0.0,
+        "chattering": float(np.abs(np.diff(tau, axis=0)).sum()) if len(t) > 1 else math.nan,
         "peak_tau": float(np.abs(tau).max()) if len(t) else math.nan,
         "saturated_fraction": float(np.mean(np.any(cmd != tau, axis=1))) if len(t) else math.nan,
         "constraint_drift": (float(np.abs(column(frame, "constraint_drift")).max())

@@ -746,9 +746,30 @@ def _scenario(cfg, out: list[Problem]) -> None:
         v = _get(cfg, m.group(1))
         out.append(Problem(m.group(1), None if v is _MISSING else _plain(v), "", text=line))
         return
+    _initial_state(cfg, sc, out)
+    if any(p.error for p in out):
+        return
     sink = _BUILT.get()
     if sink is not None:
         sink.append(sc)
+
+
+def _initial_state(cfg, sc, out: list[Problem]) -> None:
+    """Every initial state below sim.bound, also those the laws derive at t = 0 (the PD filter
+    starts at e_η(0), the velocity reference's error): one above it made the run 'diverge' at
+    t = 0, with no samples."""
+    from . import closedloop as cl
+
+    x0 = np.abs(np.asarray(sc.x0, dtype=float))
+    i = int(np.argmax(x0))
+    if not x0[i] >= sc.bound:
+        return
+    slots = ((cl.X_X, "the pose q"), (cl.X_VEL, "the velocity η"), (cl.X_XD, "the reference pose q_d"),
+             (cl.X_Z, "the observer's ζ"), (cl.X_WC, "the critic weights Ŵc"), (cl.X_WA, "the actor weights Ŵa"),
+             (cl.X_GAM, "the gain matrix Γ"), (cl.X_F, "the PD derivative filter (at e_η(0))"))
+    name = next(n for at, n in reversed(slots) if i >= at)
+    out.append(Problem("sim.bound", _plain(_get(cfg, "sim.bound")),
+                       f"a number > every initial |state| (here {x0[i]:g}, from {name})"))
 
 
 def _compiled(cfg, out: list[Problem]) -> None:

@@ -276,7 +276,8 @@ def _build(root: Path, out: Path, paths, runs, conds, formats, run_pages, jobs: 
                   lambda: figures.fig_overlay_paths(fig_dir / "overlay_paths", conds, colors, formats)]
         for p in loading.swept_parameters(usable):
             cross.append(("sweeps", p))
-            tasks.append(lambda p=p: figures.fig_sweep(fig_dir / f"sweep_{p.replace('.', '_')}", usable, colors, p,
+            # every condition: the swept values without a run to draw are named in its legend
+            tasks.append(lambda p=p: figures.fig_sweep(fig_dir / f"sweep_{p.replace('.', '_')}", conds, colors, p,
                                                        formats))
     done = run_all(tasks, jobs)
     for r, figs in zip(paged, done):

@@ -732,12 +732,25 @@ def fig_overlay_value(stem, conds, colors, formats):
 def fig_sweep(stem, conds, colors, param, formats):
     """Each index of each error against a swept numeric parameter, one line per controller
     (and per value of any other factor): mean over seeds, whiskers ±1 std."""
-    from .loading import numeric, series_label
+    from .loading import label_key, numeric, series_label
 
-    conds = [c for c in conds if c.n > 0 and numeric(c.factors.get(param)) is not None]
+    swept = [c for c in conds if numeric(c.factors.get(param)) is not None]
+    conds = [c for c in swept if c.n > 0]
     series: dict[str, list] = {}
     for c in conds:
         series.setdefault(series_label(c, param, conds), []).append(c)
+    # swept values with no run to draw (every run diverged, failed, ...): said in the legend, so
+    # that a line ending early is not read as the sweep's end
+    undrawn: dict[str, list] = {}
+
+    def same_line(a, b) -> bool:
+        keys = (set(a.factors) | set(b.factors)) - {param}
+        return a.controller == b.controller and all(a.factors.get(k) == b.factors.get(k) for k in keys)
+
+    for c in swept:
+        if c.n == 0:  # on the drawn line of its other factors' values, if there is one
+            name = next((n for n, cs in series.items() if same_line(cs[0], c)), None)
+            undrawn.setdefault(name or series_label(c, param, conds + [c]), []).append(c)
     fig, axes = style.figure(0.95 * len(INDICES) + 0.5, width=style.PAGE, nrows=len(INDICES), ncols=len(ERRORS),
                              sharex=True, sharey=False)
     line_color = _series_colors(series, colors)
@@ -782,8 +795,17 @@ def fig_sweep(stem, conds, colors, param, formats):
     # a row holds one value of the other factors (one dash pattern) across the controllers
     order = list(dict.fromkeys(c.controller for c in firsts.values()))
     names = sorted(series, key=lambda n: order.index(firsts[n].controller))  # stable: a controller's lines in order
-    h = [Line2D([], [], color=line_color[n], linestyle=line_dash[n], marker="o", markersize=2.5, label=n)
-         for n in names]
+    def missing(cs) -> str:
+        cs = sorted(cs, key=lambda c: numeric(c.factors[param]))
+        why = sorted({w.split(" ", 1)[1] for c in cs for w in c.left_out.split(", ") if " " in w})
+        return (f" (not drawn: {label_key(param)}={', '.join(f'{numeric(c.factors[param]):g}' for c in cs)}, "
+                f"{' or '.join(why) or 'no run'})")
+
+    h = [Line2D([], [], color=line_color[n], linestyle=line_dash[n], marker="o", markersize=2.5,
+                label=n + (missing(undrawn[n]) if n in undrawn else "")) for n in names]
+    # a line whose every value has no run to draw: its entry alone, without a line
+    h += [Line2D([], [], color="0.5", linestyle="none", marker="x", markersize=3, label=n + missing(cs))
+          for n, cs in undrawn.items() if n not in series]
     counts = list(collections.Counter(c.controller for c in firsts.values()).values())
     ncol = len(counts) if 1 < len(counts) <= 4 and len(set(counts)) == 1 else min(len(h), 4)
     _legend_top(fig, h, ncol=ncol)
