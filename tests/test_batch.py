@@ -313,3 +313,19 @@ def test_a_sigterm_to_the_batch_launcher_while_it_writes_stops_its_writers_too(t
     assert p.wait(timeout=120) == 143, out
     written = list(sweep.glob("*/summary.json"))
     assert 1 <= len(written) < 20, (len(written), out[-2000:])  # each writer stopped after its run
+
+
+@pytest.mark.parametrize("blocked", [0, 3])
+def test_a_run_directory_the_file_system_refuses_is_one_line_from_any_writer(blocked, tmp_path):
+    """A file where a job's directory goes: the same one line (exit 1) whichever writer process
+    has the job; from a forked writer it was a trace naming its whole part as failed."""
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / f"{blocked}_seed={blocked},sim.T=0.1").write_text("")
+    p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=range(4)", "sim.T=0.1", "hydra/launcher=batch",
+                        "hydra.launcher.writers=2", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True,
+                       cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    assert p.stderr.strip().splitlines()[-1] == (
+        f"wmr_exp: error: [Errno 17] File exists: '{sweep}/{blocked}_seed={blocked},sim.T=0.1' (the run directory "
+        f"could not be written)"), p.stderr[-2000:]

@@ -219,6 +219,8 @@ def _write_all(write, n_jobs: int, n_writers: int, plain: bool = False) -> List[
     try:
         done = run_parts(tasks)
     except PartFailed as exc:
+        if isinstance(exc.error, OSError):  # a directory the file system refuses: as from this process
+            raise exc.error from None
         part = parts[exc.part]
         raise RuntimeError(f"batch launcher: writing jobs {part[0]}..{part[-1]} failed: "
                            f"{type(exc.error).__name__}: {exc.error}") from None
