@@ -201,11 +201,23 @@ BAD_SWEEPS = [
      "sets it in every job (the jobs of lqr, without the key, are then refused)"),
     # a key no swept option has is a typo, with its "did you mean"; a key the default has and a swept
     # option lacks is that option's own job's error (the keys listed are that option's)
-    (["controller=pd,lqr", "controller.kcc=1"], "controller.kcc: unknown key (did you mean controller.kc?); allowed: "
-                                                "Q, R, Wa0, Wc0"),
+    # (suggested from, and listed with, the swept options' keys: the default's kc and kappa were)
+    (["controller=pd,lqr", "controller.kcc=1"], "controller.kcc: unknown key; allowed: a key of controller pd, lqr "
+                                                "(the options the sweep controller=pd,lqr picks): Q, R, c1, "),
+    (["controller=pd,lqr", "controller.kpp=[1,1]"], "controller.kpp: unknown key (did you mean controller.kp?); "
+                                                    "allowed: a key of controller pd, lqr"),
     (["controller=actor_critic,pd", "controller.kc=20"], "controller.kc: unknown key; allowed: Q, R, c1, c2, c3, "
                                                          "exploration, feedforward, kd, kind, kp"),
 ]
+
+
+def test_a_key_of_the_free_vars_mapping_is_added_with_a_plus(tmp_path, capsys):
+    """vars holds free scalars: a key it does not hold yet is added (+vars.x=1), which the line
+    says (it said "allowed: a key of the schema", and vars has none)."""
+    code, _, err = cli(capsys, ["vars.x=1", SHORT], tmp_path / "run")
+    assert code == 2 and err.strip().splitlines()[-1] == (
+        "wmr_exp: error: vars.x: unknown key; allowed: a key added with +vars.x=VALUE (vars has no key 'x' to set)")
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize("args,line", BAD_SWEEPS, ids=[" ".join(a) for a, _ in BAD_SWEEPS])

@@ -793,6 +793,22 @@ def test_aggregate_takes_runs_made_from_python(tmp_path):
     assert (t["status"] == "ok").all()
 
 
+def test_aggregate_counts_the_jobs_that_left_no_run_directory(tmp_path, capsys):
+    """On demand as at a sweep's end: jobs of the sweep (its multirun.yaml) that left no run
+    directory (a killed task, a sweep still running) make the exit status 1 and are named, with
+    the command that runs them; the aggregate said all was well."""
+    sweep = tmp_path / "sweep"
+    p = multirun(sweep, "controller=pd", "seed=0,1,2", *TINY)
+    assert p.returncode == 0, p.stderr
+    assert aggregate.main([str(sweep)]) == 0
+    shutil.rmtree(next(sweep.glob("1_*")))
+    capsys.readouterr()
+    assert aggregate.main([str(sweep)]) == 1
+    out = capsys.readouterr().out
+    assert (f"{sweep}: 1 of 3 jobs of the sweep its multirun.yaml describes left no run directory (still running, "
+            f"or stopped before they started); the same command with resume=true hydra.sweep.dir={sweep} runs them") in out
+
+
 def test_aggregate_reports_runs_without_summary(tmp_path):
     good = tmp_path / "0_seed=0"
     run(make_cfg("controller=pd", *TINY), good)
@@ -943,6 +959,19 @@ def test_a_failed_trial_stops_the_study_as_max_failure_rate_says(tmp_path):
     assert p.stderr.strip().splitlines()[-1].startswith(f"sweep {tmp_path / 'all'}: 3 of 3 runs failed")
     t = table(tmp_path / "all")
     assert t["run"].nunique() == 3 and set(t["status"]) == {"failed"}
+
+
+def test_exporting_a_study_whose_every_trial_diverged_says_so(tmp_path):
+    """A diverged trial scores +inf; a best value of inf means every trial diverged: said so,
+    not that the best trial's run is missing."""
+    from wmr_exp.tuned import best_run
+
+    with pytest.raises(SystemExit) as info:
+        best_run(tmp_path, {"best_params": {"vars.kp_v": 1.0}, "best_value": math.inf})
+    assert str(info.value).startswith(f"wmr_exp.tuned: error: every trial of the study under {tmp_path} diverged")
+    with pytest.raises(SystemExit) as info:
+        best_run(tmp_path, {"best_params": {"vars.kp_v": 1.0}, "best_value": 3.0})
+    assert "is the study's best trial" in str(info.value)
 
 
 def test_tune_pd_with_optuna_and_export(tmp_path):

@@ -306,7 +306,30 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.sweep_dir / TABLE_NAME}.parquet, .csv")
     for run, reason in failed_runs(frame):
         print(f"failed: {run}: {reason}")
-    return 1 if counts["failed"] or counts.get("interrupted") else 0
+    missing = _missing_jobs(args.sweep_dir, frame)
+    if missing:
+        print(f"{args.sweep_dir}: {missing}")
+    return 1 if counts["failed"] or counts.get("interrupted") or missing else 0
+
+
+def _missing_jobs(sweep_dir: Path, frame) -> str:
+    """The last sweep into the folder (its multirun.yaml) against the runs written since it
+    began: "2 of 4 jobs ..." if some left no run directory (still running, or stopped before
+    they started: a killed worker or task), "" if none or if it cannot be told."""
+    from omegaconf import OmegaConf
+
+    from .sweep import missing_jobs, resume_hint
+
+    path = sweep_dir / "multirun.yaml"
+    try:
+        config, since = OmegaConf.load(path), path.stat().st_mtime
+        missing, total = missing_jobs(sweep_dir, frame, config, since)
+    except Exception:  # noqa: BLE001  (no multirun.yaml, or one of another version: not counted)
+        return ""
+    if not missing:
+        return ""
+    return (f"{missing} of {total} jobs of the sweep its multirun.yaml describes left no run directory (still "
+            f"running, or stopped before they started); the same command with {resume_hint(sweep_dir)} runs them")
 
 
 if __name__ == "__main__":

@@ -317,8 +317,14 @@ def swept_group_key_error(argv: list[str], exc: BaseException) -> str | None:
     if any(k is None for k in keys.values()):
         return None
     having = [o for o in options if leaf in keys[o]]
-    if not having:
-        return None
+    if not having:  # a typo: suggested from, and listed with, the keys of the options swept
+        import difflib
+
+        union = sorted(set().union(*keys.values()) - {"defaults"})
+        close = difflib.get_close_matches(leaf, union, n=1)
+        hint = f" (did you mean {group}.{close[0]}?)" if close else ""
+        return (f"{key}: unknown key{hint}; allowed: a key of {group} {', '.join(options)} (the options the sweep "
+                f"{sweep[0]} picks): {', '.join(union)}")
     lacking = [o for o in options if leaf not in keys[o]]
     return (f"{key}: a key of {group} {', '.join(having)} but not of the default {group} option, which Hydra composes "
             f"before the sweep {sweep[0]} picks each job's; ++{given} sets it in every job"

@@ -275,6 +275,18 @@ def _untouched(sweep_dir: Path, runs: list[dict], since: float | None,
     return out
 
 
+def missing_jobs(sweep_dir: Path, table, config: DictConfig, since: float | None) -> tuple[int, int | None]:
+    """(jobs of the sweep that left no run directory, the sweep's jobs): its runs counted against
+    the jobs its config launches, only the runs written to since ``since`` (the sweep's start;
+    runs of an earlier sweep into the same folder that no job touched do not count)."""
+    from . import aggregate
+
+    total = expected_jobs(config)
+    n_this = sum(aggregate.status_counts(table).values()) - len(
+        _untouched(sweep_dir, aggregate._runs(table), since, statuses=None))
+    return (total - n_this if total is not None and n_this < total else 0), total
+
+
 class SweepCallback(Callback):
     """``hydra.callbacks.sweep`` (conf/config.yaml): progress while a multirun goes on; at its
     end the sweep table, the counts, and a non-zero exit status if a run failed or was
@@ -335,7 +347,6 @@ class SweepCallback(Callback):
             log.info("sweep %s: %s; table %s.parquet, .csv", sweep_dir, aggregate.describe(counts),
                      sweep_dir / aggregate.TABLE_NAME)
         n = sum(counts.values())
-        total = expected_jobs(config)
         since = self._progress.t0 - 0.05 if self._progress is not None else None
         if since is not None:
             # the sweep's own multirun.yaml, written as it began, on the same file system: its
@@ -346,8 +357,7 @@ class SweepCallback(Callback):
         # preemption, a kill of one joblib worker) skips the jobs it had not started.  Counted
         # against this sweep's runs only: the runs of an earlier sweep into the same folder that
         # no job touched made a sweep whose every task died end "ok"
-        n_this = n - len(_untouched(sweep_dir, aggregate._runs(table), since, statuses=None))
-        missing = total - n_this if total is not None and n_this < total else 0
+        missing, total = missing_jobs(sweep_dir, table, config, since)
         # failed or interrupted runs the folder held before this sweep, which none of its jobs
         # touched (other values, an earlier sweep into a preset's fixed folder): in the table, but
         # not this sweep's outcome

@@ -48,6 +48,14 @@ def best_run(sweep_dir: Path, results: dict) -> tuple[Path, dict]:
                 best = (d, s)
     if best is None:
         shown = ", ".join(f"{k}={v}" for k, v in params.items())
+        try:
+            value = float(results.get("best_value"))
+        except (TypeError, ValueError):
+            value = math.nan
+        if value == math.inf:  # a diverged trial scores +inf: it was the best, so every trial diverged
+            raise SystemExit(f"wmr_exp.tuned: error: every trial of the study under {sweep_dir} diverged (its best "
+                             f"cost is inf; optimization_results.yaml), so no gains were tuned; allowed: a study "
+                             f"with a trial that ran to its end (narrow the search space or raise sim.bound)")
         raise SystemExit(f"wmr_exp.tuned: error: no run under {sweep_dir} is the study's best trial ({shown}, cost "
                          f"{results.get('best_value')}; optimization_results.yaml); allowed: the directory of the "
                          f"study that wrote it, with its runs")

@@ -359,7 +359,10 @@ def unknown_key(full_key: str, object_type) -> Problem:
         return Problem(full_key, "???", f"a value ({full_key}=...)", text=f"{full_key} has no value; a value ({full_key}=...)")
     close = difflib.get_close_matches(key, fields, n=1)
     hint = f" (did you mean {parent + '.' if parent else ''}{close[0]}?)" if close else ""
-    return Problem(full_key, _UNKNOWN, ", ".join(fields) if fields else "a key of the schema", note=hint)
+    if not fields:  # a free mapping (vars): its keys are added, as Hydra adds a key
+        return Problem(full_key, _UNKNOWN, f"a key added with +{full_key}=VALUE ({parent or 'the config'} has no "
+                                           f"key '{key}' to set)")
+    return Problem(full_key, _UNKNOWN, ", ".join(fields), note=hint)
 
 
 def _unknown_keys(cfg, prefix: str = "") -> list[Problem]:
