@@ -201,6 +201,9 @@ BAD_SWEEPS = [
      "sets it in every job (the jobs of lqr, without the key, are then refused)"),
     # a key no swept option has is a typo, with its "did you mean"; a key the default has and a swept
     # option lacks is that option's own job's error (the keys listed are that option's)
+    # one directory for two jobs: one run replaced the other, and resume=true could not help
+    (["seed=0,1", "hydra.sweep.subdir=same"], "hydra.sweep.subdir = same gives jobs 0 and 1 one directory ("),
+    (["controller.c1=1,2", "hydra.sweep.subdir=s${seed}"], "hydra.sweep.subdir = s${seed} gives jobs 0 and 1 one "),
     # (suggested from, and listed with, the swept options' keys: the default's kc and kappa were)
     (["controller=pd,lqr", "controller.kcc=1"], "controller.kcc: unknown key; allowed: a key of controller pd, lqr "
                                                 "(the options the sweep controller=pd,lqr picks): Q, R, c1, "),

@@ -1383,8 +1383,9 @@ def test_jobs_that_left_no_directory_are_counted_against_this_sweeps_runs(tmp_pa
     sweep = tmp_path / "sweep"
     assert multirun(sweep, "seed=0,1", "sim.T=0.05", "controller=lqr").returncode == 0
     # two jobs, one directory: one job's run is overwritten by the other's, as if it never ran
-    p = multirun(sweep, "seed=2,3", "sim.T=0.05", "controller=lqr", "hydra.sweep.subdir=same")
-    assert p.returncode == 1 and "1 of 2 jobs left no run directory" in p.stderr, p.stderr
+    # (jobs 1 and 2: a pattern that gives the first two jobs one directory is refused)
+    p = multirun(sweep, "seed=2,3,3", "sim.T=0.05", "controller=lqr", "hydra.sweep.subdir=s${seed}")
+    assert p.returncode == 1 and "1 of 3 jobs left no run directory" in p.stderr, p.stderr
     # a resumed sweep that finds every run complete (one under another name) lacks none
     p = multirun(sweep, "seed=0,1,3", "sim.T=0.05", "controller=lqr", "resume=true")
     assert p.returncode == 0 and "left no run directory" not in p.stderr, p.stderr

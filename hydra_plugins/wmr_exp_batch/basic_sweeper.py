@@ -107,7 +107,43 @@ class CachedBasicSweeper(BasicSweeper):
         for overrides in batch:
             cache.check(self.config, list(overrides))
         if self.overrides is not None and len(self.overrides) == 1:  # the batch is the whole sweep
+            shared_subdir(cache, self.config, batch)
             refused_sweep(cache, self.config, batch)
+
+
+#: what names each job's directory apart in any sweep (hydra.sweep.subdir)
+_PER_JOB = ("hydra.job.num", "hydra.job.id", "hydra.job.override_dirname")
+
+
+def shared_subdir(cache, master_config, jobs: Sequence[Sequence[str]]) -> None:
+    """Refuse a hydra.sweep.subdir that gives the first two jobs one directory (``subdir=same``,
+    or ``${seed}`` in a sweep of gains): the second job's run replaced the first's, and the sweep
+    ended with a job "that left no run directory", which resume=true could not help.  A pattern
+    with the job's number, id or overrides names every job apart and is not derived."""
+    from hydra_plugins.wmr_exp_batch.job import job_dir
+    from omegaconf import OmegaConf, open_dict
+
+    from wmr_exp import validate
+
+    if len(jobs) < 2:
+        return
+    raw = str(OmegaConf.to_container(master_config.hydra.sweep, resolve=False).get("subdir"))
+    if any(k in raw for k in _PER_JOB):
+        return
+    dirs = []
+    for num in (0, 1):
+        cfg = cache._load(master_config, list(jobs[num]))
+        with open_dict(cfg):
+            cfg.hydra.job.id = cfg.hydra.job.num = num
+        try:
+            dirs.append(job_dir(cfg))
+        except Exception:  # noqa: BLE001  (an interpolation only a running job resolves)
+            return
+    if dirs[0] == dirs[1]:
+        allowed = "a pattern that names each job apart, e.g. ${hydra.job.num}_${hydra.job.override_dirname} (the default)"
+        raise validate.ConfigError("hydra.sweep.subdir", raw, allowed,
+                                   f"hydra.sweep.subdir = {raw} gives jobs 0 and 1 one directory ({dirs[0]}), so "
+                                   f"one run would replace the other; allowed: {allowed}")
 
 
 def refused_sweep(cache, master_config, jobs: Sequence[Sequence[str]]) -> None:
