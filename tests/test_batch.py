@@ -109,13 +109,17 @@ def test_writer_processes_keep_job_order_and_report_a_broken_writer():
     assert [r.return_value[0] for r in rets] == list(range(7))
     assert len({r.return_value[1] for r in rets}) == 3 and rets[0].return_value[1] == os.getpid()
 
-    def broken(i):
+    def broken(i, error=ValueError("bad value")):
         if i == 6:
-            raise OSError("disk full")
+            raise error
         return write(i)
 
-    with pytest.raises(RuntimeError, match=r"jobs 4\.\.6 failed: OSError: disk full"):
+    with pytest.raises(RuntimeError, match=r"jobs 4\.\.6 failed: ValueError: bad value"):
         _write_all(broken, 7, 2)
+    # a directory the file system refuses: raised as it is, as by the launching process's writer
+    with pytest.raises(OSError, match="disk full") as info:
+        _write_all(lambda i: broken(i, OSError(28, "disk full")), 7, 2)
+    assert info.value.errno == 28
 
     # Ctrl-C reaches every writer: an interrupt in a forked writer is raised here as such
     import signal
@@ -158,15 +162,17 @@ def test_batch_launcher_writers_write_the_same_run_directories(tmp_path):
 
 @pytest.mark.parametrize("override,message", [
     ("hydra.launcher.writers=0", "hydra.launcher.writers must be >= 1 or null, got 0"),
-    ("hydra.launcher.threads=0", "hydra.launcher.threads must be null or 1..{n} (the machine's cores), got 0"),
-    ("hydra.launcher.threads=999", "hydra.launcher.threads must be null or 1..{n} (the machine's cores), got 999"),
+    ("hydra.launcher.threads=0", "hydra.launcher.threads must be null or 1..{n} (the cores this process may use), "
+                                 "got 0"),
+    ("hydra.launcher.threads=999", "hydra.launcher.threads must be null or 1..{n} (the cores this process may "
+                                   "use), got 999"),
 ])
 def test_bad_writer_or_thread_count_is_one_line_naming_the_key(tmp_path, override, message):
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=0.2", "hydra/launcher=batch",
                         override, f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-    assert p.stderr.strip().splitlines()[-1] == "wmr_exp: error: " + message.format(n=os.cpu_count())
+    assert p.stderr.strip().splitlines()[-1] == "wmr_exp: error: " + message.format(n=len(os.sched_getaffinity(0)))
     assert not any(sweep.rglob("summary.json"))
 
 

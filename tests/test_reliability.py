@@ -1458,7 +1458,9 @@ def test_ctrl_c_while_the_command_line_starts_is_one_line(tmp_path):
     import signal as _signal
 
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    for delay in (0.1, 0.15, 0.2, 0.3, 0.45):
+    # a dense grid of moments: one within numpy's import made the command line's clean-up import
+    # it again ("cannot load module more than once per process", a traceback and exit 1)
+    for delay in [0.1 + 0.025 * k for k in range(16)]:
         p = subprocess.Popen([sys.executable, "-m", "wmr_exp", SHORT, f"hydra.run.dir={tmp_path / 'run'}"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
         time.sleep(delay)
@@ -1468,6 +1470,19 @@ def test_ctrl_c_while_the_command_line_starts_is_one_line(tmp_path):
             continue
         assert p.returncode in (130, -_signal.SIGINT), (delay, p.returncode, err)
         assert "Traceback" not in err and len(err.strip().splitlines()) <= 1, (delay, err)
+
+
+def test_an_interrupt_that_cut_an_import_short_is_still_one_line():
+    """Ctrl-C inside numpy's import (a narrow moment as the command line starts): its clean-up
+    imported the module again, which numpy refuses ("cannot load module more than once per
+    process"), and the one line came with a traceback and exit 1.  Here numpy cannot be
+    imported at all, and the interrupt comes before anything imported it."""
+    code = ("import sys; sys.modules['numpy'] = None\nfrom wmr_exp import cli\n"
+            "def main():\n    raise KeyboardInterrupt\ncli.run_cli(main)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 130 and p.stderr.strip() == (
+        "wmr_exp: interrupted: by SIGINT before a run started; nothing was written"), p.stderr
 
 
 @pytest.mark.parametrize("args,line", [

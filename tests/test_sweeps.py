@@ -289,6 +289,15 @@ def test_settle_spreads_a_tasks_returns_over_its_jobs_and_names_a_failed_tasks_e
     (line,) = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
     assert line == ("the task of jobs #12..#13 ended without its result (killed?): Job (task=0) failed during "
                     "processing with trace: RuntimeError: batch launcher: writing jobs 1..1 failed"), line
+    # a task that left no result: submitit's second line says the state it ended in
+    caplog.clear()
+    gone = ("Job 1008_0 (task: 0) with path /s/.submitit/1008_0/1008_0_0_result.pkl\nhas not produced any output "
+            "(state: OUT_OF_MEMORY)\nError stream produced:\n----------------------------------------\n")
+    with caplog.at_level(logging.ERROR):
+        settle([Task(error=gone)], 3, overrides, [range(0, 1)])
+    (line,) = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert line.endswith("ended without its result (killed?): Job 1008_0 (task: 0) with path "
+                         "/s/.submitit/1008_0/1008_0_0_result.pkl has not produced any output (state: OUT_OF_MEMORY)"), line
 
 
 @pytest.mark.slow
@@ -807,6 +816,50 @@ def test_aggregate_counts_the_jobs_that_left_no_run_directory(tmp_path, capsys):
     out = capsys.readouterr().out
     assert (f"{sweep}: 1 of 3 jobs of the sweep its multirun.yaml describes left no run directory (still running, "
             f"or stopped before they started); the same command with resume=true hydra.sweep.dir={sweep} runs them") in out
+
+
+def test_a_sweep_folder_is_held_by_one_sweep_at_a_time(tmp_path):
+    """The folder's lock: held by this process, another one is refused with one line naming the
+    key; released, the folder is free again (and a new folder is made for the lock)."""
+    from wmr_exp import sweep as sw
+
+    folder = tmp_path / "new" / "sweep"
+    sw.lock_sweep_dir(folder)
+    try:
+        assert folder.is_dir() and not any(folder.iterdir())  # no lock file in it
+        probe = ("import sys; from pathlib import Path; from wmr_exp import sweep, validate\n"
+                 "try:\n    sweep.lock_sweep_dir(Path(sys.argv[1]))\nexcept validate.ConfigError as e:\n"
+                 "    print(e); sys.exit(2)\n")
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        p = subprocess.run([sys.executable, "-c", probe, str(folder)], capture_output=True, text=True, env=env)
+        assert p.returncode == 2 and p.stdout.startswith(
+            f"hydra.sweep.dir {folder}: another sweep is running in this folder"), p.stdout + p.stderr
+    finally:
+        sw.release_sweep_dir(folder)
+    p = subprocess.run([sys.executable, "-c", probe, str(folder)], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+@pytest.mark.slow
+def test_a_second_sweep_into_a_running_sweeps_folder_is_refused(tmp_path):
+    """Two sweeps into one folder at once replaced each other's run files and counted each
+    other's runs; the second is refused (exit 2, one line), the first ends as alone."""
+    sweep = tmp_path / "sweep"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    first = subprocess.Popen([sys.executable, "-m", "wmr_exp", "-m", "seed=0,1", "sim.T=3000", "sim.dt=0.05",
+                              "logging.progress=0", f"hydra.sweep.dir={sweep}"], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
+    for line in first.stdout:
+        if "Launching" in line:
+            break
+    p = multirun(sweep, "seed=5", *TINY)
+    out, _ = first.communicate(timeout=300)
+    assert p.returncode == 2 and p.stderr.strip().splitlines()[-1] == (
+        f"wmr_exp: error: hydra.sweep.dir {sweep}: another sweep is running in this folder (their runs and tables "
+        f"would mix); allowed: wait until it ends, or another hydra.sweep.dir"), p.stderr[-2000:]
+    assert first.returncode == 0, out[-2000:]
+    assert "2 runs: 2 ok" in out and sorted(d.name[0] for d in sweep.iterdir() if d.is_dir()) == ["0", "1"]
+    assert multirun(sweep, "seed=5", *TINY).returncode == 0  # free again
 
 
 def test_aggregate_reports_runs_without_summary(tmp_path):

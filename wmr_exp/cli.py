@@ -549,12 +549,13 @@ def run_cli(hydra_main, argv: list[str] | None = None) -> None:
             _say("error", f"run failed: {type(exc).__name__}: {_first(str(exc))} ({said})")
             code = EXIT_FAILED
     finally:
-        from .progress import stop_all
-        from .rundir import release_reserved
-
-        release_reserved()  # a timestamped directory reserved for a command that wrote nothing
-
-        stop_all()  # a sweep refused after it started left its progress line running (in process)
+        # only modules already loaded: an interrupt may have cut an import short (numpy's cannot
+        # be imported a second time in a process), and what they clean up exists only if they are
+        rundir, progress = sys.modules.get(f"{__package__}.rundir"), sys.modules.get(f"{__package__}.progress")
+        if rundir is not None:
+            rundir.release_reserved()  # a timestamped directory reserved for a command that wrote nothing
+        if progress is not None:
+            progress.stop_all()  # a sweep refused after it started left its progress line running (in process)
         _forget_hydra_job()
         for s, h in previous_handlers.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)

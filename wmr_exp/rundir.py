@@ -242,8 +242,8 @@ def release_reserved() -> None:
         with contextlib.suppress(OSError):
             if path.is_dir() and not any(path.iterdir()):
                 path.rmdir()
-                if root is not None:
-                    remove_empty_parents(path, root)
+            if root is not None and not path.exists():  # removed here, or by a refused sweep's clean-up
+                remove_empty_parents(path, root)
         RESERVED.pop(path, None)
 
 

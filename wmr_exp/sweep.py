@@ -287,6 +287,54 @@ def missing_jobs(sweep_dir: Path, table, config: DictConfig, since: float | None
     return (total - n_this if total is not None and n_this < total else 0), total
 
 
+#: sweep folder -> the descriptor that holds its lock in this process (lock_sweep_dir)
+_HELD: dict = {}
+
+
+def lock_sweep_dir(sweep_dir: Path) -> None:
+    """Hold an exclusive lock on the sweep's folder (made now if new) until the sweep's end
+    (:func:`release_sweep_dir`, after its table), or refuse the sweep with one line: two sweeps
+    into one folder at once (a preset's fixed folder, started twice) replaced each other's run
+    files, failed on each other's temporary files and counted each other's runs.  The lock is
+    the folder's own (flock on it, no file left in it) and goes with the process that holds it,
+    also when that one is killed.  Called by the sweepers as they start (an exception in a
+    Hydra callback is only a warning); where the file system takes no locks, unguarded."""
+    import fcntl
+
+    from .rundir import RESERVED
+    from .validate import ConfigError
+
+    key = sweep_dir.absolute()
+    if key in _HELD:
+        return
+    if not sweep_dir.exists():
+        root = next((p for p in sweep_dir.absolute().parents if p.exists()), None)
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        # made here, before the sweeper: removed again if the sweep is refused before a file is written
+        RESERVED.setdefault(sweep_dir.resolve(), None if root is None else root.resolve())
+    try:
+        fd = os.open(sweep_dir, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise ConfigError("hydra.sweep.dir", str(sweep_dir), "a folder no other sweep is running in",
+                          f"hydra.sweep.dir {sweep_dir}: another sweep is running in this folder (their runs and "
+                          f"tables would mix); allowed: wait until it ends, or another hydra.sweep.dir") from None
+    except OSError:  # a file system without locks (some network mounts): unguarded, as before
+        os.close(fd)
+        return
+    _HELD[key] = fd
+
+
+def release_sweep_dir(sweep_dir: Path) -> None:
+    fd = _HELD.pop(sweep_dir.absolute(), None)
+    if fd is not None:
+        os.close(fd)
+
+
 class SweepCallback(Callback):
     """``hydra.callbacks.sweep`` (conf/config.yaml): progress while a multirun goes on; at its
     end the sweep table, the counts, and a non-zero exit status if a run failed or was
@@ -338,6 +386,14 @@ class SweepCallback(Callback):
         if self._progress is not None:
             self._progress.stop()
             log.info(self._progress.line(final=True))
+        try:
+            return self._end(config)
+        finally:
+            release_sweep_dir(Path(config.hydra.sweep.dir))  # the folder is free for the next sweep
+
+    def _end(self, config: DictConfig) -> None:
+        from . import aggregate
+
         sweep_dir = Path(config.hydra.sweep.dir)
         table = aggregate.write(sweep_dir)
         counts = aggregate.status_counts(table)

@@ -54,8 +54,16 @@ class CachedBasicSweeper(BasicSweeper):
 
         fresh = sweep_dir is not None and (not sweep_dir.exists() or sweep_dir.resolve() in RESERVED)
         try:
+            if sweep_dir is not None:  # refused while another sweep runs in the folder
+                from wmr_exp.sweep import lock_sweep_dir
+
+                lock_sweep_dir(sweep_dir)
             return super().sweep(arguments)
         except BaseException:
+            if sweep_dir is not None:  # the sweep ends here, without the callback's end
+                from wmr_exp.sweep import release_sweep_dir
+
+                release_sweep_dir(sweep_dir)
             if fresh and sweep_dir.is_dir() and {p.name for p in sweep_dir.iterdir()} <= {"multirun.yaml"}:
                 from omegaconf import OmegaConf
 

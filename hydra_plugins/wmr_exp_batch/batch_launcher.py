@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class BatchLauncherConf:
     _target_: str = "hydra_plugins.wmr_exp_batch.batch_launcher.BatchLauncher"
-    threads: Optional[int] = None  # threads for the compiled runs (1..the machine's cores); null: the usable cores
+    threads: Optional[int] = None  # threads for the compiled runs (1..the usable cores); null: the usable cores
     writers: Optional[int] = None  # processes writing the run directories; null: the usable cores
 
 
@@ -60,10 +60,11 @@ class BatchLauncher(Launcher):
         if writers is not None and int(writers) < 1:
             raise ValueError(f"hydra.launcher.writers must be >= 1 or null, got {writers}")
         if threads is not None:
-            most = os.cpu_count() or 1
+            # the cores this process may use (a SLURM allocation, taskset), as the default
+            most = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
             if not 1 <= int(threads) <= most:
-                raise ValueError(f"hydra.launcher.threads must be null or 1..{most} (the machine's cores), "
-                                 f"got {threads}")
+                raise ValueError(f"hydra.launcher.threads must be null or 1..{most} (the cores this process may "
+                                 f"use), got {threads}")
         self.threads = threads
         self.writers = writers
         self.plain_returns = False  # set by a launcher whose returns go further (plain_hydra_node)

@@ -117,8 +117,13 @@ class CheckedOptunaSweeper(OptunaSweeper):
         launcher.launch = lambda overrides, initial_job_idx: _failed_trials(list(launch(overrides, initial_job_idx)))
 
     def sweep(self, arguments: Any) -> Any:
-        from wmr_exp.cli import Stopped
+        from pathlib import Path
 
+        from wmr_exp.cli import Stopped
+        from wmr_exp.sweep import lock_sweep_dir, release_sweep_dir
+
+        folder = Path(str(self.sweeper.config.hydra.sweep.dir))
+        lock_sweep_dir(folder)  # refused while another sweep runs there
         try:
             return super().sweep(arguments)
         except TrialFailed as exc:  # more failed trials than max_failure_rate allows: the study stops
@@ -126,9 +131,14 @@ class CheckedOptunaSweeper(OptunaSweeper):
                    f"{self._max_failure_rate}): {exc}")
         except ValueError as exc:
             if "No trials are completed yet" not in str(exc):
+                release_sweep_dir(folder)  # the sweep ends here, without the callback's end
                 raise
             why = "every trial of the study failed, so it has no best trial"
+        except BaseException:
+            release_sweep_dir(folder)
+            raise
         log.error(why)
-        # the table of the trials run so far, and the count of their failures (it raises)
+        # the table of the trials run so far, and the count of their failures (it raises, and
+        # frees the folder)
         self.sweeper.hydra_context.callbacks.on_multirun_end(config=self.sweeper.config)
         raise Stopped(why)

@@ -111,6 +111,8 @@ def _settle(jobs, first_idx, overrides, groups):
             first = lines[0] if lines else type(exc).__name__
             if len(lines) > 1 and "failed during processing" in first:  # the error is the trace's last line
                 first = f"{first.rstrip(':')}: {lines[-1]}"
+            elif len(lines) > 1 and lines[1].startswith("has not produced any output"):  # its state is there
+                first = f"{first} {lines[1]}"
             which = (f"job #{first_idx + group[0]} ({' '.join(filter_overrides(overrides[group[0]]))})" if len(group) == 1
                      else f"the task of jobs #{first_idx + group[0]}..#{first_idx + group[-1]}")
             log.error(f"{which} ended without its result (killed?): {first}")
