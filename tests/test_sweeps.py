@@ -810,6 +810,11 @@ def test_aggregate_counts_the_jobs_that_left_no_run_directory(tmp_path, capsys):
     p = multirun(sweep, "controller=pd", "seed=0,1,2", *TINY)
     assert p.returncode == 0, p.stderr
     assert aggregate.main([str(sweep)]) == 0
+    # a sweep refused before any job left its own multirun.yaml, whose jobs then all counted as lost
+    before = (sweep / "multirun.yaml").read_bytes()
+    p = multirun(sweep, "controller=pd", "seed=0,1", "plant.m=-1", *TINY)
+    assert p.returncode == 2 and (sweep / "multirun.yaml").read_bytes() == before, p.stderr
+    assert aggregate.main([str(sweep)]) == 0
     shutil.rmtree(next(sweep.glob("1_*")))
     capsys.readouterr()
     assert aggregate.main([str(sweep)]) == 1
@@ -834,6 +839,19 @@ def test_a_sweep_folder_is_held_by_one_sweep_at_a_time(tmp_path):
         p = subprocess.run([sys.executable, "-c", probe, str(folder)], capture_output=True, text=True, env=env)
         assert p.returncode == 2 and p.stdout.startswith(
             f"hydra.sweep.dir {folder}: another sweep is running in this folder"), p.stdout + p.stderr
+        # forked parts and workers close their copies: the lock goes with the launching process
+        from wmr_exp.parallel import run_parts
+
+        (fd,) = sw._HELD.values()
+
+        def copy_open() -> bool:
+            try:
+                os.fstat(fd)
+                return True
+            except OSError:
+                return False
+
+        assert run_parts([copy_open, copy_open]) == [True, False]
     finally:
         sw.release_sweep_dir(folder)
     p = subprocess.run([sys.executable, "-c", probe, str(folder)], capture_output=True, text=True, env=env)
@@ -1006,6 +1024,7 @@ def test_a_failed_trial_stops_the_study_as_max_failure_rate_says(tmp_path):
     assert "the study stopped at a failed trial (hydra.sweeper.max_failure_rate = 0.0): trial " in logs
     assert "ConfigError: controller.kd = [-" in logs
     assert table(tmp_path / "stop")["run"].nunique() == 1  # the other two trials never ran
+    assert "left no run directory" not in logs  # trials never asked are no jobs lost
     p = multirun(tmp_path / "all", *bad, "hydra.sweeper.max_failure_rate=1")
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
     assert "every trial of the study failed, so it has no best trial" in p.stdout + p.stderr

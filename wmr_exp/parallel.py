@@ -92,6 +92,17 @@ class PartFailed(RuntimeError):
         return (type(self), (self.part, self.error))
 
 
+def _drop_sweep_locks() -> None:
+    """A forked child closes its copies of the sweep folder's lock (``sweep.lock_sweep_dir``):
+    the lock is the launching process's, and goes when that one ends, killed too."""
+    sweep = sys.modules.get(f"{__package__}.sweep")
+    for fd in getattr(sweep, "_HELD", {}).values():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
 def run_parts(tasks: list) -> list:
     """[task() for task in tasks] at the same time: the first in this process, each other one in
     a forked child of its own (Linux); results in order.  For a few long parts, one per core:
@@ -119,6 +130,7 @@ def _fork_and_run(tasks: list, children: list) -> list:
         pid = os.fork()
         if pid == 0:  # child: its part, the result (or failure) down the pipe, no cleanup handlers
             _PARTS.clear()  # its siblings are not its parts
+            _drop_sweep_locks()
             os.close(r)
             for _, other, _ in children:
                 os.close(other)
@@ -208,6 +220,7 @@ def fork_map(tasks: list, workers: int, *, init=None, lost=None) -> list:
         pid = os.fork()
         if pid == 0:  # worker: tasks until told to stop, then leave without cleanup handlers
             parent_end.close()
+            _drop_sweep_locks()
             for other in conns:  # the other workers' ends: each pipe has two holders only
                 other.close()
             code = 0

@@ -526,8 +526,8 @@ def _bound(cfg, out: list[Problem]) -> None:
             abs(float(x) * float(e)) for x, e in zip(xi, eta0))
     if initial:
         key, top = max(initial.items(), key=lambda kv: kv[1])
-        if top >= bound:
-            out.append(Problem("sim.bound", bound, f"a number > every initial |state| (here {top:g}, from {key})"))
+        if top > bound:  # as the engine: a state diverges when |x| > sim.bound
+            out.append(Problem("sim.bound", bound, f"a number ≥ every initial |state| (here {top:g}, from {key})"))
 
 
 def _signals(cfg, out: list[Problem]) -> None:
@@ -765,14 +765,14 @@ def _initial_state(cfg, sc, out: list[Problem]) -> None:
 
     x0 = np.abs(np.asarray(sc.x0, dtype=float))
     i = int(np.argmax(x0))
-    if not x0[i] >= sc.bound:
+    if not x0[i] > sc.bound:  # as the engine: a state diverges when |x| > sim.bound
         return
     slots = ((cl.X_X, "the pose q"), (cl.X_VEL, "the velocity η"), (cl.X_XD, "the reference pose q_d"),
              (cl.X_Z, "the observer's ζ"), (cl.X_WC, "the critic weights Ŵc"), (cl.X_WA, "the actor weights Ŵa"),
              (cl.X_GAM, "the gain matrix Γ"), (cl.X_F, "the PD derivative filter (at e_η(0))"))
     name = next(n for at, n in reversed(slots) if i >= at)
     out.append(Problem("sim.bound", _plain(_get(cfg, "sim.bound")),
-                       f"a number > every initial |state| (here {x0[i]:g}, from {name})"))
+                       f"a number ≥ every initial |state| (here {x0[i]:g}, from {name})"))
 
 
 def _compiled(cfg, out: list[Problem]) -> None:

@@ -15,6 +15,8 @@ go through the same cache.  Sweeping, batching and launching are the basic sweep
 unchanged.
 """
 
+import contextlib
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,17 +55,42 @@ class CachedBasicSweeper(BasicSweeper):
         from wmr_exp.rundir import RESERVED
 
         fresh = sweep_dir is not None and (not sweep_dir.exists() or sweep_dir.resolve() in RESERVED)
+        started = launched = False
+        earlier = None  # the folder's multirun.yaml before this sweep (Hydra's sweep replaces it first)
         try:
             if sweep_dir is not None:  # refused while another sweep runs in the folder
                 from wmr_exp.sweep import lock_sweep_dir
 
                 lock_sweep_dir(sweep_dir)
+                with contextlib.suppress(OSError):
+                    stat = (sweep_dir / "multirun.yaml").stat()
+                    earlier = ((sweep_dir / "multirun.yaml").read_bytes(), (stat.st_atime_ns, stat.st_mtime_ns))
+            launch = self.launcher.launch
+
+            def launching(*args, **kwargs):
+                nonlocal launched
+                launched = True
+                return launch(*args, **kwargs)
+
+            self.launcher.launch = launching
+            started = True
             return super().sweep(arguments)
         except BaseException:
             if sweep_dir is not None:  # the sweep ends here, without the callback's end
                 from wmr_exp.sweep import release_sweep_dir
 
                 release_sweep_dir(sweep_dir)
+            if started and not launched and not fresh and sweep_dir is not None:
+                # refused before any job: the folder's last sweep is still the one before (its
+                # multirun.yaml is what the aggregate counts the folder's jobs against)
+                from wmr_exp.rundir import atomic_write_bytes
+
+                with contextlib.suppress(OSError):
+                    if earlier is not None:  # its time too: the aggregate counts the runs written since
+                        atomic_write_bytes(sweep_dir / "multirun.yaml", earlier[0])
+                        os.utime(sweep_dir / "multirun.yaml", ns=earlier[1])
+                    else:
+                        (sweep_dir / "multirun.yaml").unlink(missing_ok=True)
             if fresh and sweep_dir.is_dir() and {p.name for p in sweep_dir.iterdir()} <= {"multirun.yaml"}:
                 from omegaconf import OmegaConf
 

@@ -139,6 +139,11 @@ class CheckedOptunaSweeper(OptunaSweeper):
             raise
         log.error(why)
         # the table of the trials run so far, and the count of their failures (it raises, and
-        # frees the folder)
-        self.sweeper.hydra_context.callbacks.on_multirun_end(config=self.sweeper.config)
+        # frees the folder); the trials the study never asked are no jobs lost
+        from omegaconf import open_dict
+
+        config = self.sweeper.config.copy()
+        with open_dict(config):
+            config.hydra.sweeper.n_trials = self.sweeper.job_idx
+        self.sweeper.hydra_context.callbacks.on_multirun_end(config=config)
         raise Stopped(why)
