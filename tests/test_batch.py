@@ -335,3 +335,30 @@ def test_a_run_directory_the_file_system_refuses_is_one_line_from_any_writer(blo
     assert p.stderr.strip().splitlines()[-1] == (
         f"wmr_exp: error: [Errno 17] File exists: '{sweep}/{blocked}_seed={blocked},sim.T=0.1' (the run directory "
         f"could not be written)"), p.stderr[-2000:]
+
+
+def test_a_batch_whose_signals_would_not_fit_in_memory_is_refused_before_writing(tmp_path, monkeypatch, capsys):
+    """Each run's memory is checked alone, but the batch holds every member's signals until it
+    writes them: a batch past the machine's share is refused in one line (exit 2), nothing
+    written (a machine of 7 runs' signals here: one run's check, 3 copies, passes; 4 held do not)."""
+    from unittest import mock
+
+    from wmr_exp import app, validate
+    from wmr_exp.closedloop import N_SIG
+
+    monkeypatch.setattr(validate, "_physical_memory", lambda: 7 * N_SIG * 8 * 2001)
+    sweep = tmp_path / "sweep"
+    argv = ["wmr_exp", "-m", "seed=range(4)", "sim.T=10", "hydra/launcher=batch", "logging.progress=0",
+            f"hydra.sweep.dir={sweep}"]
+    with mock.patch.object(sys, "argv", argv), pytest.raises(SystemExit) as exc:
+        app.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.strip().splitlines()[-1].startswith(
+        "wmr_exp: error: hydra/launcher=batch holds every run's signals until it writes them, and those of these "
+        "4 jobs take more than 50% of this machine's memory ("), err
+    assert not sweep.exists()
+    # the same jobs one at a time (each run's own check passes)
+    argv[argv.index("hydra/launcher=batch")] = "hydra/launcher=basic"
+    with mock.patch.object(sys, "argv", argv), pytest.raises(SystemExit) as exc:
+        app.main()
+    assert exc.value.code == 0 and len(list(sweep.glob("*/summary.json"))) == 4

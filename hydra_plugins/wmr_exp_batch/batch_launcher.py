@@ -123,6 +123,7 @@ class BatchLauncher(Launcher):
         results: dict = {}
         started: dict = {}  # job index -> Future of its compiled run, started as soon as prepared
         t0 = time.perf_counter()
+        held = [0, 0]  # bytes and runs of the signals the batch holds until it writes them
         every = float(self.config.logging.progress)  # the sweep's period of progress lines
         # compiled runs simulate on the cores while the next jobs are prepared (Python)
         with MemberPool(total=len(job_overrides), progress=every, threads=self.threads) as pool:
@@ -153,6 +154,7 @@ class BatchLauncher(Launcher):
                     scenarios.append(None)
                     continue
                 scenarios.append(sc)
+                _hold(held, sc, len(job_overrides))
                 if not getattr(sc.controller, "external", False):
                     started[i] = pool.submit(sc)
             pool.expect(len(started))
@@ -202,6 +204,26 @@ class BatchLauncher(Launcher):
             return 1
         n = self.writers if self.writers is not None else len(os.sched_getaffinity(0))
         return max(1, min(int(n), jobs))
+
+
+def _hold(held: list, sc, n_jobs: int) -> None:
+    """Count one more member's signals into ``held`` ([bytes, runs]), or refuse the batch in one
+    line (before any run is written) when they pass the share of the machine's memory a run's
+    own signals may take: each run is checked alone, but the batch keeps every member's signals
+    until it writes them (~65 MB a run of 600 s)."""
+    from wmr_exp import validate
+    from wmr_exp.closedloop import N_SIG
+
+    held[0] += int(sc.n_samples) * N_SIG * 8
+    held[1] += 1
+    limit = validate.MEMORY_SHARE * validate._physical_memory()
+    if held[0] > limit:
+        raise validate.ConfigError(
+            "hydra.launcher", "batch", "",
+            f"hydra/launcher=batch holds every run's signals until it writes them, and those of these {n_jobs} jobs "
+            f"take more than {validate.MEMORY_SHARE:.0%} of this machine's memory ({held[0] / 2**30:.3g} GiB for the "
+            f"first {held[1]}); allowed: fewer jobs a command (e.g. the seeds split over several), or a launcher "
+            f"that holds one run at a time (basic, joblib)")
 
 
 def _write_all(write, n_jobs: int, n_writers: int, plain: bool = False) -> List[JobReturn]:
